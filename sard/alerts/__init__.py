@@ -1,0 +1,1 @@
+"""Sessions, once-per-session webhook alerts and the durable SQLite outbox."""

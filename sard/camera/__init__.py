@@ -1,0 +1,1 @@
+"""Frame sources: V4L2, RTSP, video files and image folders; latest-frame readers."""

@@ -1,0 +1,1 @@
+"""The `sard` command line: one module per subcommand, registered in `sard.cli.main`."""

@@ -1,0 +1,100 @@
+"""`sard` entry point: parse arguments, dispatch to a subcommand, map errors to exit codes.
+
+Each subcommand lives in ``sard/cli/<name>.py`` and exposes ``register(subparsers)``, which adds
+its parser and sets ``handler`` (a callable taking the parsed namespace and returning an exit
+code). Any `SardError` becomes one line on stderr and its exit code; anything else is an
+internal error (exit 1), with the traceback only under ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+from collections.abc import Callable, Sequence
+from typing import Protocol, cast
+
+import structlog
+
+from sard import __version__
+from sard.cli.output import emit_error
+from sard.errors import EXIT_RUNTIME, EXIT_USAGE, SardError
+from sard.logs import configure_logging
+
+COMMANDS = (
+    "run",
+    "check",
+    "health",
+    "geolocate",
+    "calibrate",
+    "detect",
+    "eval",
+    "bench",
+    "replay",
+    "demo",
+    "model",
+    "link",
+    "dataset",
+)
+"""Subcommand modules in `--help` order; each issue adds its module (missing ones are skipped)."""
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+class _Registrar(Protocol):
+    def register(self, sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None: ...
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        emit_error(f"{self.prog}: {message}")
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full `sard` parser with every available subcommand."""
+    parser = _Parser(prog="sard", description="Search-and-rescue daemon for drones.")
+    parser.add_argument("--version", action="version", version=f"sard {__version__}")
+    parser.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),
+        default=None,
+        help="log level (default: the config's, else info)",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        module_name = f"sard.cli.{name.replace('-', '_')}"
+        if importlib.util.find_spec(module_name) is None:
+            continue
+        cast(_Registrar, importlib.import_module(module_name)).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI and return its exit code (see docs/cli.md)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level or "warning", stream=sys.stderr)
+    handler: Handler | None = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return handler(args)
+    except SardError as err:
+        if args.debug:
+            structlog.get_logger("sard.cli").exception("command failed")
+        emit_error(str(err))
+        return err.exit_code
+    except KeyboardInterrupt:
+        emit_error("interrupted")
+        return 130
+    except Exception as err:
+        if args.debug:
+            structlog.get_logger("sard.cli").exception("internal error")
+        emit_error(f"internal error: {type(err).__name__}: {err} (run with --debug for details)")
+        return EXIT_RUNTIME

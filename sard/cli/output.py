@@ -1,0 +1,62 @@
+"""The CLI's output layer: the one place in sard that writes results to stdout/stderr.
+
+Results go to stdout (one JSON object or line per result with ``--json``, else a table);
+errors go to stderr as one line ``sard: error: <reason>``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, TextIO
+
+
+def emit_json(obj: Any, *, stream: TextIO | None = None) -> None:
+    """Write ``obj`` as one JSON line (NaN is written as null, never as a bare NaN)."""
+    print(json.dumps(_finite(obj), separators=(", ", ": "), default=str), file=stream or sys.stdout)
+
+
+def emit_line(text: str = "", *, stream: TextIO | None = None) -> None:
+    """Write one line of human-readable text."""
+    print(text, file=stream or sys.stdout)
+
+
+def emit_error(reason: str) -> None:
+    """Write a one-line error to stderr."""
+    print(f"sard: error: {reason}", file=sys.stderr)
+
+
+def emit_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None,
+               *, stream: TextIO | None = None) -> None:
+    """Write ``rows`` as an aligned plain-text table (floats to 3 decimals)."""
+    if not rows:
+        emit_line("(no rows)", stream=stream)
+        return
+    cols = list(columns or rows[0].keys())
+    cells = [[_cell(row.get(c)) for c in cols] for row in rows]
+    widths = [max(len(c), *(len(r[i]) for r in cells)) for i, c in enumerate(cols)]
+    emit_line("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)), stream=stream)
+    emit_line("  ".join("-" * w for w in widths), stream=stream)
+    for r in cells:
+        emit_line("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)), stream=stream)
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, Iterable) and not isinstance(obj, (str, bytes)):
+        return [_finite(v) for v in obj]
+    return obj

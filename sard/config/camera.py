@@ -1,0 +1,64 @@
+"""`[camera]`: where frames come from, and the camera's geometry and calibration."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from sard.config.base import Section
+
+
+class CameraConfig(Section):
+    """One camera: a V4L2 device, an RTSP stream, a video file or an image folder."""
+
+    kind: Literal["rgb", "thermal"] = Field(
+        "rgb", description="Modality; picks the default detector model for it."
+    )
+    source: str = Field(
+        "/dev/video0",
+        min_length=1,
+        max_length=4096,
+        description="`/dev/videoN`, `rtsp://…`, a video file or an image folder.",
+    )
+    width: int = Field(1920, gt=0, le=16384, description="Frame width in pixels.")
+    height: int = Field(1080, gt=0, le=16384, description="Frame height in pixels.")
+    fps: float = Field(30.0, gt=0, le=1000, description="Nominal frame rate (frames/s).")
+    fourcc: str = Field(
+        "MJPG", min_length=4, max_length=4, description="V4L2 pixel format (four characters)."
+    )
+    realtime: bool = Field(True, description="Video files: pace frames at `fps` (else: max speed).")
+    loop: bool = Field(False, description="Video files and folders: start over at the end.")
+    retry_interval_s: float = Field(
+        2.0, gt=0, le=300, description="Seconds between reconnect attempts of a lost source."
+    )
+    hfov_deg: float = Field(76.0, gt=0, lt=180, description="Horizontal field of view (degrees).")
+    vfov_deg: float = Field(49.0, gt=0, lt=180, description="Vertical field of view (degrees).")
+    fx: float | None = Field(None, gt=0, le=1e6, description="Focal length x in pixels (overrides FOV).")
+    fy: float | None = Field(None, gt=0, le=1e6, description="Focal length y in pixels (overrides FOV).")
+    ppx: float | None = Field(None, ge=0, le=16384, description="Principal point x (default: centre).")
+    ppy: float | None = Field(None, ge=0, le=16384, description="Principal point y (default: centre).")
+    distortion: list[float] = Field(
+        default_factory=list,
+        max_length=14,
+        description="OpenCV distortion coefficients k1, k2, p1, p2[, k3…]; empty = none.",
+    )
+    gimbal_frame: Literal["earth", "body"] = Field(
+        "earth",
+        description="Gimbal pitch/roll relative to the horizon (`earth`) or to the airframe (`body`).",
+    )
+    gimbal_pitch_bias_deg: float = Field(
+        0.0, ge=-30, le=30, description="Added to the reported gimbal pitch (from `sard calibrate`)."
+    )
+    heading_bias_deg: float = Field(
+        0.0, ge=-30, le=30, description="Added to the reported heading (from `sard calibrate`)."
+    )
+    alt_scale: float = Field(
+        1.0, gt=0.5, le=2.0, description="Multiplies the height above ground (from `sard calibrate`)."
+    )
+
+    @model_validator(mode="after")
+    def _focal_pairs(self) -> CameraConfig:
+        if (self.fx is None) != (self.fy is None):
+            raise ValueError("fx and fy must be given together")
+        return self

@@ -1,0 +1,45 @@
+"""`[detect]`: the person detector and how frames are fed to it."""
+
+from __future__ import annotations
+
+import re
+
+from pydantic import Field, field_validator
+
+from sard.config.base import Section
+
+_TILING = re.compile(r"^(off|auto|[1-9][0-9]?x[1-9][0-9]?)$")
+
+
+class DetectConfig(Section):
+    """ONNX detector settings; the model is found via this, then `$SARD_MODEL`, then the store."""
+
+    model: str | None = Field(
+        None,
+        max_length=4096,
+        description="Path of the ONNX model (a `<model>.json` manifest beside it); none = "
+        "`$SARD_MODEL`, then the model store.",
+    )
+    conf: float = Field(0.25, gt=0, le=1, description="Score threshold for a detection.")
+    iou: float = Field(0.45, gt=0, le=1, description="IoU threshold of non-max suppression.")
+    input_size: int | None = Field(
+        None, ge=32, le=4096, description="Model input size for dynamic models (default: manifest)."
+    )
+    tiling: str = Field(
+        "auto", description="`off`, `auto` (from ground sampling distance) or `RxC`, e.g. `2x3`."
+    )
+    tile_overlap: float = Field(0.2, ge=0, lt=0.9, description="Overlap between tiles (fraction).")
+    max_tiles: int = Field(12, ge=1, le=64, description="Cap on tiles per frame in `auto` mode.")
+    full_frame_pass: bool = Field(True, description="Also run the whole frame when tiling.")
+    min_person_px: float = Field(
+        32.0, gt=0, le=1024, description="`auto` tiles until a 1.7 m person spans this many px."
+    )
+    max_detections: int = Field(100, ge=1, le=10000, description="Cap on detections per frame.")
+    threads: int = Field(2, ge=1, le=64, description="onnxruntime intra-op threads.")
+
+    @field_validator("tiling")
+    @classmethod
+    def _tiling_form(cls, value: str) -> str:
+        if not _TILING.match(value):
+            raise ValueError("must be 'off', 'auto' or 'RxC' such as '2x3'")
+        return value

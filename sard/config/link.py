@@ -1,0 +1,44 @@
+"""`[telemetry]` and `[mavlink]`: the autopilot link in, and messages out."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from sard.config.base import Section
+
+
+class TelemetryConfig(Section):
+    """How sard connects to the autopilot (MAVSDK 4) and when a pose is too old to use."""
+
+    connect: str = Field(
+        "udpin://127.0.0.1:14540",
+        min_length=1,
+        max_length=512,
+        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`…",
+    )
+    connect_timeout_s: float = Field(
+        10.0, gt=0, le=600, description="Wait this long for the first autopilot heartbeat."
+    )
+    staleness_s: float = Field(
+        0.5, gt=0, le=10, description="Refuse a pose whose nearest sample is older than this (s)."
+    )
+    attitude_rate_hz: float = Field(
+        20.0, gt=0, le=200, description="Requested ATTITUDE_QUATERNION rate (Hz)."
+    )
+    buffer_s: float = Field(10.0, gt=0, le=600, description="Seconds of telemetry history kept.")
+
+
+class MavlinkConfig(Section):
+    """What sard tells the autopilot and ground station about a confirmed person."""
+
+    mark: Literal["none", "roi", "waypoint"] = Field(
+        "none", description="Besides STATUSTEXT: set an ROI or append a waypoint at the fix."
+    )
+    statustext_interval_s: float = Field(
+        10.0, ge=0, le=3600, description="Minimum seconds between STATUSTEXTs about one target."
+    )
+    severity: Literal["emergency", "alert", "critical", "error", "warning", "notice", "info"] = (
+        Field("alert", description="STATUSTEXT severity of a person report.")
+    )

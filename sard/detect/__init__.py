@@ -1,0 +1,1 @@
+"""Person detection with ONNX Runtime: model manifests, pre/post-processing, tiling, quantization."""

@@ -1,0 +1,1 @@
+"""Health checks, the `/healthz` and `/metrics` endpoint, and systemd notify."""

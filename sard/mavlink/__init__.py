@@ -1,0 +1,1 @@
+"""Messages to the autopilot and ground station: STATUSTEXT, ROI and waypoint marking."""

@@ -1,0 +1,1 @@
+"""The daemon: one asyncio TaskGroup wiring every stage together."""

@@ -1,0 +1,1 @@
+"""Tracking people across frames and confirming them (N hits in M frames)."""
