@@ -13,7 +13,7 @@ import importlib
 import importlib.util
 import sys
 from collections.abc import Callable, Sequence
-from typing import Protocol, cast
+from typing import Any, Protocol, cast
 
 import structlog
 
@@ -43,7 +43,7 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 class _Registrar(Protocol):
-    def register(self, sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None: ...
+    def register(self, sub: argparse._SubParsersAction[Any]) -> None: ...
 
 
 class _Parser(argparse.ArgumentParser):

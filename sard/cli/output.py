@@ -7,6 +7,7 @@ errors go to stderr as one line ``sard: error: <reason>``.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, TextIO
@@ -27,8 +28,12 @@ def emit_error(reason: str) -> None:
     print(f"sard: error: {reason}", file=sys.stderr)
 
 
-def emit_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None,
-               *, stream: TextIO | None = None) -> None:
+def emit_table(
+    rows: Sequence[Mapping[str, Any]],
+    columns: Sequence[str] | None = None,
+    *,
+    stream: TextIO | None = None,
+) -> None:
     """Write ``rows`` as an aligned plain-text table (floats to 3 decimals)."""
     if not rows:
         emit_line("(no rows)", stream=stream)
@@ -52,7 +57,7 @@ def _cell(value: Any) -> str:
 
 def _finite(obj: Any) -> Any:
     if isinstance(obj, float):
-        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
+        return obj if math.isfinite(obj) else None
     if isinstance(obj, Mapping):
         return {str(k): _finite(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -34,10 +34,18 @@ class CameraConfig(Section):
     )
     hfov_deg: float = Field(76.0, gt=0, lt=180, description="Horizontal field of view (degrees).")
     vfov_deg: float = Field(49.0, gt=0, lt=180, description="Vertical field of view (degrees).")
-    fx: float | None = Field(None, gt=0, le=1e6, description="Focal length x in pixels (overrides FOV).")
-    fy: float | None = Field(None, gt=0, le=1e6, description="Focal length y in pixels (overrides FOV).")
-    ppx: float | None = Field(None, ge=0, le=16384, description="Principal point x (default: centre).")
-    ppy: float | None = Field(None, ge=0, le=16384, description="Principal point y (default: centre).")
+    fx: float | None = Field(
+        None, gt=0, le=1e6, description="Focal length x in pixels (overrides FOV)."
+    )
+    fy: float | None = Field(
+        None, gt=0, le=1e6, description="Focal length y in pixels (overrides FOV)."
+    )
+    ppx: float | None = Field(
+        None, ge=0, le=16384, description="Principal point x (default: centre)."
+    )
+    ppy: float | None = Field(
+        None, ge=0, le=16384, description="Principal point y (default: centre)."
+    )
     distortion: list[float] = Field(
         default_factory=list,
         max_length=14,
@@ -45,16 +53,22 @@ class CameraConfig(Section):
     )
     gimbal_frame: Literal["earth", "body"] = Field(
         "earth",
-        description="Gimbal pitch/roll relative to the horizon (`earth`) or to the airframe (`body`).",
+        description="Gimbal pitch/roll relative to the horizon (`earth`) or the airframe (`body`).",
     )
     gimbal_pitch_bias_deg: float = Field(
-        0.0, ge=-30, le=30, description="Added to the reported gimbal pitch (from `sard calibrate`)."
+        0.0,
+        ge=-30,
+        le=30,
+        description="Added to the reported gimbal pitch (`sard calibrate`).",
     )
     heading_bias_deg: float = Field(
         0.0, ge=-30, le=30, description="Added to the reported heading (from `sard calibrate`)."
     )
     alt_scale: float = Field(
-        1.0, gt=0.5, le=2.0, description="Multiplies the height above ground (from `sard calibrate`)."
+        1.0,
+        gt=0.5,
+        le=2.0,
+        description="Multiplies the height above ground (`sard calibrate`).",
     )
 
     @model_validator(mode="after")

@@ -96,7 +96,8 @@ def _reason(error: Any) -> str:
     if kind == "value_error":
         return str(ctx.get("error", error["msg"]))
     msg: str = error["msg"]
-    got = error.get("input")
+    if not msg[1:2].isupper():  # keep acronyms such as "URL" intact
+        msg = msg[:1].lower() + msg[1:]
     if kind.endswith("_type") or kind.endswith("_parsing"):
-        return f"{msg[:1].lower()}{msg[1:]} (got {got!r})"
-    return f"{msg[:1].lower()}{msg[1:]}"
+        return f"{msg} (got {error.get('input')!r})"
+    return msg

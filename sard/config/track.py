@@ -11,7 +11,9 @@ class TrackConfig(Section):
     """Confirmation after N hits in M frames with a median-score threshold (against flukes)."""
 
     iou_min: float = Field(0.2, ge=0, le=1, description="Minimum IoU to associate in the image.")
-    gate_m: float = Field(8.0, gt=0, le=1000, description="Maximum ground distance to associate (m).")
+    gate_m: float = Field(
+        8.0, gt=0, le=1000, description="Maximum ground distance to associate (m)."
+    )
     confirm_hits: int = Field(3, ge=1, le=100, description="Hits needed to confirm (N of M).")
     confirm_window: int = Field(5, ge=1, le=100, description="Frames considered (M).")
     min_median_score: float = Field(

@@ -1,0 +1,110 @@
+"""Test hygiene for the whole suite (after Home Assistant's and aiohttp's habits).
+
+- every test: fails if it leaves threads or sockets behind;
+- every async test: fails if it leaves asyncio tasks pending, or if a task raised an exception
+  that nobody retrieved (the loop's exception handler records it);
+- warnings are errors (pyproject: ``filterwarnings = ["error"]``) and each test has a timeout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import inspect
+import os
+import threading
+import time
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+THREAD_GRACE_S = 2.0
+ALLOWED_THREAD_PREFIXES: tuple[str, ...] = ()
+"""Threads third-party libraries start once per process and never stop (none known yet)."""
+
+
+def _open_sockets() -> set[str]:
+    found: set[str] = set()
+    fd_dir = "/proc/self/fd"
+    if not os.path.isdir(fd_dir):
+        return found
+    for fd in os.listdir(fd_dir):
+        try:
+            target = os.readlink(f"{fd_dir}/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:"):
+            found.add(f"{fd}->{target}")
+    return found
+
+
+def _leaked_threads(before: set[threading.Thread]) -> list[threading.Thread]:
+    return [
+        t
+        for t in threading.enumerate()
+        if t not in before and t.is_alive() and not t.name.startswith(ALLOWED_THREAD_PREFIXES)
+    ]
+
+
+@pytest.fixture(autouse=True)
+def _no_leaked_threads_or_sockets() -> Iterator[None]:
+    threads_before = set(threading.enumerate())
+    sockets_before = _open_sockets()
+    yield
+    deadline = time.monotonic() + THREAD_GRACE_S
+    leaked = _leaked_threads(threads_before)
+    while leaked and time.monotonic() < deadline:
+        time.sleep(0.05)
+        leaked = _leaked_threads(threads_before)
+    if leaked:
+        pytest.fail(f"test left threads running: {[t.name for t in leaked]}", pytrace=False)
+    gc.collect()
+    sockets_left = _open_sockets() - sockets_before
+    if sockets_left:
+        pytest.fail(f"test left sockets open: {sorted(sockets_left)}", pytrace=False)
+
+
+@pytest.fixture
+async def _loop_guard() -> AsyncIterator[None]:
+    """Fail an async test that leaves tasks pending or lets a task exception go unretrieved."""
+    loop = asyncio.get_running_loop()
+    errors: list[dict[str, Any]] = []
+    loop.set_exception_handler(lambda _loop, context: errors.append(context))
+    yield
+    me = asyncio.current_task()
+    for _ in range(5):  # let tasks that are already finishing finish
+        pending = [t for t in asyncio.all_tasks() if t is not me and not t.done()]
+        if not pending:
+            break
+        await asyncio.sleep(0.01)
+    for task in pending:
+        task.cancel()
+    gc.collect()
+    loop.set_exception_handler(None)
+    if pending:
+        pytest.fail(
+            f"test left asyncio tasks pending: {[t.get_name() for t in pending]}", pytrace=False
+        )
+    if errors:
+        messages = [str(c.get("exception") or c.get("message")) for c in errors]
+        pytest.fail(f"unhandled exception in the event loop: {messages}", pytrace=False)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        func = getattr(item, "obj", None)
+        if inspect.iscoroutinefunction(func) and isinstance(item, pytest.Function):
+            item.fixturenames.insert(0, "_loop_guard")
+
+
+@pytest.fixture
+def shared_dir() -> Path:
+    """``../shared`` beside the repo, or skip the test with the reason."""
+    if not SHARED.is_dir():
+        pytest.skip(f"needs the shared data folder at {SHARED}")
+    return SHARED
