@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from typing import Literal
 
 from pydantic import Field, field_validator
 
@@ -36,6 +37,23 @@ class DetectConfig(Section):
     )
     max_detections: int = Field(100, ge=1, le=10000, description="Cap on detections per frame.")
     threads: int = Field(2, ge=1, le=64, description="onnxruntime intra-op threads.")
+    manifest: str | None = Field(
+        None,
+        max_length=4096,
+        description="Path of a manifest JSON for the model (none = sidecar, ONNX metadata, "
+        "then the built-in manifests of known models).",
+    )
+    tile_merge: Literal["nms", "nmm"] = Field(
+        "nmm",
+        description="How tile results are merged: `nms` (suppress) or `nmm` (greedy merge of "
+        "boxes cut by tile borders into their union).",
+    )
+    merge_threshold: float = Field(
+        0.5, gt=0, le=1, description="`nmm`: intersection over the smaller box that merges two."
+    )
+    workers: int = Field(
+        1, ge=1, le=16, description="Inference threads of the daemon's detector executor."
+    )
 
     @field_validator("tiling")
     @classmethod

@@ -1,1 +1,6 @@
-"""Person detection with ONNX Runtime: model manifests, pre/post-processing, tiling, quantization."""
+"""Person detection with ONNX Runtime: manifests, pre/post-processing, tiling, quantization.
+
+Public API (see docs/detection.md): `resolve_model`, `Detector` (``load``/``from_config``,
+``detect(frame_bgr, alt_m, hfov_deg) -> DetectResult``), `Detection`, `DetectResult`,
+`DetectorExecutor` (bounded, latest-frame-wins inference for the daemon).
+"""

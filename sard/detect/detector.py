@@ -1,0 +1,316 @@
+"""The person detector: one ONNX Runtime session, a manifest, tiling, and ``detect()``.
+
+``Detector.load(path)`` finds the manifest (see `sard.detect.manifest`), checks the hash,
+opens the session and runs one warm-up pass at the chosen input size so that a size the model
+refuses or an output that does not fit the head fails at load time (``ModelError``), not on the
+first frame. ``detect()`` is thread-safe: the session is shared (onnxruntime releases the GIL)
+and each thread gets its own letterbox buffers.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+import structlog
+
+from sard.config.detect import DetectConfig
+from sard.detect import metrics
+from sard.detect.heads import (
+    Candidates,
+    FloatArray,
+    decode_ultralytics,
+    decode_yolov5,
+    decode_yolox,
+)
+from sard.detect.manifest import Manifest, find_manifest, read_manifest_file, sha256_file
+from sard.detect.postprocess import Detection, clip, concat, nmm, nms, to_detections
+from sard.detect.preprocess import ImageArray, Letterboxer
+from sard.detect.store import resolve_model
+from sard.detect.tiling import TilePlan, plan
+from sard.errors import InputError, ModelError
+
+log = structlog.get_logger("sard.detect")
+
+
+@dataclass(frozen=True, slots=True)
+class DetectResult:
+    """What one frame gave: the detections, the tiling decision, and where the time went."""
+
+    detections: list[Detection]
+    plan: TilePlan
+    ms: float
+    """Wall time of the whole ``detect()`` call."""
+    run_ms: float
+    """Of which inside ``session.run`` (all passes)."""
+    width: int = 0
+    height: int = 0
+
+    @property
+    def tiles(self) -> int:
+        """``session.run`` calls made for this frame."""
+        return self.plan.passes
+
+    def __iter__(self) -> Iterator[Detection]:
+        return iter(self.detections)
+
+    def __len__(self) -> int:
+        return len(self.detections)
+
+
+@dataclass(frozen=True, slots=True)
+class Settings:
+    """Per-detector knobs (the `[detect]` config section minus the model location)."""
+
+    conf: float = 0.25
+    iou: float = 0.45
+    tiling: str = "auto"
+    overlap: float = 0.2
+    max_tiles: int = 12
+    full_frame: bool = True
+    min_person_px: float = 32.0
+    max_det: int = 100
+    merge: str = "nmm"
+    merge_threshold: float = 0.5
+
+    @classmethod
+    def from_config(cls, cfg: DetectConfig) -> Settings:
+        return cls(
+            conf=cfg.conf,
+            iou=cfg.iou,
+            tiling=cfg.tiling,
+            overlap=cfg.tile_overlap,
+            max_tiles=cfg.max_tiles,
+            full_frame=cfg.full_frame_pass,
+            min_person_px=cfg.min_person_px,
+            max_det=cfg.max_detections,
+            merge=cfg.tile_merge,
+            merge_threshold=cfg.merge_threshold,
+        )
+
+
+def _input_dims(session: ort.InferenceSession, name: str | None) -> tuple[str, Any, Any]:
+    inputs = session.get_inputs()
+    chosen = next((i for i in inputs if i.name == name), None) if name else inputs[0]
+    if chosen is None:
+        raise ModelError(f"model has no input {name!r} (inputs: {[i.name for i in inputs]})")
+    shape = list(chosen.shape)
+    if len(shape) != 4:
+        raise ModelError(f"input {chosen.name} has shape {shape}; expected [1, 3, H, W]")
+    return chosen.name, shape[2], shape[3]
+
+
+@dataclass
+class Detector:
+    """A loaded model; build with `Detector.load` or `Detector.from_config`."""
+
+    path: Path
+    manifest: Manifest
+    manifest_source: str
+    sha256: str
+    session: ort.InferenceSession
+    input_name: str
+    input_size: int
+    settings: Settings = field(default_factory=Settings)
+    _local: threading.local = field(default_factory=threading.local, repr=False)
+
+    @classmethod
+    def load(
+        cls,
+        path: Path | str,
+        *,
+        manifest: Path | str | None = None,
+        input_size: int | None = None,
+        threads: int = 2,
+        settings: Settings | None = None,
+    ) -> Detector:
+        """Open ``path`` (see the module doc); every failure is a one-line `ModelError`."""
+        path = Path(path)
+        if not path.is_file():
+            raise ModelError(f"{path}: no such model file")
+        digest = sha256_file(path)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.log_severity_level = 3
+        try:
+            session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own untyped Fail/InvalidProtobuf
+            reason = str(err).strip().splitlines()[0][:200]
+            raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {reason}") from err
+        meta = dict(session.get_modelmeta().custom_metadata_map)
+        explicit = Path(manifest) if manifest is not None else None
+        man, source = find_manifest(path, meta, digest, explicit)
+        name, dim_h, dim_w = _input_dims(session, man.input_name)
+        size = input_size or man.input_size
+        fixed = [d for d in (dim_h, dim_w) if isinstance(d, int)]
+        if fixed:
+            if input_size is not None and any(d != input_size for d in fixed):
+                raise ModelError(
+                    f"{path}: fixed input {dim_w}x{dim_h}; input size {input_size} refused"
+                )
+            size = int(fixed[0])
+        elif size % man.stride:
+            raise ModelError(
+                f"{path}: input size {size} refused: must be a multiple of {man.stride}"
+            )
+        det = cls(path, man, source, digest, session, name, size, settings or Settings())
+        det._warm_up()
+        log.info(
+            "detector.loaded",
+            model=str(path),
+            manifest=source,
+            head=man.head,
+            input_size=size,
+            threads=threads,
+        )
+        return det
+
+    @classmethod
+    def from_config(cls, cfg: DetectConfig) -> Detector:
+        """The detector the `[detect]` section describes (model via `resolve_model`)."""
+        return cls.load(
+            resolve_model(cfg.model),
+            manifest=cfg.manifest,
+            input_size=cfg.input_size,
+            threads=cfg.threads,
+            settings=Settings.from_config(cfg),
+        )
+
+    def _warm_up(self) -> None:
+        blob = np.zeros((1, 3, self.input_size, self.input_size), np.float32)
+        try:
+            out = self.run(blob)
+        except ModelError:
+            raise
+        except Exception as err:
+            reason = str(err).strip().splitlines()[0][:200]
+            raise ModelError(
+                f"{self.path}: input size {self.input_size} refused by the model: {reason}"
+            ) from err
+        self.decode(out, 2.0)  # checks the output layout against the head and classes
+
+    @property
+    def manifest_dict(self) -> dict[str, Any]:
+        return self.manifest.model_dump(mode="json")
+
+    def _letterboxer(self) -> Letterboxer:
+        lb: Letterboxer | None = getattr(self._local, "lb", None)
+        if lb is None:
+            lb = Letterboxer(self.manifest, self.input_size, self.input_size)
+            self._local.lb = lb
+        return lb
+
+    def run(self, blob: FloatArray) -> FloatArray:
+        """``session.run`` alone, first output (what `sard bench` times as ``run``)."""
+        out = self.session.run(None, {self.input_name: blob})[0]
+        return np.asarray(out, dtype=np.float32)
+
+    def decode(self, out: FloatArray, conf: float) -> Candidates:
+        m = self.manifest
+        classes = np.asarray(m.person_classes, np.int64)
+        if m.head == "ultralytics":
+            return decode_ultralytics(out, conf, classes, m.num_classes)
+        if m.head == "yolov5":
+            return decode_yolov5(out, conf, classes, m.num_classes)
+        return decode_yolox(
+            out,
+            conf,
+            classes,
+            m.num_classes,
+            in_h=self.input_size,
+            in_w=self.input_size,
+            strides=m.strides,
+        )
+
+    def detect(
+        self,
+        frame_bgr: ImageArray,
+        alt_m: float | None = None,
+        hfov_deg: float | None = None,
+        *,
+        conf: float | None = None,
+        tiling: str | None = None,
+    ) -> DetectResult:
+        """People in a BGR ``uint8`` frame; ``alt_m``/``hfov_deg`` feed ``auto`` tiling."""
+        t0 = time.perf_counter()
+        frame = _as_bgr(frame_bgr)
+        s = self.settings
+        threshold = s.conf if conf is None else conf
+        height, width = frame.shape[:2]
+        tp = plan(
+            tiling or s.tiling,
+            width,
+            height,
+            self.input_size,
+            alt_m=alt_m,
+            hfov_deg=hfov_deg,
+            min_person_px=s.min_person_px,
+            max_tiles=s.max_tiles,
+            overlap=s.overlap,
+            full_frame=s.full_frame,
+        )
+        windows = list(tp.tiles)
+        if tp.full_frame or not windows:
+            windows.insert(0, (0, 0, width, height))
+        lb = self._letterboxer()
+        parts: list[Candidates] = []
+        run_s = 0.0
+        for x0, y0, x1, y1 in windows:
+            blob, geom = lb(frame[y0:y1, x0:x1], (x0, y0))
+            r0 = time.perf_counter()
+            out = self.run(blob)
+            run_s += time.perf_counter() - r0
+            cands = self.decode(out, threshold)
+            if len(cands):
+                geom.to_source(cands.boxes)
+                parts.append(nms(cands, s.iou, s.max_det))
+        merged = concat(parts)
+        if len(parts) > 1:
+            merged = (
+                nmm(merged, s.merge_threshold, s.max_det)
+                if s.merge == "nmm"
+                else nms(merged, s.iou, s.max_det)
+            )
+        dets = to_detections(clip(merged, width, height))[: s.max_det]
+        elapsed = time.perf_counter() - t0
+        metrics.FRAMES.labels(tp.reason).inc()
+        metrics.PASSES.inc(tp.passes)
+        metrics.TILES.observe(tp.passes)
+        metrics.LATENCY.observe(elapsed)
+        log.debug(
+            "detect.frame",
+            decision=tp.reason,
+            grid=tp.grid,
+            tiles=tp.passes,
+            person_px=tp.person_px,
+            detections=len(dets),
+            ms=round(elapsed * 1e3, 2),
+        )
+        return DetectResult(dets, tp, elapsed * 1e3, run_s * 1e3, width, height)
+
+
+def _as_bgr(frame: Any) -> ImageArray:
+    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
+        raise InputError("frame must be a uint8 numpy array (BGR)")
+    if frame.ndim == 2:
+        return np.asarray(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
+    if frame.ndim == 3 and frame.shape[2] == 3:
+        return frame
+    if frame.ndim == 3 and frame.shape[2] == 4:
+        return np.asarray(cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR), dtype=np.uint8)
+    raise InputError(f"frame shape {list(frame.shape)}: expected H×W×3 BGR")
+
+
+def load_manifest(path: Path | str) -> Manifest:
+    """Read a manifest JSON (for `sard model inspect --manifest`)."""
+    return read_manifest_file(Path(path))

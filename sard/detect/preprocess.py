@@ -1,0 +1,96 @@
+"""Letterboxing into a reused NCHW float32 buffer.
+
+The letterbox scales the frame to fit the model input keeping its aspect ratio and pads the
+rest with the manifest's grey; ``Geometry`` maps boxes back to source pixels. Buffers are kept
+between calls (one ``Letterboxer`` per thread): when consecutive frames share a geometry only
+the image area is rewritten, so steady-state preprocessing allocates nothing but OpenCV's
+resize temporaries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from sard.detect.manifest import Manifest
+
+FloatArray = npt.NDArray[np.float32]
+ImageArray = npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True, slots=True)
+class Geometry:
+    """Source → model-input mapping: ``input = (source - origin) * scale + pad``."""
+
+    scale: float
+    pad_x: int
+    pad_y: int
+    origin_x: int = 0
+    origin_y: int = 0
+
+    def to_source(self, boxes: FloatArray) -> FloatArray:
+        """Map ``[K, 4]`` xyxy boxes in input pixels to source pixels (in place, returned)."""
+        boxes[:, (0, 2)] -= self.pad_x
+        boxes[:, (1, 3)] -= self.pad_y
+        boxes /= self.scale
+        boxes[:, (0, 2)] += self.origin_x
+        boxes[:, (1, 3)] += self.origin_y
+        return boxes
+
+
+def fit(
+    src_w: int, src_h: int, in_w: int, in_h: int, centred: bool
+) -> tuple[float, int, int, int, int]:
+    """Scale, resized size and pad offsets of a letterbox: ``(scale, w, h, pad_x, pad_y)``."""
+    scale = min(in_w / src_w, in_h / src_h)
+    w = max(1, min(in_w, round(src_w * scale)))
+    h = max(1, min(in_h, round(src_h * scale)))
+    if centred:
+        return scale, w, h, (in_w - w) // 2, (in_h - h) // 2
+    return scale, w, h, 0, 0
+
+
+class Letterboxer:
+    """Turns BGR ``uint8`` frames (or tile views of them) into the model's input tensor."""
+
+    def __init__(self, manifest: Manifest, in_w: int, in_h: int) -> None:
+        self.in_w, self.in_h = in_w, in_h
+        self._centred = manifest.letterbox == "center"
+        self._mult = np.float32(1.0 / 255.0 if manifest.scale == "div255" else 1.0)
+        self._pad = np.float32(manifest.pad_value) * self._mult
+        # Output channel c reads source (BGR) channel _src[c].
+        self._src = (2, 1, 0) if manifest.channel_order == "rgb" else (0, 1, 2)
+        self.blob: FloatArray = np.full((1, 3, in_h, in_w), self._pad, dtype=np.float32)
+        self._resized: ImageArray | None = None
+        self._last: tuple[int, int, int, int] | None = None
+
+    def __call__(
+        self, image: ImageArray, origin: tuple[int, int] = (0, 0)
+    ) -> tuple[FloatArray, Geometry]:
+        """Fill the reused blob from ``image``; the blob is overwritten by the next call."""
+        src_h, src_w = image.shape[:2]
+        scale, w, h, pad_x, pad_y = fit(src_w, src_h, self.in_w, self.in_h, self._centred)
+        key = (w, h, pad_x, pad_y)
+        if key != self._last:
+            self.blob.fill(self._pad)
+            self._resized = np.empty((h, w, 3), dtype=np.uint8)
+            self._last = key
+        resized = self._resized
+        assert resized is not None
+        if (w, h) == (src_w, src_h):
+            resized = image
+        else:
+            cv2.resize(image, (w, h), dst=resized, interpolation=cv2.INTER_LINEAR)
+        area = self.blob[0, :, pad_y : pad_y + h, pad_x : pad_x + w]
+        # cv2.split gives contiguous planes; a contiguous uint8 → float32 pass is ~2x faster
+        # than reading the interleaved channels with a stride of 3.
+        planes = cv2.split(resized)
+        for c, s in enumerate(self._src):
+            if self._mult == 1.0:
+                np.copyto(area[c], planes[s], casting="unsafe")
+            else:
+                np.multiply(planes[s], self._mult, out=area[c], casting="unsafe")
+        return self.blob, Geometry(scale, pad_x, pad_y, origin[0], origin[1])

@@ -1,0 +1,161 @@
+"""The model store and how a model path is resolved.
+
+Order: the configured value (a path, or a bare file name looked up in the store), then
+``$SARD_MODEL``, then the store itself: ``$STATE_DIRECTORY/models`` under systemd, else
+``$XDG_DATA_HOME/sard/models`` (default ``~/.local/share/sard/models``). ``install_model`` copies
+a local file or downloads a URL (aiohttp, resumable with ``Range``, tqdm progress on stderr)
+into the store and verifies its sha256 before it becomes visible under its final name.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+from urllib.parse import urlparse
+
+import aiohttp
+from tqdm import tqdm
+
+from sard.detect.manifest import sha256_file, sidecar_paths
+from sard.errors import InputError, ModelError
+
+DEFAULT_MODEL = "yolox_nano_coco_dyn.onnx"
+"""The permissive default detector (YOLOX-nano COCO, Apache-2.0)."""
+DEFAULT_SOURCE = "../shared/models/yolox_nano_coco_dyn.onnx"
+
+
+def store_dir() -> Path:
+    """Where installed models live (not created here)."""
+    state = os.environ.get("STATE_DIRECTORY")
+    if state:
+        # systemd may pass several colon-separated directories; the first is ours.
+        return Path(state.split(":")[0]) / "models"
+    data = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(data) / "sard" / "models"
+
+
+def _missing(what: str) -> ModelError:
+    return ModelError(
+        f"{what}: download {DEFAULT_MODEL} (YOLOX-nano COCO, Apache-2.0; see docs/detection.md) "
+        f"with `sard model install PATH|URL --sha256 H` into {store_dir()}/ "
+        "or set SARD_MODEL=/path/to/model.onnx"
+    )
+
+
+def resolve_model(configured: str | None) -> Path:
+    """The model file to load: config value, then ``$SARD_MODEL``, then the store."""
+    if configured:
+        path = Path(configured).expanduser()
+        if path.is_file():
+            return path
+        if path.name == configured and (store_dir() / configured).is_file():
+            return store_dir() / configured
+        raise _missing(f"model {configured} not found")
+    env = os.environ.get("SARD_MODEL")
+    if env:
+        path = Path(env).expanduser()
+        if path.is_file():
+            return path
+        raise _missing(f"SARD_MODEL={env} not found")
+    store = store_dir()
+    if (store / DEFAULT_MODEL).is_file():
+        return store / DEFAULT_MODEL
+    found = sorted(store.glob("*.onnx")) if store.is_dir() else []
+    if len(found) == 1:
+        return found[0]
+    if len(found) > 1:
+        names = ", ".join(p.name for p in found)
+        raise ModelError(f"several models in {store} ({names}): set detect.model or SARD_MODEL")
+    raise _missing(f"no detector model in {store}")
+
+
+def _verify(path: Path, sha256: str) -> None:
+    actual = sha256_file(path)
+    if actual != sha256.lower():
+        path.unlink(missing_ok=True)
+        raise ModelError(
+            f"{path.name}: sha256 {actual} does not match the expected {sha256.lower()}: "
+            "refused (truncated or wrong file)"
+        )
+
+
+def _target(name: str, dest_dir: Path | None) -> Path:
+    directory = dest_dir or store_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    return directory / name
+
+
+def install_file(source: Path, sha256: str, dest_dir: Path | None = None) -> Path:
+    """Copy a local model (and its sidecar manifest, if any) into the store after hashing it."""
+    if not source.is_file():
+        raise InputError(f"{source}: no such model file")
+    target = _target(source.name, dest_dir)
+    part = target.with_name(target.name + ".part")
+    shutil.copyfile(source, part)
+    _verify(part, sha256)
+    part.replace(target)
+    for side in sidecar_paths(source):
+        if side.is_file():
+            shutil.copyfile(side, target.with_name(side.name))
+    return target
+
+
+async def download(
+    url: str,
+    sha256: str,
+    dest_dir: Path | None = None,
+    *,
+    chunk: int = 1 << 16,
+    progress: bool = True,
+    timeout_s: float = 600.0,
+) -> Path:
+    """Download ``url`` into the store, resuming a ``.part`` left by an earlier try.
+
+    The server's answer to ``Range`` decides: 206 appends, 200 restarts from zero, 416 means
+    the part is already complete. The file gets its final name only after the hash matches.
+    """
+    name = Path(urlparse(url).path).name
+    if not name:
+        raise InputError(f"{url}: the URL names no file")
+    target = _target(name, dest_dir)
+    part = target.with_name(target.name + ".part")
+    have = part.stat().st_size if part.exists() else 0
+    headers = {"Range": f"bytes={have}-"} if have else {}
+    timeout = aiohttp.ClientTimeout(total=timeout_s, sock_read=60)
+    try:
+        async with (
+            aiohttp.ClientSession(timeout=timeout) as session,
+            session.get(url, headers=headers) as resp,
+        ):
+            if resp.status == 416 and have:
+                _verify(part, sha256)
+                part.replace(target)
+                return target
+            if resp.status not in (200, 206):
+                raise ModelError(f"{url}: HTTP {resp.status} {resp.reason}")
+            append = resp.status == 206
+            total = (resp.content_length or 0) + (have if append else 0)
+            with (
+                part.open("ab" if append else "wb") as fh,
+                tqdm(
+                    total=total or None,
+                    initial=have if append else 0,
+                    unit="B",
+                    unit_scale=True,
+                    desc=name,
+                    file=sys.stderr,
+                    disable=not progress,
+                ) as bar,
+            ):
+                async for block in resp.content.iter_chunked(chunk):
+                    fh.write(block)
+                    bar.update(len(block))
+    except aiohttp.ClientError as err:
+        raise ModelError(f"{url}: download failed ({err}); run again to resume") from err
+    except TimeoutError as err:
+        raise ModelError(f"{url}: download timed out; run again to resume") from err
+    _verify(part, sha256)
+    part.replace(target)
+    return target
