@@ -1,0 +1,49 @@
+"""Prometheus metrics of the daemon, in a registry of its own (no global state between tests)."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+
+_MS_BUCKETS = (0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.28, 2.56, 5.12)
+
+
+class Metrics:
+    """Every metric `/metrics` exports; stages update them, nobody reads them back in code."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        r = self.registry
+        self.frames = Counter("sard_frames", "Frames received from the camera.", registry=r)
+        self.frames_dropped = Counter(
+            "sard_frames_dropped", "Frames dropped before detection.", ["stage"], registry=r
+        )
+        self.frames_processed = Counter(
+            "sard_frames_processed", "Frames that went through detection.", registry=r
+        )
+        self.inference_seconds = Histogram(
+            "sard_inference_seconds", "Time of one detect() call.", buckets=_MS_BUCKETS, registry=r
+        )
+        self.tiles = Gauge("sard_tiles_per_frame", "Detector passes of the last frame.", registry=r)
+        self.detections = Counter("sard_detections", "Person detections.", registry=r)
+        self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
+        self.tracks_confirmed = Counter(
+            "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
+        )
+        self.alerts = Counter("sard_alerts", "Alerts by outcome.", ["state"], registry=r)
+        self.statustext = Counter("sard_statustext", "STATUSTEXT messages sent.", registry=r)
+        self.link_up = Gauge(
+            "sard_link_up", "1 while the autopilot heartbeat is fresh.", registry=r
+        )
+        self.stream_age = Gauge(
+            "sard_link_stream_age_seconds",
+            "Age of the newest sample per stream.",
+            ["stream"],
+            registry=r,
+        )
+        self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
+        self.loop_lag = Histogram(
+            "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r
+        )
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
