@@ -56,9 +56,11 @@ def test_one_frame_flukes_never_confirm() -> None:
     tracker = Tracker(TrackConfig())
     for frame in range(30):
         # a fluke somewhere new every frame: far apart in the image and on the ground
-        x = 50.0 * (frame % 20)
+        x = 50.0 * frame
         obs = [Observation((x, 0.0, x + 10, 10.0), 0.9, point(100.0 * frame, 0))]
-        assert tracker.update(frame * 0.1, obs).newly_confirmed == []
+        result = tracker.update(frame * 0.1, obs)
+        assert result.newly_confirmed == []
+        assert result.track_ids == [frame + 1]
 
 
 def test_low_median_score_does_not_confirm() -> None:

@@ -81,6 +81,8 @@ class Track:
 class FrameResult:
     """What one frame changed: tracks that were hit, tracks confirmed by this frame, dropped ids."""
 
+    track_ids: list[int]
+    """Per observation, in input order: the id of the track it joined or started."""
     hit: list[Track]
     newly_confirmed: list[Track]
     dropped: list[int]
@@ -131,10 +133,12 @@ class Tracker:
         matched_obs = {oi for _, oi in pairs}
         hit: list[Track] = []
         newly: list[Track] = []
+        track_ids = [0] * len(observations)
         for ti, oi in pairs:
             track = tracks[ti]
             self._hit(track, observations[oi], t)
             hit.append(track)
+            track_ids[oi] = track.track_id
         for ti, track in enumerate(tracks):
             if ti not in matched_tracks:
                 track.history.append(False)
@@ -142,6 +146,7 @@ class Tracker:
             if oi not in matched_obs:
                 track = self._start(obs, t)
                 hit.append(track)
+                track_ids[oi] = track.track_id
         for track in hit:
             if not track.confirmed and self._confirms(track):
                 track.confirmed = True
@@ -151,7 +156,7 @@ class Tracker:
         ]
         for tid in dropped:
             del self._tracks[tid]
-        return FrameResult(hit=hit, newly_confirmed=newly, dropped=dropped)
+        return FrameResult(track_ids=track_ids, hit=hit, newly_confirmed=newly, dropped=dropped)
 
     def _confirms(self, track: Track) -> bool:
         return (

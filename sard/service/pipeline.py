@@ -1,0 +1,149 @@
+"""One frame's way through sard: detections + camera pose → ground fixes → tracks.
+
+This is the pure core shared by the daemon (`sard.service.daemon`) and the offline replay: no
+I/O, no clock, no asyncio. The daemon feeds it live poses from the telemetry hub, the replay
+feeds poses parsed from a DJI .SRT; both get the same fixes, tracks and confirmations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from sard.config import SardConfig
+from sard.detect.postprocess import Detection
+from sard.geo.fix import Fixes, ground_fix
+from sard.geo.frames import Orientation
+from sard.geo.fusion import fuse_fixes
+from sard.geo.intrinsics import Intrinsics
+from sard.geo.uncertainty import NoiseModel
+from sard.track import FrameResult, GroundPoint, Observation, Tracker
+
+
+@dataclass(frozen=True, slots=True)
+class CameraPose:
+    """Where the camera was and how it looked when a frame was captured.
+
+    ``alt_m`` is the height above the ground under the target (the datum already applied);
+    ``orientation`` maps the camera mount (forward, right, down) to NED, calibration biases
+    already applied. ``lat_deg``/``lon_deg``/``heading_deg``/``alt_amsl_m`` also go into alerts.
+    """
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    orientation: Orientation
+    heading_deg: float
+    alt_amsl_m: float = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class FrameOutcome:
+    """Everything one frame produced; ``refusal`` says why no fix was made (e.g. stale pose)."""
+
+    t: float
+    detections: list[Detection]
+    fixes: Fixes | None
+    update: FrameResult
+    """The tracker's view: ``update.track_ids[i]`` is detection i's track."""
+    pose: CameraPose | None
+    refusal: str | None = None
+
+
+def fuse_points(points: Sequence[GroundPoint], common_sigma_m: float = 0.0) -> GroundPoint | None:
+    """The geo engine's robust fusion, in the tracker's terms."""
+    if not points:
+        return None
+    fused = fuse_fixes(
+        [p.lat_deg for p in points],
+        [p.lon_deg for p in points],
+        np.stack([p.cov_ne for p in points]),
+        common_sigma_m=common_sigma_m,
+    )
+    if fused.n_used == 0:
+        return None
+    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m)
+
+
+class FrameProcessor:
+    """Turns (detections, pose) per frame into fixes and track updates."""
+
+    def __init__(self, config: SardConfig, tracker: Tracker | None = None) -> None:
+        self._cfg = config
+        geo = config.geo
+        self._noise = NoiseModel(
+            sigma_gps_m=geo.sigma_gps_m,
+            sigma_alt_m=geo.sigma_alt_m,
+            sigma_heading_deg=geo.sigma_heading_deg,
+            sigma_attitude_deg=geo.sigma_attitude_deg,
+            sigma_pixel_px=geo.sigma_pixel_px,
+        )
+        self.tracker = tracker or Tracker(
+            config.track, fuse=lambda pts: fuse_points(pts, geo.sigma_gps_m)
+        )
+        self._intrinsics: dict[tuple[int, int], Intrinsics] = {}
+
+    def intrinsics(self, width: int, height: int) -> Intrinsics:
+        """The camera model at this frame size (focal lengths scale with the image)."""
+        key = (width, height)
+        if key not in self._intrinsics:
+            cam = self._cfg.camera
+            base = Intrinsics.from_config(cam)
+            if (width, height) != (cam.width, cam.height):
+                sx, sy = width / cam.width, height / cam.height
+                base = replace(
+                    base,
+                    fx=base.fx * sx, fy=base.fy * sy, ppx=base.ppx * sx, ppy=base.ppy * sy,
+                    width=base.width * sx, height=base.height * sy,
+                )  # fmt: skip
+            self._intrinsics[key] = base
+        return self._intrinsics[key]
+
+    def anchors(self, detections: Sequence[Detection]) -> tuple[np.ndarray, np.ndarray]:
+        """The ground-contact pixel of each box: bottom-centre (feet) or centre."""
+        boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
+        u = (boxes[:, 0] + boxes[:, 2]) / 2
+        bottom = self._cfg.geo.anchor == "bottom"
+        return u, boxes[:, 3] if bottom else (boxes[:, 1] + boxes[:, 3]) / 2
+
+    def geolocate(
+        self, detections: Sequence[Detection], pose: CameraPose, width: int, height: int
+    ) -> Fixes:
+        u, v = self.anchors(detections)
+        geo = self._cfg.geo
+        return ground_fix(
+            pose.lat_deg, pose.lon_deg, pose.alt_m, u, v, pose.orientation,
+            self.intrinsics(width, height),
+            method=geo.method, alt_scale=self._cfg.camera.alt_scale,
+            max_range_m=geo.max_range_m, noise=self._noise,
+        )  # fmt: skip
+
+    def process(
+        self,
+        t: float,
+        *,
+        width: int,
+        height: int,
+        detections: Sequence[Detection],
+        pose: CameraPose | None,
+        refusal: str | None = None,
+    ) -> FrameOutcome:
+        """Geolocate (when a pose is given) and track one frame's detections."""
+        fixes = self.geolocate(detections, pose, width, height) if pose and detections else None
+        observations = []
+        for i, det in enumerate(detections):
+            point = None
+            if fixes is not None and fixes.ok[i]:
+                point = GroundPoint(
+                    float(fixes.est_lat[i]), float(fixes.est_lon[i]),
+                    fixes.cov[i].copy(), float(fixes.sigma_m[i]),
+                )  # fmt: skip
+            observations.append(Observation(det.box, det.score, point))
+        update = self.tracker.update(t, observations)
+        return FrameOutcome(
+            t=t, detections=list(detections), fixes=fixes,
+            update=update, pose=pose, refusal=refusal if pose is None else None,
+        )  # fmt: skip

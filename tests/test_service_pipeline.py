@@ -1,0 +1,74 @@
+"""The per-frame core: detections of a planted person become fixes near it and one track."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymap3d
+
+from sard.config import SardConfig, parse_config
+from sard.detect.postprocess import Detection
+from sard.geo.camera import project
+from sard.geo.frames import orientation_from_angles
+from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.track import GroundPoint, ground_distance_m
+
+LAT0, LON0, ALT = 50.2942, 18.6733, 20.0
+PERSON_N, PERSON_E = 18.0, 4.0  # metres from the drone
+
+
+def box_of_person(cfg: SardConfig, pose: CameraPose, north: float, east: float) -> Detection:
+    """Project the person's feet and head (1.7 m) and make the box a detector would give."""
+    proc = FrameProcessor(cfg)
+    ins = proc.intrinsics(cfg.camera.width, cfg.camera.height)
+    u, v, ok = project([north, north], [east, east], [ALT, ALT - 1.7], pose.orientation, ins)
+    assert ok.all()
+    half_w = abs(v[0] - v[1]) * 0.2
+    return Detection((u[0] - half_w, v[1], u[0] + half_w, v[0]), 0.8, 0)
+
+
+def test_planted_person_is_confirmed_near_the_truth() -> None:
+    cfg = SardConfig()
+    truth_lat, truth_lon, _ = pymap3d.ned2geodetic(PERSON_N, PERSON_E, ALT, LAT0, LON0, ALT)
+    truth = GroundPoint(float(truth_lat), float(truth_lon), np.eye(2), 0.0)
+    proc = FrameProcessor(cfg)
+    confirmed = []
+    for frame in range(5):
+        yaw = 10.0 * frame  # the drone turns: the box moves across the image
+        orient = orientation_from_angles(yaw, gimbal_pitch_deg=-45.0)
+        pose = CameraPose(frame * 0.1, LAT0, LON0, ALT, orient, yaw)
+        det = box_of_person(cfg, pose, PERSON_N, PERSON_E)
+        out = proc.process(
+            frame * 0.1, width=cfg.camera.width, height=cfg.camera.height,
+            detections=[det], pose=pose,
+        )  # fmt: skip
+        assert out.fixes is not None
+        assert out.fixes.ok.all()
+        fix = GroundPoint(float(out.fixes.est_lat[0]), float(out.fixes.est_lon[0]), np.eye(2), 0)
+        assert ground_distance_m(fix, truth) < 0.05  # exact geometry: centimetres
+        confirmed += out.update.newly_confirmed
+    assert len(confirmed) == 1
+    track = confirmed[0]
+    assert track.fused is not None
+    assert ground_distance_m(track.fused, truth) < 0.05
+    assert math.isfinite(track.fused.sigma_m)
+    assert track.fused.sigma_m > 0
+
+
+def test_no_pose_means_no_fix_but_tracking_goes_on() -> None:
+    proc = FrameProcessor(SardConfig())
+    det = Detection((100.0, 100.0, 120.0, 160.0), 0.9, 0)
+    out = proc.process(0.0, width=1920, height=1080, detections=[det], pose=None,
+                       refusal="pose stale: newest sample 0.8 s old")  # fmt: skip
+    assert out.fixes is None
+    assert out.refusal == "pose stale: newest sample 0.8 s old"
+    assert out.update.track_ids == [1]
+    assert proc.tracker.tracks[0].fixes == []
+
+
+def test_intrinsics_follow_the_frame_size() -> None:
+    proc = FrameProcessor(parse_config({"camera": {"width": 1920, "height": 1080}}))
+    full, half = proc.intrinsics(1920, 1080), proc.intrinsics(960, 540)
+    assert np.allclose(half.fx * 2, full.fx)
+    assert np.allclose(half.ppx * 2, full.ppx)
