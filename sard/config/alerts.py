@@ -24,3 +24,17 @@ class AlertsConfig(Section):
     image: Literal["base64", "multipart", "none"] = Field(
         "base64", description="How the annotated JPEG travels with the alert."
     )
+    jpeg_quality: int = Field(85, ge=30, le=100, description="JPEG quality of the annotated frame.")
+    image_max_px: int = Field(
+        1600,
+        ge=160,
+        le=8192,
+        description="The annotated JPEG is shrunk to at most this width (px).",
+    )
+    session_resume_s: float = Field(
+        3600.0,
+        ge=0,
+        le=86400,
+        description="A session left open by a crash is resumed when the vehicle is armed again "
+        "within this many seconds of its start (0 = never resume).",
+    )

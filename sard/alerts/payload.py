@@ -1,0 +1,193 @@
+"""The alert payload (schema ``sard.alert/1``, see docs/alerts.md and alert.schema.json).
+
+`build_payload` makes the JSON document from plain inputs; `encode_body` turns it and the JPEG
+into the exact bytes that are signed and sent — built once, stored in the outbox, and resent
+byte for byte on every retry (only the ``webhook-timestamp`` and the signature change).
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+from sard import __version__
+from sard.alerts.geocode import Place
+
+SCHEMA_ID = "sard.alert/1"
+SCHEMA_PATH = Path(__file__).with_name("alert.schema.json")
+ImageMode = Literal["base64", "multipart", "none"]
+
+
+@dataclass(frozen=True, slots=True)
+class Fix:
+    """A geolocated person: WGS-84 degrees and the 1-σ horizontal radius in metres."""
+
+    lat: float
+    lon: float
+    sigma_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class DronePose:
+    """Where the drone was at capture: WGS-84 degrees, metres, heading 0 = north, clockwise."""
+
+    lat: float
+    lon: float
+    alt_m: float | None = None
+    """Altitude above mean sea level (m), when the autopilot reports it."""
+    rel_alt_m: float | None = None
+    """Height above the take-off point (m)."""
+    heading_deg: float | None = None
+
+
+def _r(value: float | None, digits: int) -> float | None:
+    return None if value is None or not math.isfinite(value) else round(value, digits)
+
+
+def nav_links(lat: float, lon: float, sigma_m: float | None = None) -> dict[str, str]:
+    """``geo:`` URI (RFC 5870, ``u`` = uncertainty in m), OpenStreetMap and Google Maps URLs."""
+    la, lo = f"{lat:.7f}", f"{lon:.7f}"
+    geo = f"geo:{la},{lo}"
+    if sigma_m is not None and math.isfinite(sigma_m) and sigma_m > 0:
+        geo += f";u={sigma_m:.1f}"
+    return {
+        "geo": geo,
+        "osm": f"https://www.openstreetmap.org/?mlat={la}&mlon={lo}#map=19/{la}/{lo}",
+        "google_maps": f"https://www.google.com/maps/search/?api=1&query={la},{lo}",
+    }
+
+
+def utc_iso(t_s: float) -> str:
+    """RFC 3339 UTC with milliseconds and a ``Z``."""
+    return (
+        datetime.fromtimestamp(t_s, UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    )
+
+
+def place_json(place: Place | None) -> dict[str, Any] | None:
+    if place is None:
+        return None
+    return {
+        "name": place.name,
+        "admin1": place.admin1,
+        "country": place.country,
+        "country_code": place.country_code,
+        "lat": round(place.lat, 6),
+        "lon": round(place.lon, 6),
+        "distance_m": round(place.distance_m, 1),
+        "bearing_deg": round(place.bearing_deg, 1),
+        "description": place.description,
+        "source": "GeoNames (offline, reverse-geocode)",
+    }
+
+
+def build_payload(
+    *,
+    alert_id: str,
+    session_id: str,
+    track_id: int | None,
+    fix: Fix,
+    confidence: float,
+    detected_at: float,
+    drone: DronePose,
+    persons_in_view: int,
+    model: str,
+    place: Place | None,
+) -> dict[str, Any]:
+    """The alert document without its image (see `encode_body` for how the image travels)."""
+    return {
+        "schema": SCHEMA_ID,
+        "type": "person_found",
+        "alert_id": alert_id,
+        "session_id": session_id,
+        "track_id": track_id,
+        "timestamp": utc_iso(detected_at),
+        "fix": {
+            "lat": round(fix.lat, 7),
+            "lon": round(fix.lon, 7),
+            "sigma_m": round(fix.sigma_m, 2),
+        },
+        "confidence": round(confidence, 4),
+        "links": nav_links(fix.lat, fix.lon, fix.sigma_m),
+        "nearest_place": place_json(place),
+        "drone": {
+            "lat": round(drone.lat, 7),
+            "lon": round(drone.lon, 7),
+            "alt_m": _r(drone.alt_m, 2),
+            "rel_alt_m": _r(drone.rel_alt_m, 2),
+            "heading_deg": _r(
+                drone.heading_deg % 360.0 if drone.heading_deg is not None else None, 1
+            ),
+        },
+        "persons_in_view": persons_in_view,
+        "model": model,
+        "producer": {"name": "sard", "version": __version__},
+        "image": None,
+    }
+
+
+def _dumps(doc: dict[str, Any]) -> bytes:
+    return json.dumps(doc, ensure_ascii=False, separators=(",", ":"), allow_nan=False).encode()
+
+
+def encode_body(payload: dict[str, Any], jpeg: bytes | None, mode: ImageMode) -> tuple[bytes, str]:
+    """Return ``(body, content_type)``: JSON with the image inline, multipart, or JSON alone."""
+    doc = dict(payload)
+    if jpeg is None or mode == "none":
+        doc["image"] = None
+        return _dumps(doc), "application/json"
+    if mode == "base64":
+        doc["image"] = {
+            "content_type": "image/jpeg",
+            "encoding": "base64",
+            "bytes": len(jpeg),
+            "data": base64.b64encode(jpeg).decode("ascii"),
+        }
+        return _dumps(doc), "application/json"
+    # multipart/form-data: part "alert" (the JSON), part "image" (the JPEG). The boundary is
+    # derived from the alert id so that the stored body is self-describing and stable.
+    doc["image"] = {
+        "content_type": "image/jpeg",
+        "encoding": "multipart",
+        "part": "image",
+        "bytes": len(jpeg),
+    }
+    alert_id = payload["alert_id"]
+    boundary = f"sard-{alert_id}"
+    crlf = b"\r\n"
+    parts = [
+        b"--" + boundary.encode(),
+        b'Content-Disposition: form-data; name="alert"',
+        b"Content-Type: application/json",
+        b"",
+        _dumps(doc),
+        b"--" + boundary.encode(),
+        f'Content-Disposition: form-data; name="image"; filename="{alert_id}.jpg"'.encode(),
+        b"Content-Type: image/jpeg",
+        b"",
+        jpeg,
+        b"--" + boundary.encode() + b"--",
+        b"",
+    ]
+    return crlf.join(parts), f'multipart/form-data; boundary="{boundary}"'
+
+
+def operator_copy(payload: dict[str, Any], jpeg: bytes | None) -> bytes:
+    """The JSON kept beside ``<id>.jpg`` for the operator (image by file name, not inline)."""
+    doc = dict(payload)
+    doc["image"] = (
+        None
+        if jpeg is None
+        else {
+            "content_type": "image/jpeg",
+            "encoding": "file",
+            "file": f"{payload['alert_id']}.jpg",
+            "bytes": len(jpeg),
+        }
+    )
+    return json.dumps(doc, ensure_ascii=False, indent=2, allow_nan=False).encode() + b"\n"

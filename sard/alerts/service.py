@@ -1,0 +1,650 @@
+"""`AlertService`: once-per-session alerts, the durable outbox and the webhook sender loop.
+
+The daemon calls `raise_alert` for each newly confirmed person and runs `run` as the named
+task "alert sender" of its TaskGroup. The flow of one alert:
+
+1. suppressed?  — the session already alerted (or, under ``per_target``, this track did):
+   the person goes to the session log only and `raise_alert` returns None;
+2. build        — nearest place (offline), annotated JPEG, payload, the exact body bytes
+   (build executor: CPU and file work off the event loop);
+3. commit       — alert row + the session's "alerted" mark in ONE transaction (outbox
+   executor: the single thread that owns the SQLite connection);
+4. files        — ``<state>/alerts/<id>.json`` and ``.jpg`` for the operator;
+5. send         — the sender loop signs and POSTs it, retrying until a verdict.
+
+Storage trouble (disk full, I/O errors) never escapes: the service reports itself degraded in
+`state()`, keeps the alert in memory and still sends it, and writes it down once the disk
+recovers. Detection is never blocked on the outbox.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import random
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self, TypeVar
+
+import aiohttp
+import numpy as np
+import numpy.typing as npt
+import structlog
+from pydantic import SecretStr
+
+from sard.alerts import payload as pl
+from sard.alerts.annotate import Box, annotate, encode_jpeg
+from sard.alerts.geocode import Geocoder, OfflineGeocoder, Place
+from sard.alerts.outbox import AlertRow, AlertState, OutboxStore, storage_problem
+from sard.alerts.sender import Outcome, Signer, attempt, backoff_s
+from sard.alerts.session import Session, SessionKind, new_id
+from sard.alerts.state import alerts_dir, outbox_path
+from sard.config.alerts import AlertsConfig
+from sard.config.secrets import read_secret
+from sard.errors import ConfigError
+
+log = structlog.get_logger("sard.alerts")
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class AlertsState:
+    """For health and metrics. ``degraded`` is None when the outbox is fully durable."""
+
+    queued: int
+    delivered: int
+    failed: int
+    local: int
+    endpoint_disabled: str | None
+    degraded: str | None
+    volatile: int
+    """Alerts held in memory only (not yet written because the disk failed)."""
+    last_error: str | None
+
+
+@dataclass(slots=True)
+class _Item:
+    row: AlertRow
+    due: float = 0.0  # monotonic seconds
+    durable: bool = True
+    dirty: bool = False
+
+
+@dataclass(slots=True)
+class _Counters:
+    delivered: int = 0
+    failed: int = 0
+    local: int = 0
+    queued: int = 0
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+class _StoreDown(Exception):
+    """The outbox database could not be opened (the reason is in the degraded state)."""
+
+
+class AlertService:
+    """Sessions' alerts, durably queued and delivered. Use ``async with`` or open/aclose."""
+
+    def __init__(
+        self,
+        config: AlertsConfig,
+        state_dir: Path,
+        *,
+        secret: SecretStr | None = None,
+        geocoder: Geocoder | None = None,
+        wall_clock: Callable[[], float] = time.time,
+        monotonic: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        rand: Callable[[], float] = random.random,
+        store_retry_s: float = 5.0,
+        max_page_count: int | None = None,
+    ) -> None:
+        self.config = config
+        self.state_dir = state_dir
+        self._url = str(config.webhook_url) if config.webhook_url is not None else None
+        self._signer: Signer | None = None
+        if self._url is not None:
+            secret = secret if secret is not None else read_secret("webhook_secret")
+            if secret is None:
+                raise ConfigError(
+                    "alerts.webhook_url",
+                    [
+                        "needs a signing secret: set $SARD_WEBHOOK_SECRET or the systemd "
+                        "credential webhook_secret"
+                    ],
+                )
+            self._signer = Signer(secret)
+        self._geocoder: Geocoder = geocoder if geocoder is not None else OfflineGeocoder()
+        self._wall = wall_clock
+        self._mono = monotonic
+        self._sleep = sleep
+        self._rand = rand
+        self._store_retry_s = store_retry_s
+        self._max_page_count = max_page_count
+        self._db_pool = ThreadPoolExecutor(1, thread_name_prefix="sard-outbox")
+        self._build_pool = ThreadPoolExecutor(1, thread_name_prefix="sard-alert-build")
+        self._store: OutboxStore | None = None
+        self._items: dict[str, _Item] = {}
+        self._alerted: dict[str, set[int | None]] = {}
+        self._counts = _Counters()
+        self._degraded: dict[str, str] = {}
+        self._disabled: str | None = None
+        self._not_before = 0.0
+        self._last_error: str | None = None
+        self._wakeup = asyncio.Event()
+        self._opened = False
+        self._closed = False
+
+    def __repr__(self) -> str:
+        return f"AlertService(url={self._url!r}, state_dir={str(self.state_dir)!r})"
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def open(self) -> Self:
+        """Open (or create) the outbox and load undelivered alerts; never fails on the disk."""
+        self._opened = True
+        await self._open_store()
+        if self._store is not None and isinstance(self._geocoder, OfflineGeocoder):
+            # Warm the GeoNames index (~1 s) in the background, off the loop.
+            self._build_pool.submit(self._geocoder.load)
+        return self
+
+    async def aclose(self) -> None:
+        """Close the database and stop the executors (waits for work already submitted)."""
+        if self._closed:
+            return
+        self._closed = True
+        store, self._store = self._store, None
+        if store is not None:
+            await asyncio.get_running_loop().run_in_executor(self._db_pool, store.close)
+        # Drain both single-thread pools from the loop's side (a no-op queued behind any work,
+        # e.g. the geocoder warm-up), so that the joins below do not block the event loop.
+        for pool in (self._build_pool, self._db_pool):
+            await self._run(pool, lambda: None)
+            pool.shutdown(wait=True)
+
+    async def __aenter__(self) -> Self:
+        return await self.open()
+
+    async def __aexit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.aclose()
+
+    async def _open_store(self) -> None:
+        def opener() -> tuple[OutboxStore, list[AlertRow], dict[str, int], str | None]:
+            store = OutboxStore(outbox_path(self.state_dir), max_page_count=self._max_page_count)
+            try:
+                disabled = store.endpoint_disabled(self._url) if self._url else None
+                return store, store.pending(), store.counts(), disabled
+            except BaseException:
+                store.close()
+                raise
+
+        try:
+            store, pending, counts, disabled = await self._run(self._db_pool, opener)
+        except Exception as err:
+            reason = storage_problem(err)
+            if reason is None:
+                raise
+            self._set_degraded("db", reason)
+            return
+        self._store = store
+        self._disabled = disabled
+        self._counts.delivered = counts.get("delivered", 0)
+        self._counts.failed = counts.get("failed", 0)
+        self._counts.local = counts.get("local", 0)
+        for row in pending:
+            if row.id not in self._items:
+                self._items[row.id] = _Item(row)
+        self._clear_degraded("db")
+        if pending:
+            log.info("outbox.resumed", undelivered=len(pending), ids=[r.id for r in pending])
+            self._wakeup.set()
+
+    async def _run(self, pool: ThreadPoolExecutor, fn: Callable[[], T]) -> T:
+        return await asyncio.get_running_loop().run_in_executor(pool, fn)
+
+    async def _db(self, fn: Callable[[OutboxStore], T]) -> T:
+        """Run ``fn(store)`` on the outbox thread; storage errors become degraded + raise."""
+        store = self._store
+        if store is None:
+            raise _StoreDown(self._degraded.get("db", "outbox not open"))
+        try:
+            result = await self._run(self._db_pool, lambda: fn(store))
+        except Exception as err:
+            reason = storage_problem(err)
+            if reason is None:
+                raise
+            self._set_degraded("db", reason)
+            raise _StoreDown(reason) from err
+        self._clear_degraded("db")
+        return result
+
+    # -- degraded state ----------------------------------------------------------------------
+
+    def _set_degraded(self, part: str, reason: str) -> None:
+        if self._degraded.get(part) != reason:
+            log.error("outbox.degraded", part=part, reason=reason)
+        self._degraded[part] = reason
+
+    def _clear_degraded(self, part: str) -> None:
+        if self._degraded.pop(part, None) is not None:
+            log.info("outbox.recovered", part=part)
+
+    def state(self) -> AlertsState:
+        """Counts and conditions for `/healthz` and `/metrics`."""
+        volatile = sum(1 for it in self._items.values() if not it.durable)
+        queued = sum(1 for it in self._items.values() if it.row.state == "queued")
+        degraded = "; ".join(f"{k}: {v}" for k, v in sorted(self._degraded.items())) or None
+        return AlertsState(
+            queued=queued,
+            delivered=self._counts.delivered,
+            failed=self._counts.failed,
+            local=self._counts.local,
+            endpoint_disabled=self._disabled,
+            degraded=degraded,
+            volatile=volatile,
+            last_error=self._last_error,
+        )
+
+    # -- sessions ----------------------------------------------------------------------------
+
+    async def open_session(self) -> Session | None:
+        """The session a previous run left open (feed it to `SessionTracker(resume=...)`)."""
+        try:
+            return await self._db(lambda s: s.open_session())
+        except _StoreDown:
+            return None
+
+    async def record_session(self, session: Session) -> None:
+        """Persist a session's start or end (best effort: a full disk only degrades)."""
+        with contextlib.suppress(_StoreDown):
+            await self._db(lambda s: s.save_session(session))
+
+    # -- raising -----------------------------------------------------------------------------
+
+    def _suppressed_in_memory(self, session_id: str, track_id: int | None) -> bool:
+        seen = self._alerted.get(session_id)
+        if not seen:
+            return False
+        return self.config.policy == "once_per_session" or track_id in seen
+
+    async def raise_alert(
+        self,
+        session_id: str,
+        *,
+        track_id: int | None,
+        fix: pl.Fix,
+        confidence: float,
+        detected_at: float,
+        drone: pl.DronePose,
+        detections: Sequence[Box],
+        frame: npt.NDArray[np.uint8] | None,
+        model: str,
+        gsd_m: float | None = None,
+        session_kind: SessionKind = "armed",
+        session_started_at: float | None = None,
+    ) -> str | None:
+        """Alert for a newly confirmed person; its id, or None when the session already alerted.
+
+        ``detected_at`` is the frame's capture time (Unix s); ``detections`` are every person
+        box in that frame (with track ids); ``gsd_m`` is metres per pixel at the person (for
+        the 1-σ circle and the scale bar). The alert is durable when this returns, unless
+        `state().degraded` says the disk failed (then it is held in memory and still sent).
+        """
+        policy = self.config.policy
+        suppressed = self._suppressed_in_memory(session_id, track_id)
+        if not suppressed:
+            with contextlib.suppress(_StoreDown):
+                suppressed = await self._db(lambda s: s.suppressed(session_id, track_id, policy))
+        if suppressed:
+            await self._log_person(
+                session_id=session_id,
+                t=detected_at,
+                track_id=track_id,
+                fix=fix,
+                confidence=confidence,
+                alert_id=None,
+            )
+            return None
+
+        alert_id = new_id("alert", self._wall())
+        payload, jpeg = await self._run(
+            self._build_pool,
+            lambda: self._build(
+                alert_id=alert_id,
+                session_id=session_id,
+                track_id=track_id,
+                fix=fix,
+                confidence=confidence,
+                detected_at=detected_at,
+                drone=drone,
+                detections=detections,
+                frame=frame,
+                model=model,
+                gsd_m=gsd_m,
+            ),
+        )
+        # The exact bytes signed and sent on every attempt (base64/multipart per config).
+        body, content_type = await self._run(
+            self._build_pool, lambda: pl.encode_body(payload, jpeg, self.config.image)
+        )
+        state: AlertState = "queued" if self._url is not None else "local"
+        row = AlertRow(alert_id, session_id, track_id, self._wall(), content_type, body, state)
+        started = session_started_at if session_started_at is not None else detected_at
+        durable = True
+        try:
+            inserted = await self._db(
+                lambda s: s.insert_alert(
+                    row, session_kind=session_kind, session_started_at=started, policy=policy
+                )
+            )
+        except _StoreDown:
+            durable = False
+            inserted = not self._suppressed_in_memory(session_id, track_id)
+        if not inserted:  # lost a race with a concurrent raise for the same session
+            await self._log_person(
+                session_id=session_id,
+                t=detected_at,
+                track_id=track_id,
+                fix=fix,
+                confidence=confidence,
+                alert_id=None,
+            )
+            return None
+        self._alerted.setdefault(session_id, set()).add(track_id)
+        if row.state == "queued":
+            self._items[alert_id] = _Item(row, due=self._mono(), durable=durable)
+            self._wakeup.set()
+        else:
+            self._counts.local += 1
+        await self._log_person(
+            session_id=session_id,
+            t=detected_at,
+            track_id=track_id,
+            fix=fix,
+            confidence=confidence,
+            alert_id=alert_id,
+        )
+        await self._write_files(alert_id, payload, jpeg)
+        place = payload["nearest_place"]
+        log.warning(
+            "alert.raised",
+            alert=alert_id,
+            session=session_id,
+            track=track_id,
+            lat=payload["fix"]["lat"],
+            lon=payload["fix"]["lon"],
+            sigma_m=payload["fix"]["sigma_m"],
+            confidence=payload["confidence"],
+            place=place["description"] if place else None,
+            osm=payload["links"]["osm"],
+            durable=durable,
+            send=row.state == "queued",
+        )
+        return alert_id
+
+    def _build(
+        self,
+        *,
+        alert_id: str,
+        session_id: str,
+        track_id: int | None,
+        fix: pl.Fix,
+        confidence: float,
+        detected_at: float,
+        drone: pl.DronePose,
+        detections: Sequence[Box],
+        frame: npt.NDArray[np.uint8] | None,
+        model: str,
+        gsd_m: float | None,
+    ) -> tuple[dict[str, Any], bytes | None]:
+        place: Place | None = self._geocoder.nearest(fix.lat, fix.lon)
+        payload = pl.build_payload(
+            alert_id=alert_id,
+            session_id=session_id,
+            track_id=track_id,
+            fix=fix,
+            confidence=confidence,
+            detected_at=detected_at,
+            drone=drone,
+            persons_in_view=len(detections),
+            model=model,
+            place=place,
+        )
+        jpeg: bytes | None = None
+        if frame is not None:
+            fix_text = f"{fix.lat:.6f}, {fix.lon:.6f}  1-sigma {fix.sigma_m:.1f} m"
+            img = annotate(
+                frame,
+                detections,
+                target_track_id=track_id,
+                fix_text=fix_text,
+                sigma_m=fix.sigma_m,
+                gsd_m=gsd_m,
+                max_width=self.config.image_max_px,
+            )
+            jpeg = encode_jpeg(img, self.config.jpeg_quality)
+        return payload, jpeg
+
+    async def _log_person(
+        self,
+        *,
+        session_id: str,
+        t: float,
+        track_id: int | None,
+        fix: pl.Fix,
+        confidence: float,
+        alert_id: str | None,
+    ) -> None:
+        if alert_id is None:
+            log.info(
+                "person.logged",
+                session=session_id,
+                track=track_id,
+                lat=round(fix.lat, 7),
+                lon=round(fix.lon, 7),
+                sigma_m=round(fix.sigma_m, 2),
+            )
+        with contextlib.suppress(_StoreDown):
+            await self._db(
+                lambda s: s.log_person(
+                    session_id=session_id,
+                    t=t,
+                    track_id=track_id,
+                    lat=fix.lat,
+                    lon=fix.lon,
+                    sigma_m=fix.sigma_m,
+                    confidence=confidence,
+                    alert_id=alert_id,
+                )
+            )
+
+    async def _write_files(
+        self, alert_id: str, payload: dict[str, Any], jpeg: bytes | None
+    ) -> None:
+        folder = alerts_dir(self.state_dir)
+
+        def write() -> None:
+            folder.mkdir(parents=True, exist_ok=True)
+            if jpeg is not None:
+                _atomic_write(folder / f"{alert_id}.jpg", jpeg)
+            _atomic_write(folder / f"{alert_id}.json", pl.operator_copy(payload, jpeg))
+
+        try:
+            await self._run(self._build_pool, write)
+        except OSError as err:
+            self._set_degraded("files", storage_problem(err) or str(err))
+        else:
+            self._clear_degraded("files")
+
+    # -- endpoint ----------------------------------------------------------------------------
+
+    async def enable_endpoint(self) -> None:
+        """Re-enable an endpoint a 410 disabled (the operator fixed the receiver)."""
+        if self._url is None:
+            return
+        url = self._url
+        with contextlib.suppress(_StoreDown):
+            await self._db(lambda s: s.enable_endpoint(url))
+        self._disabled = None
+        self._wakeup.set()
+
+    # -- sending -----------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """The sender loop (a long-lived task; cancel it to stop — rows stay queued)."""
+        timeout = aiohttp.ClientTimeout(total=self.config.timeout_s)
+        async with aiohttp.ClientSession(timeout=timeout) as http:
+            while True:
+                self._wakeup.clear()
+                await self._persist_pending()
+                item, wait = self._next_due()
+                if item is not None and wait is not None and wait <= 0:
+                    await self._deliver(http, item)
+                    continue
+                if self._needs_store_retry():
+                    wait = self._store_retry_s if wait is None else min(wait, self._store_retry_s)
+                await self._wait(wait)
+
+    def _needs_store_retry(self) -> bool:
+        return bool(self._degraded) or any(
+            it.dirty or not it.durable for it in self._items.values()
+        )
+
+    def _next_due(self) -> tuple[_Item | None, float | None]:
+        if self._url is None or self._disabled is not None:
+            return None, None
+        queued = [it for it in self._items.values() if it.row.state == "queued"]
+        if not queued:
+            return None, None
+        item = min(queued, key=lambda it: (it.due, it.row.created_at))
+        due = max(item.due, self._not_before)
+        return item, due - self._mono()
+
+    async def _wait(self, delay: float | None) -> None:
+        waiter = asyncio.ensure_future(self._wakeup.wait())
+        tasks: set[asyncio.Future[Any]] = {waiter}
+        if delay is not None:
+            tasks.add(asyncio.ensure_future(self._sleep(delay)))
+        try:
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    async def _deliver(self, http: aiohttp.ClientSession, item: _Item) -> None:
+        assert self._signer is not None and self._url is not None
+        row = item.row
+        row.attempts += 1
+        outcome = await attempt(
+            http,
+            self._url,
+            self._signer,
+            msg_id=row.id,
+            body=row.body,
+            content_type=row.content_type,
+            now_s=self._wall(),
+        )
+        row.last_status = outcome.status
+        bound = log.bind(alert=row.id, attempt=row.attempts, status=outcome.status)
+        if outcome.kind == "delivered":
+            now = self._wall()
+            row.state, row.delivered_at, row.last_error = "delivered", now, None
+            self._counts.delivered += 1
+            bound.info("alert.delivered", latency_s=round(now - row.created_at, 3))
+        elif outcome.kind == "failed":
+            row.state, row.last_error = "failed", outcome.reason
+            self._counts.failed += 1
+            self._last_error = f"{row.id}: {outcome.reason}"
+            bound.error(
+                "alert.failed",
+                reason=outcome.reason,
+                hint="the receiver rejected the alert; it will not be retried",
+            )
+        elif outcome.kind == "disabled":
+            row.last_error = outcome.reason
+            await self._disable(outcome)
+        else:
+            self._retry_later(item, outcome)
+            bound.warning(
+                "alert.retry",
+                reason=outcome.reason,
+                in_s=round(max(item.due, self._not_before) - self._mono(), 3),
+            )
+        item.dirty = True
+        await self._persist_pending()
+
+    def _retry_later(self, item: _Item, outcome: Outcome) -> None:
+        row = item.row
+        row.last_error = outcome.reason
+        self._last_error = f"{row.id}: {outcome.reason}"
+        now = self._mono()
+        if outcome.retry_after_s is not None:
+            # Retry-After speaks for the endpoint, not just this alert.
+            self._not_before = max(self._not_before, now + outcome.retry_after_s)
+            item.due = now + outcome.retry_after_s
+        else:
+            item.due = now + backoff_s(
+                row.attempts, self.config.retry_initial_s, self.config.retry_max_s, self._rand()
+            )
+
+    async def _disable(self, outcome: Outcome) -> None:
+        assert self._url is not None
+        url, reason, now = self._url, outcome.reason, self._wall()
+        self._disabled = reason
+        self._last_error = reason
+        log.error(
+            "webhook.disabled",
+            url=url,
+            reason=reason,
+            hint="queued alerts are kept; fix the receiver and re-enable the endpoint",
+        )
+        with contextlib.suppress(_StoreDown):
+            await self._db(lambda s: s.disable_endpoint(url, now, reason))
+
+    async def _persist_pending(self) -> None:
+        """Write what the disk missed: volatile alerts, state changes; drop finished items."""
+        if self._store is None and self._opened and not self._closed:
+            await self._open_store()
+        for item in list(self._items.values()):
+            if not item.durable or item.dirty:
+                try:
+                    await self._db(_persister(item))
+                except _StoreDown:
+                    return
+                item.durable, item.dirty = True, False
+            if item.row.state != "queued":
+                del self._items[item.row.id]
+
+
+def _persister(item: _Item) -> Callable[[OutboxStore], None]:
+    row, volatile = item.row, not item.durable
+
+    def persist(store: OutboxStore) -> None:
+        if volatile:
+            # Written late because the disk was full when it was raised; the session's mark
+            # is set by the same transaction.
+            store.insert_alert(
+                row, session_kind="armed", session_started_at=row.created_at, policy="per_target"
+            )
+        store.update_alert(row)
+
+    return persist
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
