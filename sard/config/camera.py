@@ -27,10 +27,27 @@ class CameraConfig(Section):
     fourcc: str = Field(
         "MJPG", min_length=4, max_length=4, description="V4L2 pixel format (four characters)."
     )
-    realtime: bool = Field(True, description="Video files: pace frames at `fps` (else: max speed).")
+    realtime: bool = Field(
+        True,
+        description="Video files and folders: pace frames in real time (a file at its own frame "
+        "rate, else `fps`; a folder at `fps`); false = as fast as they decode.",
+    )
     loop: bool = Field(False, description="Video files and folders: start over at the end.")
     retry_interval_s: float = Field(
         2.0, gt=0, le=300, description="Seconds between reconnect attempts of a lost source."
+    )
+    retry_max_s: float = Field(
+        30.0,
+        gt=0,
+        le=3600,
+        description="Longest wait between reconnects once a source has restarted more than 5 "
+        "times in 60 s (the wait doubles per restart beyond 5, up to this).",
+    )
+    open_timeout_s: float = Field(
+        5.0, gt=0, le=120, description="RTSP: give up opening a stream after this many seconds."
+    )
+    rtsp_transport: Literal["tcp", "udp"] = Field(
+        "tcp", description="RTSP: RTP over the RTSP TCP connection (`tcp`, robust) or `udp`."
     )
     hfov_deg: float = Field(76.0, gt=0, lt=180, description="Horizontal field of view (degrees).")
     vfov_deg: float = Field(49.0, gt=0, lt=180, description="Vertical field of view (degrees).")
@@ -75,4 +92,6 @@ class CameraConfig(Section):
     def _focal_pairs(self) -> CameraConfig:
         if (self.fx is None) != (self.fy is None):
             raise ValueError("fx and fy must be given together")
+        if self.retry_max_s < self.retry_interval_s:
+            raise ValueError("retry_max_s must be at least retry_interval_s")
         return self
