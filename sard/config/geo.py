@@ -26,6 +26,13 @@ class GeoConfig(Section):
     ground_elevation_m: float = Field(
         0.0, ge=-500, le=9000, description="Ground elevation AMSL (m) for `datum = amsl`."
     )
+    center_height_m: float = Field(
+        0.9,
+        ge=0,
+        le=5,
+        description="Height above ground of a box centre (`anchor = center`): a standing "
+        "person's is ~0.9 m (m).",
+    )
     max_range_m: float = Field(
         2000.0, gt=0, le=50000, description="No fix beyond this horizontal range (m)."
     )
@@ -36,3 +43,17 @@ class GeoConfig(Section):
         1.0, ge=0, le=45, description="1-σ pitch/roll and gimbal angle error (deg)."
     )
     sigma_pixel_px: float = Field(3.0, ge=0, le=500, description="1-σ box anchor error (px).")
+    fusion_gate_chi2: float = Field(
+        9.21,
+        gt=0,
+        le=1000,
+        description="Fusion: reject fixes whose squared Mahalanobis distance exceeds this "
+        "(χ², 2 dof; 9.21 = 99 %).",
+    )
+    fusion_common_sigma_m: float = Field(
+        0.0,
+        ge=0,
+        le=100,
+        description="Fusion: 1-σ error shared by all fixes of a track (m), e.g. a GPS bias; "
+        "added to the fused covariance, it does not average out.",
+    )
