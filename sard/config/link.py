@@ -28,6 +28,18 @@ class TelemetryConfig(Section):
         20.0, gt=0, le=200, description="Requested ATTITUDE_QUATERNION rate (Hz)."
     )
     buffer_s: float = Field(10.0, gt=0, le=600, description="Seconds of telemetry history kept.")
+    position_rate_hz: float = Field(
+        10.0, gt=0, le=200, description="Requested GLOBAL_POSITION_INT rate (Hz)."
+    )
+    gps_staleness_s: float = Field(
+        3.0, gt=0, le=60, description="Refuse a pose when the last GPS fix report is older (s)."
+    )
+    min_fix_type: int = Field(
+        3, ge=0, le=6, description="Least GPS fix type a pose may use (3 = 3D, 6 = RTK fixed)."
+    )
+    require_gimbal: bool = Field(
+        True, description="Refuse a pose without gimbal attitude (false: fixed camera mount)."
+    )
 
 
 class MavlinkConfig(Section):
@@ -41,4 +53,10 @@ class MavlinkConfig(Section):
     )
     severity: Literal["emergency", "alert", "critical", "error", "warning", "notice", "info"] = (
         Field("alert", description="STATUSTEXT severity of a person report.")
+    )
+    waypoint_hold_s: float = Field(
+        30.0, ge=0, le=3600, description="Hold time (s) of the waypoint appended at a fix."
+    )
+    command_timeout_s: float = Field(
+        5.0, gt=0, le=60, description="Give up on a marking command/mission transfer after (s)."
     )

@@ -1,0 +1,447 @@
+"""`TelemetryHub`: the autopilot link in, through MAVSDK 4's native asyncio binding.
+
+One hub owns one ``Mavsdk`` instance. ``run()`` (a named task in the service's TaskGroup, or
+``async with TelemetryHub(cfg) as hub``) connects, waits for the first autopilot, and then runs
+one small task per MAVSDK stream whose only job is to stamp each sample with `time.monotonic()`
+and append it to the ring buffer (`sard.telemetry.buffer`). MAVSDK's asyncio generators feed
+**unbounded** queues from its own threads, so these tasks must never wait on anything else.
+
+Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
+when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
+source port); the hub only reports it through `state()`. Blocking MAVSDK calls (rates, and the
+`sard.mavlink` commands through `call`) run on executor threads that cannot be cancelled, so the
+hub tracks them and waits for them before it destroys MAVSDK.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
+from dataclasses import asdict, dataclass
+from typing import Any, TypeVar
+
+import structlog
+from mavsdk.asyncio import (
+    ComponentType,
+    Configuration,
+    Mavsdk,
+    MavsdkConnectionError,
+    MavsdkError,
+    System,
+)
+from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
+from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
+
+from sard.config.link import TelemetryConfig
+from sard.errors import RuntimeFailure, UsageError
+from sard.telemetry.buffer import GpsSample, Pose, PoseBuffer, PositionSample, Series
+from sard.telemetry.mavsdk_log import route_mavsdk_logs
+
+log = structlog.get_logger("sard.telemetry")
+R = TypeVar("R")
+
+POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
+STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
+RATE_RETRY_S = 3.0
+"""Re-request stream rates when attitude has been silent this long while connected (a rebooted
+autopilot forgets them)."""
+
+
+class LinkDown(RuntimeFailure):
+    """No autopilot is connected (yet, or any more)."""
+
+
+@dataclass(frozen=True, slots=True)
+class StreamState:
+    count: int
+    rejected: int
+    age_s: float | None
+    """Seconds since the newest sample; ``None`` before the first."""
+    rate_hz: float
+
+
+@dataclass(frozen=True, slots=True)
+class LinkState:
+    """A snapshot for health and metrics (`TelemetryHub.state`)."""
+
+    url: str
+    connected: bool
+    fresh: bool
+    """Every stream a pose needs has a sample within ``staleness_s`` of now."""
+    connects: int
+    """Times the autopilot (re)appeared; > 1 means the link dropped and came back."""
+    since_change_s: float | None
+    streams: dict[str, StreamState]
+    armed: bool | None
+    in_air: bool | None
+    flight_mode: str | None
+    fix_type: int | None
+    satellites: int | None
+    home: tuple[float, float, float] | None
+    """Home lat, lon (deg), AMSL altitude (m)."""
+    heading_deg: float | None
+
+    @property
+    def healthy(self) -> bool:
+        return self.connected and self.fresh
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["healthy"] = self.healthy
+        return d
+
+
+class TelemetryHub:
+    """Connects to the autopilot and keeps `pose_at` and `state` current; see the module doc."""
+
+    def __init__(
+        self, config: TelemetryConfig, *, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.config = config
+        self._clock = clock
+        self.buffer = PoseBuffer(
+            horizon_s=config.buffer_s,
+            staleness_s=config.staleness_s,
+            gps_staleness_s=config.gps_staleness_s,
+            require_gimbal=config.require_gimbal,
+            min_fix_type=config.min_fix_type,
+        )
+        self._aux: dict[str, Series[Any]] = {n: Series(n, config.buffer_s) for n in STATE_STREAMS}
+        self._system: System | None = None
+        self._connected = False
+        self._connects = 0
+        self._changed_at: float | None = None
+        self._connected_evt = asyncio.Event()
+        self._armed: bool | None = None
+        self._armed_evt = asyncio.Event()
+        self._inflight: set[asyncio.Task[Any]] = set()
+        self._rates_at = -math.inf
+        self._task: asyncio.Task[None] | None = None
+        self._done = False
+
+    # ------------------------------------------------------------------ queries
+    def pose_at(self, t: float) -> Pose:
+        """The pose at monotonic time ``t``; raises `PoseUnavailable` (with the reason)."""
+        return self.buffer.pose_at(t)
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    @property
+    def armed(self) -> bool | None:
+        return self._armed
+
+    @property
+    def system(self) -> System:
+        """The MAVSDK autopilot system; `LinkDown` before the first heartbeat."""
+        if self._system is None or self._done:
+            raise LinkDown("no autopilot connected")
+        return self._system
+
+    def latest_position(self) -> PositionSample | None:
+        latest = self.buffer.position.latest()
+        return latest[1] if latest else None
+
+    def state(self) -> LinkState:
+        now = self._clock()
+        series: dict[str, Series[Any]] = {
+            "position": self.buffer.position,
+            "attitude": self.buffer.attitude,
+            "gimbal": self.buffer.gimbal,
+            "gps": self.buffer.gps,
+            **self._aux,
+        }
+        streams: dict[str, StreamState] = {}
+        for name, s in series.items():
+            latest = s.latest()
+            streams[name] = StreamState(
+                s.count, s.rejected, None if latest is None else now - latest[0], s.rate_hz(now)
+            )
+        needed = ["position", "attitude", *(["gimbal"] if self.config.require_gimbal else [])]
+        fresh = all(
+            (a := streams[n].age_s) is not None and a <= self.config.staleness_s for n in needed
+        )
+        gps = self.buffer.gps.latest()
+        home = self._aux["home"].latest()
+        mode = self._aux["flight_mode"].latest()
+        heading = self._aux["heading"].latest()
+        in_air = self._aux["in_air"].latest()
+        return LinkState(
+            url=self.config.connect,
+            connected=self._connected,
+            fresh=fresh,
+            connects=self._connects,
+            since_change_s=None if self._changed_at is None else now - self._changed_at,
+            streams=streams,
+            armed=self._armed,
+            in_air=None if in_air is None else bool(in_air[1]),
+            flight_mode=None if mode is None else str(mode[1]),
+            fix_type=None if gps is None else gps[1].fix_type,
+            satellites=None if gps is None else gps[1].satellites,
+            home=None if home is None else home[1],
+            heading_deg=None if heading is None else float(heading[1]),
+        )
+
+    def euler_deg(self) -> tuple[float, float, float] | None:
+        """MAVSDK's own (roll, pitch, yaw) degrees from ATTITUDE, for cross-checks and probes."""
+        latest = self._aux["euler"].latest()
+        return None if latest is None else latest[1]
+
+    # ------------------------------------------------------------------ waiting
+    async def wait_connected(self, timeout_s: float | None = None) -> None:
+        """Until the first autopilot heartbeat; `LinkDown` after ``timeout`` s."""
+        waiter = asyncio.ensure_future(self._connected_evt.wait())
+        watch: set[asyncio.Future[Any]] = {waiter}
+        if self._task is not None:
+            watch.add(self._task)
+        try:
+            done, _ = await asyncio.wait(watch, timeout=timeout_s, return_when="FIRST_COMPLETED")
+        finally:
+            waiter.cancel()
+        if self._task is not None and self._task in done:
+            self._task.result()  # re-raise why run() ended
+        if not self._connected_evt.is_set():
+            raise LinkDown(f"no autopilot heartbeat on {self.config.connect} within {timeout_s} s")
+
+    async def armed_changes(self) -> AsyncIterator[bool]:
+        """Yield the armed state once known, then on every change (for session start/stop)."""
+        last: bool | None = None
+        while True:
+            evt, cur = self._armed_evt, self._armed
+            if cur is not None and cur != last:
+                last = cur
+                yield cur
+                continue
+            await evt.wait()
+
+    async def wait_armed(self, armed: bool = True, timeout_s: float | None = None) -> None:
+        """Until the vehicle's armed state equals ``armed``."""
+        async with asyncio.timeout(timeout_s):
+            async for state in self.armed_changes():
+                if state == armed:
+                    return
+
+    # ------------------------------------------------------------------ blocking calls
+    async def call(self, fn: Callable[[], Awaitable[R]], *, timeout_s: float | None = None) -> R:
+        """Run one blocking MAVSDK call (``lambda: plugin.method(...)``), tracked.
+
+        The call runs to its own end on MAVSDK's executor thread even if the caller is cancelled
+        or times out, and the hub waits for it before destroying MAVSDK.
+        """
+
+        async def wrapped() -> R:
+            return await fn()
+
+        task = asyncio.ensure_future(wrapped())
+        self._inflight.add(task)
+        task.add_done_callback(self._inflight.discard)
+        task.add_done_callback(_consume_exception)
+        async with asyncio.timeout(timeout_s):
+            return await asyncio.shield(task)
+
+    # ------------------------------------------------------------------ lifecycle
+    async def __aenter__(self) -> TelemetryHub:
+        self._task = asyncio.create_task(self.run(), name="telemetry")
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    async def run(self) -> None:
+        """Connect and keep the buffer filled until cancelled; see the module docstring."""
+        route_mavsdk_logs()
+        url = self.config.connect
+        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        try:
+            try:
+                await mavsdk.add_any_connection(url)
+            except MavsdkConnectionError as err:
+                raise UsageError(f"cannot open {url}: {err}") from err
+            log.info("link_listening", url=url)
+            system: System | None = None
+            while system is None:
+                system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
+                if system is None:
+                    log.warning("link_waiting", url=url, waited_s=self.config.connect_timeout_s)
+            self._system = system
+            self._set_connected(True)
+            await self._stream_all(system)
+        finally:
+            self._done = True
+            self._set_connected(False, quiet=True)
+            await self._drain_inflight()
+            mavsdk.destroy()
+
+    async def _drain_inflight(self) -> None:
+        pending = [t for t in self._inflight if not t.done()]
+        if pending:
+            await asyncio.wait(pending, timeout=30.0)
+
+    async def _stream_all(self, system: System) -> None:
+        tel = TelemetryAsync(system)
+        gimbal = GimbalAsync(system)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._watch_connection(system), name="telemetry.link")
+                tg.create_task(self._keep_rates(tel), name="telemetry.rates")
+                streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
+                streams = [
+                    ("position", tel.subscribe_position(), self._on_position),
+                    ("attitude", tel.subscribe_attitude_quaternion(), self._on_attitude),
+                    ("gimbal", gimbal.subscribe_attitude(), self._on_gimbal),
+                    ("gps", tel.subscribe_gps_info(), self._on_gps),
+                    ("home", tel.subscribe_home(), self._on_home),
+                    ("armed", tel.subscribe_armed(), self._on_armed),
+                    ("in_air", tel.subscribe_in_air(), self._aux_setter("in_air", bool)),
+                    ("flight_mode", tel.subscribe_flight_mode(), self._on_mode),
+                    ("heading", tel.subscribe_heading(), self._on_heading),
+                    ("euler", tel.subscribe_attitude_euler(), self._on_euler),
+                ]
+                for name, gen, handler in streams:
+                    tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
+        finally:
+            tel.destroy()  # release the C plugins now, not whenever the GC runs
+            gimbal.destroy()
+
+    async def _consume(
+        self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
+    ) -> None:
+        async with contextlib.aclosing(gen) as samples:
+            async for sample in samples:
+                handle(self._clock(), sample)
+
+    async def _watch_connection(self, system: System) -> None:
+        async with contextlib.aclosing(system.is_connected_state()) as states:
+            async for connected in states:
+                self._set_connected(bool(connected))
+
+    async def _keep_rates(self, tel: TelemetryAsync) -> None:
+        while True:
+            latest = self.buffer.attitude.latest()
+            now = self._clock()
+            silent = latest is None or now - latest[0] > RATE_RETRY_S
+            if self._connected and silent and now - self._rates_at > RATE_RETRY_S:
+                self._rates_at = now
+                await self._set_rate(
+                    "attitude_quaternion",
+                    self.config.attitude_rate_hz,
+                    tel.set_rate_attitude_quaternion,
+                )
+                await self._set_rate(
+                    "position", self.config.position_rate_hz, tel.set_rate_position
+                )
+            await asyncio.sleep(1.0)
+
+    async def _set_rate(
+        self, what: str, rate: float, setter: Callable[[float], Awaitable[Any]]
+    ) -> None:
+        try:
+            await self.call(lambda: setter(rate), timeout_s=10.0)
+            log.info("link_rate_set", stream=what, rate_hz=rate)
+        except (MavsdkError, TimeoutError, RuntimeError) as err:
+            log.warning("link_rate_failed", stream=what, error=str(err))
+
+    def _set_connected(self, connected: bool, *, quiet: bool = False) -> None:
+        if connected == self._connected:
+            return
+        self._connected = connected
+        self._changed_at = self._clock()
+        if connected:
+            self._connects += 1
+            self._connected_evt.set()
+            self._rates_at = -math.inf
+        if not quiet:
+            log.info(
+                "link_up" if connected else "link_down",
+                url=self.config.connect,
+                connects=self._connects,
+            )
+
+    # ------------------------------------------------------------------ handlers
+    def _on_position(self, t: float, p: Any) -> None:
+        s = PositionSample(
+            float(p.latitude_deg),
+            float(p.longitude_deg),
+            float(p.relative_altitude_m),
+            float(p.absolute_altitude_m),
+        )
+        if not self.buffer.add_position(t, s):
+            log.warning(
+                "telemetry_rejected",
+                stream="position",
+                sample=str(s),
+                total=self.buffer.position.rejected,
+            )
+
+    def _on_attitude(self, t: float, q: Any) -> None:
+        if not self.buffer.add_attitude(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
+            log.warning(
+                "telemetry_rejected",
+                stream="attitude",
+                sample=str(q),
+                total=self.buffer.attitude.rejected,
+            )
+
+    def _on_gimbal(self, t: float, a: Any) -> None:
+        q = a.quaternion_north
+        if not self.buffer.add_gimbal(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
+            log.warning(
+                "telemetry_rejected",
+                stream="gimbal",
+                sample=str(q),
+                total=self.buffer.gimbal.rejected,
+            )
+
+    def _on_gps(self, t: float, g: Any) -> None:
+        self.buffer.add_gps(t, GpsSample(int(g.fix_type), int(g.num_satellites)))
+
+    def _on_home(self, t: float, h: Any) -> None:
+        home = (float(h.latitude_deg), float(h.longitude_deg), float(h.absolute_altitude_m))
+        if all(math.isfinite(v) for v in home):
+            self._aux["home"].append(t, home)
+        else:
+            self._aux["home"].reject()
+
+    def _on_armed(self, t: float, armed: Any) -> None:
+        self._aux["armed"].append(t, bool(armed))
+        if bool(armed) != self._armed:
+            self._armed = bool(armed)
+            log.info("vehicle_armed" if armed else "vehicle_disarmed")
+            old, self._armed_evt = self._armed_evt, asyncio.Event()
+            old.set()
+
+    def _on_mode(self, t: float, mode: Any) -> None:
+        self._aux["flight_mode"].append(t, getattr(mode, "name", str(mode)))
+
+    def _on_heading(self, t: float, h: Any) -> None:
+        value = float(h.heading_deg)
+        if math.isfinite(value):
+            self._aux["heading"].append(t, value)
+        else:
+            self._aux["heading"].reject()
+
+    def _on_euler(self, t: float, e: Any) -> None:
+        value = (float(e.roll_deg), float(e.pitch_deg), float(e.yaw_deg))
+        if all(math.isfinite(v) for v in value):
+            self._aux["euler"].append(t, value)
+        else:
+            self._aux["euler"].reject()
+
+    def _aux_setter(self, name: str, cast: Callable[[Any], Any]) -> Callable[[float, Any], None]:
+        def handle(t: float, value: Any) -> None:
+            self._aux[name].append(t, cast(value))
+
+        return handle
+
+
+def _consume_exception(task: asyncio.Task[Any]) -> None:
+    if not task.cancelled():
+        task.exception()  # retrieved by the caller if it is still waiting; never "unhandled"

@@ -1,0 +1,102 @@
+"""TelemetryHub against the fake autopilot over real MAVLink/UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator, Iterator
+
+import pytest
+
+from sard.config.link import TelemetryConfig
+from sard.telemetry import PoseUnavailable, TelemetryHub
+from sard.telemetry.buffer import euler_deg
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.scenario import Flight, Scenario
+
+pytestmark = pytest.mark.e2e
+
+ORBIT = Scenario(name="orbit", arm_at_s=0.0, flight=Flight(pattern="orbit", altitude_m=30.0))
+
+
+@pytest.fixture
+def port() -> int:
+    return free_udp_port()
+
+
+@pytest.fixture
+def fake(port: int) -> Iterator[FakeAutopilot]:
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=ORBIT) as f:
+        yield f
+
+
+@pytest.fixture
+async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
+    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
+    async with TelemetryHub(cfg) as h:
+        await h.wait_connected(timeout_s=8.0)
+        yield h
+    # mavsdk.asyncio runs its blocking calls on the loop's default executor ("asyncio_N"
+    # threads); join them so the suite's thread-leak check sees a clean test.
+    await asyncio.get_running_loop().shutdown_default_executor()
+
+
+async def _until(pred: object, timeout_s: float, what: str) -> float:
+    """Poll ``pred()`` every 50 ms; return the seconds it took or fail naming ``what``."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        try:
+            if pred():  # type: ignore[operator]
+                return time.monotonic() - t0
+        except PoseUnavailable:
+            pass
+        await asyncio.sleep(0.05)
+    pytest.fail(f"{what} not within {timeout_s} s")
+
+
+def _angle_diff(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+async def test_values_arrive_and_match_the_flown_pose(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    await _until(lambda: hub.pose_at(time.monotonic() - 0.05), 8.0, "a full pose")
+    await asyncio.sleep(1.0)  # let the climb finish a little and every stream tick
+    t = time.monotonic() - 0.1
+    pose = hub.pose_at(t)
+    truth = fake.true_pose(t)
+    # position sampled at 10 Hz while moving 5 m/s: interpolation keeps it within ~1 m
+    north_m = (pose.lat_deg - truth.lat_deg) * 111_320
+    east_m = (pose.lon_deg - truth.lon_deg) * 111_320 * math.cos(math.radians(truth.lat_deg))
+    assert math.hypot(north_m, east_m) < 1.5
+    assert abs(pose.alt_rel_m - truth.alt_rel_m) < 1.0
+    assert _angle_diff(pose.yaw_deg, truth.yaw_deg) < 3.0
+    assert abs(pose.roll_deg - truth.roll_deg) < 1.0
+    assert pose.gimbal_yaw_deg is not None and pose.gimbal_pitch_deg is not None
+    assert _angle_diff(pose.gimbal_yaw_deg, truth.gimbal_yaw_deg) < 3.0
+    assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
+    assert pose.fix_type == 3 and pose.satellites == 14
+    state = hub.state()
+    assert state.connected and state.fresh and state.armed is True and state.in_air is True
+    assert state.home is not None and abs(state.home[0] - ORBIT.origin.lat_deg) < 1e-6
+    assert state.flight_mode == "MISSION"
+    # the quaternion rate request reached the fake (ArduPilot streams none by default)
+    assert state.streams["attitude"].rate_hz > 5
+    assert any(c.command == 511 and int(c.params[0]) == 31 for c in fake.commands)
+    euler = hub.euler_deg()
+    assert euler is not None and _angle_diff(euler[2] % 360, euler_deg(pose.q)[0]) < 10
+
+
+async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    await _until(lambda: hub.pose_at(time.monotonic()), 8.0, "a full pose")
+    with pytest.raises(PoseUnavailable, match="newest sample"):
+        hub.pose_at(time.monotonic() + 2.0)
+    with pytest.raises(PoseUnavailable, match="oldest sample"):
+        hub.pose_at(time.monotonic() - 60.0)
+    fake.gps_loss(3.0)
+    await asyncio.sleep(1.0)
+    with pytest.raises(PoseUnavailable) as err:
+        hub.pose_at(time.monotonic())
+    assert err.value.stream in ("position", "gps")
