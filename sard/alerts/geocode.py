@@ -74,7 +74,13 @@ def initial_bearing_deg(lat1: float, lon1: float, lat2: float, lon2: float) -> f
     dl = math.radians(lon2 - lon1)
     y = math.sin(dl) * math.cos(p2)
     x = math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl)
-    return math.degrees(math.atan2(y, x)) % 360.0
+    return wrap360(math.degrees(math.atan2(y, x)))
+
+
+def wrap360(deg: float) -> float:
+    """An angle in [0, 360); ``-1e-20 % 360`` is 360.0 in floating point, hence the check."""
+    wrapped = deg % 360.0
+    return 0.0 if wrapped >= 360.0 else wrapped
 
 
 def compass(bearing_deg: float) -> str:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from sard import __version__
-from sard.alerts.geocode import Place
+from sard.alerts.geocode import Place, wrap360
 
 SCHEMA_ID = "sard.alert/1"
 SCHEMA_PATH = Path(__file__).with_name("alert.schema.json")
@@ -47,6 +47,11 @@ class DronePose:
 
 def _r(value: float | None, digits: int) -> float | None:
     return None if value is None or not math.isfinite(value) else round(value, digits)
+
+
+def _angle(deg: float | None) -> float | None:
+    """Degrees in [0, 360) to 0.1° (359.97 rounds to 0.0, not 360.0)."""
+    return None if deg is None or not math.isfinite(deg) else wrap360(round(wrap360(deg), 1))
 
 
 def nav_links(lat: float, lon: float, sigma_m: float | None = None) -> dict[str, str]:
@@ -80,7 +85,7 @@ def place_json(place: Place | None) -> dict[str, Any] | None:
         "lat": round(place.lat, 6),
         "lon": round(place.lon, 6),
         "distance_m": round(place.distance_m, 1),
-        "bearing_deg": round(place.bearing_deg, 1),
+        "bearing_deg": _angle(place.bearing_deg),
         "description": place.description,
         "source": "GeoNames (offline, reverse-geocode)",
     }
@@ -120,9 +125,7 @@ def build_payload(
             "lon": round(drone.lon, 7),
             "alt_m": _r(drone.alt_m, 2),
             "rel_alt_m": _r(drone.rel_alt_m, 2),
-            "heading_deg": _r(
-                drone.heading_deg % 360.0 if drone.heading_deg is not None else None, 1
-            ),
+            "heading_deg": _angle(drone.heading_deg),
         },
         "persons_in_view": persons_in_view,
         "model": model,

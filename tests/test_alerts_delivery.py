@@ -1,0 +1,531 @@
+"""The outbox and the sender against a real Standard Webhooks receiver on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import json
+import pickle
+import secrets
+import time
+from collections.abc import AsyncIterator, Callable
+from email.utils import formatdate
+from pathlib import Path
+from typing import Any
+
+import cv2
+import jsonschema
+import numpy as np
+import pytest
+from pydantic import SecretStr
+from structlog.testing import capture_logs
+
+from sard.alerts import payload as pl
+from sard.alerts.annotate import Box
+from sard.alerts.geocode import Place
+from sard.alerts.outbox import OutboxStore
+from sard.alerts.receiver import Receiver
+from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after
+from sard.alerts.service import AlertService
+from sard.alerts.session import SessionTracker, new_id
+from sard.alerts.state import alerts_dir, outbox_path
+from sard.config.alerts import AlertsConfig
+from sard.errors import ConfigError
+
+SCHEMA = json.loads(pl.SCHEMA_PATH.read_text(encoding="utf-8"))
+FRAME = np.full((360, 640, 3), 80, np.uint8)
+
+
+def make_secret() -> str:
+    return "whsec_" + base64.b64encode(secrets.token_bytes(32)).decode()
+
+
+class NoPlace:
+    """A geocoder for tests that are not about geocoding (the real one is tested elsewhere)."""
+
+    def nearest(self, lat: float, lon: float) -> Place | None:
+        return None
+
+
+class FakeTime:
+    """Monotonic clock and sleep in one: sleeping advances the clock at once."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.sleeps: list[float] = []
+
+    def __call__(self) -> float:
+        return self.now
+
+    async def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.now += seconds
+        await asyncio.sleep(0)
+
+
+@pytest.fixture
+def secret() -> str:
+    return make_secret()
+
+
+@pytest.fixture
+async def rx(secret: str) -> AsyncIterator[Receiver]:
+    async with Receiver(secret) as receiver:
+        yield receiver
+
+
+def config(url: str | None, **kw: Any) -> AlertsConfig:
+    fields: dict[str, Any] = {"retry_initial_s": 0.01, "retry_max_s": 0.05, "timeout_s": 5.0}
+    fields.update(kw)
+    return AlertsConfig(webhook_url=url, **fields)
+
+
+def service(cfg: AlertsConfig, state: Path, secret: str, **kw: Any) -> AlertService:
+    kw.setdefault("geocoder", NoPlace())
+    return AlertService(cfg, state, secret=SecretStr(secret), **kw)
+
+
+async def raise_one(svc: AlertService, session: str, track: int = 1) -> str | None:
+    return await svc.raise_alert(
+        session,
+        track_id=track,
+        fix=pl.Fix(46.5197, 6.6323, 2.5),
+        confidence=0.9,
+        detected_at=time.time(),
+        drone=pl.DronePose(46.5196, 6.6320, 420.0, 30.0, 90.0),
+        detections=[Box(100, 100, 140, 200, 0.9, track), Box(300, 120, 330, 190, 0.7, 99)],
+        frame=FRAME,
+        model="yolox_nano",
+        gsd_m=0.02,
+    )
+
+
+@contextlib.asynccontextmanager
+async def sending(svc: AlertService) -> AsyncIterator[asyncio.Task[None]]:
+    task = asyncio.create_task(svc.run(), name="alert sender")
+    try:
+        yield task
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+async def until(cond: Callable[[], bool], within_s: float = 10.0) -> None:
+    async with asyncio.timeout(within_s):
+        while not cond():  # noqa: ASYNC110 - polls the service's state; it has no event to await
+            await asyncio.sleep(0.01)
+
+
+def session_id() -> str:
+    return new_id("ses", time.time())
+
+
+# -- delivery ---------------------------------------------------------------------------------
+
+
+async def test_signed_alert_is_delivered_once_with_its_image(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        alert_id = await raise_one(svc, session_id())
+        assert alert_id is not None
+        await rx.wait_for(1)
+        await until(lambda: svc.state().delivered == 1)
+    [delivery] = rx.deliveries
+    assert delivery.id == alert_id  # webhook-id = alert id
+    assert all(a.signature_ok for a in rx.attempts)
+    jsonschema.validate(delivery.payload, SCHEMA)
+    assert delivery.payload["alert_id"] == alert_id
+    assert delivery.payload["persons_in_view"] == 2
+    assert delivery.image is not None
+    img = cv2.imdecode(np.frombuffer(delivery.image, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape == FRAME.shape
+    state = svc.state()
+    assert (state.queued, state.delivered, state.failed, state.degraded) == (0, 1, 0, None)
+    # the operator's copies
+    folder = alerts_dir(tmp_path)
+    kept = json.loads((folder / f"{alert_id}.json").read_text(encoding="utf-8"))
+    jsonschema.validate(kept, SCHEMA)
+    assert (folder / f"{alert_id}.jpg").read_bytes() == delivery.image
+
+
+async def test_multipart_body_is_signed_and_parsed(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    async with service(config(rx.url, image="multipart"), tmp_path, secret) as svc, sending(svc):
+        alert_id = await raise_one(svc, session_id())
+        await rx.wait_for(1)
+    [delivery] = rx.deliveries
+    assert delivery.id == alert_id
+    assert delivery.content_type.startswith("multipart/form-data")
+    assert delivery.image is not None and delivery.image[:2] == b"\xff\xd8"
+    jsonschema.validate(delivery.payload, SCHEMA)
+
+
+async def test_wrong_secret_is_rejected_by_the_receiver_and_not_retried(
+    rx: Receiver, tmp_path: Path
+) -> None:
+    async with service(config(rx.url), tmp_path, make_secret()) as svc, sending(svc):
+        await raise_one(svc, session_id())
+        await until(lambda: svc.state().failed == 1)
+        await asyncio.sleep(0.1)
+    assert [(a.status, a.signature_ok) for a in rx.attempts] == [(401, False)]
+    assert rx.deliveries == []
+
+
+async def test_503_for_a_while_then_exactly_one_delivery_per_alert(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    rx.fail_for(503, 0.4)
+    cfg = config(rx.url, policy="per_target")
+    async with service(cfg, tmp_path, secret) as svc, sending(svc):
+        session = session_id()
+        ids = {await raise_one(svc, session, track) for track in (1, 2, 3)}
+        await rx.wait_for(3, within_s=15)
+        await until(lambda: svc.state().delivered == 3)
+        await asyncio.sleep(0.2)  # nothing more arrives
+    assert None not in ids and len(ids) == 3
+    assert sorted(rx.delivered_ids()) == sorted(i for i in ids if i)
+    retried = [a for a in rx.attempts if a.status == 503]
+    assert len(retried) >= 3
+    assert {a.id for a in retried} <= ids  # retries carry the same webhook-id
+
+
+async def test_backoff_grows_exponentially_with_jitter_and_caps(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    fake = FakeTime()
+    rx.fail_next(503, times=5)
+    cfg = config(rx.url, retry_initial_s=1.0, retry_max_s=4.0)
+    svc = service(cfg, tmp_path, secret, monotonic=fake, sleep=fake.sleep, rand=lambda: 0.5)
+    async with svc, sending(svc):
+        await raise_one(svc, session_id())
+        await rx.wait_for(1, attempts=6)
+    # equal jitter at rand = 0.5: 3/4 of 1, 2, 4, 4, 4 s
+    assert fake.sleeps[:5] == pytest.approx([0.75, 1.5, 3.0, 3.0, 3.0])
+    assert len(rx.deliveries) == 1
+
+
+def test_backoff_bounds() -> None:
+    for n in range(1, 12):
+        d = min(300.0, 1.0 * 2 ** (n - 1))
+        assert d / 2 <= backoff_s(n, 1.0, 300.0, 0.0) <= backoff_s(n, 1.0, 300.0, 0.999) < d
+
+
+async def test_retry_after_seconds_is_honoured(rx: Receiver, secret: str, tmp_path: Path) -> None:
+    rx.fail_next(429, retry_after="1")
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        await raise_one(svc, session_id())
+        await rx.wait_for(1, within_s=10)
+    first, second = rx.attempts
+    assert first.status == 429 and second.status == 204
+    assert second.received_at - first.received_at >= 1.0
+
+
+async def test_retry_after_http_date_is_honoured(rx: Receiver, secret: str, tmp_path: Path) -> None:
+    fake = FakeTime()
+    rx.fail_next(503, retry_after=formatdate(time.time() + 30, usegmt=True))
+    svc = service(config(rx.url), tmp_path, secret, monotonic=fake, sleep=fake.sleep)
+    async with svc, sending(svc):
+        await raise_one(svc, session_id())
+        await rx.wait_for(1)
+    assert 28.0 <= fake.sleeps[0] <= 30.0
+
+
+def test_retry_after_parsing() -> None:
+    now = 1_765_000_000.0
+    assert parse_retry_after("120", now) == 120.0
+    assert parse_retry_after(formatdate(now + 90, usegmt=True), now) == pytest.approx(90, abs=1)
+    assert parse_retry_after(formatdate(now - 90, usegmt=True), now) == 0.0
+    assert parse_retry_after("10000000", now) == 86400.0
+    assert parse_retry_after("soon", now) is None
+    assert parse_retry_after("", now) is None
+    assert parse_retry_after(None, now) is None
+
+
+@pytest.mark.parametrize(
+    ("status", "kind"),
+    [
+        (200, "delivered"),
+        (204, "delivered"),
+        (301, "failed"),
+        (400, "failed"),
+        (401, "failed"),
+        (404, "failed"),
+        (408, "retry"),
+        (410, "disabled"),
+        (413, "failed"),
+        (422, "failed"),
+        (429, "retry"),
+        (500, "retry"),
+        (503, "retry"),
+    ],
+)
+def test_status_classification(status: int, kind: str) -> None:
+    assert classify(status, None).kind == kind
+
+
+async def test_410_disables_the_endpoint_and_keeps_the_alerts(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    rx.fail_next(410)
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        first = await raise_one(svc, session_id())
+        await until(lambda: svc.state().endpoint_disabled is not None)
+        second = await raise_one(svc, session_id())
+        await asyncio.sleep(0.2)
+        assert [a.status for a in rx.attempts] == [410]  # nothing sent while disabled
+        assert svc.state().queued == 2
+    # still disabled after a restart
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        await asyncio.sleep(0.1)
+        assert svc.state().endpoint_disabled is not None
+        assert len(rx.attempts) == 1
+        await svc.enable_endpoint()
+        await rx.wait_for(2)
+    assert first is not None and second is not None
+    assert sorted(rx.delivered_ids()) == sorted([first, second])
+
+
+async def test_other_4xx_gives_up_loudly(rx: Receiver, secret: str, tmp_path: Path) -> None:
+    rx.fail_next(422)
+    with capture_logs() as logs:
+        async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+            alert_id = await raise_one(svc, session_id())
+            await until(lambda: svc.state().failed == 1)
+            await asyncio.sleep(0.1)
+    assert [a.status for a in rx.attempts] == [422]
+    failed = [e for e in logs if e["event"] == "alert.failed"]
+    assert failed and failed[0]["log_level"] == "error" and failed[0]["alert"] == alert_id
+    assert "422" in (svc.state().last_error or "")
+    assert alert_id is not None
+    row = OutboxStore(outbox_path(tmp_path))
+    try:
+        stored = row.get_alert(alert_id)
+    finally:
+        row.close()
+    assert stored is not None and (stored.state, stored.last_status) == ("failed", 422)
+
+
+async def test_connection_refused_retries_until_the_receiver_is_up(
+    secret: str, tmp_path: Path
+) -> None:
+    rx = Receiver(secret)
+    url = await rx.start()
+    await rx.stop()  # the port is closed now: connection refused
+    port = int(url.rsplit(":", 1)[1].split("/")[0])
+    async with service(config(url), tmp_path, secret) as svc, sending(svc):
+        alert_id = await raise_one(svc, session_id())
+        await until(lambda: "Connect" in (svc.state().last_error or ""))
+        async with Receiver(secret, port=port) as rx2:
+            await rx2.wait_for(1)
+            assert rx2.delivered_ids() == [alert_id]
+
+
+async def test_restart_resends_undelivered_with_the_same_id(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    rx.fail_for(503, 60)
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        alert_id = await raise_one(svc, session_id())
+        await rx.wait_for(0, attempts=2)
+    rx.clear_faults()
+    async with service(config(rx.url), tmp_path, secret) as svc2:
+        assert svc2.state().queued == 1
+        async with sending(svc2):
+            await rx.wait_for(1)
+            await until(lambda: svc2.state().queued == 0)
+    assert rx.delivered_ids() == [alert_id]
+    assert {a.id for a in rx.attempts} == {alert_id}
+
+
+async def test_cancel_mid_delivery_keeps_the_row_queued(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    rx.hang_next()
+    async with service(config(rx.url), tmp_path, secret) as svc:
+        async with sending(svc):
+            alert_id = await raise_one(svc, session_id())
+            await rx.wait_for(0, attempts=1)
+        assert svc.state().queued == 1
+    async with service(config(rx.url), tmp_path, secret) as svc2, sending(svc2):
+        await rx.wait_for(1)
+    assert rx.delivered_ids() == [alert_id]
+
+
+# -- sessions ---------------------------------------------------------------------------------
+
+
+async def test_once_per_session(rx: Receiver, secret: str, tmp_path: Path) -> None:
+    tracker = SessionTracker()
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        flight = tracker.armed()
+        await svc.record_session(flight)
+        first = await raise_one(svc, flight.id, 1)
+        assert first is not None
+        assert await raise_one(svc, flight.id, 2) is None
+        assert await raise_one(svc, flight.id, 1) is None
+        ended = tracker.disarmed()
+        assert ended is not None
+        await svc.record_session(ended)
+        second_flight = tracker.armed()
+        second = await raise_one(svc, second_flight.id, 1)
+        assert second is not None and second != first
+        await rx.wait_for(2)
+        log = await svc._db(lambda s: s.session_log(flight.id))
+    assert sorted(rx.delivered_ids()) == sorted([first, second])
+    assert log == [(1, first), (2, None), (1, None)]  # later persons: session log only
+
+
+async def test_once_per_session_survives_a_restart(secret: str, tmp_path: Path) -> None:
+    flight = new_id("ses", time.time())
+    async with service(config(None), tmp_path, secret) as svc:
+        assert await raise_one(svc, flight, 1) is not None
+    async with service(config(None), tmp_path, secret) as svc:
+        assert await raise_one(svc, flight, 2) is None
+        left_open = await svc.open_session()
+    assert left_open is not None and left_open.id == flight  # never disarmed
+    assert SessionTracker(resume=left_open).armed().id == flight
+
+
+async def test_per_target_alerts_once_per_track(rx: Receiver, secret: str, tmp_path: Path) -> None:
+    async with service(config(rx.url, policy="per_target"), tmp_path, secret) as svc, sending(svc):
+        flight = session_id()
+        a = await raise_one(svc, flight, 1)
+        b = await raise_one(svc, flight, 2)
+        assert await raise_one(svc, flight, 1) is None
+        await rx.wait_for(2)
+    assert a and b and a != b
+    assert sorted(rx.delivered_ids()) == sorted([a, b])
+
+
+async def test_concurrent_raises_in_one_session_alert_once(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        flight = session_id()
+        results = await asyncio.gather(*(raise_one(svc, flight, t) for t in range(5)))
+        await rx.wait_for(1)
+        await asyncio.sleep(0.1)
+    assert sum(r is not None for r in results) == 1
+    assert len(rx.deliveries) == 1
+
+
+async def test_without_webhook_alerts_are_kept_as_files_only(secret: str, tmp_path: Path) -> None:
+    async with service(config(None), tmp_path, secret) as svc, sending(svc):
+        alert_id = await raise_one(svc, session_id())
+        await asyncio.sleep(0.05)
+        state = svc.state()
+    assert (state.local, state.queued, state.delivered) == (1, 0, 0)
+    assert (alerts_dir(tmp_path) / f"{alert_id}.json").is_file()
+
+
+# -- storage faults ---------------------------------------------------------------------------
+
+
+async def test_disk_full_degrades_keeps_sending_and_recovers(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    svc = service(config(rx.url), tmp_path, secret, store_retry_s=0.05)
+    async with svc:
+        pages = await svc._db(lambda s: s.page_count())
+        await svc._db(lambda s: s.set_max_page_count(pages))  # the disk is now "full"
+        async with sending(svc):
+            flight = session_id()
+            alert_id = await raise_one(svc, flight)  # no exception escapes
+            assert alert_id is not None
+            state = svc.state()
+            assert state.degraded is not None and "disk full" in state.degraded
+            assert state.volatile == 1
+            await rx.wait_for(1)  # delivered from memory all the same
+            assert await raise_one(svc, flight, 2) is None  # still once per session
+            await svc._db(lambda s: s.set_max_page_count(1_000_000))  # space freed
+            await until(lambda: svc.state().degraded is None and svc.state().volatile == 0)
+            stored = await svc._db(lambda s: s.get_alert(alert_id))
+    assert stored is not None and stored.state == "delivered"
+    assert rx.delivered_ids() == [alert_id]
+
+
+async def test_unwritable_alert_files_degrade_but_the_alert_goes_out(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    alerts_dir(tmp_path).parent.mkdir(parents=True, exist_ok=True)
+    alerts_dir(tmp_path).write_text("not a folder")
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        alert_id = await raise_one(svc, session_id())
+        assert "files" in (svc.state().degraded or "")
+        await rx.wait_for(1)
+    assert rx.delivered_ids() == [alert_id]
+
+
+async def test_unopenable_outbox_degrades_instead_of_crashing(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    outbox_path(tmp_path).mkdir(parents=True)  # a folder where the database should be
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        assert "database unavailable" in (svc.state().degraded or "")
+        alert_id = await raise_one(svc, session_id())
+        await rx.wait_for(1)
+    assert rx.delivered_ids() == [alert_id]
+
+
+# -- the secret ---------------------------------------------------------------------------------
+
+
+async def test_secret_never_appears_in_logs_files_or_repr(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    raw_key = base64.b64decode(secret.removeprefix("whsec_"))
+    rx.fail_next(503)
+    with capture_logs() as logs:
+        svc = service(config(rx.url), tmp_path, secret)
+        async with svc, sending(svc):
+            await raise_one(svc, session_id())
+            await rx.wait_for(1)
+    text = repr(logs) + repr(svc) + repr(svc.state()) + repr(svc._signer) + repr(svc.config)
+    assert secret not in text and secret.removeprefix("whsec_") not in text
+    assert_not_in_files(tmp_path, [secret.encode(), raw_key])
+    with pytest.raises(TypeError, match="secret"):
+        pickle.dumps(svc._signer)
+
+
+def assert_not_in_files(folder: Path, needles: list[bytes]) -> None:
+    files = [p for p in folder.rglob("*") if p.is_file()]
+    assert any(p.suffix == ".sqlite3" for p in files)
+    for path in files:
+        data = path.read_bytes()
+        for needle in needles:
+            assert needle not in data, path
+
+
+def test_missing_or_malformed_secret_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="signing secret"):
+        AlertService(config("http://127.0.0.1:9/x"), tmp_path, secret=None, geocoder=NoPlace())
+    with pytest.raises(ConfigError, match="whsec_") as err:
+        Signer(SecretStr("hunter2-not-base64!"))
+    assert "hunter2" not in str(err.value)
+
+
+def test_missing_secret_reads_the_environment(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("SARD_WEBHOOK_SECRET", make_secret())
+    svc = AlertService(config("http://127.0.0.1:9/x"), tmp_path, geocoder=NoPlace())
+    assert svc._signer is not None
+    asyncio.run(svc.aclose())
+
+
+async def test_store_is_wal_and_alert_and_mark_commit_together(secret: str, tmp_path: Path) -> None:
+    async with service(config(None), tmp_path, secret) as svc:
+        flight = session_id()
+        alert_id = await raise_one(svc, flight)
+        mode = await svc._db(lambda s: s._db.execute("PRAGMA journal_mode").fetchone()[0])
+        mark = await svc._db(
+            lambda s: s._db.execute(
+                "SELECT alerted_id FROM sessions WHERE id = ?", (flight,)
+            ).fetchone()[0]
+        )
+    assert mode == "wal"
+    assert mark == alert_id
