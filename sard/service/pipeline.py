@@ -115,8 +115,8 @@ class FrameProcessor:
         u, v = self.anchors(detections)
         geo = self._cfg.geo
         return ground_fix(
-            pose.lat_deg, pose.lon_deg, pose.alt_m, u, v, pose.orientation,
-            self.intrinsics(width, height),
+            pose.lat_deg, pose.lon_deg, pose.alt_m, u, v,
+            orientation=pose.orientation, intrinsics=self.intrinsics(width, height),
             method=geo.method, alt_scale=self._cfg.camera.alt_scale,
             max_range_m=geo.max_range_m, noise=self._noise,
         )  # fmt: skip

@@ -1,0 +1,343 @@
+"""`sard run`: the whole daemon as one `asyncio.TaskGroup` of named tasks.
+
+Read `Service.run` top to bottom and you have read the pipeline:
+
+    camera ──latest frame──▶ detect (executor) ──▶ track + geolocate ──▶ mavlink out (STATUSTEXT…)
+                                                          └──first confirmed person──▶ alerts
+
+Stages hand work on through small bounded queues; when a stage falls behind, the oldest item
+is dropped and counted, never queued without bound. I/O components restart themselves (the
+camera reader reconnects with backoff, MAVSDK resumes its subscriptions, the alert sender
+retries); a programming error ends the group, and `run` reports every task's exception with
+the task's name. SIGTERM/SIGINT call `stop`, and the service is down within
+``service.stop_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import structlog
+
+from sard.camera import Frame, FrameReader, open_source
+from sard.config import SardConfig
+from sard.detect.detector import Detector, DetectResult
+from sard.detect.executor import DetectorExecutor, LatestExecutor
+from sard.errors import RuntimeFailure
+from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
+from sard.health.notify import watchdog_on_progress
+from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
+from sard.service.poses import camera_pose
+from sard.telemetry.buffer import PoseUnavailable
+from sard.telemetry.hub import TelemetryHub
+from sard.track import Track
+
+log = structlog.get_logger("sard.service")
+
+QUEUE_DEPTH = 4
+"""Items a stage may hold back before the oldest is dropped (frames are worth more fresh)."""
+
+
+class _StopRequested(Exception):
+    """Raised inside the TaskGroup to cancel every task on a graceful stop."""
+
+
+@dataclass(frozen=True, slots=True)
+class PersonReport:
+    """A confirmed person, as the message stages need it."""
+
+    track: Track
+    frame: Frame
+    outcome: FrameOutcome
+    pose: CameraPose | None
+    confidence: float
+
+
+class Reporter(Protocol):
+    """Tells the autopilot and ground station (STATUSTEXT, ROI/waypoint)."""
+
+    async def report(self, person: PersonReport) -> None: ...
+
+
+class AlertSink(Protocol):
+    """Raises the webhook alert (once per session) and runs its durable sender."""
+
+    async def raise_alert(self, person: PersonReport) -> str | None: ...
+
+    async def run(self) -> None: ...
+
+    def checks(self) -> list[Check]: ...
+
+
+@dataclass
+class _Progress:
+    frames_processed: int = 0
+    first_frame: bool = False
+    model: str = ""
+    started: float = field(default_factory=time.monotonic)
+
+
+def _put_latest(queue: asyncio.Queue[Any], item: Any, on_drop: Callable[[], None]) -> None:
+    """Put without waiting; when full, drop the oldest item (and count it)."""
+    while queue.full():
+        queue.get_nowait()
+        on_drop()
+    queue.put_nowait(item)
+
+
+class Service:
+    """The daemon. Construct with a validated config; `run` until `stop`."""
+
+    def __init__(
+        self,
+        config: SardConfig,
+        *,
+        reporter_factory: Callable[[TelemetryHub], Reporter] | None = None,
+        alerts_factory: Callable[[TelemetryHub, Metrics], AlertSink] | None = None,
+        notifier: Notifier | None = None,
+    ) -> None:
+        self.config = config
+        self.metrics = Metrics()
+        self.notifier = notifier or Notifier()
+        self._reporter_factory = reporter_factory
+        self._alerts_factory = alerts_factory
+        self._stop = asyncio.Event()
+        self._ready = asyncio.Event()
+        self._progress = _Progress()
+        self._hub: TelemetryHub | None = None
+        self._camera: FrameReader | None = None
+        self._alerts: AlertSink | None = None
+        self._detector: Detector | None = None
+        self.health_port: int | None = None
+        self.outcomes: asyncio.Queue[FrameOutcome] | None = None
+        """Optional tap for tests and the demo: every frame's outcome, newest kept."""
+
+    def stop(self) -> None:
+        """Ask for a graceful stop (safe to call from a signal handler)."""
+        self._stop.set()
+
+    async def stopped(self) -> None:
+        """Until a stop was asked for."""
+        await self._stop.wait()
+
+    # ------------------------------------------------------------------ the pipeline
+    async def run(self) -> None:
+        cfg = self.config
+        loop = asyncio.get_running_loop()
+        detector = await loop.run_in_executor(None, Detector.from_config, cfg.detect)
+        self._detector = detector
+        self._progress.model = (
+            f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
+        )
+        processor = FrameProcessor(cfg)
+        detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
+            asyncio.Queue(QUEUE_DEPTH)
+        )
+        confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
+        async with (
+            TelemetryHub(cfg.telemetry) as hub,
+            open_source(cfg.camera) as camera,
+            DetectorExecutor(detector, workers=1) as executor,
+            serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
+        ):
+            self._hub, self._camera, self.health_port = hub, camera, port
+            reporter = self._reporter_factory(hub) if self._reporter_factory else None
+            alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
+            self._alerts = alerts
+            log.info("service_started", health_port=port, camera=cfg.camera.source,
+                     link=cfg.telemetry.connect)  # fmt: skip
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self._detect(camera, hub, executor, detected), name="detect")
+                    tg.create_task(
+                        self._track(processor, detected, confirmed, alerts), name="track+geolocate"
+                    )
+                    tg.create_task(self._mavlink_out(confirmed, reporter), name="mavlink out")
+                    if alerts is not None:
+                        tg.create_task(alerts.run(), name="alert sender")
+                    tg.create_task(self._notify(), name="systemd notifier")
+                    tg.create_task(self._watchdog(), name="systemd watchdog")
+                    tg.create_task(measure_loop_lag(self.metrics.loop_lag.observe), name="loop lag")
+                    tg.create_task(self._until_stopped(), name="stop")
+            except* _StopRequested:
+                log.info("service_stopping")
+            finally:
+                self.notifier.stopping()
+
+    async def _detect(
+        self,
+        camera: FrameReader,
+        hub: TelemetryHub,
+        executor: LatestExecutor[DetectResult],
+        out: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
+    ) -> None:
+        """Latest frame → its pose at capture time → detections (in the executor)."""
+        seq = 0
+        cfg = self.config
+        while True:
+            frame = await camera.latest(after_seq=seq, timeout=1.0)
+            self.metrics.camera_online.set(1 if camera.state().online else 0)
+            if frame is None:
+                continue
+            if seq and frame.seq > seq + 1:
+                self.metrics.frames_dropped.labels(stage="camera").inc(frame.seq - seq - 1)
+            seq = frame.seq
+            self.metrics.frames.inc()
+            self._progress.first_frame = True
+            pose, refusal = self._pose(hub, frame.t_capture)
+            result = await executor.submit_latest(
+                frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
+            )
+            if result is None:
+                self.metrics.frames_dropped.labels(stage="detector").inc()
+                continue
+            self.metrics.inference_seconds.observe(result.ms / 1000)
+            self.metrics.tiles.set(result.tiles)
+            self.metrics.detections.inc(len(result))
+            _put_latest(out, (frame, pose, refusal, result),
+                        self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
+
+    def _pose(self, hub: TelemetryHub, t: float) -> tuple[CameraPose | None, str | None]:
+        """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…)."""
+        try:
+            return camera_pose(hub.pose_at(t), self.config), None
+        except PoseUnavailable as err:
+            return None, str(err)
+
+    async def _track(
+        self,
+        processor: FrameProcessor,
+        inbox: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
+        confirmed: asyncio.Queue[PersonReport],
+        alerts: AlertSink | None,
+    ) -> None:
+        """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
+        while True:
+            frame, pose, refusal, result = await inbox.get()
+            outcome = processor.process(
+                frame.t_capture, width=frame.width, height=frame.height,
+                detections=result.detections, pose=pose, refusal=refusal,
+            )  # fmt: skip
+            self._progress.frames_processed += 1
+            self.metrics.frames_processed.inc()
+            if outcome.fixes is not None:
+                for status in outcome.fixes.status_text():
+                    self.metrics.fixes.labels(status=status.split(":")[0]).inc()
+            elif result.detections:
+                self.metrics.fixes.labels(status="no_pose").inc(len(result.detections))
+            if self.outcomes is not None:
+                _put_latest(self.outcomes, outcome, lambda: None)
+            for track in outcome.update.newly_confirmed:
+                self.metrics.tracks_confirmed.inc()
+                person = PersonReport(track, frame, outcome, pose, track.median_score)
+                log.info("person_confirmed", track=track.track_id, score=track.median_score,
+                         **_where(track))  # fmt: skip
+                _put_latest(confirmed, person, lambda: None)
+                if alerts is not None:
+                    await alerts.raise_alert(person)
+
+    async def _mavlink_out(
+        self, confirmed: asyncio.Queue[PersonReport], reporter: Reporter | None
+    ) -> None:
+        """Every confirmed person goes to the autopilot and ground station."""
+        while True:
+            person = await confirmed.get()
+            if reporter is None:
+                continue
+            await reporter.report(person)
+            self.metrics.statustext.inc()
+
+    async def _notify(self) -> None:
+        """READY=1 once link, first frame and model are up; then a STATUS= line every 5 s."""
+        ready = False
+        while True:
+            link = self._hub is not None and self._hub.connected
+            if not ready and link and self._progress.first_frame and self._detector is not None:
+                ready = True
+                self._ready.set()
+                self.notifier.ready(self._status_line())
+                log.info("service_ready")
+            elif ready:
+                self.notifier.status(self._status_line())
+            self.metrics.link_up.set(1 if link else 0)
+            await asyncio.sleep(1.0 if not ready else 5.0)
+
+    async def _watchdog(self) -> None:
+        """WATCHDOG=1 only after READY=1, and only while frames are being processed."""
+        await self._ready.wait()
+        await watchdog_on_progress(self.notifier, lambda: self._progress.frames_processed)
+
+    async def _until_stopped(self) -> None:
+        await self._stop.wait()
+        raise _StopRequested
+
+    # ------------------------------------------------------------------ health
+    def _status_line(self) -> str:
+        report = self.health()
+        problems = "; ".join(report.problems()) or "all checks ok"
+        return f"{self._progress.frames_processed} frames, {problems}"
+
+    def health(self) -> HealthReport:
+        checks = [Check.ok("model", self._progress.model) if self._detector else
+                  Check.failed("model", "not loaded")]  # fmt: skip
+        if self._camera is not None:
+            cam = self._camera.state()
+            checks.append(Check.ok("camera") if cam.online else Check.failed("camera", cam.reason))
+        if self._hub is not None:
+            link = self._hub.state()
+            if not link.connected:
+                checks.append(Check.failed("link", f"no autopilot heartbeat on {link.url}"))
+            elif not link.fresh:
+                stale = [
+                    n
+                    for n, s in link.streams.items()
+                    if n in ("position", "attitude", "gimbal")
+                    and (s.age_s is None or s.age_s > self.config.telemetry.staleness_s)
+                ]
+                checks.append(Check.degraded("link", f"stale streams: {', '.join(stale)}"))
+            else:
+                checks.append(Check.ok("link"))
+        if self._alerts is not None:
+            checks.extend(self._alerts.checks())
+        return HealthReport(tuple(checks))
+
+
+def _where(track: Track) -> dict[str, float]:
+    pos = track.position
+    if pos is None:
+        return {}
+    return {"lat": round(pos.lat_deg, 7), "lon": round(pos.lon_deg, 7), "sigma_m": pos.sigma_m}
+
+
+async def run_until_signalled(service: Service) -> None:
+    """Run ``service`` with SIGTERM/SIGINT wired to a graceful stop.
+
+    After the signal the service has ``service.stop_timeout_s`` to wind down; past that the
+    stop is reported as a `RuntimeFailure` (exit 1) rather than hanging until SIGKILL.
+    """
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, service.stop)
+    task = asyncio.create_task(service.run(), name="service")
+    stopping = asyncio.create_task(service.stopped(), name="stop signal")
+    try:
+        await asyncio.wait({task, stopping}, return_when=asyncio.FIRST_COMPLETED)
+        if not task.done():
+            deadline = service.config.service.stop_timeout_s
+            try:
+                await asyncio.wait_for(asyncio.shield(task), deadline)
+            except TimeoutError as err:
+                task.cancel()
+                raise RuntimeFailure(f"service did not stop within {deadline:g} s") from err
+        await task
+    finally:
+        stopping.cancel()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(Exception):
+                loop.remove_signal_handler(sig)

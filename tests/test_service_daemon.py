@@ -1,0 +1,111 @@
+"""The daemon as a whole: real MAVLink from the fake autopilot, a real camera source (an image
+folder), the real ONNX model, a fake NOTIFY_SOCKET and the health endpoint over HTTP."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import aiohttp
+import cv2
+import numpy as np
+import pytest
+
+from sard.config import SardConfig, parse_config
+from sard.health import Notifier
+from sard.service.daemon import Service
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.scenario import Flight, Scenario
+
+pytestmark = pytest.mark.e2e
+
+HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=20.0))
+
+
+def model_path(shared: Path) -> str:
+    env = os.environ.get("SARD_MODEL")
+    path = Path(env) if env else shared / "models" / "yolox_nano_coco_dyn.onnx"
+    if not path.is_file():
+        pytest.skip(f"needs the detector model at {path}")
+    return str(path)
+
+
+@pytest.fixture
+def frames_dir(tmp_path: Path) -> Path:
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rng = np.random.default_rng(1)
+    for i in range(4):
+        img = rng.integers(60, 140, size=(240, 320, 3), dtype=np.uint8)
+        cv2.imwrite(str(folder / f"{i:03d}.png"), img)
+    return folder
+
+
+@pytest.fixture
+def notify_socket(tmp_path: Path) -> Iterator[socket.socket]:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(tmp_path / "notify"))
+    yield sock
+    sock.close()
+
+
+def daemon_config(port: int, frames: Path, model: str, state: Path) -> SardConfig:
+    return parse_config(
+        {
+            "service": {"state_dir": str(state)},
+            "camera": {
+                "source": str(frames),
+                "fps": 10.0,
+                "loop": True,
+                "width": 320,
+                "height": 240,
+            },
+            "detect": {"model": model, "tiling": "off", "input_size": 320},
+            "telemetry": {"connect": f"udpin://127.0.0.1:{port}"},
+            "health": {"port": 0},
+        }
+    )
+
+
+async def next_message(sock: socket.socket, within_s: float) -> str:
+    loop = asyncio.get_running_loop()
+    sock.setblocking(False)
+    data = await asyncio.wait_for(loop.sock_recv(sock, 4096), within_s)
+    return data.decode()
+
+
+async def test_ready_health_watchdog_and_graceful_stop(
+    shared_dir: Path, frames_dir: Path, notify_socket: socket.socket, tmp_path: Path
+) -> None:
+    port = free_udp_port()
+    cfg = daemon_config(port, frames_dir, model_path(shared_dir), tmp_path / "state")
+    notifier = Notifier(notify_socket.getsockname(), watchdog_usec=1_000_000)
+    service = Service(cfg, notifier=notifier)
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER):
+        task = asyncio.create_task(service.run(), name="service under test")
+        try:
+            ready = await next_message(notify_socket, within_s=30)
+            assert ready.startswith("READY=1\nSTATUS=")
+            async with (
+                aiohttp.ClientSession() as http,
+                http.get(f"http://127.0.0.1:{service.health_port}/healthz") as resp,
+            ):
+                body = await resp.json()
+            levels = {c["name"]: c["level"] for c in body["checks"]}
+            assert levels["model"] == "ok"
+            assert levels["camera"] == "ok"
+            assert resp.status == 200
+            messages = [await next_message(notify_socket, within_s=5) for _ in range(2)]
+            assert "WATCHDOG=1" in messages
+            assert service.metrics.frames_processed._value.get() > 0
+        finally:
+            service.stop()
+            await asyncio.wait_for(task, timeout=10)
+        stop_messages: list[str] = []
+        while not any(m.startswith("STOPPING=1") for m in stop_messages):
+            stop_messages.append(await next_message(notify_socket, within_s=2))
+    notifier.close()
+    await asyncio.get_running_loop().shutdown_default_executor()
