@@ -1,0 +1,103 @@
+"""`sard health`: daemon mode over HTTP, and --standalone against real peers on loopback."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from aiohttp import web
+
+from sard.cli.main import main
+from sard.config import parse_config
+from sard.health import Check, HealthReport, Metrics, serve_health
+from sard.health.standalone import standalone_report
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def write_config(path: Path, body: str) -> Path:
+    path.write_text(body, encoding="utf-8")
+    return path
+
+
+def test_unreachable_daemon_is_unhealthy_exit_3(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    port = free_tcp_port()
+    cfg = write_config(tmp_path / "c.toml", f"[health]\nport = {port}\n")
+    assert main(["health", "--config", str(cfg), "--json", "--timeout", "2"]) == 3
+    report = json.loads(capsys.readouterr().out)
+    assert report["status"] == "failed"
+    assert report["checks"][0]["name"] == "daemon"
+    assert f"127.0.0.1:{port}" in report["checks"][0]["reason"]
+
+
+def test_running_daemon_answers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A real health server in a thread-free way: serve it, then run the CLI in a thread."""
+    port = free_tcp_port()
+    cfg = write_config(tmp_path / "c.toml", f"[health]\nport = {port}\n")
+    report = HealthReport((Check.ok("camera"), Check.degraded("outbox", "disk full")))
+
+    async def scenario() -> int:
+        async with serve_health(lambda: report, Metrics(), "127.0.0.1", port):
+            return await asyncio.to_thread(main, ["health", "--config", str(cfg)])
+
+    assert asyncio.run(scenario()) == 0
+    out = capsys.readouterr().out
+    assert "outbox  degraded  disk full" in out
+    assert out.strip().endswith("status: degraded")
+
+
+async def test_standalone_all_checks_against_real_peers(shared_dir: Path, tmp_path: Path) -> None:
+    model = os.environ.get("SARD_MODEL") or str(shared_dir / "models/yolox_nano_coco_dyn.onnx")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "0.png"), np.full((120, 160, 3), 90, np.uint8))
+    link = free_udp_port()
+    hook = web.Application()
+    runner = web.AppRunner(hook)
+    await runner.setup()
+    site = web.TCPSite(runner, "127.0.0.1", 0)
+    await site.start()
+    hook_port = runner.addresses[0][1]
+    cfg = parse_config(
+        {
+            "service": {"state_dir": str(tmp_path / "state")},
+            "camera": {"source": str(frames), "width": 160, "height": 120},
+            "detect": {"model": model, "input_size": 160},
+            "telemetry": {"connect": f"udpin://127.0.0.1:{link}"},
+            "alerts": {"webhook_url": f"http://127.0.0.1:{hook_port}/hook"},
+        }
+    )
+    try:
+        with FakeAutopilot(f"udpout://127.0.0.1:{link}"):
+            report = await standalone_report(cfg)
+        levels = {c.name: c.level for c in report.checks}
+        assert levels == dict.fromkeys(
+            ("config", "model", "camera", "autopilot", "webhook", "outbox"), "ok"
+        ), report.problems()
+        await runner.cleanup()
+        # the webhook endpoint goes away; the outbox directory becomes a file
+        (tmp_path / "blocker").write_text("x", encoding="utf-8")
+        broken = cfg.model_copy(
+            update={
+                "service": cfg.service.model_copy(update={"state_dir": str(tmp_path / "blocker")})
+            }
+        )
+        report = await standalone_report(broken, skip=frozenset({"model", "camera", "autopilot"}))
+        failing = {c.name for c in report.checks if c.level == "failed"}
+        assert failing == {"webhook", "outbox"}
+        assert not report.healthy
+    finally:
+        await runner.cleanup()
