@@ -1,0 +1,111 @@
+"""`sard bench` — median/p90 of ``session.run`` alone and of the whole ``detect()`` call.
+
+Quantized variants (``--modes int8,w8a16``) are taken from ``--int8``/``--w8a16`` files, or made
+on the fly from ``--calib DIR`` (cached under ``--work``). The frame is ``--image`` (default: a
+1920×1080 frame of noise, so the letterbox does real work).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sard.cli.detect import add_model_args, detect_config
+from sard.cli.output import emit_json, emit_table
+from sard.detect.bench import bench
+from sard.detect.detector import Detector, Settings
+from sard.detect.quantize import quantize
+from sard.detect.store import resolve_model
+from sard.errors import EXIT_OK, InputError, UsageError
+
+COLUMNS = ("model", "size", "mode", "tiling", "passes", "run_ms_median", "run_ms_p90",
+           "detect_ms_median", "detect_ms_p90", "overhead_ms_median", "overhead_pct")  # fmt: skip
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser("bench", help="time the detector", description=__doc__)
+    add_model_args(parser, tiling=False)
+    parser.add_argument("--sizes", default="640", help="comma-separated input sizes")
+    parser.add_argument("--modes", default="fp32", help="comma-separated: fp32,int8,w8a16")
+    parser.add_argument("--tiling", default="off", help="comma-separated: off, auto, RxC")
+    parser.add_argument("--alt", type=float, help="altitude for auto tiling, m")
+    parser.add_argument("--hfov", type=float, help="horizontal FOV for auto tiling, deg")
+    parser.add_argument("--image", help="frame to run (default: 1920x1080 noise)")
+    parser.add_argument("--runs", type=int, default=20, help="timed runs per row")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed runs first")
+    parser.add_argument("--calib", help="calibration images for on-the-fly quantization")
+    parser.add_argument("--int8", help="a ready int8 model (skips quantization)")
+    parser.add_argument("--w8a16", help="a ready w8a16 model (skips quantization)")
+    parser.add_argument("--work", help="where on-the-fly quantized models are kept")
+    parser.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    parser.set_defaults(handler=run)
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x]
+    except ValueError as err:
+        raise UsageError(f"--sizes {text!r}: expected comma-separated integers") from err
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = detect_config(args)
+    src = resolve_model(cfg.model)
+    modes = [m for m in args.modes.split(",") if m]
+    bad = [m for m in modes if m not in ("fp32", "int8", "w8a16")]
+    if bad:
+        raise UsageError(f"--modes: unknown {bad}; choose from fp32, int8, w8a16")
+    if args.image:
+        image = cv2.imread(args.image, cv2.IMREAD_COLOR)
+        if image is None:
+            raise InputError(f"{args.image}: unreadable image")
+        frame = np.asarray(image, np.uint8)
+    else:
+        frame = np.random.default_rng(0).integers(0, 255, (1080, 1920, 3), dtype=np.uint8)
+    with tempfile.TemporaryDirectory(prefix="sard-bench-") as tmp:
+        work = Path(args.work or tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        paths: dict[str, Path] = {"fp32": src}
+        for mode in modes:
+            if mode == "fp32":
+                continue
+            given = getattr(args, mode)
+            if given:
+                paths[mode] = Path(given)
+                continue
+            if not args.calib:
+                raise UsageError(f"--modes {mode}: give --{mode} MODEL or --calib DIR")
+            paths[mode] = work / f"{src.stem}_{mode}.onnx"
+            if not paths[mode].exists():
+                quantize(src, paths[mode], mode, Path(args.calib), manifest_path=None)
+        rows = []
+        for size in _ints(args.sizes):
+            for mode in modes:
+                det = Detector.load(
+                    paths[mode],
+                    input_size=size,
+                    threads=cfg.threads,
+                    settings=Settings.from_config(cfg),
+                )
+                for tiling in (t for t in args.tiling.split(",") if t):
+                    row = bench(
+                        det,
+                        frame,
+                        tiling=tiling,
+                        runs=args.runs,
+                        warmup=args.warmup,
+                        mode=mode,
+                        model=src.name,
+                        alt_m=args.alt,
+                        hfov_deg=args.hfov,
+                    )
+                    rows.append(row.as_dict())
+    if args.json:
+        emit_json(rows)
+    else:
+        emit_table(rows, COLUMNS)
+    return EXIT_OK

@@ -1,0 +1,148 @@
+"""`sard model inspect|install|quantize` (and `train`, when the training recipe is installed).
+
+- ``inspect PATH`` prints the manifest sard would use, where it came from, the hash, and the
+  model's inputs and outputs;
+- ``install PATH|URL --sha256 H`` copies or downloads (resumable) into the model store and
+  refuses a file whose hash differs;
+- ``quantize IN --mode int8|w8a16 --calib DIR --out OUT`` (static QDQ, see docs/detection.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib
+import importlib.util
+from pathlib import Path
+from typing import Any
+
+import onnxruntime as ort
+
+from sard.cli.output import emit_json, emit_line
+from sard.detect.manifest import find_manifest, sha256_file
+from sard.detect.quantize import QuantOptions, quantize
+from sard.detect.store import download, install_file, store_dir
+from sard.errors import EXIT_OK, ModelError, UsageError
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser(
+        "model", help="inspect, install and quantize detector models", description=__doc__
+    )
+    msub = parser.add_subparsers(dest="model_command", metavar="ACTION", parser_class=type(parser))
+    p = msub.add_parser("inspect", help="print a model's manifest and tensors")
+    p.add_argument("path", help="ONNX model")
+    p.add_argument("--manifest", help="manifest JSON to use instead of the found one")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_inspect)
+
+    p = msub.add_parser("install", help="copy or download a model into the store")
+    p.add_argument("source", help="a local path or an http(s) URL")
+    p.add_argument("--sha256", required=True, help="expected sha256 (hex)")
+    p.add_argument("--dest", help=f"store folder (default: {store_dir()})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_install)
+
+    p = msub.add_parser("quantize", help="static int8 / w8a16 quantization")
+    p.add_argument("input", help="fp32 ONNX model")
+    p.add_argument("--mode", choices=("int8", "w8a16"), required=True)
+    p.add_argument("--calib", required=True, help="folder of calibration images (≥ 50)")
+    p.add_argument("--out", required=True, help="output ONNX (a .json manifest is written too)")
+    p.add_argument("--size", type=int, help="calibration input size (default: manifest)")
+    p.add_argument("--count", type=int, default=64, help="calibration images to use")
+    p.add_argument("--manifest", help="manifest JSON of the input model")
+    p.add_argument("--per-tensor", action="store_true", help="per-tensor weight scales")
+    p.add_argument("--format", choices=("qdq", "qoperator"), default="qdq")
+    p.add_argument("--method", choices=("minmax", "entropy", "percentile"), default="minmax")
+    p.add_argument(
+        "--keep-tail",
+        action="store_true",
+        help="also quantize the head's tail (breaks mixed box/score outputs)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_quantize)
+
+    if importlib.util.find_spec("sard.train.cli") is not None:
+        importlib.import_module("sard.train.cli").register_train(msub)
+    parser.set_defaults(handler=_usage)
+
+
+def _usage(args: argparse.Namespace) -> int:
+    raise UsageError("sard model: choose an action: inspect, install, quantize")
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if not path.is_file():
+        raise ModelError(f"{path}: no such model file")
+    digest = sha256_file(path)
+    try:
+        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime's exceptions are untyped
+        raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {err}") from err
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    manifest, source = find_manifest(
+        path, meta, digest, Path(args.manifest) if args.manifest else None
+    )
+    record: dict[str, Any] = {
+        "path": str(path), "bytes": path.stat().st_size, "sha256": digest,
+        "manifest_source": source, "manifest": manifest.model_dump(mode="json"),
+        "inputs": [{"name": i.name, "shape": i.shape, "type": i.type}
+                   for i in session.get_inputs()],
+        "outputs": [{"name": o.name, "shape": o.shape, "type": o.type}
+                    for o in session.get_outputs()],
+    }  # fmt: skip
+    if args.json:
+        emit_json(record)
+        return EXIT_OK
+    m = record["manifest"]
+    emit_line(f"{path}  {record['bytes']} bytes  sha256 {digest}")
+    emit_line(f"manifest: {source}  name: {m.get('name')}  licence: {m.get('licence')}")
+    emit_line(
+        f"head: {m['head']}  input: {m['input_size']} (dynamic={m['dynamic']}, "
+        f"stride {m['stride']})  {m['channel_order']}  scale {m['scale']}  "
+        f"letterbox {m['letterbox']} pad {m['pad_value']}"
+    )
+    persons = [m["classes"][i] for i in m["person_classes"]]
+    emit_line(f"classes: {len(m['classes'])}  person classes: {m['person_classes']} {persons}")
+    for kind in ("inputs", "outputs"):
+        for t in record[kind]:
+            emit_line(f"{kind[:-1]}: {t['name']} {t['shape']} {t['type']}")
+    return EXIT_OK
+
+
+def _install(args: argparse.Namespace) -> int:
+    sha = args.sha256.strip().lower()
+    if len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha):
+        raise UsageError("--sha256: expected 64 hex digits")
+    dest = Path(args.dest) if args.dest else None
+    if args.source.startswith(("http://", "https://")):
+        target = asyncio.run(download(args.source, sha, dest, progress=not args.no_progress))
+    else:
+        target = install_file(Path(args.source), sha, dest)
+    if args.json:
+        emit_json({"installed": str(target), "sha256": sha})
+    else:
+        emit_line(f"installed {target} (sha256 ok)")
+    return EXIT_OK
+
+
+def _quantize(args: argparse.Namespace) -> int:
+    opts = QuantOptions(per_channel=not args.per_tensor, fmt=args.format, method=args.method,
+                        exclude_tail=not args.keep_tail)  # fmt: skip
+    src, out = Path(args.input), Path(args.out)
+    manifest = quantize(src, out, args.mode, Path(args.calib), input_size=args.size,
+                        n_calib=args.count, options=opts,
+                        manifest_path=Path(args.manifest) if args.manifest else None)  # fmt: skip
+    record = {"input": str(src), "output": str(out), "mode": args.mode,
+              "bytes_in": src.stat().st_size, "bytes_out": out.stat().st_size,
+              "sha256": manifest.sha256, "manifest": str(out.with_suffix(".json"))}  # fmt: skip
+    if args.json:
+        emit_json(record)
+    else:
+        emit_line(
+            f"{out}: {args.mode}, {record['bytes_in']} → {record['bytes_out']} bytes, "
+            f"manifest {record['manifest']}"
+        )
+    return EXIT_OK

@@ -1,0 +1,232 @@
+"""Static quantization of a detector with onnxruntime (``quant_pre_process`` first).
+
+Modes: ``int8`` = uint8 activations, int8 per-channel weights (x86 VNNI/AMX kernels);
+``w8a16`` = uint16 activations, int8 weights (the paper's scheme for QNN/NPU targets; on the
+CPU execution provider it runs as float with Q/DQ pairs, so it is *slower* there — it exists
+to produce the model an NPU toolchain expects).
+
+Two pitfalls are handled (see ``../shared/models/MODELS.md``):
+- opset < 13 (YOLOX) has no per-channel QuantizeLinear axis: the model is converted first;
+- a head's tail (everything after the last convolutions: DFL/box decoding, sigmoids, the final
+  Concat that mixes box pixels with probabilities) must stay float, or one 8-bit scale wipes
+  out the class scores. ``tail_nodes`` finds it generically: nodes from which no Conv is
+  reachable downstream.
+Calibration feeds real images through the detector's own letterbox.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import onnx
+import structlog
+from onnx import version_converter
+from onnxruntime.quantization import (
+    CalibrationDataReader,
+    CalibrationMethod,
+    QuantFormat,
+    QuantType,
+    quantize_static,
+)
+from onnxruntime.quantization.shape_inference import quant_pre_process
+
+from sard.detect.manifest import METADATA_KEY, Manifest, find_manifest, sha256_file
+from sard.detect.preprocess import Letterboxer
+from sard.errors import InputError, ModelError
+
+log = structlog.get_logger("sard.detect.quantize")
+
+Mode = Literal["int8", "w8a16"]
+IMAGE_EXT = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+MIN_CALIB = 50
+
+
+@dataclass(frozen=True, slots=True)
+class QuantOptions:
+    """Knobs tried in docs/detection.md; the defaults are the best found for x86 CPUs."""
+
+    per_channel: bool = True
+    fmt: Literal["qdq", "qoperator"] = "qdq"
+    method: Literal["minmax", "entropy", "percentile"] = "minmax"
+    exclude_tail: bool = True
+    reduce_range: bool = False
+    exclude_ops: tuple[str, ...] = ()
+    """Op types kept float everywhere (e.g. ``Sigmoid``, ``Mul`` of SiLU)."""
+    op_types: tuple[str, ...] | None = None
+    """Only quantize these op types (None = onnxruntime's defaults)."""
+
+
+def calibration_images(directory: Path, limit: int) -> list[Path]:
+    """Up to ``limit`` images from ``directory`` (recursive, sorted, evenly spread)."""
+    if not directory.is_dir():
+        raise InputError(f"{directory}: calibration folder not found")
+    found = sorted(p for p in directory.rglob("*") if p.suffix.lower() in IMAGE_EXT)
+    if len(found) > limit:
+        step = len(found) / limit
+        found = [found[int(i * step)] for i in range(limit)]
+    return found
+
+
+class _Reader(CalibrationDataReader):  # type: ignore[misc]
+    def __init__(self, images: Sequence[Path], manifest: Manifest, size: int, name: str) -> None:
+        self._images = list(images)
+        self._lb = Letterboxer(manifest, size, size)
+        self._name = name
+        self._it: Iterator[Path] = iter(self._images)
+
+    def get_next(self) -> dict[str, Any] | None:
+        for path in self._it:
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None:
+                continue
+            blob, _ = self._lb(np.asarray(image, dtype=np.uint8))
+            return {self._name: blob.copy()}
+        return None
+
+    def rewind(self) -> None:
+        self._it = iter(self._images)
+
+
+def tail_nodes(model: onnx.ModelProto) -> list[str]:
+    """Names of the nodes after the last convolutions (no Conv reachable downstream)."""
+    nodes = list(model.graph.node)
+    consumers: dict[str, list[int]] = {}
+    for i, node in enumerate(nodes):
+        for name in node.input:
+            consumers.setdefault(name, []).append(i)
+    reaches_conv = [False] * len(nodes)
+    for i in reversed(_topological(nodes)):
+        node = nodes[i]
+        reaches_conv[i] = any(
+            nodes[j].op_type in ("Conv", "ConvTranspose") or reaches_conv[j]
+            for out in node.output
+            for j in consumers.get(out, [])
+        )
+    return [
+        n.name
+        for i, n in enumerate(nodes)
+        if not reaches_conv[i] and n.op_type not in ("Conv", "ConvTranspose") and n.name
+    ]
+
+
+def _topological(nodes: Sequence[onnx.NodeProto]) -> list[int]:
+    producer = {out: i for i, n in enumerate(nodes) for out in n.output}
+    order: list[int] = []
+    seen: set[int] = set()
+
+    def visit(i: int) -> None:
+        stack = [(i, False)]
+        while stack:
+            k, done = stack.pop()
+            if done:
+                order.append(k)
+                continue
+            if k in seen:
+                continue
+            seen.add(k)
+            stack.append((k, True))
+            stack.extend(
+                (producer[x], False)
+                for x in nodes[k].input
+                if x in producer and producer[x] not in seen
+            )
+
+    for i in range(len(nodes)):
+        visit(i)
+    return order
+
+
+def _ensure_names(model: onnx.ModelProto) -> None:
+    for i, node in enumerate(model.graph.node):
+        if not node.name:
+            node.name = f"{node.op_type}_{i}"
+
+
+def quantize(
+    src: Path,
+    out: Path,
+    mode: Mode,
+    calib_dir: Path,
+    *,
+    input_size: int | None = None,
+    n_calib: int = 64,
+    options: QuantOptions | None = None,
+    manifest_path: Path | None = None,
+) -> Manifest:
+    """Write a quantized ``out`` (+ ``out.json`` manifest) and return its manifest."""
+    opts = options or QuantOptions()
+    if not src.is_file():
+        raise ModelError(f"{src}: no such model file")
+    try:
+        model = onnx.load(str(src))
+    except Exception as err:  # onnx raises DecodeError/ValueError on a damaged file
+        raise ModelError(f"{src}: cannot load (truncated or not ONNX?): {err}") from err
+    meta = {p.key: p.value for p in model.metadata_props}
+    manifest, _ = find_manifest(src, meta, sha256_file(src), manifest_path)
+    size = input_size or manifest.input_size
+    images = calibration_images(calib_dir, n_calib)
+    if len(images) < min(MIN_CALIB, n_calib):
+        raise InputError(
+            f"{calib_dir}: {len(images)} images; calibration needs at least "
+            f"{min(MIN_CALIB, n_calib)} real images"
+        )
+    opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 0)
+    if opset < 13:
+        model = version_converter.convert_version(model, 13)
+    _ensure_names(model)
+    with tempfile.TemporaryDirectory(prefix="sard-quant-") as tmp:
+        staged, pre = Path(tmp) / "staged.onnx", Path(tmp) / "pre.onnx"
+        onnx.save(model, str(staged))
+        quant_pre_process(str(staged), str(pre), skip_symbolic_shape=True)  # needs sympy
+        prepped = onnx.load(str(pre))
+        exclude = tail_nodes(prepped) if opts.exclude_tail else []
+        exclude += [n.name for n in prepped.graph.node if n.op_type in opts.exclude_ops]
+        input_name = manifest.input_name or prepped.graph.input[0].name
+        reader = _Reader(images, manifest, size, input_name)
+        quantize_static(
+            str(pre),
+            str(out),
+            reader,
+            quant_format=QuantFormat.QDQ if opts.fmt == "qdq" else QuantFormat.QOperator,
+            op_types_to_quantize=list(opts.op_types) if opts.op_types else None,
+            per_channel=opts.per_channel,
+            reduce_range=opts.reduce_range,
+            activation_type=QuantType.QUInt8 if mode == "int8" else QuantType.QUInt16,
+            weight_type=QuantType.QInt8,
+            nodes_to_exclude=exclude,
+            calibrate_method={
+                "minmax": CalibrationMethod.MinMax,
+                "entropy": CalibrationMethod.Entropy,
+                "percentile": CalibrationMethod.Percentile,
+            }[opts.method],
+            extra_options={"UseQDQContribOps": mode == "w8a16", "CalibMovingAverage": False},
+        )
+    qmodel = onnx.load(str(out))
+    base = manifest.model_copy(
+        update={
+            "sha256": None,
+            "name": f"{manifest.name or src.name} ({mode}, {len(images)} calibration images)",
+        }
+    )
+    entry = qmodel.metadata_props.add()
+    entry.key, entry.value = METADATA_KEY, base.model_dump_json(exclude_none=True)
+    onnx.save(qmodel, str(out))
+    final = base.model_copy(update={"sha256": sha256_file(out)})
+    out.with_suffix(".json").write_text(final.model_dump_json(indent=2, exclude_none=True) + "\n")
+    log.info(
+        "model.quantized",
+        src=str(src),
+        out=str(out),
+        mode=mode,
+        calib=len(images),
+        excluded=len(exclude),
+        size_in=src.stat().st_size,
+        size_out=out.stat().st_size,
+    )
+    return final
