@@ -18,6 +18,7 @@ fault hooks (`pause_heartbeats`, `blackhole`, `drop_fraction`, `reboot`, `gps_lo
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import logging
 import math
@@ -106,6 +107,25 @@ class _Upload:
     items: list[dict[str, Any]] = field(default_factory=list)
     last_rx: float = 0.0
     last_req: float = 0.0
+
+
+async def wait_for(predicate: Callable[[], object], timeout_s: float, what: str) -> float:
+    """Poll ``predicate`` every 20 ms (the fake is a thread: no event to await); return the
+    seconds it took to turn truthy, or raise `TimeoutError` naming ``what``. A predicate that
+    raises a ``RuntimeError`` (e.g. sard's `PoseUnavailable`) counts as "not yet".
+    """
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    for _ in range(max(1, int(timeout_s / 0.02) + 1)):
+        try:
+            if predicate():
+                return loop.time() - t0
+        except RuntimeError:
+            pass
+        if loop.time() - t0 > timeout_s:
+            break
+        await asyncio.sleep(0.02)
+    raise TimeoutError(f"{what}: not within {timeout_s:g} s")
 
 
 def free_udp_port() -> int:

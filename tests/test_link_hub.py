@@ -12,7 +12,7 @@ import pytest
 from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = pytest.mark.e2e
@@ -42,19 +42,6 @@ async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
     await asyncio.get_running_loop().shutdown_default_executor()
 
 
-async def _until(pred: object, timeout_s: float, what: str) -> float:
-    """Poll ``pred()`` every 50 ms; return the seconds it took or fail naming ``what``."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        try:
-            if pred():  # type: ignore[operator]
-                return time.monotonic() - t0
-        except PoseUnavailable:
-            pass
-        await asyncio.sleep(0.05)
-    pytest.fail(f"{what} not within {timeout_s} s")
-
-
 def _angle_diff(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
@@ -62,7 +49,7 @@ def _angle_diff(a: float, b: float) -> float:
 async def test_values_arrive_and_match_the_flown_pose(
     hub: TelemetryHub, fake: FakeAutopilot
 ) -> None:
-    await _until(lambda: hub.pose_at(time.monotonic() - 0.05), 8.0, "a full pose")
+    await wait_for(lambda: hub.pose_at(time.monotonic() - 0.05), 8.0, "a full pose")
     await asyncio.sleep(1.0)  # let the climb finish a little and every stream tick
     t = time.monotonic() - 0.1
     pose = hub.pose_at(t)
@@ -90,7 +77,7 @@ async def test_values_arrive_and_match_the_flown_pose(
 
 
 async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot) -> None:
-    await _until(lambda: hub.pose_at(time.monotonic()), 8.0, "a full pose")
+    await wait_for(lambda: hub.pose_at(time.monotonic()), 8.0, "a full pose")
     with pytest.raises(PoseUnavailable, match="newest sample"):
         hub.pose_at(time.monotonic() + 2.0)
     with pytest.raises(PoseUnavailable, match="oldest sample"):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from sard.config.base import Section
 
@@ -28,6 +28,19 @@ class TelemetryConfig(Section):
         20.0, gt=0, le=200, description="Requested ATTITUDE_QUATERNION rate (Hz)."
     )
     buffer_s: float = Field(10.0, gt=0, le=600, description="Seconds of telemetry history kept.")
+
+    @field_validator("connect")
+    @classmethod
+    def _known_scheme(cls, url: str) -> str:
+        # MAVSDK 4 accepts `udp://` but a host-bound `udp://127.0.0.1:P` never connects.
+        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+        if not url.startswith(schemes):
+            raise ValueError(
+                "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout:// "
+                "or serial:///dev/DEVICE:BAUD"
+            )
+        return url
+
     position_rate_hz: float = Field(
         10.0, gt=0, le=200, description="Requested GLOBAL_POSITION_INT rate (Hz)."
     )

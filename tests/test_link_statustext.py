@@ -1,0 +1,128 @@
+"""STATUSTEXT wording (pure) and what arrives at the fake autopilot (real MAVLink over UDP)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator, Iterator
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.errors import InputError
+from sard.mavlink import MavlinkOut
+from sard.mavlink.statustext import CHUNK, MAV_SEVERITY, RateLimiter, chunks, person_text
+from sard.telemetry import TelemetryHub
+from sitl.fake_autopilot import FakeAutopilot, StatusTextRecord, free_udp_port, wait_for
+
+
+@given(
+    lat=st.floats(-90, 90),
+    lon=st.floats(-180, 180),
+    conf=st.floats(0, 1),
+    sigma=st.one_of(st.none(), st.floats(0, 1e4)),
+    track=st.one_of(st.none(), st.integers(0, 10**9)),
+)
+def test_first_chunk_stands_alone(
+    lat: float, lon: float, conf: float, sigma: float | None, track: int | None
+) -> None:
+    text = person_text(lat, lon, conf, sigma_m=sigma, track_id=track)
+    first = chunks(text)[0]
+    assert len(first) <= CHUNK
+    head = first.rstrip(" |").split(" ")
+    assert head[0:2] == ["SAR", "PERSON"]
+    lat_s, lon_s = head[2].split(",")
+    assert abs(float(lat_s) - lat) <= 5e-7 and abs(float(lon_s) - lon) <= 5e-7
+    assert head[3] == f"{round(conf * 100)}%"
+    if track is not None:
+        assert chunks(text)[1].startswith(f"trk {track}")
+    assert text.isascii()
+
+
+def test_example_headline() -> None:
+    text = person_text(50.294249, 18.673323, 0.92, sigma_m=3.2, track_id=17)
+    assert chunks(text)[0].startswith("SAR PERSON 50.294249,18.673323 92%")
+    assert chunks(text)[1] == "trk 17 sigma 3.2m"
+    assert person_text(50.294249, 18.673323, 0.92) == "SAR PERSON 50.294249,18.673323 92%"
+
+
+@pytest.mark.parametrize(
+    ("lat", "lon", "conf"), [(91, 0, 0.5), (0, 181, 0.5), (0, 0, 1.5), (float("nan"), 0, 0.5)]
+)
+def test_bad_fix_is_an_input_error(lat: float, lon: float, conf: float) -> None:
+    with pytest.raises(InputError):
+        person_text(lat, lon, conf)
+
+
+def test_rate_limiter_is_per_key_with_injected_clock() -> None:
+    now = [100.0]
+    lim = RateLimiter(10.0, clock=lambda: now[0])
+    assert lim.allow(1) and not lim.allow(1) and lim.allow(2)
+    now[0] += 9.9
+    assert not lim.allow(1)
+    now[0] += 0.2
+    assert lim.allow(1)
+    assert lim.suppressed == 2
+
+
+# --------------------------------------------------------------------------- over MAVLink
+@pytest.fixture
+def port() -> int:
+    return free_udp_port()
+
+
+@pytest.fixture
+def fake(port: int) -> Iterator[FakeAutopilot]:
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as f:
+        yield f
+
+
+@pytest.fixture
+async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
+    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
+    async with TelemetryHub(cfg) as h:
+        await h.wait_connected(timeout_s=8.0)
+        yield h
+    await asyncio.get_running_loop().shutdown_default_executor()
+
+
+async def _texts(fake: FakeAutopilot, n: int, timeout_s: float = 3.0) -> list[StatusTextRecord]:
+    await wait_for(lambda: len(fake.statustexts) >= n, timeout_s, f"{n} STATUSTEXTs")
+    return fake.statustexts
+
+
+@pytest.mark.e2e
+async def test_report_arrives_chunked_with_severity(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    out = MavlinkOut(hub, MavlinkConfig(severity="critical", statustext_interval_s=10.0))
+    outcome = await out.report_person(50.294249, 18.673323, 0.92, sigma_m=3.2, track_id=17)
+    assert outcome.sent and outcome.mark is None
+    [rec] = await _texts(fake, 1)
+    assert rec.severity == MAV_SEVERITY["critical"] == 2
+    assert rec.chunks[0].startswith("SAR PERSON 50.294249,18.673323 92%")
+    assert len(rec.chunks[0]) == CHUNK and rec.chunks[1:] == ["trk 17 sigma 3.2m"]
+    assert rec.text == outcome.text
+    # the same track again inside the interval: suppressed; another track: sent
+    again = await out.report_person(50.294249, 18.673323, 0.95, track_id=17)
+    other = await out.report_person(50.2943, 18.6734, 0.80, track_id=18)
+    assert again.skipped == "rate-limited" and not again.sent and other.sent
+    texts = await _texts(fake, 2)
+    assert len(texts) == 2
+    assert texts[1].chunks == ["SAR PERSON 50.294300,18.673400 80%".ljust(49) + "|", "trk 18"]
+    assert out.stats.sent == 2 and out.stats.rate_limited == 1
+
+
+@pytest.mark.e2e
+async def test_send_text_severities(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    out = MavlinkOut(hub, MavlinkConfig())
+    for level in ("emergency", "warning", "info"):
+        assert await out.send_text(f"level {level}", level)
+    texts = await _texts(fake, 3)
+    assert [(t.text, t.severity) for t in texts] == [
+        ("level emergency", 0),
+        ("level warning", 4),
+        ("level info", 6),
+    ]
+    assert all(t.id == 0 for t in texts)  # a text of one chunk goes without a chunk id
+    with pytest.raises(InputError):
+        await out.send_text("x", "loud")
