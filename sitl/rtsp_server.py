@@ -12,7 +12,10 @@ When it listens it prints one line ``READY rtsp://127.0.0.1:PORT/PATH`` on stdou
 port actually bound when ``--port 0``), then serves until SIGTERM/SIGINT.
 
 The stream is Motion-JPEG over RTP (RFC 2435, payload type 26): it needs only the
-``base`` and ``good`` plugin sets, and FFmpeg (OpenCV's backend) decodes it. Sources:
+``base`` and ``good`` plugin sets, and FFmpeg (OpenCV's backend) decodes it. RFC 2435 carries
+4:2:0/4:2:2 JPEGs with their size in the stream, so every source is (re-)encoded here as 4:2:0
+JPEG; fed frames may be any baseline JPEG, and their size may change from frame to frame.
+Sources:
 
 ``testsrc``
     GStreamer's moving-ball test pattern at ``--width``×``--height``, ``--fps``.
@@ -121,7 +124,8 @@ class AppsrcFactory(GstRtspServer.RTSPMediaFactory):  # type: ignore[misc]
         self.fps = fps
         self.set_launch(
             f"( appsrc name=src is-live=true format=time do-timestamp=true "
-            f"caps=image/jpeg,framerate={fps}/1 ! rtpjpegpay name=pay0 pt=26 )"
+            f"caps=image/jpeg,framerate={fps}/1 ! jpegdec ! videoconvert ! "
+            "video/x-raw,format=I420 ! jpegenc quality=85 ! rtpjpegpay name=pay0 pt=26 )"
         )
         self.connect("media-configure", self._configure)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import selectors
+import signal
 import subprocess
 import threading
 import time
@@ -106,12 +107,6 @@ def gst_rtsp_available() -> bool:
     return done.returncode == 0
 
 
-needs_gst = pytest.mark.skipif(
-    not gst_rtsp_available(),
-    reason=f"needs Debian's GStreamer RTSP server for {SYSTEM_PYTHON}: {GST_APT}",
-)
-
-
 class RtspServer:
     """sitl/rtsp_server.py as a subprocess on 127.0.0.1; `start` waits for its READY line."""
 
@@ -146,8 +141,18 @@ class RtspServer:
             self.proc.kill()
             self._reap()
 
+    def freeze(self) -> None:
+        """SIGSTOP: connections stay open but nothing arrives (a hung camera)."""
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGSTOP)
+
+    def thaw(self) -> None:
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGCONT)
+
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
             self.proc.terminate()
         self._reap()
 
