@@ -109,10 +109,16 @@ class _Upload:
     last_req: float = 0.0
 
 
-async def wait_for(predicate: Callable[[], object], timeout_s: float, what: str) -> float:
+async def wait_for(
+    predicate: Callable[[], object],
+    timeout_s: float,
+    what: str,
+    *,
+    retry_on: tuple[type[Exception], ...] = (),
+) -> float:
     """Poll ``predicate`` every 20 ms (the fake is a thread: no event to await); return the
     seconds it took to turn truthy, or raise `TimeoutError` naming ``what``. A predicate that
-    raises a ``RuntimeError`` (e.g. sard's `PoseUnavailable`) counts as "not yet".
+    raises one of ``retry_on`` (e.g. sard's `PoseUnavailable`) counts as "not yet".
     """
     loop = asyncio.get_running_loop()
     t0 = loop.time()
@@ -120,7 +126,7 @@ async def wait_for(predicate: Callable[[], object], timeout_s: float, what: str)
         try:
             if predicate():
                 return loop.time() - t0
-        except RuntimeError:
+        except retry_on:
             pass
         if loop.time() - t0 > timeout_s:
             break

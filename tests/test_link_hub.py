@@ -49,7 +49,12 @@ def _angle_diff(a: float, b: float) -> float:
 async def test_values_arrive_and_match_the_flown_pose(
     hub: TelemetryHub, fake: FakeAutopilot
 ) -> None:
-    await wait_for(lambda: hub.pose_at(time.monotonic() - 0.05), 8.0, "a full pose")
+    await wait_for(
+        lambda: hub.pose_at(time.monotonic() - 0.05),
+        8.0,
+        "a full pose",
+        retry_on=(PoseUnavailable,),
+    )
     await asyncio.sleep(1.0)  # let the climb finish a little and every stream tick
     t = time.monotonic() - 0.1
     pose = hub.pose_at(t)
@@ -77,7 +82,9 @@ async def test_values_arrive_and_match_the_flown_pose(
 
 
 async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot) -> None:
-    await wait_for(lambda: hub.pose_at(time.monotonic()), 8.0, "a full pose")
+    await wait_for(
+        lambda: hub.pose_at(time.monotonic()), 8.0, "a full pose", retry_on=(PoseUnavailable,)
+    )
     with pytest.raises(PoseUnavailable, match="newest sample"):
         hub.pose_at(time.monotonic() + 2.0)
     with pytest.raises(PoseUnavailable, match="oldest sample"):
