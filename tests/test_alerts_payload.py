@@ -6,6 +6,8 @@ import base64
 import json
 import math
 import socket
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -162,16 +164,52 @@ def no_network(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     return calls
 
 
-def test_geocoder_is_offline_and_finds_the_nearest_place(no_network: list[str]) -> None:
-    geo = OfflineGeocoder()
-    place = geo.nearest(47.3769, 8.5417)  # Zürich Hauptbahnhof area
-    assert place is not None
-    assert place.country_code == "CH"
-    assert place.country == "Switzerland"
-    assert place.distance_m < 5000
-    far = geo.nearest(-33.8568, 151.2153)  # Sydney Opera House
-    assert far is not None and far.country_code == "AU"
-    assert no_network == []
+# Run in a child process: (1) an audit hook there proves that no socket is opened and no URL is
+# fetched, from import to lookup; (2) the ~150 MB GeoNames index stays out of the test process
+# (it would slow every later test's gc.collect()).
+GEOCODE_CHILD = r"""
+import json, sys
+
+def hook(event, args):
+    if event.startswith(("socket.", "urllib.")) and event != "socket.__new__":
+        raise SystemExit(f"network: {event} {args!r}")
+    if event == "socket.__new__":
+        raise SystemExit("network: a socket was created")
+
+sys.addaudithook(hook)
+from sard.alerts.geocode import OfflineGeocoder
+geo = OfflineGeocoder()
+out = []
+for lat, lon in [(47.3769, 8.5417), (-33.8568, 151.2153)]:
+    p = geo.nearest(lat, lon)
+    out.append(None if p is None else [p.country_code, p.name, p.distance_m, p.description])
+print(json.dumps(out))
+"""
+
+
+def test_geocoder_is_offline_and_finds_the_nearest_place() -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", GEOCODE_CHILD],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr + done.stdout
+    zurich, sydney = json.loads(done.stdout)
+    assert zurich[0] == "CH" and zurich[2] < 5000
+    assert sydney[0] == "AU" and sydney[2] < 10000
+    assert " of " in zurich[3] or zurich[3].startswith("in ")
+
+
+def test_geocoder_child_would_catch_network_use() -> None:
+    probe = GEOCODE_CHILD.replace(
+        "from sard.alerts.geocode", "import socket; socket.socket()\nfrom sard.alerts.geocode"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.returncode != 0 and "network" in done.stderr
 
 
 def test_geocoder_without_data_reports_none_instead_of_downloading(

@@ -259,8 +259,8 @@ async def _serve(host: str, port: int, secret: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sard.alerts.receiver`` — the demo receiver; the secret from the env."""
-    from sard.config.secrets import read_secret  # noqa: PLC0415
-    from sard.logs import configure_logging  # noqa: PLC0415
+    from sard.config.secrets import read_secret
+    from sard.logs import configure_logging
 
     parser = argparse.ArgumentParser(description="Standard Webhooks test receiver (loopback)")
     parser.add_argument("--host", default="127.0.0.1", choices=sorted(LOOPBACK))

@@ -39,7 +39,7 @@ from pydantic import SecretStr
 
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box, annotate, encode_jpeg
-from sard.alerts.geocode import Geocoder, OfflineGeocoder, Place
+from sard.alerts.geocode import Geocoder, NoGeocoder, OfflineGeocoder, Place
 from sard.alerts.outbox import AlertRow, AlertState, OutboxStore, storage_problem
 from sard.alerts.sender import Outcome, Signer, attempt, backoff_s
 from sard.alerts.session import Session, SessionKind, new_id
@@ -120,7 +120,13 @@ class AlertService:
                     ],
                 )
             self._signer = Signer(secret)
-        self._geocoder: Geocoder = geocoder if geocoder is not None else OfflineGeocoder()
+        self._geocoder: Geocoder = (
+            geocoder
+            if geocoder is not None
+            else OfflineGeocoder()
+            if config.geocode
+            else NoGeocoder()
+        )
         self._wall = wall_clock
         self._mono = monotonic
         self._sleep = sleep

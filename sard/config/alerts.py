@@ -38,3 +38,7 @@ class AlertsConfig(Section):
         description="A session left open by a crash is resumed when the vehicle is armed again "
         "within this many seconds of its start (0 = never resume).",
     )
+    geocode: bool = Field(
+        True,
+        description="Name the nearest place (offline GeoNames; ~150 MB of memory, ~2 s to load).",
+    )
