@@ -32,11 +32,11 @@ def assert_content(frames: list[Frame], levels: list[int], abs_err: float) -> No
         assert level_of(frame.image) == pytest.approx(levels[frame.seq - 1], abs=abs_err)
 
 
-def drain(reader: FrameReader, timeout: float = 10.0) -> list[Frame]:
-    """Every frame a fast consumer gets until the source ends."""
+def drain(reader: FrameReader) -> list[Frame]:
+    """Every frame a fast consumer gets until the source ends (None: ended)."""
     got: list[Frame] = []
     seq = 0
-    while (frame := reader.wait_frame(seq, timeout)) is not None:
+    while (frame := reader.wait_frame(seq)) is not None:
         got.append(frame)
         seq = frame.seq
     return got

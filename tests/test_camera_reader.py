@@ -178,7 +178,7 @@ async def test_slow_consumer_gets_the_latest_frame_and_drops_are_counted(tmp_pat
     async with open_source(CameraConfig(source=str(folder), fps=60)) as reader:
         got = []
         seq = 0
-        while (frame := await reader.latest(seq, timeout=5)) is not None:
+        while (frame := await reader.latest(seq)) is not None:  # None: the folder ended
             assert frame.seq > seq
             assert level_of(frame.image) == pytest.approx(levels[frame.seq - 1], abs=1)
             got.append(frame.seq)
@@ -214,7 +214,12 @@ async def test_frames_iterates_until_the_end() -> None:
             source.commands.put("frame")
             await asyncio.sleep(0.02)
         source.commands.put("end")
-        seqs = [f.seq async for f in reader.frames(poll_s=0.5)]
+        seqs = [f.seq async for f in reader.frames()]
+        assert reader.ended
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        assert await reader.latest(3, timeout=0.05) is None
+        assert loop.time() - t0 >= 0.05  # it waited out the timeout: a poller does not spin
     assert seqs and seqs[-1] == 3
 
 

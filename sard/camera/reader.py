@@ -235,9 +235,11 @@ class FrameReader:
     async def latest(self, after_seq: int = 0, timeout: float | None = None) -> Frame | None:  # noqa: ASYNC109
         """The newest frame with ``seq > after_seq``, waiting up to ``timeout`` s for one.
 
-        None on timeout, or when the source ended (a non-looping file) or the reader was
-        closed and no such frame is left. Raises `RuntimeFailure` if the reader thread
-        crashed (a bug, not a camera problem).
+        None when ``timeout`` passed without one — also after a non-looping file or folder
+        ended, so a polling consumer does not spin (check `ended`); with ``timeout=None`` it
+        waits until a frame comes, the source ends, or the reader is closed (then None at
+        once). Raises `RuntimeFailure` if the reader thread crashed (a bug, not a camera
+        problem).
         """
         loop = asyncio.get_running_loop()
         deadline = None if timeout is None else loop.time() + timeout
@@ -247,7 +249,7 @@ class FrameReader:
                 if frame is not None:
                     return frame
                 self._raise_if_failed_locked()
-                if self._ended or self._closed:
+                if self._closed or (self._ended and deadline is None):
                     return None
                 remaining = None if deadline is None else deadline - loop.time()
                 if remaining is not None and remaining <= 0:
@@ -265,26 +267,26 @@ class FrameReader:
                     if waiter in self._waiters:
                         self._waiters.remove(waiter)
 
-    async def frames(self, poll_s: float = 1.0) -> AsyncIterator[Frame]:
+    async def frames(self) -> AsyncIterator[Frame]:
         """Each newest frame once, until the source ends or the reader is closed."""
         seq = 0
-        while True:
-            frame = await self.latest(seq, timeout=poll_s)
-            if frame is not None:
-                seq = frame.seq
-                yield frame
-                continue
-            with self._cond:
-                if self._ended or self._closed:
-                    return
+        while (frame := await self.latest(seq)) is not None:
+            seq = frame.seq
+            yield frame
+
+    @property
+    def ended(self) -> bool:
+        """True once a non-looping file or folder gave its last frame (or the reader crashed)."""
+        with self._cond:
+            return self._ended
 
     def wait_frame(self, after_seq: int = 0, timeout: float | None = None) -> Frame | None:
-        """`latest` for threads and synchronous code (blocks)."""
+        """`latest` for threads and synchronous code (blocks), with the same rules."""
         with self._cond:
             self._cond.wait_for(
                 lambda: (
                     (self._frame is not None and self._frame.seq > after_seq)
-                    or self._ended
+                    or (self._ended and timeout is None)
                     or self._closed
                     or self._failure is not None
                 ),
