@@ -8,6 +8,7 @@ import contextlib
 import json
 import pickle
 import secrets
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from email.utils import formatdate
@@ -529,3 +530,27 @@ async def test_store_is_wal_and_alert_and_mark_commit_together(secret: str, tmp_
         )
     assert mode == "wal"
     assert mark == alert_id
+
+
+async def test_caller_cancelled_mid_commit_does_not_strand_the_alert(
+    rx: Receiver, secret: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    committed, release = threading.Event(), threading.Event()
+    original = OutboxStore.insert_alert
+
+    def slow_insert(self: OutboxStore, *args: Any, **kwargs: Any) -> bool:
+        done = original(self, *args, **kwargs)
+        committed.set()
+        release.wait(5)  # the commit is on disk; its caller is cancelled meanwhile
+        return done
+
+    monkeypatch.setattr(OutboxStore, "insert_alert", slow_insert)
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        raising = asyncio.create_task(raise_one(svc, session_id()))
+        await until(committed.is_set)
+        raising.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await raising
+        release.set()
+        await rx.wait_for(1)
+    assert len(rx.delivered_ids()) == 1

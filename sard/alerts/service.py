@@ -138,6 +138,8 @@ class AlertService:
         self._store: OutboxStore | None = None
         self._items: dict[str, _Item] = {}
         self._alerted: dict[str, set[int | None]] = {}
+        self._local_ids: set[str] = set()
+        self._counts_loaded = False
         self._counts = _Counters()
         self._degraded: dict[str, str] = {}
         self._disabled: str | None = None
@@ -203,9 +205,11 @@ class AlertService:
             return
         self._store = store
         self._disabled = disabled
-        self._counts.delivered = counts.get("delivered", 0)
-        self._counts.failed = counts.get("failed", 0)
-        self._counts.local = counts.get("local", 0)
+        if not self._counts_loaded:  # a late open (after a disk fault) keeps what memory saw
+            self._counts_loaded = True
+            self._counts.delivered += counts.get("delivered", 0)
+            self._counts.failed += counts.get("failed", 0)
+            self._counts.local += counts.get("local", 0)
         for row in pending:
             if row.id not in self._items:
                 self._items[row.id] = _Item(row)
@@ -345,16 +349,7 @@ class AlertService:
         state: AlertState = "queued" if self._url is not None else "local"
         row = AlertRow(alert_id, session_id, track_id, self._wall(), content_type, body, state)
         started = session_started_at if session_started_at is not None else detected_at
-        durable = True
-        try:
-            inserted = await self._db(
-                lambda s: s.insert_alert(
-                    row, session_kind=session_kind, session_started_at=started, policy=policy
-                )
-            )
-        except _StoreDown:
-            durable = False
-            inserted = not self._suppressed_in_memory(session_id, track_id)
+        durable, inserted = await self._commit(row, session_kind, started)
         if not inserted:  # lost a race with a concurrent raise for the same session
             await self._log_person(
                 session_id=session_id,
@@ -365,12 +360,6 @@ class AlertService:
                 alert_id=None,
             )
             return None
-        self._alerted.setdefault(session_id, set()).add(track_id)
-        if row.state == "queued":
-            self._items[alert_id] = _Item(row, due=self._mono(), durable=durable)
-            self._wakeup.set()
-        else:
-            self._counts.local += 1
         await self._log_person(
             session_id=session_id,
             t=detected_at,
@@ -396,6 +385,54 @@ class AlertService:
             send=row.state == "queued",
         )
         return alert_id
+
+    async def _commit(
+        self, row: AlertRow, session_kind: SessionKind, started: float
+    ) -> tuple[bool, bool]:
+        """Write the alert and the session mark in one transaction: ``(durable, inserted)``.
+
+        The sender learns of the row from a callback on the executor future, so that a caller
+        cancelled mid-commit (the row is committed all the same) cannot strand it unsent.
+        """
+        store, policy = self._store, self.config.policy
+        if store is not None:
+            fut = asyncio.get_running_loop().run_in_executor(
+                self._db_pool,
+                lambda: store.insert_alert(
+                    row, session_kind=session_kind, session_started_at=started, policy=policy
+                ),
+            )
+            fut.add_done_callback(lambda f: self._committed(row, f))
+            try:
+                inserted = await asyncio.shield(fut)
+            except Exception as err:
+                reason = storage_problem(err)
+                if reason is None:
+                    raise
+                self._set_degraded("db", reason)
+            else:
+                self._clear_degraded("db")
+                return True, inserted
+        # The disk failed: hold the alert in memory, send it, write it down later.
+        if self._suppressed_in_memory(row.session_id, row.track_id):
+            return False, False
+        self._accept(row, durable=False)
+        return False, True
+
+    def _committed(self, row: AlertRow, fut: asyncio.Future[bool]) -> None:
+        if not fut.cancelled() and fut.exception() is None and fut.result():
+            self._accept(row, durable=True)
+
+    def _accept(self, row: AlertRow, *, durable: bool) -> None:
+        """Mark the session alerted in memory and hand the row to the sender (idempotent)."""
+        self._alerted.setdefault(row.session_id, set()).add(row.track_id)
+        if row.state == "queued":
+            if row.id not in self._items:
+                self._items[row.id] = _Item(row, due=self._mono(), durable=durable)
+                self._wakeup.set()
+        elif row.id not in self._local_ids:
+            self._local_ids.add(row.id)
+            self._counts.local += 1
 
     def _build(
         self,
