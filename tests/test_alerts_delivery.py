@@ -6,6 +6,7 @@ import asyncio
 import base64
 import contextlib
 import json
+import math
 import pickle
 import secrets
 import threading
@@ -554,3 +555,14 @@ async def test_caller_cancelled_mid_commit_does_not_strand_the_alert(
         release.set()
         await rx.wait_for(1)
     assert len(rx.delivered_ids()) == 1
+
+
+async def test_an_invalid_fix_is_refused_without_crashing(secret: str, tmp_path: Path) -> None:
+    async with service(config(None), tmp_path, secret) as svc:
+        refused = await svc.raise_alert(
+            session_id(), track_id=1, fix=pl.Fix(math.nan, 6.6, 2.0), confidence=0.9,
+            detected_at=time.time(), drone=pl.DronePose(math.nan, math.nan), detections=[],
+            frame=None, model="m",
+        )  # fmt: skip
+        assert refused is None
+        assert await raise_one(svc, session_id()) is not None  # the service goes on

@@ -126,6 +126,30 @@ def test_angles_stay_below_360_after_rounding() -> None:
     )
 
 
+def test_unknown_values_become_null_and_stay_schema_valid() -> None:
+    doc = pl.build_payload(
+        **{
+            **PAYLOAD_ARGS,
+            "fix": pl.Fix(47.0, 8.0, math.inf),
+            "confidence": math.nan,
+            "drone": pl.DronePose(math.nan, math.nan),
+        }
+    )
+    VALIDATOR.validate(doc)
+    assert doc["fix"]["sigma_m"] is None and doc["confidence"] is None
+    assert doc["drone"] == {
+        "lat": None, "lon": None, "alt_m": None, "rel_alt_m": None, "heading_deg": None
+    }  # fmt: skip
+    assert doc["links"]["geo"] == "geo:47.0000000,8.0000000"
+    pl.encode_body(doc, None, "none")  # strict JSON: no NaN
+
+
+@pytest.mark.parametrize(("lat", "lon"), [(math.nan, 8.0), (91.0, 8.0), (47.0, -181.0)])
+def test_a_fix_must_be_a_position(lat: float, lon: float) -> None:
+    with pytest.raises(ValueError, match="WGS-84"):
+        pl.build_payload(**{**PAYLOAD_ARGS, "fix": pl.Fix(lat, lon, 1.0)})
+
+
 def test_nan_never_reaches_the_wire() -> None:
     doc = sample_payload()
     doc["confidence"] = math.nan

@@ -49,6 +49,11 @@ def _r(value: float | None, digits: int) -> float | None:
     return None if value is None or not math.isfinite(value) else round(value, digits)
 
 
+def valid_position(lat: float, lon: float) -> bool:
+    """Finite, |lat| ≤ 90 and |lon| ≤ 180."""
+    return math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180
+
+
 def _angle(deg: float | None) -> float | None:
     """Degrees in [0, 360) to 0.1° (359.97 rounds to 0.0, not 360.0)."""
     return None if deg is None or not math.isfinite(deg) else wrap360(round(wrap360(deg), 1))
@@ -104,7 +109,16 @@ def build_payload(
     model: str,
     place: Place | None,
 ) -> dict[str, Any]:
-    """The alert document without its image (see `encode_body` for how the image travels)."""
+    """The alert document without its image (see `encode_body` for how the image travels).
+
+    Raises ValueError for a fix that is not a finite WGS-84 position. Unknown values (NaN:
+    a drone pose the autopilot did not give, an unbounded sigma) become JSON ``null``.
+    """
+    if not valid_position(fix.lat, fix.lon):
+        raise ValueError(f"not a WGS-84 position: lat={fix.lat!r}, lon={fix.lon!r}")
+    sigma = fix.sigma_m if math.isfinite(fix.sigma_m) and fix.sigma_m >= 0 else None
+    conf = min(1.0, max(0.0, confidence)) if math.isfinite(confidence) else None
+    known = valid_position(drone.lat, drone.lon)
     return {
         "schema": SCHEMA_ID,
         "type": "person_found",
@@ -115,14 +129,14 @@ def build_payload(
         "fix": {
             "lat": round(fix.lat, 7),
             "lon": round(fix.lon, 7),
-            "sigma_m": round(fix.sigma_m, 2),
+            "sigma_m": _r(sigma, 2),
         },
-        "confidence": round(confidence, 4),
-        "links": nav_links(fix.lat, fix.lon, fix.sigma_m),
+        "confidence": _r(conf, 4),
+        "links": nav_links(fix.lat, fix.lon, sigma),
         "nearest_place": place_json(place),
         "drone": {
-            "lat": round(drone.lat, 7),
-            "lon": round(drone.lon, 7),
+            "lat": round(drone.lat, 7) if known else None,
+            "lon": round(drone.lon, 7) if known else None,
             "alt_m": _r(drone.alt_m, 2),
             "rel_alt_m": _r(drone.rel_alt_m, 2),
             "heading_deg": _angle(drone.heading_deg),

@@ -309,6 +309,10 @@ class AlertService:
         the 1-σ circle and the scale bar). The alert is durable when this returns, unless
         `state().degraded` says the disk failed (then it is held in memory and still sent).
         """
+        if not pl.valid_position(fix.lat, fix.lon):
+            log.error("alert.invalid_fix", session=session_id, track=track_id, lat=fix.lat,
+                      lon=fix.lon)  # fmt: skip
+            return None
         policy = self.config.policy
         suppressed = self._suppressed_in_memory(session_id, track_id)
         if not suppressed:
