@@ -18,6 +18,7 @@ import pytest
 from camera_support import FakeClock, level_of, poll, write_folder
 from hypothesis import given
 from hypothesis import strategies as st
+from structlog.testing import capture_logs
 
 from sard.camera import (
     CameraUnavailable,
@@ -134,12 +135,20 @@ def test_lost_source_reconnects_after_the_retry_interval() -> None:
 
 
 def test_refused_source_reports_why_and_when_it_retries() -> None:
-    with scripted_reader(retry=1.5, fail_open=True, block_after=2) as (reader, _source, clock):
+    with (
+        capture_logs() as logs,
+        scripted_reader(retry=1.5, fail_open=True, block_after=2) as (reader, _source, clock),
+    ):
         assert clock.blocked.wait(10)
         state = reader.state()
     assert not state.online
     assert state.reason == "scripted://cam: connection refused"
     assert state.restarts == 3 and state.retry_in_s == pytest.approx(1.5)
+    # the journal gets one warning per reason and one line per new delay, not one per retry
+    warnings = [e for e in logs if e["log_level"] == "warning"]
+    assert [e["event"] for e in warnings] == ["camera_lost"]
+    retries = [e for e in logs if e["event"] == "camera_retry" and e["log_level"] != "debug"]
+    assert len(retries) == 1 and retries[0]["delay_s"] == 1.5
 
 
 def test_backoff_after_five_restarts_in_sixty_seconds() -> None:

@@ -395,16 +395,21 @@ class FrameReader:
 
     def _supervise(self) -> None:
         desc = self.source.description
+        last_error = ""  # a camera that stays away is logged once per reason, not per retry
+        last_delay = 0.0
         while not self._stop.is_set():
             ended = False
             try:
                 self.source.open()
                 self._set(connected=True, reason="waiting for the first frame")
                 log.info("camera_open", source=desc, kind=self.source.kind)
+                last_error = ""
                 ended = self._pump()
             except CameraUnavailable as err:
                 self._set(connected=False, reason=str(err))
-                log.warning("camera_lost", source=desc, reason=str(err))
+                level = log.debug if str(err) == last_error else log.warning
+                level("camera_lost", source=desc, reason=str(err), restarts=self._restarts)
+                last_error = str(err)
             finally:
                 self.source.close()
             if ended:
@@ -422,7 +427,9 @@ class FrameReader:
             with self._cond:
                 self._restarts += 1
                 self._retry_at = now + delay
-            log.info("camera_retry", source=desc, restarts=self._restarts, delay_s=delay)
+            level = log.debug if delay == last_delay else log.info
+            level("camera_retry", source=desc, restarts=self._restarts, delay_s=delay)
+            last_delay = delay
             if self._clock.wait(self._stop, delay):
                 return
 
