@@ -229,6 +229,7 @@ class FakeAutopilot:
         self._upload: _Upload | None = None
         self._upload_src: tuple[int, int] = (0, 0)
         self._params: dict[str, float] = {"SYSID_THISMAV": float(system_id), "MNT1_TYPE": 6.0}
+        self._heard = False
         self.sent = 0
         self.received = 0
         self.reboots = 0
@@ -300,6 +301,7 @@ class FakeAutopilot:
             self._boot = time.monotonic() + downtime_s
             self._period = dict(self._default_period)
             self._upload = None
+            self._heard = False
             self.reboots += 1
 
     def set_mission(self, items: list[dict[str, Any]]) -> None:
@@ -409,6 +411,7 @@ class FakeAutopilot:
                 continue
             for msg in msgs:
                 self.received += 1
+                self._heard = True
                 with self._lock:
                     self._handle(msg, now)
 
@@ -424,7 +427,10 @@ class FakeAutopilot:
                 due = self._due.get(msg_id, now)
                 if now < due:
                     continue
-                self._due[msg_id] = due + period if now - due < period else now + period
+                step = period
+                if msg_id == mav2.MAVLINK_MSG_ID_HEARTBEAT and not self._heard:
+                    step = min(period, 0.25)  # until a GCS answers: connect fast in tests
+                self._due[msg_id] = due + step if now - due < step else now + step
                 self._stream(msg_id, pose, now)
             for msg_id in [m for m, p in self._period.items() if p <= 0]:
                 self._due.pop(msg_id, None)

@@ -71,5 +71,5 @@ class MavlinkConfig(Section):
         30.0, ge=0, le=3600, description="Hold time (s) of the waypoint appended at a fix."
     )
     command_timeout_s: float = Field(
-        5.0, gt=0, le=60, description="Give up on a marking command/mission transfer after (s)."
+        5.0, gt=0, le=60, description="Stop waiting for a STATUSTEXT send after (s)."
     )

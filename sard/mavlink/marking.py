@@ -135,10 +135,12 @@ async def mark_roi(
     lat_deg: float,
     lon_deg: float,
     alt_m: float,
-    *,
-    timeout_s: float,
 ) -> MarkOutcome:
-    """Point the vehicle/camera at the fix (``alt_m`` above home)."""
+    """Point the vehicle/camera at the fix (``alt_m`` above home).
+
+    No timeout of ours: MAVSDK retransmits the command and gives up by itself, and a call we
+    stopped waiting for could still take effect after we reported a failure.
+    """
     try:
         target = await hub.system.get_system_id()
         fields = {
@@ -164,11 +166,9 @@ async def mark_roi(
             target_component_id=1,
             fields_json=json.dumps(fields),
         )
-        ack = await hub.call(lambda: direct.send_command(cmd), timeout_s=timeout_s)
+        ack = await hub.call(lambda: direct.send_command(cmd))
     except LinkDown as err:
         return MarkOutcome("roi", False, str(err))
-    except TimeoutError:
-        return MarkOutcome("roi", False, f"no COMMAND_ACK within {timeout_s:g} s")
     except (MavsdkError, RuntimeError) as err:
         return MarkOutcome("roi", False, f"ROI command failed: {err}")
     try:
@@ -187,18 +187,18 @@ async def mark_waypoint(
     lon_deg: float,
     *,
     hold_s: float,
-    timeout_s: float,
 ) -> MarkOutcome:
-    """Append a waypoint at the fix to the autopilot's mission (see the module doc)."""
+    """Append a waypoint at the fix to the autopilot's mission (see the module doc).
+
+    Bounded by MAVSDK's own mission-transfer retries and timeouts, not by ours (see `mark_roi`).
+    """
     position = hub.latest_position()
     if position is None:
         return MarkOutcome("waypoint", False, "no vehicle position yet; mission untouched")
     try:
-        items = await hub.call(mission.download_mission, timeout_s=timeout_s)
+        items = await hub.call(mission.download_mission)
     except MissionRawError as err:
         return MarkOutcome("waypoint", False, f"download {err.result.name}; mission untouched")
-    except TimeoutError:
-        return MarkOutcome("waypoint", False, f"download timed out ({timeout_s:g} s); untouched")
     except (LinkDown, RuntimeError) as err:
         return MarkOutcome("waypoint", False, f"download failed: {err}; mission untouched")
     try:
@@ -209,11 +209,9 @@ async def mark_waypoint(
         new = append_waypoint(
             list(items), lat_deg, lon_deg, position.alt_rel_m, hold_s=hold_s, home=home
         )
-        await hub.call(lambda: mission.upload_mission(new), timeout_s=timeout_s)
+        await hub.call(lambda: mission.upload_mission(new))
     except MissionRawError as err:
         return MarkOutcome("waypoint", False, f"upload {err.result.name}")
-    except TimeoutError:
-        return MarkOutcome("waypoint", False, f"upload timed out ({timeout_s:g} s)")
     except (LinkDown, RuntimeError) as err:
         return MarkOutcome("waypoint", False, f"upload failed: {err}")
     seq = len(new) - 1

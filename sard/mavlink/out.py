@@ -151,19 +151,11 @@ class MavlinkOut:
             except LinkDown as err:
                 outcome = MarkOutcome(self.config.mark, False, str(err))
             else:
-                timeout = self.config.command_timeout_s
                 if self.config.mark == "roi":
-                    outcome = await mark_roi(
-                        self.hub, plugins.direct, lat, lon, alt_m, timeout_s=timeout
-                    )
+                    outcome = await mark_roi(self.hub, plugins.direct, lat, lon, alt_m)
                 else:
                     outcome = await mark_waypoint(
-                        self.hub,
-                        plugins.mission,
-                        lat,
-                        lon,
-                        hold_s=self.config.waypoint_hold_s,
-                        timeout_s=timeout,
+                        self.hub, plugins.mission, lat, lon, hold_s=self.config.waypoint_hold_s
                     )
             if outcome.ok:
                 self._marked.add(key)

@@ -132,6 +132,11 @@ class TelemetryHub:
         return self._connected
 
     @property
+    def running(self) -> bool:
+        """``async with`` form: the run task is alive (it ends only by cancel or a bad URL)."""
+        return self._task is not None and not self._task.done()
+
+    @property
     def armed(self) -> bool | None:
         return self._armed
 

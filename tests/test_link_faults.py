@@ -1,0 +1,149 @@
+"""Reliability of the link: black-hole, reboot, heartbeat loss, packet loss, corrupt values.
+
+Real MAVLink over UDP on 127.0.0.1 against the fake autopilot's fault hooks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator, Iterator
+
+import pytest
+
+from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.mavlink import MavlinkOut
+from sard.telemetry import PoseUnavailable, TelemetryHub
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.scenario import Flight, Scenario
+
+pytestmark = [pytest.mark.e2e, pytest.mark.fault]
+SURVEY = Scenario(name="survey", arm_at_s=0.0, flight=Flight(pattern="lawnmower"))
+
+
+@pytest.fixture
+def port() -> int:
+    return free_udp_port()
+
+
+@pytest.fixture
+def fake(port: int) -> Iterator[FakeAutopilot]:
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=SURVEY, seed=7) as f:
+        yield f
+
+
+@pytest.fixture
+async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
+    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
+    async with TelemetryHub(cfg) as h:
+        await h.wait_connected(timeout_s=8.0)
+        await wait_for(lambda: h.state().healthy, 8.0, "a healthy link")
+        yield h
+        assert h.running, "the hub's run task ended on its own"
+    await asyncio.get_running_loop().shutdown_default_executor()
+
+
+def _pose_now(hub: TelemetryHub) -> bool:
+    hub.pose_at(time.monotonic())
+    return True
+
+
+async def test_blackhole_5s_reported_then_resumed(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    out = MavlinkOut(hub, MavlinkConfig())
+    fake.blackhole(5.0)
+    t0 = time.monotonic()
+    await wait_for(lambda: not hub.state().fresh, 1.0, "stale streams")
+    with pytest.raises(PoseUnavailable, match="newest sample"):
+        hub.pose_at(time.monotonic())
+    await wait_for(lambda: not hub.state().connected, 3.5, "link reported down")
+    down_after = time.monotonic() - t0
+    assert await out.send_text("into the void") in (True, False)  # no exception, no hang
+    await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
+    resumed = await wait_for(lambda: hub.state().healthy, 2.0, "link resumed")
+    await wait_for(lambda: _pose_now(hub), 1.0, "a pose again", retry_on=(PoseUnavailable,))
+    state = hub.state()
+    assert state.connects == 2 and down_after <= 3.5 and resumed <= 2.0
+
+
+async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    old_port = fake.source_port
+    interval_requests = sum(1 for c in fake.commands if c.command == 511)
+    fake.reboot(downtime_s=1.0)
+    assert fake.source_port != old_port
+    await asyncio.sleep(1.0)
+    # the rebooted autopilot forgot the quaternion rate: the hub asks again, streams resume
+    await wait_for(lambda: hub.state().healthy, 6.0, "streams after reboot")
+    await wait_for(lambda: _pose_now(hub), 1.0, "a pose after reboot", retry_on=(PoseUnavailable,))
+    assert sum(1 for c in fake.commands if c.command == 511) > interval_requests
+
+
+@pytest.mark.slow
+async def test_heartbeat_loss_is_link_down_then_up(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    fake.pause_heartbeats(4.0)
+    await wait_for(lambda: not hub.state().connected, 3.5, "link down without heartbeats")
+    assert hub.state().fresh  # data still flows; only the heartbeat is missing
+    await wait_for(lambda: hub.state().connected, 3.0, "link up after heartbeats return")
+
+
+async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None:
+    out = MavlinkOut(
+        hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0, command_timeout_s=3.0)
+    )
+    fake.drop_fraction = 0.2
+    t_end = time.monotonic() + seconds
+    poses = refused = reports = 0
+    track = 0
+    while time.monotonic() < t_end:
+        track += 1
+        outcome = await out.report_person(50.2944, 18.6735, 0.9, sigma_m=3.0, track_id=track)
+        reports += 1
+        assert outcome.text.startswith("SAR PERSON")
+        for _ in range(10):
+            try:
+                hub.pose_at(time.monotonic() - 0.1)
+                poses += 1
+            except PoseUnavailable:
+                refused += 1
+            await asyncio.sleep(0.1)
+    fake.drop_fraction = 0.0
+    await wait_for(lambda: hub.state().healthy, 5.0, "a healthy link after the loss")
+    assert hub.running and poses > refused  # 20 % loss thins the streams, it does not stop them
+    assert reports >= 2 and out.stats.sent + out.stats.failed >= reports
+
+
+async def test_packet_loss_20pct_5s(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    await _lossy(hub, fake, 5.0)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+async def test_packet_loss_20pct_60s(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    await _lossy(hub, fake, 60.0)
+
+
+CORRUPTIONS = [
+    ("attitude", "nan", "attitude"),
+    ("attitude", "inf", "attitude"),
+    ("attitude", "absurd", "attitude"),
+    ("position", "absurd", "position"),
+    ("gimbal", "nan", "gimbal"),
+]
+
+
+async def test_corrupt_values_are_rejected_counted_and_give_no_pose(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    for target, kind, stream in CORRUPTIONS:
+        before = hub.state().streams[stream].rejected
+        fake.corrupt(target, kind)  # type: ignore[arg-type]
+        await wait_for(
+            lambda s=stream, b=before: hub.state().streams[s].rejected >= b + 3,  # type: ignore[misc]
+            3.0,
+            f"{kind} {target} rejected",
+        )
+        await asyncio.sleep(hub.config.staleness_s + 0.1)
+        with pytest.raises(PoseUnavailable) as err:
+            hub.pose_at(time.monotonic())
+        assert err.value.stream == stream, (target, kind)
+        fake.corrupt(target, None)  # type: ignore[arg-type]
+        await wait_for(lambda: _pose_now(hub), 3.0, "a pose again", retry_on=(PoseUnavailable,))
