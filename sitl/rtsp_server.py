@@ -28,7 +28,8 @@ Sources:
     keeps repeating its sensor's newest image. This is how a scene renderer feeds it.
 ``file:PATH``
     A video file decoded by GStreamer (``decodebin``) and re-encoded as JPEG; which containers
-    and codecs work depends on the plugins installed (AVI/MJPEG needs only ``good``).
+    and codecs work depends on the plugins installed (AVI/MJPEG needs only ``good``). It
+    plays once per client connection; at its end the stream ends (the client reconnects).
 
 Serves only on 127.0.0.1 (``--host`` may name another loopback address).
 """
