@@ -155,11 +155,12 @@ def _validate(sc: Scenario, source: str) -> None:
         (f.spacing_m > 0, "flight.spacing_m: > 0"),
         (sc.disarm_at_s > sc.arm_at_s >= 0, "disarm_at_s must be after arm_at_s >= 0"),
     ]
+    for section, values in (("flight", f.__dict__), ("origin", o.__dict__)):
+        for key, value in values.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ScenarioError(f"{source}: {section}.{key}: not a finite number")
     for ok, what in checks:
-        if not ok or any(
-            isinstance(v, float) and not math.isfinite(v)
-            for v in (*f.__dict__.values(), *o.__dict__.values())
-        ):
+        if not ok:
             raise ScenarioError(f"{source}: {what}")
 
 
