@@ -154,9 +154,14 @@ class Orientation:
 
     @property
     def pitch_deg(self) -> FloatArray:
-        """Boresight elevation (0 = horizontal, −90 = nadir), degrees: MAVLink's gimbal pitch."""
-        b = self.matrix[:, :, 0]
-        return np.degrees(np.arctan2(-b[:, 2], np.hypot(b[:, 0], b[:, 1])))
+        """Boresight elevation in the vertical plane of `heading_deg`, degrees: MAVLink's gimbal
+        pitch (0 = horizontal, −90 = nadir; below −90 the camera looks back past the nadir,
+        which keeps the pitch continuous through the nadir)."""
+        m = self.matrix
+        heading = np.radians(self.heading_deg)
+        along = m[:, 0, 0] * np.cos(heading) + m[:, 1, 0] * np.sin(heading)
+        out: FloatArray = np.degrees(np.arctan2(-m[:, 2, 0], along))
+        return out
 
     def with_bias(self, *, heading_deg: ArrayLike = 0.0, pitch_deg: ArrayLike = 0.0) -> Orientation:
         """The orientation turned by a heading bias (about down) and a pitch bias (about the
@@ -192,10 +197,10 @@ def orientation_from_angles(
         yaw_total = yaw + np.asarray(gimbal_yaw_deg, dtype=np.float64)
         matrix = euler_matrix(yaw_total, g_pitch, gimbal_roll_deg)
         # Broadcast to the length of every input (vehicle pitch/roll do not enter the matrix).
-        n = np.broadcast(
-            np.atleast_1d(yaw_total), np.atleast_1d(pitch_deg), np.atleast_1d(roll_deg)
-        )
-        matrix = np.broadcast_to(matrix, (n.size, 3, 3)).copy()
+        size = np.broadcast(
+            np.empty(len(matrix)), np.atleast_1d(pitch_deg), np.atleast_1d(roll_deg)
+        ).size
+        matrix = np.broadcast_to(matrix, (size, 3, 3)).copy()
     elif gimbal_frame == "body":
         matrix = euler_matrix(yaw, pitch_deg, roll_deg) @ euler_matrix(
             gimbal_yaw_deg, g_pitch, gimbal_roll_deg

@@ -1,0 +1,228 @@
+"""`sard calibrate` — fit gimbal-pitch bias, heading bias and altitude scale to a surveyed target.
+
+Input: a `sard geolocate` CSV of fixes of one known point (--target LAT,LON, or per-row
+gt_lat, gt_lon columns). Prints the fitted values and the error before/after (a table, or one
+JSON object with --json); --cv-by COLUMN adds a leave-one-group-out check (fit without each
+group, score it); --write CONFIG stores the values in the config's [camera] section, keeping
+its comments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomlkit
+import tomlkit.exceptions
+
+from sard.cli.geolocate import add_common_arguments, read_csv, target_height
+from sard.cli.output import emit_json, emit_line, emit_table
+from sard.config import load_config
+from sard.config.geo import GeoConfig
+from sard.config.load import parse_config
+from sard.errors import EXIT_OK, ConfigError, InputError, RuntimeFailure, UsageError
+from sard.geo.calibrate import PARAMETERS, cross_validate, fit_calibration
+from sard.geo.frames import BoolArray, FloatArray
+from sard.geo.observations import Calibration, Observations, rows_to_columns
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser(
+        "calibrate",
+        help="fit camera biases to fixes of a known target",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_common_arguments(parser)
+    parser.add_argument(
+        "--target",
+        default=None,
+        metavar="LAT,LON",
+        help="the target's WGS84 position (default: per-row gt_lat, gt_lon columns)",
+    )
+    parser.add_argument(
+        "--fit",
+        default=",".join(PARAMETERS),
+        metavar="P[,P…]",
+        help=f"parameters to fit (default: all of {','.join(PARAMETERS)})",
+    )
+    parser.add_argument(
+        "--cv-by",
+        default=None,
+        metavar="COLUMN",
+        help="also refit with each value of COLUMN (e.g. track) held out and score it",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--write",
+        default=None,
+        metavar="CONFIG",
+        help="write the fitted values into CONFIG's [camera] section (created if absent)",
+    )
+    parser.set_defaults(handler=run)
+
+
+def parse_target(text: str) -> tuple[float, float]:
+    """``LAT,LON`` in degrees → floats; `UsageError` when malformed or out of range."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        lat, lon = float(parts[0]), float(parts[1])
+    except ValueError as err:
+        raise UsageError(f"--target must be LAT,LON in degrees, got {text!r}") from err
+    if not (np.isfinite(lat) and np.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+        raise UsageError(f"--target out of range: {text!r}")
+    return lat, lon
+
+
+def _targets(args: argparse.Namespace, columns: dict[str, list[str]], n: int) -> tuple[
+    FloatArray, FloatArray
+]:  # fmt: skip
+    if args.target is not None:
+        lat, lon = parse_target(args.target)
+        return np.full(n, lat), np.full(n, lon)
+    if "gt_lat" in columns and "gt_lon" in columns:
+        gt = Observations.from_columns(
+            {**columns, "lat": columns["gt_lat"], "lon": columns["gt_lon"]}, n
+        )
+        return gt["lat"], gt["lon"]
+    raise UsageError("--target LAT,LON is required (the input has no gt_lat, gt_lon columns)")
+
+
+def _stats(errors: FloatArray) -> dict[str, float]:
+    ok = errors[np.isfinite(errors)]
+    if ok.size == 0:
+        return {"n": 0, "mean_m": float("nan"), "rms_m": float("nan"), "max_m": float("nan")}
+    return {
+        "n": int(ok.size),
+        "mean_m": float(ok.mean()),
+        "rms_m": float(np.sqrt(np.mean(ok * ok))),
+        "max_m": float(ok.max()),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    fit = [p.strip() for p in args.fit.split(",") if p.strip()]
+    unknown = [p for p in fit if p not in PARAMETERS]
+    if unknown or not fit:
+        raise UsageError(f"--fit takes some of {','.join(PARAMETERS)}; got {args.fit!r}")
+    geo = load_config(args.config).geo if args.config else GeoConfig()
+    header, rows = read_csv(args.input)
+    columns = rows_to_columns(header, rows)
+    if args.cv_by is not None and args.cv_by not in columns:
+        raise InputError(f"--cv-by: no column {args.cv_by!r} in the input")
+    obs = Observations.from_columns(columns, len(rows))
+    t_lat, t_lon = _targets(args, columns, len(rows))
+    height = target_height(args, geo)
+    try:
+        result = fit_calibration(obs, t_lat, t_lon, fit=fit, target_height_m=height)
+    except ValueError as err:
+        raise InputError(f"{args.input}: {err}") from err
+    cal = result.calibration
+    used = result.used
+    report: dict[str, Any] = {
+        "input": args.input,
+        "fitted": {p: getattr(cal, p) for p in PARAMETERS},
+        "fit": fit,
+        "before": _stats(result.errors_before[used]),
+        "after": _stats(result.errors_after[used]),
+        "success": result.success,
+        "message": result.message,
+    }
+    groups = columns.get(args.cv_by) if args.cv_by else None
+    if obs.track is not None:
+        report["by_track"] = _by_group(obs.track, result.errors_before, result.errors_after, used)
+    if groups is not None:
+        folds = cross_validate(obs, t_lat, t_lon, groups, fit=fit, target_height_m=height)
+        report["holdout"] = [
+            {
+                "held_out": f.group,
+                "n": f.n,
+                **{p: getattr(f.calibration, p) for p in PARAMETERS},
+                "mean_before_m": f.mean_before_m,
+                "mean_after_m": f.mean_after_m,
+                "max_after_m": f.max_after_m,
+            }
+            for f in folds
+        ]
+    if args.write:
+        write_calibration(args.write, cal)
+        report["written"] = args.write
+    if args.json:
+        emit_json(report)
+        return EXIT_OK
+    emit_table([{"parameter": p, "value": getattr(cal, p), "fitted": p in fit} for p in PARAMETERS])
+    emit_line()
+    emit_table(
+        [{"": "before", **report["before"]}, {"": "after", **report["after"]}],
+        ["", "n", "mean_m", "rms_m", "max_m"],
+    )
+    if "by_track" in report:
+        emit_line()
+        emit_table(report["by_track"])
+    if "holdout" in report:
+        emit_line()
+        emit_line(f"leave-one-{args.cv_by}-out (fit without it, scored on it):")
+        emit_table(report["holdout"])
+    emit_line()
+    emit_line(
+        "note: before/after are scored on the rows that were fitted; see --cv-by for held-out "
+        "errors."
+    )
+    if args.write:
+        emit_line(f"wrote [camera] {', '.join(PARAMETERS)} to {args.write}")
+    return EXIT_OK
+
+
+def _by_group(
+    names: list[str], before: FloatArray, after: FloatArray, used: BoolArray
+) -> list[dict[str, Any]]:
+    arr = np.asarray(names, dtype=object)
+    out = []
+    for name in dict.fromkeys(names):
+        sel = (arr == name) & used
+        out.append(
+            {
+                "track": name,
+                "n": int(sel.sum()),
+                "mean_before_m": _stats(before[sel])["mean_m"],
+                "mean_after_m": _stats(after[sel])["mean_m"],
+            }
+        )
+    return out
+
+
+def write_calibration(path: str, cal: Calibration) -> None:
+    """Set the three `[camera]` keys in a TOML file, keeping the rest (comments included).
+
+    The result is validated as a whole config before it replaces the file (atomically).
+    """
+    target = Path(path)
+    try:
+        text = target.read_text(encoding="utf-8") if target.exists() else ""
+        doc = tomlkit.parse(text)
+    except tomlkit.exceptions.ParseError as err:
+        raise ConfigError(path, [f"invalid TOML: {err}"]) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(path, [f"cannot read: {err}"]) from err
+    camera = doc.get("camera")
+    if camera is None:
+        camera = tomlkit.table()
+        doc["camera"] = camera
+    elif not isinstance(camera, dict):
+        raise ConfigError(path, ["camera: must be a table"])
+    for p in PARAMETERS:
+        camera[p] = round(float(getattr(cal, p)), 4)
+    parse_config(doc.unwrap(), path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent or Path("."))
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(tomlkit.dumps(doc))
+        os.replace(tmp, target)
+    except OSError as err:
+        raise RuntimeFailure(f"{path}: cannot write: {err.strerror or err}") from err

@@ -1,0 +1,209 @@
+"""`sard geolocate` — pixels + poses in a CSV → a GPS fix per row, or a fused fix per track.
+
+Input columns (exact names): lat, lon, alt_m, yaw_deg, u, v, width, height and hfov_deg+vfov_deg
+or fx+fy are required; pitch_deg, roll_deg (0), gimbal_pitch_deg (−90), gimbal_yaw_deg,
+gimbal_roll_deg (0), gimbal_frame (earth), ppx, ppy (image centre), track are optional; other
+columns pass through. Output adds est_lat, est_lon, sigma_m, status (ok | no_intersection |
+invalid: <reason>); with --fuse: one row per track (track, n, est_lat, est_lon, sigma_m).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from sard.cli.output import emit_line
+from sard.config import load_config
+from sard.config.geo import GeoConfig
+from sard.errors import EXIT_OK, InputError, RuntimeFailure
+from sard.geo.fix import Fixes
+from sard.geo.fusion import fuse_fixes
+from sard.geo.observations import Calibration, Observations, rows_to_columns
+from sard.geo.uncertainty import NoiseModel
+
+MAX_INPUT_BYTES = 256 * 1024 * 1024
+"""A CSV of fixes larger than this is a mistake, not an input."""
+
+OUTPUT_COLUMNS = ("est_lat", "est_lon", "sigma_m", "status")
+FUSED_COLUMNS = ("track", "n", "est_lat", "est_lon", "sigma_m")
+NO_TRACK = "all"
+"""The track name of every row when the input has no ``track`` column."""
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser(
+        "geolocate",
+        help="geolocate pixels from a CSV of poses (see docs/geolocation.md)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_common_arguments(parser)
+    parser.add_argument(
+        "--method",
+        choices=("camera", "paper"),
+        default=None,
+        help="camera: exact pinhole ray cast (default); paper: the seed's flat formula",
+    )
+    parser.add_argument(
+        "--fuse", action="store_true", help="output one fused fix per track instead of per row"
+    )
+    parser.add_argument(
+        "--output", default="-", metavar="FILE", help="output CSV, '-' for stdout (default)"
+    )
+    parser.set_defaults(handler=run)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments shared with `sard calibrate`."""
+    parser.add_argument(
+        "--input", default="-", metavar="FILE", help="input CSV, '-' for stdin (default)"
+    )
+    parser.add_argument(
+        "--anchor",
+        choices=("bottom", "center"),
+        default=None,
+        help="what u, v is: bottom = the ground contact point (default), center = a standing "
+        "person's box centre, [geo] center_height_m above the ground",
+    )
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="CONFIG",
+        help="TOML config for [geo] (method, noise, range, fusion) and [camera] calibration",
+    )
+
+
+def read_csv(source: str) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a CSV file or stdin (``-``); `InputError` when unreadable."""
+    try:
+        if source == "-":
+            text = sys.stdin.read()
+        else:
+            path = Path(source)
+            if path.is_dir():
+                raise InputError(f"{source}: is a directory, not a CSV file")
+            if path.stat().st_size > MAX_INPUT_BYTES:
+                raise InputError(f"{source}: larger than {MAX_INPUT_BYTES >> 20} MiB")
+            text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError as err:
+        raise InputError(f"{source}: no such file") from err
+    except PermissionError as err:
+        raise InputError(f"{source}: permission denied") from err
+    except UnicodeDecodeError as err:
+        raise InputError(f"{source}: not UTF-8 text (invalid byte at offset {err.start})") from err
+    except OSError as err:
+        raise InputError(f"{source}: cannot read: {err.strerror or err}") from err
+    try:
+        rows = [r for r in csv.reader(io.StringIO(text)) if r]
+    except csv.Error as err:
+        raise InputError(f"{_name(source)}: malformed CSV: {err}") from err
+    if not rows:
+        raise InputError(f"{_name(source)}: empty CSV (no header)")
+    return [h.strip().lstrip("\ufeff") for h in rows[0]], rows[1:]
+
+
+def write_csv(target: str, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
+    """Write a CSV to a file or to stdout (``-``, through the CLI's output layer)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    if target == "-":
+        emit_line(buf.getvalue().rstrip("\n"))
+        return
+    try:
+        Path(target).write_text(buf.getvalue(), encoding="utf-8")
+    except OSError as err:
+        raise RuntimeFailure(f"{target}: cannot write: {err.strerror or err}") from err
+
+
+def _name(source: str) -> str:
+    return "stdin" if source == "-" else source
+
+
+def load_settings(args: argparse.Namespace) -> tuple[GeoConfig, Calibration]:
+    """The `[geo]` section and the `[camera]` calibration of ``--config`` (or the defaults)."""
+    if args.config is None:
+        return GeoConfig(), Calibration()
+    cfg = load_config(args.config)
+    cam = cfg.camera
+    return cfg.geo, Calibration(cam.gimbal_pitch_bias_deg, cam.heading_bias_deg, cam.alt_scale)
+
+
+def target_height(args: argparse.Namespace, geo: GeoConfig) -> float:
+    """Height of the anchor pixel above the ground for ``--anchor`` (else ``[geo] anchor``)."""
+    anchor = args.anchor or geo.anchor
+    return geo.center_height_m if anchor == "center" else 0.0
+
+
+def _fmt(x: float, digits: int) -> str:
+    return f"{x:.{digits}f}" if np.isfinite(x) else ""
+
+
+def run(args: argparse.Namespace) -> int:
+    geo, calibration = load_settings(args)
+    header, rows = read_csv(args.input)
+    obs = Observations.from_columns(rows_to_columns(header, rows), len(rows))
+    fixes = obs.fixes(
+        method=args.method or geo.method,
+        target_height_m=target_height(args, geo),
+        calibration=calibration,
+        max_range_m=geo.max_range_m,
+        noise=NoiseModel.from_config(geo),
+    )
+    if args.fuse:
+        write_csv(args.output, FUSED_COLUMNS, fused_rows(obs, fixes, geo))
+    else:
+        out_header, out_rows = annotated_rows(header, rows, fixes)
+        write_csv(args.output, out_header, out_rows)
+    return EXIT_OK
+
+
+def annotated_rows(
+    header: list[str], rows: list[list[str]], fixes: Fixes
+) -> tuple[list[str], list[list[str]]]:
+    """The input rows unchanged plus est_lat, est_lon, sigma_m, status (replaced if present)."""
+    out_header = list(header) + [c for c in OUTPUT_COLUMNS if c not in header]
+    where = {c: out_header.index(c) for c in OUTPUT_COLUMNS}
+    status = fixes.status_text()
+    out_rows = []
+    for i, row in enumerate(rows):
+        cells = list(row[: len(header)]) + [""] * (len(out_header) - min(len(row), len(header)))
+        cells[where["est_lat"]] = _fmt(fixes.est_lat[i], 8)
+        cells[where["est_lon"]] = _fmt(fixes.est_lon[i], 8)
+        cells[where["sigma_m"]] = _fmt(fixes.sigma_m[i], 3)
+        cells[where["status"]] = status[i]
+        out_rows.append(cells)
+    return out_header, out_rows
+
+
+def fused_rows(obs: Observations, fixes: Fixes, geo: GeoConfig) -> list[list[str]]:
+    """One row per track, in order of first appearance."""
+    tracks = obs.track if obs.track is not None else [NO_TRACK] * len(obs)
+    names = np.asarray(tracks, dtype=object)
+    out = []
+    for name in dict.fromkeys(tracks):
+        sel = names == name
+        fused = fuse_fixes(
+            fixes.est_lat[sel],
+            fixes.est_lon[sel],
+            fixes.cov[sel],
+            gate_chi2=geo.fusion_gate_chi2,
+            common_sigma_m=geo.fusion_common_sigma_m,
+        )
+        out.append(
+            [
+                name,
+                str(fused.n_used),
+                _fmt(fused.lat, 8),
+                _fmt(fused.lon, 8),
+                _fmt(fused.sigma_m, 3),
+            ]
+        )
+    return out
