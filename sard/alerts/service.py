@@ -364,15 +364,6 @@ class AlertService:
                 alert_id=None,
             )
             return None
-        await self._log_person(
-            session_id=session_id,
-            t=detected_at,
-            track_id=track_id,
-            fix=fix,
-            confidence=confidence,
-            alert_id=alert_id,
-        )
-        await self._write_files(alert_id, payload, jpeg)
         place = payload["nearest_place"]
         log.warning(
             "alert.raised",
@@ -386,8 +377,17 @@ class AlertService:
             place=place["description"] if place else None,
             osm=payload["links"]["osm"],
             durable=durable,
-            send=row.state == "queued",
+            webhook=self._url is not None,
         )
+        await self._log_person(
+            session_id=session_id,
+            t=detected_at,
+            track_id=track_id,
+            fix=fix,
+            confidence=confidence,
+            alert_id=alert_id,
+        )
+        await self._write_files(alert_id, payload, jpeg)
         return alert_id
 
     async def _commit(
