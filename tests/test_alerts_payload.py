@@ -207,7 +207,14 @@ out = []
 for lat, lon in [(47.3769, 8.5417), (-33.8568, 151.2153)]:
     p = geo.nearest(lat, lon)
     out.append(None if p is None else [p.country_code, p.name, p.distance_m, p.description])
-print(json.dumps(out))
+import reverse_geocode
+from sard.alerts.geocode import haversine_m
+ranked = []
+for lat, lon in [(69.65, 18.96), (78.22, 15.65), (64.1, -21.9), (60.0, 25.5), (-54.8, -68.3)]:
+    lib = reverse_geocode.get((lat, lon))
+    ranked.append([geo.nearest(lat, lon).distance_m,
+                   haversine_m(lib["latitude"], lib["longitude"], lat, lon)])
+print(json.dumps({"places": out, "ranked": ranked}))
 """
 
 
@@ -220,7 +227,10 @@ def test_geocoder_is_offline_and_finds_the_nearest_place() -> None:
         check=False,
     )
     assert done.returncode == 0, done.stderr + done.stdout
-    zurich, sydney = json.loads(done.stdout)
+    result = json.loads(done.stdout)
+    zurich, sydney = result["places"]
+    # re-ranked by great-circle distance: never farther than the library's own pick
+    assert all(ours <= lib + 1e-6 for ours, lib in result["ranked"])
     assert zurich[0] == "CH" and zurich[2] < 5000
     assert sydney[0] == "AU" and sydney[2] < 10000
     assert " of " in zurich[3] or zurich[3].startswith("in ")

@@ -60,6 +60,11 @@ class Geocoder(Protocol):
     def nearest(self, lat: float, lon: float) -> Place | None: ...
 
 
+CANDIDATES = 12
+"""Nearest places in degree space re-ranked by great-circle distance (a degree of longitude
+shrinks with latitude, so the library's single Euclidean-in-degrees pick can be the wrong one)."""
+
+
 class NoGeocoder:
     """``alerts.geocode = false``: alerts carry ``nearest_place: null``."""
 
@@ -137,11 +142,29 @@ class OfflineGeocoder:
                 return False
             return True
 
+    def _candidates(self, lat: float, lon: float) -> list[dict[str, Any]]:
+        data = self._data
+        tree, locations = getattr(data, "_tree", None), getattr(data, "_locations", None)
+        countries: dict[str, str] = getattr(data, "_countries", {})
+        if tree is None or locations is None:  # a future library version: its own k=1 pick
+            return [dict(data.query([(lat, lon)])[0])]
+        _, indices = tree.query([(lat, lon)], k=CANDIDATES)
+        out = []
+        for index in indices[0]:
+            loc = dict(locations[int(index)])
+            loc["country"] = countries.get(str(loc.get("country_code", "")), "")
+            out.append(loc)
+        return out
+
     def nearest(self, lat: float, lon: float) -> Place | None:
         """The nearest place to (lat, lon) in degrees, or None without data."""
         if not (math.isfinite(lat) and math.isfinite(lon)) or not self.load():
             return None
-        found = dict(self._data.query([(lat, lon)])[0])
+        candidates = self._candidates(lat, lon)
+        found = min(
+            candidates,
+            key=lambda c: haversine_m(float(c["latitude"]), float(c["longitude"]), lat, lon),
+        )
         plat, plon = float(found["latitude"]), float(found["longitude"])
         return Place(
             name=str(found.get("city", "")),
