@@ -36,7 +36,7 @@ from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
-from sard.track import Track
+from sard.track import GroundPoint, Track
 
 log = structlog.get_logger("sard.service")
 
@@ -53,6 +53,8 @@ class PersonReport:
     """A confirmed person, as the message stages need it."""
 
     track: Track
+    where: GroundPoint
+    """The track's position when it was reported (the track object keeps changing)."""
     frame: Frame
     outcome: FrameOutcome
     pose: CameraPose | None
@@ -66,7 +68,11 @@ class Reporter(Protocol):
 
 
 class AlertSink(Protocol):
-    """Raises the webhook alert (once per session) and runs its durable sender."""
+    """Raises the webhook alert (once per session) and runs its durable sender.
+
+    ``raise_alert`` is called for every frame in which a confirmed person with a position is
+    seen; the sink decides whether this is the session's alert (and returns its id) or not.
+    """
 
     async def raise_alert(self, person: PersonReport) -> str | None: ...
 
@@ -120,6 +126,7 @@ class Service:
 
     def stop(self) -> None:
         """Ask for a graceful stop (safe to call from a signal handler)."""
+        log.info("stop_requested")
         self._stop.set()
 
     async def stopped(self) -> None:
@@ -165,8 +172,8 @@ class Service:
                     tg.create_task(self._watchdog(), name="systemd watchdog")
                     tg.create_task(measure_loop_lag(self.metrics.loop_lag.observe), name="loop lag")
                     tg.create_task(self._until_stopped(), name="stop")
-            except* _StopRequested:
-                log.info("service_stopping")
+            except* _StopRequested as group:
+                log.info("service_stopping", why=[repr(e) for e in group.exceptions])
             finally:
                 self.notifier.stopping()
 
@@ -235,9 +242,15 @@ class Service:
                 _put_latest(self.outcomes, outcome, lambda: None)
             for track in outcome.update.newly_confirmed:
                 self.metrics.tracks_confirmed.inc()
-                person = PersonReport(track, frame, outcome, pose, track.median_score)
                 log.info("person_confirmed", track=track.track_id, score=track.median_score,
                          **_where(track))  # fmt: skip
+            # Every confirmed person seen in this frame with a position goes out: STATUSTEXT is
+            # rate-limited per track downstream, the alert is raised once per session.
+            for track in outcome.update.hit:
+                where = track.position
+                if not track.confirmed or where is None:
+                    continue
+                person = PersonReport(track, where, frame, outcome, pose, track.median_score)
                 _put_latest(confirmed, person, lambda: None)
                 if alerts is not None:
                     await alerts.raise_alert(person)

@@ -1,0 +1,28 @@
+"""`sard run --config FILE` — the daemon (what the systemd unit starts)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+
+from sard.config import load_config
+from sard.errors import EXIT_OK
+from sard.logs import configure_logging
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser("run", help="run the daemon", description=__doc__)
+    parser.add_argument("--config", required=True, help="path of the TOML config")
+    parser.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    # The daemon logs to stdout (journald); CLI tools keep stdout for results.
+    configure_logging(args.log_level or config.service.log_level, stream=sys.stdout)
+    from sard.service.daemon import run_until_signalled
+    from sard.service.wiring import build_service  # the heavy imports only for `run`
+
+    asyncio.run(run_until_signalled(build_service(config)))
+    return EXIT_OK

@@ -1,0 +1,172 @@
+"""Wiring the message stages into the daemon: MAVLink reports and webhook alerts with sessions.
+
+`build_service` is what `sard run` starts. The adapters here translate the pipeline's
+`PersonReport` into the plain values `sard.mavlink` and `sard.alerts` take, and own the
+session rule: a session starts when the vehicle arms (or at start-up if the autopilot never
+reports an armed state) and ends at disarm; a person confirmed outside a session still goes
+out as STATUSTEXT and into the log, but raises no webhook alert.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import structlog
+
+from sard.alerts.annotate import Box
+from sard.alerts.payload import DronePose, Fix
+from sard.alerts.service import AlertService
+from sard.alerts.session import SessionTracker
+from sard.alerts.state import resolve_state_dir
+from sard.config import SardConfig
+from sard.health import Check, Metrics
+from sard.mavlink import MavlinkOut
+from sard.service.daemon import PersonReport, Service
+from sard.telemetry.hub import TelemetryHub
+from sard.track import GroundPoint, ground_distance_m
+
+log = structlog.get_logger("sard.service")
+
+ARMING_GRACE_S = 5.0
+"""After the link is up, wait this long for an armed state before assuming none is reported."""
+
+
+class MavlinkReporter:
+    """A confirmed person → STATUSTEXT (rate-limited per track) and the configured marking."""
+
+    def __init__(self, hub: TelemetryHub, config: SardConfig) -> None:
+        self._out = MavlinkOut(hub, config.mavlink)
+
+    async def report(self, person: PersonReport) -> None:
+        where = person.where
+        await self._out.report_person(
+            where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id
+        )
+
+
+class SessionAlerts:
+    """Sessions from the armed state, and the once-per-session webhook alert."""
+
+    def __init__(self, hub: TelemetryHub, metrics: Metrics, config: SardConfig) -> None:
+        self._hub = hub
+        self._metrics = metrics
+        self._cfg = config
+        self.service = AlertService(config.alerts, resolve_state_dir(config.service.state_dir))
+        self._sessions = SessionTracker(resume_s=config.alerts.session_resume_s)
+        self._model = config.detect.model or "default"
+        self._reported = {"delivered": 0, "failed": 0}
+        self._seen: set[tuple[str, int]] = set()
+        """(session, track) pairs already handed to the alert service."""
+
+    async def run(self) -> None:
+        """The durable sender, the session watcher and the alert metrics, together."""
+        async with self.service:
+            self._sessions = SessionTracker(
+                resume=await self.service.open_session(), resume_s=self._cfg.alerts.session_resume_s
+            )
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self.service.run(), name="alert sender")
+                tg.create_task(self._watch_sessions(), name="sessions")
+                tg.create_task(self._export_metrics(), name="alert metrics")
+
+    async def _watch_sessions(self) -> None:
+        await self._hub.wait_connected(None)
+        changes = aiter(self._hub.armed_changes())
+        try:
+            async with asyncio.timeout(ARMING_GRACE_S):
+                armed = await anext(changes)
+        except TimeoutError:
+            session = self._sessions.start_without_arming()
+            await self.service.record_session(session)
+            log.info("session_without_arming", session=session.id)
+            return
+        while True:
+            changed = self._sessions.armed() if armed else self._sessions.disarmed()
+            if changed is not None:
+                await self.service.record_session(changed)
+            armed = await anext(changes)
+
+    async def _export_metrics(self) -> None:
+        while True:
+            state = self.service.state()
+            for key, total in (("delivered", state.delivered), ("failed", state.failed)):
+                if total > self._reported[key]:
+                    self._metrics.alerts.labels(state=key).inc(total - self._reported[key])
+                    self._reported[key] = total
+            await asyncio.sleep(1.0)
+
+    async def raise_alert(self, person: PersonReport) -> str | None:
+        session = self._sessions.current
+        where = person.where
+        track_id = person.track.track_id
+        if session is None or not session.open:
+            return None
+        if (session.id, track_id) in self._seen:
+            return None
+        self._seen.add((session.id, track_id))
+        pose = person.pose
+        drone = (
+            DronePose(pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg)
+            if pose is not None
+            else DronePose(math.nan, math.nan)
+        )
+        ids = person.outcome.update.track_ids
+        boxes = [Box(*d.box, d.score, ids[i]) for i, d in enumerate(person.outcome.detections)]
+        wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
+        alert_id = await self.service.raise_alert(
+            session.id,
+            track_id=track_id,
+            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+            confidence=person.confidence,
+            detected_at=wall_at_capture,
+            drone=drone,
+            detections=boxes,
+            frame=person.frame.image,
+            model=self._model,
+            gsd_m=self._gsd_m(person),
+            session_kind=session.kind,
+            session_started_at=session.started_at,
+        )
+        if alert_id is not None:
+            self._metrics.alerts.labels(state="queued").inc()
+            log.info("alert_raised", alert=alert_id, session=session.id,
+                     track=person.track.track_id, lat=where.lat_deg, lon=where.lon_deg,
+                     sigma_m=where.sigma_m, confidence=person.confidence)  # fmt: skip
+        return alert_id
+
+    def _gsd_m(self, person: PersonReport) -> float | None:
+        """Metres per pixel at the person: slant range over the focal length."""
+        pose, where = person.pose, person.where
+        if pose is None:
+            return None
+        drone = GroundPoint(pose.lat_deg, pose.lon_deg, where.cov_ne, 0.0)
+        slant = math.hypot(ground_distance_m(drone, where), pose.alt_m)
+        cam = self._cfg.camera
+        fx = cam.fx or (person.frame.width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
+        return slant / fx
+
+    def checks(self) -> list[Check]:
+        state = self.service.state()
+        out = []
+        if state.degraded:
+            out.append(Check.degraded("outbox", state.degraded))
+        else:
+            out.append(Check.ok("outbox", f"{state.queued} queued, {state.delivered} delivered"))
+        if state.endpoint_disabled:
+            out.append(Check.degraded("webhook", f"endpoint disabled: {state.endpoint_disabled}"))
+        elif state.failed:
+            out.append(
+                Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
+            )
+        return out
+
+
+def build_service(config: SardConfig) -> Service:
+    """The daemon `sard run` starts: every stage, MAVLink reports and webhook alerts."""
+    return Service(
+        config,
+        reporter_factory=lambda hub: MavlinkReporter(hub, config),
+        alerts_factory=lambda hub, metrics: SessionAlerts(hub, metrics, config),
+    )

@@ -1,0 +1,86 @@
+"""The whole daemon on loopback: a real aerial frame with a person, the fake autopilot, a real
+webhook receiver verifying signatures. One alert per session, STATUSTEXT at the autopilot."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from sard.alerts.receiver import Receiver
+from sard.config import parse_config
+from sard.service.wiring import build_service
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.scenario import Flight, Scenario
+
+pytestmark = pytest.mark.e2e
+
+SECRET = "whsec_" + "c2FyZC10ZXN0LXNlY3JldC0xMjM0NTY3ODkw"
+HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=15.0))
+
+
+async def until(pred: object, within_s: float, what: str) -> None:
+    assert callable(pred)
+    for _ in range(int(within_s * 10)):
+        if pred():
+            return
+        await asyncio.sleep(0.1)
+    raise AssertionError(f"no {what} within {within_s} s")
+
+
+async def test_one_alert_per_session_and_statustext(
+    shared_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    model = os.environ.get("SARD_MODEL") or str(shared_dir / "models/yolox_nano_coco_dyn.onnx")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    shutil.copy(shared_dir / "data/images/panel1.png", frames / "0.png")  # a person at 0.42
+    monkeypatch.setenv("SARD_WEBHOOK_SECRET", SECRET)
+    link = free_udp_port()
+    async with Receiver(SECRET) as rx:
+        cfg = parse_config(
+            {
+                "service": {"state_dir": str(tmp_path / "state")},
+                "camera": {"source": str(frames), "fps": 5.0, "loop": True, "width": 328,
+                           "height": 259},
+                "detect": {"model": model, "tiling": "off", "input_size": 320},
+                "telemetry": {"connect": f"udpin://127.0.0.1:{link}"},
+                "mavlink": {"statustext_interval_s": 1.0},
+                "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.2},
+                "health": {"port": 0},
+            }
+        )  # fmt: skip
+        with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=HOVER) as fake:
+            service = build_service(cfg)
+            task = asyncio.create_task(service.run(), name="daemon under test")
+            try:
+                await rx.wait_for(1, within_s=40)
+                await until(
+                    lambda: any(s.text.startswith("SAR PERSON ") for s in fake.statustexts),
+                    10, "STATUSTEXT at the autopilot",
+                )  # fmt: skip
+                await asyncio.sleep(2.0)  # more frames, more confirmations: still one alert
+            finally:
+                service.stop()
+                await asyncio.wait_for(task, timeout=10)
+        assert len(rx.deliveries) == 1
+        payload = rx.deliveries[0].payload
+        assert payload["type"] == "person_found"
+        assert payload["links"]["geo"].startswith("geo:")
+        assert rx.deliveries[0].id == payload["alert_id"]
+    track = f"trk {payload['track_id']} "
+    report = next(s for s in fake.statustexts if track in s.text)
+    first_chunk = report.chunks[0].rstrip("\0").rstrip(" |")
+    assert len(first_chunk) <= 50
+    assert re.fullmatch(r"SAR PERSON -?\d+\.\d{6},-?\d+\.\d{6} \d{1,3}%", first_chunk), first_chunk
+    lat, lon = (float(x) for x in first_chunk.split()[2].split(","))
+    assert abs(lat - payload["fix"]["lat"]) < 2e-6
+    assert abs(lon - payload["fix"]["lon"]) < 2e-6
+    alert_files = list((tmp_path / "state" / "alerts").glob("*.json"))
+    assert [p.stem for p in alert_files] == [payload["alert_id"]]
+    assert SECRET not in alert_files[0].read_text(encoding="utf-8")
+    await asyncio.get_running_loop().shutdown_default_executor()
