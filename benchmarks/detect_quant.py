@@ -1,6 +1,7 @@
 """Quantization study: latency (interleaved, same process) and mAP@0.5 of fp32 vs variants.
 
-    nice -n 10 .venv/bin/python benchmarks/detect_quant.py --model ../shared/models/yolox_nano_coco_dyn.onnx \
+    nice -n 10 .venv/bin/python benchmarks/detect_quant.py \
+        --model ../shared/models/yolox_nano_coco_dyn.onnx \
         --calib /tmp/calib --variants int8,int8-pt,int8-qop --eval-limit 76
 
 Variants: name → `QuantOptions`; see VARIANTS. Calibration images must come from train splits.
@@ -18,10 +19,10 @@ import numpy as np
 
 from sard.detect.detector import Detector, Settings
 from sard.detect.eval import evaluate, load_dataset
-from sard.detect.quantize import QuantOptions, quantize
+from sard.detect.quantize import Mode, QuantOptions, quantize
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-VARIANTS: dict[str, tuple[str, QuantOptions]] = {
+VARIANTS: dict[str, tuple[Mode, QuantOptions]] = {
     "int8": ("int8", QuantOptions()),
     "int8-all": ("int8", QuantOptions(exclude_tail=False)),
     "int8-pt": ("int8", QuantOptions(per_channel=False)),
@@ -90,8 +91,11 @@ def main() -> None:
     for name, det in dets.items():
         acc = accuracy(det, sets, args.eval_limit) if sets else {}
         row = {
-            "model": src.name, "variant": name, "size": args.size,
-            "bytes": det.path.stat().st_size, "run_ms": round(lat[name], 2),
+            "model": src.name,
+            "variant": name,
+            "size": args.size,
+            "bytes": det.path.stat().st_size,
+            "run_ms": round(lat[name], 2),
             "speedup": round(lat["fp32"] / lat[name], 3),
             **{f"map50_{k}": round(v, 4) for k, v in acc.items()},
         }

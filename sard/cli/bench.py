@@ -31,7 +31,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_model_args(parser, tiling=False)
     parser.add_argument("--sizes", default="640", help="comma-separated input sizes")
     parser.add_argument("--modes", default="fp32", help="comma-separated: fp32,int8,w8a16")
-    parser.add_argument("--tiling", default="off", help="comma-separated: off, auto, RxC")
+    parser.add_argument(
+        "--tiling", dest="tilings", default="off", help="comma-separated: off, auto, RxC"
+    )
     parser.add_argument("--alt", type=float, help="altitude for auto tiling, m")
     parser.add_argument("--hfov", type=float, help="horizontal FOV for auto tiling, deg")
     parser.add_argument("--image", help="frame to run (default: 1920x1080 noise)")
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
                     threads=cfg.threads,
                     settings=Settings.from_config(cfg),
                 )
-                for tiling in (t for t in args.tiling.split(",") if t):
+                for tiling in (t for t in args.tilings.split(",") if t):
                     row = bench(
                         det,
                         frame,

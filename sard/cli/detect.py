@@ -12,9 +12,10 @@ from typing import Any
 
 import cv2
 import numpy as np
+from pydantic import ValidationError
 
 from sard.cli.output import emit_json, emit_line
-from sard.config import load_config
+from sard.config import format_validation_errors, load_config
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult, Settings
 from sard.detect.store import resolve_model
@@ -47,9 +48,8 @@ def detect_config(args: argparse.Namespace) -> DetectConfig:
             overrides[key] = value
     try:
         return DetectConfig.model_validate({**base.model_dump(), **overrides})
-    except ValueError as err:
-        first = str(err).splitlines()
-        raise UsageError(f"bad option: {' '.join(first[1:3]).strip()}") from err
+    except ValidationError as err:
+        raise UsageError(f"bad option: {'; '.join(format_validation_errors(err))}") from err
 
 
 def load_detector(cfg: DetectConfig, *, settings: Settings | None = None) -> Detector:

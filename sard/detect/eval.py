@@ -24,6 +24,8 @@ from tqdm import tqdm
 from sard.detect.quantize import IMAGE_EXT
 from sard.errors import InputError
 
+tqdm.monitor_interval = 0  # no monitor thread outliving the progress bar
+
 EVAL_CONF = 0.001
 """Detections below this never count (COCO practice)."""
 

@@ -33,9 +33,7 @@ def nms(c: Candidates, iou: float, max_det: int) -> Candidates:
         return c
     xywh = c.boxes.copy()
     xywh[:, 2:] -= xywh[:, :2]
-    keep = cv2.dnn.NMSBoxesBatched(
-        xywh.tolist(), c.scores.tolist(), c.class_ids.tolist(), 0.0, iou, top_k=max_det
-    )
+    keep = cv2.dnn.NMSBoxesBatched(xywh.tolist(), c.scores.tolist(), c.class_ids.tolist(), 0.0, iou)
     idx = np.asarray(keep, dtype=np.int64).reshape(-1)[:max_det]
     return Candidates(c.boxes[idx], c.scores[idx], c.class_ids[idx])
 

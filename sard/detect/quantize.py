@@ -93,9 +93,28 @@ class _Reader(CalibrationDataReader):  # type: ignore[misc]
         self._it = iter(self._images)
 
 
+def _fixed_convs(model: onnx.ModelProto) -> set[str]:
+    """Convs that are arithmetic, not learned: Ultralytics' DFL (1 output channel whose weights
+    are 0, 1, …, reg_max-1), an expectation over a softmax of box-distance bins."""
+    weights = {t.name: t for t in model.graph.initializer}
+    fixed = set()
+    for node in model.graph.node:
+        if node.op_type != "Conv" or len(node.input) < 2 or node.input[1] not in weights:
+            continue
+        w = onnx.numpy_helper.to_array(weights[node.input[1]])
+        if w.shape[0] == 1 and w.size > 1 and np.allclose(w.ravel(), np.arange(w.size)):
+            fixed.add(node.name)
+    return fixed
+
+
 def tail_nodes(model: onnx.ModelProto) -> list[str]:
-    """Names of the nodes after the last convolutions (no Conv reachable downstream)."""
+    """Names of the nodes after the last learned convolutions (none reachable downstream).
+
+    Everything there mixes or decodes outputs (box pixels next to probabilities, softmax over
+    DFL bins) and loses most of its precision in 8 bits; the DFL conv itself counts as tail.
+    """
     nodes = list(model.graph.node)
+    fixed = _fixed_convs(model)
     consumers: dict[str, list[int]] = {}
     for i, node in enumerate(nodes):
         for name in node.input:
@@ -104,15 +123,15 @@ def tail_nodes(model: onnx.ModelProto) -> list[str]:
     for i in reversed(_topological(nodes)):
         node = nodes[i]
         reaches_conv[i] = any(
-            nodes[j].op_type in ("Conv", "ConvTranspose") or reaches_conv[j]
+            _learned(nodes[j], fixed) or reaches_conv[j]
             for out in node.output
             for j in consumers.get(out, [])
         )
-    return [
-        n.name
-        for i, n in enumerate(nodes)
-        if not reaches_conv[i] and n.op_type not in ("Conv", "ConvTranspose") and n.name
-    ]
+    return [n.name for i, n in enumerate(nodes) if not reaches_conv[i] and not _learned(n, fixed)]
+
+
+def _learned(node: onnx.NodeProto, fixed: set[str]) -> bool:
+    return node.op_type in ("Conv", "ConvTranspose") and node.name not in fixed
 
 
 def _topological(nodes: Sequence[onnx.NodeProto]) -> list[int]:

@@ -25,6 +25,8 @@ DEFAULT_MODEL = "yolox_nano_coco_dyn.onnx"
 """The permissive default detector (YOLOX-nano COCO, Apache-2.0)."""
 DEFAULT_SOURCE = "../shared/models/yolox_nano_coco_dyn.onnx"
 
+tqdm.monitor_interval = 0  # no monitor thread: a progress bar must not outlive its download
+
 
 def store_dir() -> Path:
     """Where installed models live (not created here)."""

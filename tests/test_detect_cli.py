@@ -1,0 +1,102 @@
+"""`sard detect`, `sard eval`, `sard bench`, `sard model inspect` through the real CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from sard.cli.main import main
+from sard.detect.synthetic import constant_head_model, tiny_manifest
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+PANELS = SHARED / "data" / "images"
+
+
+def _real_model() -> Path:
+    env = os.environ.get("SARD_MODEL")
+    path = Path(env) if env else SHARED / "models" / "yolox_nano_coco_dyn.onnx"
+    if not path.is_file() or not PANELS.is_dir():
+        pytest.skip(f"needs a model at {path} and {PANELS} (set SARD_MODEL / mount ../shared)")
+    return path
+
+
+def _lines(text: str) -> list[dict[str, object]]:
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def test_detect_json_lines_and_bad_image(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    model = _real_model()
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(b"\x89PNG not really")
+    images = [str(PANELS / "panel1.png"), str(broken), str(PANELS / "panel2.png")]
+    code = main(["detect", *images, "--model", str(model), "--json", "--save",
+                 str(tmp_path / "out")])  # fmt: skip
+    out = _lines(capsys.readouterr().out)
+    assert code == 2  # one image was unreadable; the others still ran
+    assert [o["image"] for o in out] == images
+    assert out[1] == {"image": str(broken), "error": "unreadable image"}
+    first = out[0]
+    assert (first["width"], first["height"]) == (328, 259)
+    dets = first["detections"]
+    assert isinstance(dets, list) and dets and dets[0]["class"] == "person"
+    assert set(dets[0]) == {"box", "score", "class"}
+    assert (tmp_path / "out" / "panel1.jpg").is_file()
+
+
+def test_detect_missing_model_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["detect", "x.png", "--model", str(tmp_path / "nope.onnx")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "nope.onnx not found" in err and len(err.strip().splitlines()) == 1
+
+
+def test_detect_bad_tiling_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["detect", "x.png", "--tiling", "three"]) == 2
+    assert "tiling" in capsys.readouterr().err
+
+
+def test_model_inspect_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.8, 0.1]],
+                                manifest=tiny_manifest())  # fmt: skip
+    assert main(["model", "inspect", str(model), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["manifest"]["head"] == "yolov5"
+    assert info["manifest_source"].endswith("m.json")
+    assert info["outputs"][0]["shape"] == [1, 1, 7]
+
+
+def test_bench_json_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.8, 0.1]],
+                                manifest=tiny_manifest())  # fmt: skip
+    code = main(["bench", "--model", str(model), "--sizes", "64,96", "--tiling", "off,2x2",
+                 "--runs", "3", "--warmup", "1", "--json"])  # fmt: skip
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["size"], r["tiling"], r["passes"]) for r in rows] == [
+        (64, "off", 1),
+        (64, "2x2", 5),
+        (96, "off", 1),
+        (96, "2x2", 5),
+    ]
+    for r in rows:
+        assert r["detect_ms_median"] >= r["overhead_ms_median"] >= 0
+        assert {"model", "mode", "run_ms_median"} <= set(r)
+
+
+def test_eval_json_on_a_tiny_aerial_subset(capsys: pytest.CaptureFixture[str]) -> None:
+    model = _real_model()
+    dataset = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches"
+    if not dataset.is_dir():
+        pytest.skip(f"{dataset} absent")
+    code = main(["eval", str(dataset), "--split", "eval", "--limit", "3", "--model", str(model),
+                 "--size", "416", "--tiling", "off", "--no-progress", "--json"])  # fmt: skip
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["images"] == 3 and result["instances"] > 0
+    for key in ("precision", "recall", "f1", "map50", "map50_95"):
+        assert 0.0 <= result[key] <= 1.0
