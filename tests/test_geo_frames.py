@@ -96,9 +96,10 @@ def test_quaternion_builder_matches_angle_builder(
 
 
 @settings(max_examples=60, deadline=None)
-@given(angle, st.floats(-90.0, -1.0), st.floats(-10.0, 10.0), st.floats(-10.0, 10.0))
+@given(angle, st.floats(-130.0, -1.0), st.floats(-10.0, 10.0), st.floats(-10.0, 10.0))
 def test_heading_pitch_and_biases(yaw: float, g_pitch: float, hb: float, pb: float) -> None:
     o = orientation_from_angles(yaw, gimbal_pitch_deg=g_pitch)
+    # Continuous through the nadir: −100° is 10° past it, looking back (not −80° turned round).
     assert o.pitch_deg[0] == pytest.approx(g_pitch, abs=1e-9)
     assert ((o.heading_deg[0] - yaw + 180) % 360 - 180) == pytest.approx(0.0, abs=1e-9)
     # A bias on the quaternion path equals the bias added to the angles (no gimbal roll).
