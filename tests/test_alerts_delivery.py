@@ -29,7 +29,7 @@ from sard.alerts.geocode import Place
 from sard.alerts.outbox import OutboxStore
 from sard.alerts.receiver import Receiver
 from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after
-from sard.alerts.service import AlertService
+from sard.alerts.service import AlertService, redact_url
 from sard.alerts.session import SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
@@ -500,6 +500,14 @@ def assert_not_in_files(folder: Path, needles: list[bytes]) -> None:
         data = path.read_bytes()
         for needle in needles:
             assert needle not in data, path
+
+
+def test_webhook_urls_are_redacted_in_logs_and_repr(tmp_path: Path) -> None:
+    url = "https://hooks.example.com:8443/services/T000/B000/XXXXSECRET?token=abc"
+    assert redact_url(url) == "https://hooks.example.com:8443/…"
+    assert redact_url("http://127.0.0.1/") == "http://127.0.0.1/"
+    svc = service(config(url), tmp_path, make_secret())
+    assert "XXXXSECRET" not in repr(svc) and "token" not in repr(svc)
 
 
 def test_missing_or_malformed_secret_is_a_config_error(tmp_path: Path) -> None:

@@ -138,6 +138,7 @@ class Receiver:
 
     def hang_next(self, times: int = 1) -> None:
         """Hold the next ``times`` requests without answering (until `stop` or `release`)."""
+        self._release.clear()
         self._faults.append(_Fault(503, None, remaining=times, hang=True))
 
     def release(self) -> None:

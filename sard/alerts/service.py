@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self, TypeVar
+from urllib.parse import urlsplit
 
 import aiohttp
 import numpy as np
@@ -150,7 +151,8 @@ class AlertService:
         self._closed = False
 
     def __repr__(self) -> str:
-        return f"AlertService(url={self._url!r}, state_dir={str(self.state_dir)!r})"
+        url = redact_url(self._url) if self._url else None
+        return f"AlertService(url={url!r}, state_dir={str(self.state_dir)!r})"
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -651,7 +653,7 @@ class AlertService:
         self._last_error = reason
         log.error(
             "webhook.disabled",
-            url=url,
+            url=redact_url(url),
             reason=reason,
             hint="queued alerts are kept; fix the receiver and re-enable the endpoint",
         )
@@ -671,6 +673,15 @@ class AlertService:
                 item.durable, item.dirty = True, False
             if item.row.state != "queued":
                 del self._items[item.row.id]
+
+
+def redact_url(url: str) -> str:
+    """``scheme://host[:port]/…``: webhook paths and queries often are credentials (Slack…)."""
+    parts = urlsplit(url)
+    host = parts.hostname or "?"
+    port = f":{parts.port}" if parts.port else ""
+    rest = "/…" if parts.path.strip("/") or parts.query else "/"
+    return f"{parts.scheme}://{host}{port}{rest}"
 
 
 def _persister(item: _Item) -> Callable[[OutboxStore], None]:
