@@ -91,7 +91,8 @@ class SceneRenderer:
     """Frames of a `SceneSpec` for any scenario time or pose, with their truth.
 
     ``width``/``height``/``hfov_deg``/``vfov_deg`` override the scene's `[scene]` settings
-    (e.g. small frames in tests). Building the renderer draws the ground texture once.
+    (e.g. small frames in tests). Building the renderer draws the ground texture once (or
+    takes ``ground``, e.g. one texture shared by many renderers of the same field).
     """
 
     def __init__(
@@ -102,6 +103,7 @@ class SceneRenderer:
         height: int | None = None,
         hfov_deg: float | None = None,
         vfov_deg: float | None = None,
+        ground: Ground | None = None,
     ) -> None:
         st = spec.settings
         self.spec = spec
@@ -109,7 +111,9 @@ class SceneRenderer:
             width or st.width, height or st.height, hfov_deg or st.hfov_deg, vfov_deg or st.vfov_deg
         )
         extent = st.extent_m or _auto_extent(spec)
-        self.ground: Ground = make_ground(st.seed, extent, st.ground_res_m, st.max_texture_px)
+        self.ground: Ground = ground or make_ground(
+            st.seed, extent, st.ground_res_m, st.max_texture_px
+        )
         self._upright = [self._person_sprites(p) for p in spec.persons]
         self._shadow_cache: dict[float, sprites.Sprite] = {}
         sun = math.radians(st.sun_azimuth_deg)

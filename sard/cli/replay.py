@@ -1,0 +1,137 @@
+"""`sard replay` — the offline mode: a recorded video and its flight log (DJI .SRT, CSV or JSONL)
+through the same detect → geolocate → track core as the daemon, with CSVs and an HTML report."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from sard.cli.output import emit_error, emit_json, emit_line, emit_table
+from sard.config import SardConfig, load_config
+from sard.detect.detector import Detector
+from sard.errors import EXIT_OK, UsageError
+from sard.replay.report import write_report
+from sard.replay.run import nearest_error_m, probe_video, replay
+from sard.replay.telemetry import read_flight_log
+
+
+def _latlon(text: str) -> tuple[float, float]:
+    try:
+        lat_s, lon_s = text.split(",")
+        lat, lon = float(lat_s), float(lon_s)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON, got {text!r}") from err
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"LAT,LON out of range: {text!r}")
+    return lat, lon
+
+
+def _pitch(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from err
+    if not -90 <= value <= 30:
+        raise argparse.ArgumentTypeError("gimbal pitch must be in [-90, 30] degrees")
+    return value
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "replay", help="replay a recorded flight (video + DJI .SRT or log)", description=__doc__
+    )
+    p.add_argument("--video", type=Path, required=True, help="the video file (MP4, MOV, AVI…)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--srt", type=Path, help="DJI .SRT telemetry of the video")
+    src.add_argument("--log", type=Path, help="CSV or JSONL telemetry (t, lat, lon, alt_m, …)")
+    p.add_argument(
+        "--truth",
+        type=_latlon,
+        action="append",
+        default=[],
+        metavar="LAT,LON",
+        help="a person's true position (repeatable): errors per frame and track",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="output folder (default: replay-<video name>)"
+    )
+    p.add_argument("--config", type=Path, default=None, help="sard TOML config (camera, detect…)")
+    p.add_argument("--model", default=None, help="ONNX model (overrides [detect] model)")
+    p.add_argument(
+        "--gimbal-pitch",
+        type=_pitch,
+        default=-90.0,
+        metavar="DEG",
+        help="gimbal pitch when the log has none (default -90 = nadir)",
+    )
+    p.add_argument(
+        "--time-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="log time = video time + S (default 0: the SRT's own timecodes)",
+    )
+    p.add_argument("--fps", type=float, default=None, help="override the video's frame rate")
+    p.add_argument("--no-annotate", action="store_true", help="do not write annotated frames")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config) if args.config else SardConfig()
+    if args.model:
+        cfg = cfg.model_copy(update={"detect": cfg.detect.model_copy(update={"model": args.model})})
+    if args.fps is not None and not (math.isfinite(args.fps) and 0 < args.fps <= 1000):
+        raise UsageError("--fps must be in (0, 1000]")
+    info = probe_video(args.video, args.fps)
+    flight = read_flight_log(args.srt or args.log)
+    for w in flight.warnings[:20]:
+        emit_error(f"warning: {w}")
+    if len(flight.warnings) > 20:
+        emit_error(f"warning: … {len(flight.warnings) - 20} more bad telemetry lines")
+    detector = Detector.from_config(cfg.detect)
+    out = args.out or Path(f"replay-{args.video.stem}")
+    total = info.frames or None
+    with tqdm(total=total, unit="frame", file=sys.stderr, disable=args.no_progress,
+              desc="replay") as bar:  # fmt: skip
+        res = replay(
+            args.video, flight, out, cfg, detector,
+            truth=args.truth, default_gimbal_pitch_deg=args.gimbal_pitch,
+            time_offset_s=args.time_offset, fps=args.fps,
+            annotate_frames=not args.no_annotate, progress=bar.update,
+        )  # fmt: skip
+    report = write_report(res, args.video.name)
+    tracks = []
+    for t in res.confirmed:
+        pos = t.position
+        if pos is None:
+            continue
+        tracks.append({
+            "track": t.track_id, "hits": t.hits, "fixes": len(t.fixes),
+            "lat": pos.lat_deg, "lon": pos.lon_deg, "sigma_m": pos.sigma_m,
+            "error_m": nearest_error_m(pos.lat_deg, pos.lon_deg, args.truth),
+        })  # fmt: skip
+    summary = {
+        "video": str(args.video), "telemetry": flight.source, "telemetry_kind": flight.kind,
+        "frames": res.frames_read, "frames_with_pose": res.frames_posed,
+        "frames_without_pose": res.frames_without_pose, "bad_telemetry_lines": len(flight.warnings),
+        "detections": res.detections, "fixes": res.fixes, "fps": res.fps,
+        "detect_s": res.detect_s, "wall_s": res.wall_s, "tracks": tracks,
+        "out": str(out), "report": str(report),
+        "annotated_frames": [str(p) for p in res.annotated],
+    }  # fmt: skip
+    if args.json:
+        emit_json(summary)
+        return EXIT_OK
+    emit_line(
+        f"{res.frames_read} frames ({res.frames_posed} with telemetry), "
+        f"{res.detections} detections, {res.fixes} fixes, {res.fps:.2f} frames/s"
+    )
+    emit_table(tracks, ["track", "hits", "fixes", "lat", "lon", "sigma_m", "error_m"])
+    emit_line(f"report: {report}")
+    return EXIT_OK

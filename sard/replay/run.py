@@ -1,0 +1,351 @@
+"""The offline replay: a video and its flight log through the daemon's per-frame core.
+
+Frames are decoded on a reader thread (bounded queue) while the detector runs, so decoding
+hides behind inference; each frame's video time ``t = index / fps`` picks the interpolated
+telemetry sample, which becomes a `CameraPose` exactly as the daemon's would (datum,
+earth-framed gimbal, calibration biases); `FrameProcessor` does the rest — the same fixes,
+tracks and confirmations as `sard run`. Frames outside the log's span are counted, not
+processed.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import structlog
+
+from sard.alerts.annotate import Box, annotate
+from sard.config import SardConfig
+from sard.detect.detector import Detector
+from sard.errors import InputError, RuntimeFailure
+from sard.geo.frames import orientation_from_angles
+from sard.replay.telemetry import FlightLog, Sample
+from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
+from sard.track import GroundPoint, Track, ground_distance_m
+
+log = structlog.get_logger("sard.replay")
+
+Image = npt.NDArray[np.uint8]
+QUEUE_FRAMES = 4
+
+
+@dataclass(frozen=True, slots=True)
+class VideoInfo:
+    path: Path
+    fps: float
+    frames: int
+    """From the container; 0 when it does not say."""
+    width: int
+    height: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.frames / self.fps if self.frames else math.inf
+
+
+def probe_video(path: Path, fps: float | None = None) -> VideoInfo:
+    """Open ``path`` once for its frame rate, frame count and size (`InputError` if unreadable)."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such video file")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise InputError(f"{path}: OpenCV cannot open this video")
+        rate = fps or float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        if not (math.isfinite(rate) and rate > 0):
+            raise InputError(f"{path}: the video does not say its frame rate; pass --fps")
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        ok, frame = cap.read()
+        if not ok or frame is None:
+            raise InputError(f"{path}: no frame could be decoded")
+        h, w = frame.shape[:2]
+    finally:
+        cap.release()
+    return VideoInfo(path, rate, max(0, count), int(w), int(h))
+
+
+@contextmanager
+def decoded_frames(path: Path, depth: int = QUEUE_FRAMES) -> Iterator[Iterator[tuple[int, Image]]]:
+    """Frames of ``path`` decoded on a reader thread; the thread is joined on exit."""
+    q: queue.Queue[tuple[int, Image] | BaseException | None] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: tuple[int, Image] | BaseException | None) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def reader() -> None:
+        cap = cv2.VideoCapture(str(path))
+        try:
+            i = 0
+            while not stop.is_set():
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    break
+                if not put((i, np.asarray(frame, dtype=np.uint8))):
+                    return
+                i += 1
+        except BaseException as err:  # handed to the consumer, which re-raises it
+            put(err)
+            return
+        finally:
+            cap.release()
+        put(None)
+
+    thread = threading.Thread(target=reader, name="replay-decode", daemon=True)
+    thread.start()
+
+    def items() -> Iterator[tuple[int, Image]]:
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            if isinstance(item, BaseException):
+                raise RuntimeFailure(f"{path}: decoding failed: {item}") from item
+            yield item
+
+    try:
+        yield items()
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+
+
+def camera_pose(s: Sample, cfg: SardConfig, default_gimbal_pitch_deg: float) -> CameraPose | str:
+    """The camera pose of a telemetry sample, or why there is none.
+
+    Same rules as the daemon's `sard.service.poses.camera_pose`: ``datum = relative`` uses the
+    height above take-off, ``amsl`` the AMSL altitude minus ``geo.ground_elevation_m``; the
+    gimbal is earth-framed (DJI's gimbal angles are), its yaw from north, defaulting to the
+    vehicle heading; a log without gimbal pitch uses ``default_gimbal_pitch_deg``.
+    """
+    if cfg.geo.datum == "amsl":
+        alt = s.alt_amsl_m - cfg.geo.ground_elevation_m
+        if math.isnan(alt):
+            return "no AMSL altitude in the log (datum = amsl)"
+    else:
+        alt = s.alt_m
+        if math.isnan(alt):
+            return "no height above take-off in the log (rel_alt); try [geo] datum = amsl"
+    heading = s.yaw_deg if not math.isnan(s.yaw_deg) else s.gimbal_yaw_deg
+    if math.isnan(heading):
+        return "no heading in the log"
+    cam_yaw = heading if math.isnan(s.gimbal_yaw_deg) else s.gimbal_yaw_deg
+    pitch = default_gimbal_pitch_deg if math.isnan(s.gimbal_pitch_deg) else s.gimbal_pitch_deg
+    roll = 0.0 if math.isnan(s.gimbal_roll_deg) else s.gimbal_roll_deg
+    c = cfg.camera
+    orientation = orientation_from_angles(
+        heading,
+        0.0 if math.isnan(s.pitch_deg) else s.pitch_deg,
+        0.0 if math.isnan(s.roll_deg) else s.roll_deg,
+        gimbal_pitch_deg=pitch,
+        gimbal_yaw_deg=cam_yaw - heading,
+        gimbal_roll_deg=roll,
+        gimbal_frame="earth",
+        heading_bias_deg=c.heading_bias_deg,
+        gimbal_pitch_bias_deg=c.gimbal_pitch_bias_deg,
+    )
+    return CameraPose(s.t, s.lat_deg, s.lon_deg, alt, orientation, heading % 360, s.alt_amsl_m)
+
+
+@dataclass(slots=True)
+class ReplayResult:
+    """What a replay produced (the files are in ``out_dir``)."""
+
+    out_dir: Path
+    video: VideoInfo
+    frames_read: int = 0
+    frames_posed: int = 0
+    frames_without_pose: int = 0
+    detections: int = 0
+    fixes: int = 0
+    wall_s: float = 0.0
+    detect_s: float = 0.0
+    confirmed: list[Track] = field(default_factory=list)
+    annotated: list[Path] = field(default_factory=list)
+    path: list[tuple[float, float, float]] = field(default_factory=list)
+    """(t, lat, lon) of the vehicle per processed frame."""
+    fix_rows: list[dict[str, Any]] = field(default_factory=list)
+    truth: list[tuple[float, float]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        return self.frames_read / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def nearest_error_m(lat: float, lon: float, truth: Sequence[tuple[float, float]]) -> float:
+    if not truth or not (math.isfinite(lat) and math.isfinite(lon)):
+        return math.nan
+    p = GroundPoint(lat, lon, np.eye(2), 0.0)
+    return min(ground_distance_m(p, GroundPoint(a, b, np.eye(2), 0.0)) for a, b in truth)
+
+
+DET_COLUMNS = ("frame", "t", "x1", "y1", "x2", "y2", "score", "track", "lat", "lon", "sigma_m",
+               "status", "error_m")  # fmt: skip
+TRACK_COLUMNS = ("track", "confirmed", "hits", "first_seen", "last_seen", "median_score",
+                 "n_fixes", "lat", "lon", "sigma_m", "error_m")  # fmt: skip
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else f"{v:.8g}"
+    return v
+
+
+def replay(
+    video: Path,
+    flight: FlightLog,
+    out_dir: Path,
+    cfg: SardConfig,
+    detector: Detector,
+    *,
+    truth: Sequence[tuple[float, float]] = (),
+    default_gimbal_pitch_deg: float = -90.0,
+    time_offset_s: float = 0.0,
+    fps: float | None = None,
+    annotate_frames: bool = True,
+    progress: Callable[[int], None] | None = None,
+) -> ReplayResult:
+    """Replay ``video`` against ``flight`` (log time = video time + ``time_offset_s``)."""
+    info = probe_video(video, fps)
+    lo, hi = flight.t_first - time_offset_s, flight.t_end - time_offset_s
+    if hi < 0 or lo > info.duration_s:
+        raise InputError(
+            f"no overlap between the video ({video.name}: 0–{info.duration_s:.2f} s) and the "
+            f"telemetry ({Path(flight.source).name}: {flight.t_first:.2f}–{flight.t_end:.2f} s"
+            f"{f', offset {time_offset_s:g} s' if time_offset_s else ''})"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    frames_dir = out_dir / "frames"
+    proc = FrameProcessor(cfg)
+    res = ReplayResult(out_dir, info, truth=list(truth), warnings=list(flight.warnings))
+    hfov = float(proc.intrinsics(info.width, info.height).hfov_deg[0])
+    t_wall = time.perf_counter()
+    with (
+        (out_dir / "detections.csv").open("w", newline="", encoding="utf-8") as det_fh,
+        decoded_frames(video) as frames,
+    ):
+        writer = csv.writer(det_fh)
+        writer.writerow(DET_COLUMNS)
+        for index, image in frames:
+            res.frames_read += 1
+            t = index / info.fps
+            sample = flight.at(t + time_offset_s)
+            if sample is None:
+                res.frames_without_pose += 1
+                if progress:
+                    progress(1)
+                continue
+            pose = camera_pose(sample, cfg, default_gimbal_pitch_deg)
+            refusal = pose if isinstance(pose, str) else None
+            cam = None if isinstance(pose, str) else pose
+            h, w = image.shape[:2]
+            d0 = time.perf_counter()
+            found = detector.detect(image, alt_m=cam.alt_m if cam else None, hfov_deg=hfov)
+            res.detect_s += time.perf_counter() - d0
+            out = proc.process(t, width=w, height=h, detections=found.detections, pose=cam,
+                               refusal=refusal)  # fmt: skip
+            res.frames_posed += 1
+            res.path.append((t, sample.lat_deg, sample.lon_deg))
+            _write_detections(writer, res, index, out)
+            if annotate_frames:
+                for track in out.update.newly_confirmed:
+                    fx = float(proc.intrinsics(w, h).fx[0])
+                    res.annotated.append(
+                        _annotate(frames_dir, index, image, out, track, pose=cam, fx=fx)
+                    )
+            if progress:
+                progress(1)
+    res.wall_s = time.perf_counter() - t_wall
+    if res.frames_posed == 0:
+        raise InputError(
+            f"no overlap between the video frames ({res.frames_read} read) and the telemetry "
+            f"({flight.t_first:.2f}–{flight.t_end:.2f} s)"
+        )
+    res.confirmed = [t for t in proc.tracker.tracks if t.confirmed]
+    _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, truth)
+    log.info("replay.done", frames=res.frames_read, posed=res.frames_posed,
+             confirmed=len(res.confirmed), fps=round(res.fps, 2))  # fmt: skip
+    return res
+
+
+def _write_detections(writer: Any, res: ReplayResult, index: int, out: FrameOutcome) -> None:
+    fixes = out.fixes
+    status = fixes.status_text() if fixes is not None else None
+    for i, d in enumerate(out.detections):
+        res.detections += 1
+        lat = lon = sigma = math.nan
+        st = out.refusal or "no pose"
+        if fixes is not None and status is not None:
+            st = status[i]
+            if fixes.ok[i]:
+                lat, lon = float(fixes.est_lat[i]), float(fixes.est_lon[i])
+                sigma = float(fixes.sigma_m[i])
+                res.fixes += 1
+                res.fix_rows.append({"t": out.t, "lat": lat, "lon": lon, "sigma_m": sigma,
+                                     "track": out.update.track_ids[i]})  # fmt: skip
+        err = nearest_error_m(lat, lon, res.truth)
+        writer.writerow([_fmt(v) for v in (
+            index, out.t, *(float(x) for x in d.box), float(d.score), out.update.track_ids[i],
+            lat, lon, sigma, st, err,
+        )])  # fmt: skip
+
+
+def _write_tracks(
+    path: Path, tracks: Sequence[Track], truth: Sequence[tuple[float, float]]
+) -> None:
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRACK_COLUMNS)
+        for t in tracks:
+            p = t.position
+            lat, lon = (p.lat_deg, p.lon_deg) if p else (math.nan, math.nan)
+            sigma = p.sigma_m if p else math.nan
+            w.writerow([_fmt(v) for v in (
+                t.track_id, int(t.confirmed), t.hits, t.first_seen, t.last_seen, t.median_score,
+                len(t.fixes), lat, lon, sigma, nearest_error_m(lat, lon, truth),
+            )])  # fmt: skip
+
+
+def _annotate(folder: Path, index: int, image: Image, out: FrameOutcome, track: Track, *,
+              pose: CameraPose | None, fx: float) -> Path:  # fmt: skip
+    """Write the frame that confirmed ``track``, its box in red, with its fix and 1-σ circle."""
+    folder.mkdir(parents=True, exist_ok=True)
+    boxes = [Box(*d.box, score=d.score, track_id=out.update.track_ids[i])
+             for i, d in enumerate(out.detections)]  # fmt: skip
+    p = track.position
+    text = f"track {track.track_id}: no fix"
+    if p is not None:
+        text = f"track {track.track_id}: {p.lat_deg:.6f}, {p.lon_deg:.6f} ±{p.sigma_m:.1f} m"
+    gsd = None
+    fixes = out.fixes
+    if fixes is not None and pose is not None:
+        idx = [i for i, tid in enumerate(out.update.track_ids) if tid == track.track_id]
+        if idx and fixes.ok[idx[0]]:
+            k = idx[0]
+            slant = math.sqrt(fixes.north_m[k] ** 2 + fixes.east_m[k] ** 2 + pose.alt_m**2)
+            gsd = float(slant / fx)  # metres per pixel at the target
+    img = annotate(image, boxes, target_track_id=track.track_id, fix_text=text,
+                   sigma_m=p.sigma_m if p else 0.0, gsd_m=gsd)  # fmt: skip
+    path = folder / f"track{track.track_id:03d}_frame{index:06d}.jpg"
+    if not cv2.imwrite(str(path), img):
+        raise RuntimeFailure(f"{path}: cannot write the annotated frame")
+    return path

@@ -1,0 +1,255 @@
+"""Flight telemetry for a replay: DJI .SRT or a CSV/JSONL log, on the video's own clock.
+
+Every source becomes a `FlightLog`: samples stamped with video time ``t`` (seconds from the
+first frame), looked up per frame with `FlightLog.at` (linear interpolation; angles along the
+shorter arc). A frame outside the log's span gets no pose.
+
+CSV/JSONL columns / keys (``t``, ``lat`` and ``lon`` required; the rest optional)::
+
+    t                 video time of the sample, seconds from the first frame
+    lat, lon          WGS84 degrees (aliases lat_deg, lon_deg, latitude, longitude)
+    alt_m             height above the take-off point (alias rel_alt, alt_rel_m)
+    alt_amsl_m        altitude above mean sea level (alias abs_alt)
+    yaw_deg           vehicle heading, 0 = north, clockwise (alias heading_deg)
+    pitch_deg, roll_deg
+    gimbal_pitch_deg  earth frame: 0 = horizon, −90 = nadir
+    gimbal_yaw_deg    earth frame, from north (absent: along the vehicle heading)
+    gimbal_roll_deg
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+from bisect import bisect_right
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from sard.errors import InputError
+from sard.replay.srt import SrtLog, read_srt
+
+_KEYS = {
+    "t": "t", "time": "t", "t_s": "t",
+    "lat": "lat", "lat_deg": "lat", "latitude": "lat",
+    "lon": "lon", "lon_deg": "lon", "longitude": "lon", "lng": "lon",
+    "alt_m": "alt_m", "rel_alt": "alt_m", "alt_rel_m": "alt_m",
+    "alt_amsl_m": "alt_amsl_m", "abs_alt": "alt_amsl_m",
+    "yaw_deg": "yaw_deg", "heading_deg": "yaw_deg", "yaw": "yaw_deg",
+    "pitch_deg": "pitch_deg", "roll_deg": "roll_deg",
+    "gimbal_pitch_deg": "gimbal_pitch_deg", "gimbal_yaw_deg": "gimbal_yaw_deg",
+    "gimbal_roll_deg": "gimbal_roll_deg",
+}  # fmt: skip
+_ANGLES = ("yaw_deg", "pitch_deg", "roll_deg", "gimbal_pitch_deg", "gimbal_yaw_deg",
+           "gimbal_roll_deg")  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """The vehicle and its camera at video time ``t`` (NaN = not in the log)."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = math.nan
+    alt_amsl_m: float = math.nan
+    yaw_deg: float = math.nan
+    pitch_deg: float = math.nan
+    roll_deg: float = math.nan
+    gimbal_pitch_deg: float = math.nan
+    gimbal_yaw_deg: float = math.nan
+    gimbal_roll_deg: float = math.nan
+    line: int = 0
+
+
+@dataclass(slots=True)
+class FlightLog:
+    """Samples sorted by time, covering video time ``[t_first, t_end]``."""
+
+    samples: list[Sample]
+    t_end: float
+    source: str
+    kind: str
+    """``srt``, ``csv`` or ``jsonl``."""
+    warnings: list[str] = field(default_factory=list)
+    _times: list[float] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        self._times = [s.t for s in self.samples]
+
+    @property
+    def t_first(self) -> float:
+        return self.samples[0].t
+
+    def at(self, t: float) -> Sample | None:
+        """The interpolated sample at video time ``t``; None outside ``[t_first, t_end]``."""
+        if not self.samples or t < self.t_first - 1e-9 or t > self.t_end + 1e-9:
+            return None
+        i = bisect_right(self._times, t) - 1
+        if i < 0:
+            return self.samples[0]
+        a = self.samples[i]
+        if i + 1 >= len(self.samples):
+            return replace(a, t=t)
+        b = self.samples[i + 1]
+        span = b.t - a.t
+        k = 0.0 if span <= 0 else (t - a.t) / span
+        return _lerp(a, b, k, t)
+
+
+def _lerp(a: Sample, b: Sample, k: float, t: float) -> Sample:
+    def mix(x: float, y: float) -> float:
+        if math.isnan(y):
+            return x
+        if math.isnan(x):
+            return y
+        return x + (y - x) * k
+
+    def arc(x: float, y: float) -> float:
+        if math.isnan(x) or math.isnan(y):
+            return mix(x, y)
+        d = (y - x + 180.0) % 360.0 - 180.0
+        return x + d * k
+
+    return Sample(
+        t=t, lat_deg=mix(a.lat_deg, b.lat_deg), lon_deg=mix(a.lon_deg, b.lon_deg),
+        alt_m=mix(a.alt_m, b.alt_m), alt_amsl_m=mix(a.alt_amsl_m, b.alt_amsl_m),
+        yaw_deg=arc(a.yaw_deg, b.yaw_deg), pitch_deg=mix(a.pitch_deg, b.pitch_deg),
+        roll_deg=mix(a.roll_deg, b.roll_deg),
+        gimbal_pitch_deg=mix(a.gimbal_pitch_deg, b.gimbal_pitch_deg),
+        gimbal_yaw_deg=arc(a.gimbal_yaw_deg, b.gimbal_yaw_deg),
+        gimbal_roll_deg=mix(a.gimbal_roll_deg, b.gimbal_roll_deg), line=a.line,
+    )  # fmt: skip
+
+
+def from_srt(log: SrtLog) -> FlightLog:
+    samples = [
+        Sample(
+            t=s.t_start,
+            lat_deg=s.lat_deg,
+            lon_deg=s.lon_deg,
+            alt_m=s.rel_alt_m,
+            alt_amsl_m=s.abs_alt_m,
+            yaw_deg=s.heading_deg,
+            pitch_deg=s.pitch_deg,
+            roll_deg=s.roll_deg,
+            gimbal_pitch_deg=s.gimbal_pitch_deg,
+            gimbal_yaw_deg=s.gimbal_yaw_deg,
+            gimbal_roll_deg=s.gimbal_roll_deg,
+            line=s.line,
+        )
+        for s in log.samples
+    ]
+    end = max(s.t_end for s in log.samples)
+    return FlightLog(samples, end, log.path, "srt", list(log.warnings))
+
+
+def _float(value: Any) -> float:
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return math.nan
+    if isinstance(value, bool):
+        raise ValueError("a boolean is not a number")
+    out = float(value)
+    if math.isinf(out):
+        raise ValueError(f"{value!r} is not finite")
+    return out
+
+
+def _rows_to_log(
+    rows: Iterable[tuple[int, Mapping[str, Any]]], source: str, kind: str
+) -> FlightLog:
+    samples: list[Sample] = []
+    warnings: list[str] = []
+    for line, row in rows:
+        vals: dict[str, float] = {}
+        bad = None
+        for key, value in row.items():
+            name = _KEYS.get(str(key).strip().lower())
+            if name is None:
+                continue
+            try:
+                vals[name] = _float(value)
+            except (TypeError, ValueError):
+                bad = f"{source}:{line}: {key}: not a number: {value!r}"
+                break
+        if bad is None:
+            missing = [k for k in ("t", "lat", "lon") if math.isnan(vals.get(k, math.nan))]
+            if missing:
+                bad = f"{source}:{line}: missing {', '.join(missing)}"
+            elif not (-90 <= vals["lat"] <= 90 and -180 <= vals["lon"] <= 180):
+                bad = f"{source}:{line}: position out of range"
+        if bad is not None:
+            warnings.append(bad)
+            continue
+        samples.append(Sample(
+            t=vals["t"], lat_deg=vals["lat"], lon_deg=vals["lon"],
+            line=line, **{k: vals[k] for k in ("alt_m", "alt_amsl_m", *_ANGLES) if k in vals},
+        ))  # fmt: skip
+    if not samples:
+        why = f"; first problem: {warnings[0]}" if warnings else ""
+        raise InputError(f"{source}: no usable telemetry row{why}")
+    samples.sort(key=lambda s: s.t)
+    gaps = sorted(b.t - a.t for a, b in itertools.pairwise(samples))
+    step = gaps[len(gaps) // 2] if gaps else 0.0
+    return FlightLog(samples, samples[-1].t + step, source, kind, warnings)
+
+
+def read_csv_log(path: Path) -> FlightLog:
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            reader = csv.DictReader(fh)
+            if not reader.fieldnames:
+                raise InputError(f"{path}: empty CSV (no header)")
+            rows = [(i + 2, r) for i, r in enumerate(reader)]
+    except OSError as err:
+        raise InputError(f"{path}: cannot read telemetry: {err.strerror}") from err
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise InputError(f"{path}: not a CSV telemetry log: {err}") from err
+    return _rows_to_log(rows, str(path), "csv")
+
+
+def read_jsonl_log(path: Path) -> FlightLog:
+    rows: list[tuple[int, Mapping[str, Any]]] = []
+    warnings: list[str] = []
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as err:
+        raise InputError(f"{path}: cannot read telemetry: {err.strerror}") from err
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not a JSONL telemetry log: {err}") from err
+    for i, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as err:
+            warnings.append(f"{path}:{i}: not JSON: {err.msg}")
+            continue
+        if not isinstance(obj, dict):
+            warnings.append(f"{path}:{i}: not a JSON object")
+            continue
+        rows.append((i, obj))
+    if not rows:
+        why = f"; first problem: {warnings[0]}" if warnings else ""
+        raise InputError(f"{path}: no usable telemetry row{why}")
+    log = _rows_to_log(rows, str(path), "jsonl")
+    log.warnings[:0] = warnings
+    return log
+
+
+def read_flight_log(path: str | Path) -> FlightLog:
+    """A .SRT, .csv or .jsonl/.ndjson telemetry file (by suffix) as a `FlightLog`."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such telemetry file")
+    suffix = p.suffix.lower()
+    if suffix == ".srt":
+        return from_srt(read_srt(p))
+    if suffix == ".csv":
+        return read_csv_log(p)
+    if suffix in (".jsonl", ".ndjson", ".json"):
+        return read_jsonl_log(p)
+    raise InputError(f"{p}: unknown telemetry format (expected .SRT, .csv or .jsonl)")
