@@ -9,6 +9,7 @@ import json
 import math
 import pickle
 import secrets
+import sqlite3
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
@@ -574,3 +575,13 @@ async def test_an_invalid_fix_is_refused_without_crashing(secret: str, tmp_path:
         )  # fmt: skip
         assert refused is None
         assert await raise_one(svc, session_id()) is not None  # the service goes on
+
+
+async def test_sqlite_is_owned_by_the_outbox_thread(secret: str, tmp_path: Path) -> None:
+    async with service(config(None), tmp_path, secret) as svc:
+        store = svc._store
+        assert store is not None
+        with pytest.raises(sqlite3.ProgrammingError, match="thread"):
+            store.counts()  # from the event loop's thread: refused, so nothing can block it
+        owner = await svc._db(lambda s: threading.current_thread().name)
+    assert owner.startswith("sard-outbox")
