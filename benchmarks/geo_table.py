@@ -87,6 +87,12 @@ def main() -> None:
         np.abs(paper.est_lon - _f(cols, "paper_est_lon")).max(),
     )
 
+    # The gimbal pitch that would put each row's pixel ray through the ground truth
+    # (in the vertical plane of the heading): what a perfect pitch calibration would need.
+    n_gt, e_gt, _ = pymap3d.geodetic2ned(gt_lat, gt_lon, 0.0, obs["lat"], obs["lon"], 0.0)
+    depression = np.degrees(np.arctan2(obs["alt_m"], np.hypot(n_gt, e_gt)))
+    below = np.degrees(np.arctan((obs["v"] - obs.intrinsics.ppy) / obs.intrinsics.fy))
+    implied_pitch = -(depression - below)
     print(f"`paper` reproduces the published estimates to {repro:.1e}° (max over 60 rows).\n")
     print("### Per-frame error (m), nominal angles\n")
     rows: list[list[object]] = []
@@ -102,6 +108,7 @@ def main() -> None:
                 e_camera[s].mean(),
                 e_camera[s].max(),
                 camera.sigma_m[s].mean(),
+                f"{implied_pitch[s].mean():.1f} ± {implied_pitch[s].std():.1f}",
             ]
         )
     rows.append(
@@ -114,6 +121,7 @@ def main() -> None:
             e_camera.mean(),
             e_camera.max(),
             camera.sigma_m.mean(),
+            "–",
         ]
     )
     print(
@@ -127,6 +135,7 @@ def main() -> None:
                 "camera mean",
                 "camera max",
                 "camera sigma_m",
+                "implied gimbal pitch (°)",
             ],
             rows,
         )
