@@ -161,6 +161,12 @@ def _topological(nodes: Sequence[onnx.NodeProto]) -> list[int]:
     return order
 
 
+def _fold_every(n_images: int) -> int:
+    """A calibration fold size that leaves a non-empty last fold (onnxruntime 1.32 raises
+    "No data is collected" when the image count is a multiple of it)."""
+    return next((k for k in range(5, 12) if n_images % k), n_images + 1)
+
+
 def _ensure_names(model: onnx.ModelProto) -> None:
     for i, node in enumerate(model.graph.node):
         if not node.name:
@@ -224,7 +230,12 @@ def quantize(
                 "entropy": CalibrationMethod.Entropy,
                 "percentile": CalibrationMethod.Percentile,
             }[opts.method],
-            extra_options={"UseQDQContribOps": mode == "w8a16", "CalibMovingAverage": False},
+            extra_options={
+                "UseQDQContribOps": mode == "w8a16",
+                # Histogram calibrators keep every intermediate output of every image unless
+                # told to fold them in batches: 64 images of YOLO11n at 640 took 14 GB.
+                "CalibMaxIntermediateOutputs": _fold_every(len(images)),
+            },
         )
     qmodel = onnx.load(str(out))
     base = manifest.model_copy(

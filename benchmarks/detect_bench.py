@@ -1,0 +1,118 @@
+"""Detector benchmarks that are not a table row: pre+post overhead and memory over 1,000 frames.
+
+    nice -n 10 .venv/bin/python benchmarks/detect_bench.py overhead --size 640 --runs 40
+    nice -n 10 .venv/bin/python benchmarks/detect_bench.py memory --frames 1000 --size 320
+
+`overhead` measures, inside the same detect() calls, the time spent outside session.run
+(letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
+`memory` runs N frames (cycling real frames, alternating untiled and 2x2 tiled) and reports RSS
+and Python-heap growth between frame 100 and frame N: per-frame growth should be ~0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import time
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sard.detect.detector import Detector, Settings
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+FRAMES = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches" / "images"
+
+
+def _model(path: str | None) -> Path:
+    return Path(path or os.environ.get("SARD_MODEL") or
+                SHARED / "models" / "yolox_nano_coco_dyn.onnx")  # fmt: skip
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    paths = sorted(FRAMES.glob("beach*.jpg"))[:n] or sorted(FRAMES.glob("*.jpg"))[:n]
+    return [np.asarray(cv2.imread(str(p)), np.uint8) for p in paths]
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def overhead(args: argparse.Namespace) -> None:
+    det = Detector.load(_model(args.model), input_size=args.size, threads=args.threads,
+                        settings=Settings(tiling="off"))  # fmt: skip
+    frame = _frames(1)[0]
+    for _ in range(5):
+        det.detect(frame)
+    run, over, pre, post = [], [], [], []
+    lb = det._letterboxer()
+    for _ in range(args.runs):
+        r = det.detect(frame)
+        run.append(r.run_ms)
+        over.append(r.ms - r.run_ms)
+        t0 = time.perf_counter()
+        blob, _ = lb(frame)
+        t1 = time.perf_counter()
+        out = det.run(blob)
+        t2 = time.perf_counter()
+        det.decode(out, 0.25)
+        t3 = time.perf_counter()
+        pre.append((t1 - t0) * 1e3)
+        post.append((t3 - t2) * 1e3)
+    row = {
+        "model": det.path.name, "size": args.size, "frame": f"{frame.shape[1]}x{frame.shape[0]}",
+        "runs": args.runs, "run_ms_median": round(float(np.median(run)), 2),
+        "overhead_ms_median": round(float(np.median(over)), 3),
+        "letterbox_ms_median": round(float(np.median(pre)), 3),
+        "decode_ms_median": round(float(np.median(post)), 3),
+        "overhead_pct": round(100 * float(np.median(over)) / float(np.median(run)), 2),
+    }  # fmt: skip
+    print(json.dumps(row))
+
+
+def memory(args: argparse.Namespace) -> None:
+    det = Detector.load(_model(args.model), input_size=args.size, threads=args.threads,
+                        settings=Settings(tiling="off"))  # fmt: skip
+    frames = _frames(4)
+    tracemalloc.start()
+    samples = {}
+    base_heap = 0
+    for i in range(1, args.frames + 1):
+        det.detect(frames[i % len(frames)], tiling="2x2" if i % 2 else "off")
+        if i in (100, args.frames // 2, args.frames):
+            gc.collect()
+            heap = tracemalloc.get_traced_memory()[0]
+            if i == 100:
+                base_heap = heap
+            samples[i] = {"rss_mb": round(_rss_mb(), 2), "py_heap_kb": round(heap / 1024, 1)}
+    tracemalloc.stop()
+    first, last = samples[100], samples[args.frames]
+    n = args.frames - 100
+    print(json.dumps({
+        "model": det.path.name, "size": args.size, "frames": args.frames, "samples": samples,
+        "rss_growth_kb_per_frame": round((last["rss_mb"] - first["rss_mb"]) * 1024 / n, 3),
+        "py_heap_growth_bytes_per_frame": round(
+            (last["py_heap_kb"] * 1024 - base_heap) / n, 1),
+    }))  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", choices=("overhead", "memory"))
+    ap.add_argument("--model")
+    ap.add_argument("--size", type=int, default=640)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--runs", type=int, default=40)
+    ap.add_argument("--frames", type=int, default=1000)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    overhead(args) if args.what == "overhead" else memory(args)
+
+
+if __name__ == "__main__":
+    main()
