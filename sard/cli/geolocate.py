@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import structlog
 
 from sard.cli.output import emit_line
 from sard.config import load_config
@@ -26,6 +27,8 @@ from sard.geo.fix import Fixes
 from sard.geo.fusion import fuse_fixes
 from sard.geo.observations import Calibration, Observations, rows_to_columns
 from sard.geo.uncertainty import NoiseModel
+
+log = structlog.get_logger("sard.geolocate")
 
 MAX_INPUT_BYTES = 256 * 1024 * 1024
 """A CSV of fixes larger than this is a mistake, not an input."""
@@ -156,6 +159,15 @@ def run(args: argparse.Namespace) -> int:
         calibration=calibration,
         max_range_m=geo.max_range_m,
         noise=NoiseModel.from_config(geo),
+    )
+    codes = np.bincount(fixes.status, minlength=3)
+    log.info(
+        "geolocated",
+        rows=len(obs),
+        ok=int(codes[0]),
+        no_intersection=int(codes[1]),
+        invalid=int(codes[2]),
+        method=args.method or geo.method,
     )
     if args.fuse:
         write_csv(args.output, FUSED_COLUMNS, fused_rows(obs, fixes, geo))
