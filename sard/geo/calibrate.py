@@ -15,7 +15,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 import pymap3d
-from scipy.optimize import least_squares
 
 from sard.geo.fix import Fixes
 from sard.geo.frames import ArrayLike, BoolArray, FloatArray
@@ -125,6 +124,9 @@ def fit_calibration(
         north, east = target_residuals(fixes, tl, to)
         out = np.concatenate([north, east])
         return np.where(np.isfinite(out), out, LOST_FIX_RESIDUAL_M)
+
+    # scipy.optimize takes ~1 s to import: only calibration needs it, not every fix.
+    from scipy.optimize import least_squares
 
     x0 = np.array([getattr(start, p) for p in fit], dtype=np.float64)
     lo = np.array([BOUNDS[p][0] for p in fit])
