@@ -97,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     detector = Detector.from_config(cfg.detect)
     out = args.out or Path(f"replay-{args.video.stem}")
     total = info.frames or None
+    tqdm.monitor_interval = 0  # no tqdm monitor thread: the replay owns every thread it starts
     with tqdm(total=total, unit="frame", file=sys.stderr, disable=args.no_progress,
               desc="replay") as bar:  # fmt: skip
         res = replay(

@@ -1,0 +1,116 @@
+"""`sard replay` on a short rendered clip with an SRT written from the scene's true poses."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sard.cli.main import main
+from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+MODEL = SHARED / "models" / "yolox_nano_coco_dyn.onnx"
+needs_model = pytest.mark.skipif(not MODEL.is_file(), reason="../shared/models/ is not present")
+
+SCENE = {
+    "name": "replay-test",
+    "flight": {"pattern": "orbit", "altitude_m": 15.0, "radius_m": 15.0, "speed_m_s": 3.0,
+               "climb_rate_m_s": 20.0},
+    "scene": {"seed": 2, "width": 640, "height": 360, "ground_res_m": 0.08, "extent_m": 35.0},
+    "person": [{"north_m": 0.0, "east_m": 0.0, "pose": "standing", "shirt": "#d02020"}],
+    "distractor": [{"north_m": 3.0, "east_m": 2.0, "kind": "bag"}],
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Ten frames at 5 fps of an orbit around one standing person; its SRT and CSV log."""
+    root = tmp_path_factory.mktemp("clip")
+    r = SceneRenderer(scene_from_dict(SCENE))
+    c = write_video(r, root / "clip.avi", 2.0, 4.0, fps=5.0)
+    srt = write_dji_srt(c.poses, root / "clip.SRT", c.fps)
+    log = root / "clip.csv"
+    with log.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "lat", "lon", "alt_m", "yaw_deg", "gimbal_pitch_deg", "gimbal_yaw_deg"])
+        for k, p in enumerate(c.poses):
+            w.writerow([k / c.fps, p.lat_deg, p.lon_deg, p.alt_rel_m, p.yaw_deg,
+                        p.gimbal_pitch_deg, p.gimbal_yaw_deg])  # fmt: skip
+    person = r.spec.persons[0]
+    return {"video": c.video, "srt": srt, "log": log, "root": root,
+            "truth": f"{person.lat_deg:.9f},{person.lon_deg:.9f}"}  # fmt: skip
+
+
+def run_replay(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, Any, str]:
+    code = main(["replay", "--model", str(MODEL), "--no-progress", "--json", *args])
+    out, err = capsys.readouterr()
+    return code, json.loads(out) if code == 0 else None, err
+
+
+@needs_model
+def test_replay_finds_the_person_within_a_metre(
+    clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    video, srt = str(clip["video"]), str(clip["srt"])
+    code, summary, _ = run_replay(
+        capsys, "--video", video, "--srt", srt, "--truth", clip["truth"], "--out", str(out)
+    )
+    assert code == 0
+    assert summary["frames"] == summary["frames_with_pose"] == 10
+    assert summary["bad_telemetry_lines"] == 0
+    (track,) = summary["tracks"]
+    assert track["error_m"] < 1.0  # box bottom vs feet: decimetres, not metres
+    assert track["sigma_m"] > 0
+    with (out / "detections.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) >= 6
+    assert all(r["status"] == "ok" and float(r["error_m"]) < 1.5 for r in rows)
+    assert {r["track"] for r in rows} == {str(track["track"])}
+    with (out / "tracks.csv").open() as fh:
+        (fused,) = [r for r in csv.DictReader(fh) if r["confirmed"] == "1"]
+    assert float(fused["error_m"]) == pytest.approx(track["error_m"], abs=1e-3)
+    html = (out / "report.html").read_text()
+    for png in ("map.png", "error_per_frame.png", "error_per_track.png"):
+        assert f'src="{png}"' in html and (out / png).stat().st_size > 5000
+    (shot,) = summary["annotated_frames"]
+    assert Path(shot).is_file()
+
+
+@needs_model
+def test_replay_from_a_csv_log_agrees(
+    clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    video, log = str(clip["video"]), str(clip["log"])
+    code, summary, _ = run_replay(
+        capsys, "--video", video, "--log", log, "--truth", clip["truth"], "--out", str(tmp_path),
+        "--no-annotate",
+    )  # fmt: skip
+    assert code == 0
+    assert summary["telemetry_kind"] == "csv"
+    (track,) = summary["tracks"]
+    assert track["error_m"] < 1.0
+
+
+@needs_model
+def test_bad_inputs_exit_2_with_one_line(
+    clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    video, srt = str(clip["video"]), str(clip["srt"])
+    empty = tmp_path / "empty.SRT"
+    empty.write_text("1\n00:00:00,000 --> 00:00:00,033\n[iso: 100]\n")
+    cases = [
+        (["--video", str(tmp_path / "absent.mp4"), "--srt", srt], "no such video file"),
+        (["--video", video, "--srt", str(empty)], "no usable telemetry cue"),
+        (["--video", video, "--srt", srt, "--time-offset", "100"], "no overlap"),
+        (["--video", video, "--srt", str(tmp_path / "absent.SRT")], "no such telemetry file"),
+    ]
+    for args, why in cases:
+        code, _, err = run_replay(capsys, *args, "--out", str(tmp_path / "o"))
+        assert code == 2, args
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("sard: error: ") and why in lines[0]
