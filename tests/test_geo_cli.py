@@ -253,3 +253,33 @@ def test_calibrate_table_and_usage_errors(
     bad.write_text("[camera\n")
     assert main(["calibrate", "--input", str(src), "--target", target, "--write", str(bad)]) == 2
     assert "invalid TOML" in capsys.readouterr().err and bad.read_text() == "[camera\n"
+
+
+def test_anchor_and_config_change_the_fix(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = _write(tmp_path / "in.csv", HEADER, [_row(gimbal_pitch_deg=-45)])
+    results = {}
+    config = tmp_path / "sard.toml"
+    config.write_text('[geo]\nmethod = "paper"\ncenter_height_m = 1.5\n')
+    for label, extra in (
+        ("bottom", []),
+        ("center", ["--anchor", "center"]),
+        ("paper", ["--config", str(config)]),
+        ("paper-center", ["--config", str(config), "--anchor", "center"]),
+    ):
+        assert main(["geolocate", "--input", str(src), *extra]) == 0
+        (row,) = _read(capsys.readouterr().out)
+        n, e, _ = pymap3d.geodetic2ned(
+            float(row["est_lat"]), float(row["est_lon"]), 0, 50.2942, 18.6733, 0
+        )
+        assert float(e) == pytest.approx(0.0, abs=1e-6)
+        results[label] = float(n)
+    assert results["bottom"] == pytest.approx(30.0, abs=1e-3)
+    assert results["center"] == pytest.approx(30.0 - 0.9, abs=1e-3)  # 0.9 m up at 45°: 0.9 m
+    assert results["paper"] == pytest.approx(30.0, abs=0.05)  # centre pixel: same at −45°
+    assert results["paper-center"] == pytest.approx(30.0 - 1.5, abs=0.05)  # plane 1.5 m up
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[geo]\nmethod = "magic"\n')
+    assert main(["geolocate", "--input", str(src), "--config", str(bad)]) == 2
+    assert "geo.method" in capsys.readouterr().err
