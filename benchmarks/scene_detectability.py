@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 from sard.config import parse_config  # noqa: E402
 from sard.detect.detector import Detector, Settings  # noqa: E402
 from sard.geo.frames import orientation_from_angles  # noqa: E402
+from sard.logs import configure_logging  # noqa: E402
 from sard.service.pipeline import CameraPose, FrameProcessor  # noqa: E402
 from sard.track import GroundPoint, ground_distance_m, iou  # noqa: E402
 from sitl.scenario import pose_at_time  # noqa: E402
@@ -92,6 +93,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="write the cells as JSON here")
     ap.add_argument("--quick", action="store_true", help="one heading, the auto setting only")
     args = ap.parse_args()
+    configure_logging("warning", stream=sys.stderr)
     cfg = parse_config({"camera": {"width": 1920, "height": 1080}})
     modes = {"auto": Settings.from_config(cfg.detect)}
     if not args.quick:

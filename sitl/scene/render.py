@@ -298,7 +298,8 @@ class SceneRenderer:
         if q.person is not None:
             ys, xs = np.nonzero(alpha[:, :, 0] >= ALPHA_VISIBLE)
             if len(xs):
-                bx = [x0c + xs.min(), y0c + ys.min(), x0c + xs.max() + 1.0, y0c + ys.max() + 1.0]
+                bx = [float(x0c + xs.min()), float(y0c + ys.min()),
+                      float(x0c + xs.max() + 1), float(y0c + ys.max() + 1)]  # fmt: skip
                 old = boxes.get(q.person)
                 boxes[q.person] = bx if old is None else [
                     min(old[0], bx[0]), min(old[1], bx[1]), max(old[2], bx[2]), max(old[3], bx[3])

@@ -1,0 +1,119 @@
+"""Replay throughput: `sard replay`'s loop versus the detector alone and a plain sequential loop.
+
+    nice -n 19 .venv/bin/python benchmarks/replay_bench.py [--frames 40] [--size 1920x1080]
+
+One rendered clip (an orbit at 15 m around three standing persons, MJPG AVI + DJI SRT). Three
+ways over the same frames, interleaved for ``--rounds`` rounds (best round of each reported):
+
+* ``detector alone``: the frames already decoded in memory, ``Detector.detect`` per frame;
+* ``replay``: `sard.replay.run.replay` (decode thread, detect, `FrameProcessor` geolocate +
+  track, detections.csv, annotated frames) — the report's figures are not included;
+* ``sequential``: one thread: ``VideoCapture.read`` → ``detect`` → ``FrameProcessor.geolocate``.
+
+The overhead of the replay over the detector alone is ``1 − fps_replay / fps_detector``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sard.config import parse_config  # noqa: E402
+from sard.detect.detector import Detector  # noqa: E402
+from sard.logs import configure_logging  # noqa: E402
+from sard.replay.run import camera_pose, replay  # noqa: E402
+from sard.replay.telemetry import read_flight_log  # noqa: E402
+from sard.service.pipeline import FrameProcessor  # noqa: E402
+from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default=str(ROOT.parent / "shared/models/yolox_nano_coco_dyn.onnx"))
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--size", default="1920x1080")
+    ap.add_argument("--rounds", type=int, default=2)
+    args = ap.parse_args()
+    configure_logging("warning", stream=sys.stderr)
+    w, h = (int(x) for x in args.size.split("x"))
+    fps = 10.0
+    raw = {
+        "name": "bench",
+        "flight": {"pattern": "orbit", "altitude_m": 15.0, "radius_m": 15.0, "speed_m_s": 3.0,
+                   "climb_rate_m_s": 20.0},
+        "scene": {"seed": 4, "width": w, "height": h},
+        "person": [{"north_m": 0.0, "east_m": 0.0}, {"north_m": 2.5, "east_m": -1.5},
+                   {"north_m": -2.0, "east_m": 2.0, "pose": "sitting"}],
+    }  # fmt: skip
+    tmp = Path(tempfile.mkdtemp(prefix="sard-replay-bench-"))
+    r = SceneRenderer(scene_from_dict(raw))
+    clip = write_video(r, tmp / "clip.avi", 5.0, 5.0 + args.frames / fps, fps=fps)
+    srt = write_dji_srt(clip.poses, tmp / "clip.SRT", fps)
+    flight = read_flight_log(srt)
+    cfg = parse_config({})
+    det = Detector.from_config(cfg.detect.model_copy(update={"model": args.model}))
+    cap = cv2.VideoCapture(str(clip.video))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    cap.release()
+    n = len(frames)
+    hfov = cfg.camera.hfov_deg
+
+    def detector_alone() -> float:
+        t0 = time.perf_counter()
+        for f in frames:
+            det.detect(f, alt_m=15.0, hfov_deg=hfov)
+        return n / (time.perf_counter() - t0)
+
+    def full_replay() -> float:
+        res = replay(clip.video, flight, tmp / "out", cfg, det)
+        return res.frames_read / res.wall_s
+
+    def sequential() -> float:
+        proc = FrameProcessor(cfg)
+        t0 = time.perf_counter()
+        cap = cv2.VideoCapture(str(clip.video))
+        i = 0
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            s = flight.at(i / fps)
+            assert s is not None
+            pose = camera_pose(s, cfg, -90.0)
+            assert not isinstance(pose, str)
+            found = det.detect(f, alt_m=pose.alt_m, hfov_deg=hfov)
+            if found.detections:
+                proc.geolocate(found.detections, pose, f.shape[1], f.shape[0])
+            i += 1
+        cap.release()
+        return i / (time.perf_counter() - t0)
+
+    best = {"detector alone": 0.0, "replay": 0.0, "sequential": 0.0}
+    for _ in range(args.rounds):
+        best["detector alone"] = max(best["detector alone"], detector_alone())
+        best["replay"] = max(best["replay"], full_replay())
+        best["sequential"] = max(best["sequential"], sequential())
+    print(f"clip: {n} frames {w}x{h}, model {Path(args.model).name}, best of {args.rounds} rounds")
+    for k, v in best.items():
+        print(f"  {k:15s} {v:6.2f} frames/s")
+    d, rp, sq = best["detector alone"], best["replay"], best["sequential"]
+    print(f"  replay / detector alone = {rp / d:.3f} (overhead {100 * (1 - rp / d):+.1f} %)")
+    print(f"  replay / sequential     = {rp / sq:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
