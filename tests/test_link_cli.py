@@ -12,10 +12,19 @@ from pathlib import Path
 import pytest
 
 from sard.cli.main import main
+from sard.logs import configure_logging
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture(autouse=True)
+def _restore_logging() -> Iterator[None]:
+    """`main()` points structlog at pytest's capture stream, closed after the test; later tests
+    logging from MAVSDK's or the hub's tasks would then fail on a closed file."""
+    yield
+    configure_logging("warning", stream=sys.__stderr__)
 
 
 @pytest.fixture

@@ -15,14 +15,17 @@ _installed = False
 def _on_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
     """Called on MAVSDK's threads; returns True so MAVSDK does not print the line itself."""
     where = f"{file}:{line}" if file else None
-    if level >= LogLevel.ERROR:
-        _log.error(message, source=where)
-    elif level == LogLevel.WARN:
-        _log.warning(message, source=where)
-    elif level == LogLevel.INFO:
-        _log.info(message, source=where)
-    else:
-        _log.debug(message, source=where)
+    try:
+        if level >= LogLevel.ERROR:
+            _log.error(message, source=where)
+        elif level == LogLevel.WARN:
+            _log.warning(message, source=where)
+        elif level == LogLevel.INFO:
+            _log.info(message, source=where)
+        else:
+            _log.debug(message, source=where)
+    except (OSError, ValueError):  # log stream closed (shutdown): let MAVSDK print it instead
+        return False
     return True
 
 
