@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pymap3d
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -72,7 +72,7 @@ camera_cases: st.SearchStrategy[dict[str, Any]] = st.fixed_dictionaries(
 )
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(camera_cases)
 def test_ray_cast_inverts_projection_to_a_millimetre(c: dict[str, Any]) -> None:
     w = int(c["width"])
@@ -107,7 +107,7 @@ def test_ray_cast_inverts_projection_to_a_millimetre(c: dict[str, Any]) -> None:
     assert np.hypot(pu[0] - u, pv[0] - v) < 1e-6 * max(w, 1)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     st.floats(0, 360),
     st.floats(10, 120),

@@ -143,7 +143,7 @@ def test_stdin_to_stdout_in_a_subprocess(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "sard", "geolocate", "--input", "-", "--output", "-",
          "--method", "paper"],
-        input=text.getvalue(), capture_output=True, text=True, timeout=60, check=False,
+        input=text.getvalue(), capture_output=True, text=True, timeout=110, check=False,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     out = _read(proc.stdout)

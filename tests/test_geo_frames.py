@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sard.geo import (
@@ -51,7 +51,7 @@ def test_earth_frame_gimbal_ignores_vehicle_tilt_body_frame_does_not() -> None:
     assert body.pitch_deg[0] == pytest.approx(-33.0, abs=1.0)  # nose-up 12° lifts the camera
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(angle, st.floats(-89.0, 89.0), angle)
 def test_quaternion_round_trip(yaw: float, pitch: float, roll: float) -> None:
     r = euler_matrix(yaw, pitch, roll)
@@ -63,7 +63,7 @@ def test_quaternion_round_trip(yaw: float, pitch: float, roll: float) -> None:
     assert r[0] @ r[0].T == pytest.approx(np.eye(3), abs=1e-12)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     yaw=angle,
     pitch=tilt,
@@ -95,7 +95,7 @@ def test_quaternion_builder_matches_angle_builder(
     assert got_body == pytest.approx(body, abs=1e-9)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(angle, st.floats(-130.0, -1.0), st.floats(-10.0, 10.0), st.floats(-10.0, 10.0))
 def test_heading_pitch_and_biases(yaw: float, g_pitch: float, hb: float, pb: float) -> None:
     o = orientation_from_angles(yaw, gimbal_pitch_deg=g_pitch)

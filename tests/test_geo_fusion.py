@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pymap3d
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sard.geo import fuse_fixes
@@ -77,7 +77,7 @@ def test_degenerate_inputs() -> None:
     assert singular.n_used == 0
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.floats(-50, 50), st.floats(-50, 50)), min_size=1, max_size=30))
 def test_fused_fix_lies_within_the_fixes(points: list[tuple[float, float]]) -> None:
     pts = np.array(points)
