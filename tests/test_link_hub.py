@@ -94,3 +94,21 @@ async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot
     with pytest.raises(PoseUnavailable) as err:
         hub.pose_at(time.monotonic())
     assert err.value.stream in ("position", "gps")
+
+
+async def test_armed_changes_follow_the_scenario(port: int) -> None:
+    sc = Scenario(name="hop", arm_at_s=1.0, disarm_at_s=3.0)
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=sc):
+        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
+        async with TelemetryHub(cfg) as hub:
+            await hub.wait_connected(timeout_s=8.0)
+            seen: list[bool] = []
+            async with asyncio.timeout(8.0):
+                async for armed in hub.armed_changes():
+                    seen.append(armed)
+                    if len(seen) == 3:
+                        break
+            assert seen == [False, True, False]
+            await hub.wait_armed(False, timeout_s=1.0)  # already disarmed: returns at once
+            assert hub.state().flight_mode == "STABILIZED"
+        await asyncio.get_running_loop().shutdown_default_executor()
