@@ -180,12 +180,16 @@ class FakeAutopilot:
         mission_int: bool = True,
         gimbal: bool = True,
         rate_scale: float = 1.0,
+        gimbal_frame: Literal["earth", "vehicle"] = "earth",
     ) -> None:
         self.scheme, self.host, self.port = _parse_url(connect)
         self.scenario = scenario or Scenario()
         self.system_id = system_id
         self.mission_int = mission_int
         self.gimbal = gimbal
+        self.gimbal_frame = gimbal_frame
+        """GIMBAL_DEVICE_ATTITUDE_STATUS yaw: in the earth frame (PX4-style) or relative to the
+        vehicle's heading (``YAW_IN_VEHICLE_FRAME``, ArduPilot-style follow mode)."""
         self._rng = random.Random(seed)
         self._mav = mav2.MAVLink(None, srcSystem=system_id, srcComponent=1)
         self._mav.robust_parsing = True
@@ -509,15 +513,16 @@ class FakeAutopilot:
             if self.gimbal:
                 self._send(m.gimbal_manager_status_encode(boot_ms, 0, GIMBAL_DEVICE_ID, 0, 0, 0, 0))
         elif msg_id == mav2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS and self.gimbal:
+            delta_yaw = math.radians(((p.gimbal_yaw_deg - p.yaw_deg + 180) % 360) - 180)
+            earth = self.gimbal_frame == "earth"
             gq: tuple[float, ...] = _quat_from_euler(
                 math.radians(p.gimbal_roll_deg),
                 math.radians(p.gimbal_pitch_deg),
-                math.radians(p.gimbal_yaw_deg),
+                math.radians(p.gimbal_yaw_deg) if earth else delta_yaw,
             )
             bad = self._bad("gimbal")
             if bad is not None:
                 gq = (bad,) * 4 if not math.isfinite(bad) else (3.0, 0.0, 0.0, 0.0)
-            delta_yaw = math.radians(((p.gimbal_yaw_deg - p.yaw_deg + 180) % 360) - 180)
             self._send(
                 m.gimbal_device_attitude_status_encode(
                     0,
@@ -525,8 +530,12 @@ class FakeAutopilot:
                     boot_ms,
                     mav2.GIMBAL_DEVICE_FLAGS_ROLL_LOCK
                     | mav2.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
-                    | mav2.GIMBAL_DEVICE_FLAGS_YAW_LOCK
-                    | mav2.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME,
+                    | (mav2.GIMBAL_DEVICE_FLAGS_YAW_LOCK if earth else 0)
+                    | (
+                        mav2.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME
+                        if earth
+                        else mav2.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+                    ),
                     gq,
                     0.0,
                     0.0,

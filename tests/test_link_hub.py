@@ -112,3 +112,23 @@ async def test_armed_changes_follow_the_scenario(port: int) -> None:
             await hub.wait_armed(False, timeout_s=1.0)  # already disarmed: returns at once
             assert hub.state().flight_mode == "STABILIZED"
         await asyncio.get_running_loop().shutdown_default_executor()
+
+
+async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame(port: int) -> None:
+    """ArduPilot-style gimbals report yaw relative to the vehicle; `Pose` is earth frame."""
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=ORBIT, gimbal_frame="vehicle") as f:
+        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
+        async with TelemetryHub(cfg) as hub:
+            await hub.wait_connected(timeout_s=8.0)
+            await wait_for(
+                lambda: hub.pose_at(time.monotonic() - 0.1),
+                8.0,
+                "a full pose",
+                retry_on=(PoseUnavailable,),
+            )
+            t = time.monotonic() - 0.1
+            pose, truth = hub.pose_at(t), f.true_pose(t)
+        await asyncio.get_running_loop().shutdown_default_executor()
+    assert pose.gimbal_yaw_deg is not None and pose.gimbal_pitch_deg is not None
+    assert _angle_diff(pose.gimbal_yaw_deg, truth.gimbal_yaw_deg) < 3.0
+    assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
