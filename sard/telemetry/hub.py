@@ -282,8 +282,10 @@ class TelemetryHub:
         finally:
             self._done = True
             self._set_connected(False, quiet=True)
-            await self._drain_inflight()
-            mavsdk.destroy()
+            try:
+                await self._drain_inflight()
+            finally:
+                mavsdk.destroy()
 
     async def _drain_inflight(self) -> None:
         pending = [t for t in self._inflight if not t.done()]
@@ -313,8 +315,11 @@ class TelemetryHub:
                 for name, gen, handler in streams:
                     tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
         finally:
-            tel.destroy()  # release the C plugins now, not whenever the GC runs
-            gimbal.destroy()
+            try:  # a rate request may still be inside `tel` on an executor thread
+                await self._drain_inflight()
+            finally:
+                tel.destroy()  # release the C plugins now, not whenever the GC runs
+                gimbal.destroy()
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
