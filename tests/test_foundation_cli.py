@@ -112,3 +112,21 @@ def test_logs_are_json_lines_with_bound_context(tmp_path: Path) -> None:
         3,
         "info",
     )
+
+
+def test_closed_stdout_pipe_is_quiet_exit_141(shared_dir: Path, tmp_path: Path) -> None:
+    """Output far larger than a pipe buffer, and a reader that leaves after 10 bytes."""
+    rows = (shared_dir / "data" / "paper-geolocation" / "measurements.csv").read_text("utf-8")
+    header, *body = rows.splitlines()
+    big = tmp_path / "big.csv"
+    big.write_text("\n".join([header, *(body * 400)]) + "\n", encoding="utf-8")
+    sard = Path(sys.executable).parent / "sard"
+    script = (
+        f'"{sard}" geolocate --input "{big}" | head -c 10 >/dev/null; echo "${{PIPESTATUS[0]}}"'
+    )
+    proc = subprocess.run(
+        ["bash", "-c", script], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert proc.stdout.strip() == "141"
+    assert "Traceback" not in proc.stderr
+    assert "internal error" not in proc.stderr

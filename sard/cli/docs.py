@@ -28,6 +28,7 @@ one line `sard: error: <reason>` on stderr, never a traceback (`sard --debug …
 | 2 | usage, config or input error (bad flag, invalid config, missing or malformed file or model) |
 | 3 | unhealthy (`sard health`, `sard link probe`: a check failed) |
 | 130 | interrupted (Ctrl-C) |
+| 141 | stdout closed early (e.g. piped into `head`) |
 """
 
 

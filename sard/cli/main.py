@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol, cast
@@ -40,6 +41,9 @@ COMMANDS = (
 """Subcommand modules in `--help` order; each issue adds its module (missing ones are skipped)."""
 
 Handler = Callable[[argparse.Namespace], int]
+
+EXIT_BROKEN_PIPE = 141
+"""128 + SIGPIPE: what a shell tool returns when its output pipe closes early."""
 
 
 class _Registrar(Protocol):
@@ -93,6 +97,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         emit_error("interrupted")
         return 130
+    except BrokenPipeError:
+        # The reader went away (`sard geolocate … | head`): stop quietly, like a shell tool.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
     except Exception as err:
         if args.debug:
             structlog.get_logger("sard.cli").exception("internal error")

@@ -30,6 +30,7 @@ from sard.config import SardConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.detect.executor import DetectorExecutor, LatestExecutor
 from sard.errors import RuntimeFailure
+from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
 from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
@@ -120,6 +121,7 @@ class Service:
         self._camera: FrameReader | None = None
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
+        self._geolocator = Geolocator.from_config(config.geo, config.camera)
         self.health_port: int | None = None
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
@@ -143,6 +145,7 @@ class Service:
             f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
         )
         processor = FrameProcessor(cfg)
+        self._geolocator = processor.geolocator
         detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
             asyncio.Queue(QUEUE_DEPTH)
         )
@@ -213,7 +216,7 @@ class Service:
     def _pose(self, hub: TelemetryHub, t: float) -> tuple[CameraPose | None, str | None]:
         """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…)."""
         try:
-            return camera_pose(hub.pose_at(t), self.config), None
+            return camera_pose(hub.pose_at(t), self._geolocator), None
         except PoseUnavailable as err:
             return None, str(err)
 

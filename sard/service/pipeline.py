@@ -14,11 +14,11 @@ import numpy as np
 
 from sard.config import SardConfig
 from sard.detect.postprocess import Detection
-from sard.geo.fix import Fixes, ground_fix
+from sard.geo.engine import Geolocator
+from sard.geo.fix import Fixes
 from sard.geo.frames import Orientation
 from sard.geo.fusion import fuse_fixes
 from sard.geo.intrinsics import Intrinsics
-from sard.geo.uncertainty import NoiseModel
 from sard.track import FrameResult, GroundPoint, Observation, Tracker
 
 
@@ -53,7 +53,9 @@ class FrameOutcome:
     refusal: str | None = None
 
 
-def fuse_points(points: Sequence[GroundPoint], common_sigma_m: float = 0.0) -> GroundPoint | None:
+def fuse_points(
+    points: Sequence[GroundPoint], gate_chi2: float, common_sigma_m: float
+) -> GroundPoint | None:
     """The geo engine's robust fusion, in the tracker's terms."""
     if not points:
         return None
@@ -61,6 +63,7 @@ def fuse_points(points: Sequence[GroundPoint], common_sigma_m: float = 0.0) -> G
         [p.lat_deg for p in points],
         [p.lon_deg for p in points],
         np.stack([p.cov_ne for p in points]),
+        gate_chi2=gate_chi2,
         common_sigma_m=common_sigma_m,
     )
     if fused.n_used == 0:
@@ -74,52 +77,39 @@ class FrameProcessor:
     def __init__(self, config: SardConfig, tracker: Tracker | None = None) -> None:
         self._cfg = config
         geo = config.geo
-        self._noise = NoiseModel(
-            sigma_gps_m=geo.sigma_gps_m,
-            sigma_alt_m=geo.sigma_alt_m,
-            sigma_heading_deg=geo.sigma_heading_deg,
-            sigma_attitude_deg=geo.sigma_attitude_deg,
-            sigma_pixel_px=geo.sigma_pixel_px,
-        )
+        self.geolocator = Geolocator.from_config(geo, config.camera)
         self.tracker = tracker or Tracker(
-            config.track, fuse=lambda pts: fuse_points(pts, geo.sigma_gps_m)
+            config.track,
+            fuse=lambda pts: fuse_points(pts, geo.fusion_gate_chi2, geo.fusion_common_sigma_m),
         )
-        self._intrinsics: dict[tuple[int, int], Intrinsics] = {}
+        self._by_size: dict[tuple[int, int], Geolocator] = {}
+
+    def at_size(self, width: int, height: int) -> Geolocator:
+        """The geolocator for frames of this size (focal lengths scale with the image)."""
+        key = (width, height)
+        if key not in self._by_size:
+            cam, base = self._cfg.camera, self.geolocator
+            ins = base.intrinsics
+            if key != (cam.width, cam.height):
+                sx, sy = width / cam.width, height / cam.height
+                ins = replace(
+                    ins,
+                    fx=ins.fx * sx, fy=ins.fy * sy, ppx=ins.ppx * sx, ppy=ins.ppy * sy,
+                    width=ins.width * sx, height=ins.height * sy,
+                )  # fmt: skip
+            self._by_size[key] = replace(base, intrinsics=ins)
+        return self._by_size[key]
 
     def intrinsics(self, width: int, height: int) -> Intrinsics:
-        """The camera model at this frame size (focal lengths scale with the image)."""
-        key = (width, height)
-        if key not in self._intrinsics:
-            cam = self._cfg.camera
-            base = Intrinsics.from_config(cam)
-            if (width, height) != (cam.width, cam.height):
-                sx, sy = width / cam.width, height / cam.height
-                base = replace(
-                    base,
-                    fx=base.fx * sx, fy=base.fy * sy, ppx=base.ppx * sx, ppy=base.ppy * sy,
-                    width=base.width * sx, height=base.height * sy,
-                )  # fmt: skip
-            self._intrinsics[key] = base
-        return self._intrinsics[key]
-
-    def anchors(self, detections: Sequence[Detection]) -> tuple[np.ndarray, np.ndarray]:
-        """The ground-contact pixel of each box: bottom-centre (feet) or centre."""
-        boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
-        u = (boxes[:, 0] + boxes[:, 2]) / 2
-        bottom = self._cfg.geo.anchor == "bottom"
-        return u, boxes[:, 3] if bottom else (boxes[:, 1] + boxes[:, 3]) / 2
+        return self.at_size(width, height).intrinsics
 
     def geolocate(
         self, detections: Sequence[Detection], pose: CameraPose, width: int, height: int
     ) -> Fixes:
-        u, v = self.anchors(detections)
-        geo = self._cfg.geo
-        return ground_fix(
-            pose.lat_deg, pose.lon_deg, pose.alt_m, u, v,
-            orientation=pose.orientation, intrinsics=self.intrinsics(width, height),
-            method=geo.method, alt_scale=self._cfg.camera.alt_scale,
-            max_range_m=geo.max_range_m, noise=self._noise,
-        )  # fmt: skip
+        boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
+        return self.at_size(width, height).fix_boxes(
+            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation
+        )
 
     def process(
         self,

@@ -2,42 +2,31 @@
 
 from __future__ import annotations
 
-from sard.config import SardConfig
-from sard.geo.frames import orientation_from_angles, orientation_from_quaternions
+from sard.geo.engine import Geolocator
 from sard.service.pipeline import CameraPose
 from sard.telemetry.buffer import Pose
 
 
-def camera_pose(pose: Pose, cfg: SardConfig) -> CameraPose:
+def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
     """The camera's pose for geolocation from the vehicle's pose at a frame's capture time.
 
-    Height above ground: ``datum = relative`` uses the height above home (flat ground at home
-    level); ``datum = amsl`` uses AMSL altitude minus ``geo.ground_elevation_m``. The gimbal
-    quaternion from the telemetry is earth-framed (yaw from north); without a gimbal stream
-    the camera is taken as hard-mounted looking straight down (``gimbal_frame = body``).
+    The height above ground follows ``[geo] datum`` (relative: above home; amsl: minus the
+    terrain). The telemetry's gimbal quaternion is earth-framed with yaw from north
+    (MAVSDK ``quaternion_north``); without a gimbal stream the camera is taken as mounted per
+    ``[camera] gimbal_frame`` looking straight down. Calibration biases are applied.
     """
-    cam = cfg.camera
-    if cfg.geo.datum == "amsl":
-        alt = pose.alt_amsl_m - cfg.geo.ground_elevation_m
-    else:
-        alt = pose.alt_rel_m
+    alt = float(
+        geolocator.height_above_ground(
+            pose.lat_deg, pose.lon_deg, relative_alt_m=pose.alt_rel_m, amsl_alt_m=pose.alt_amsl_m
+        )[0]
+    )
     if pose.gimbal_q is not None:
-        orientation = orientation_from_quaternions(
-            pose.gimbal_q,
-            pose.q,
-            gimbal_frame="north",
-            heading_bias_deg=cam.heading_bias_deg,
-            gimbal_pitch_bias_deg=cam.gimbal_pitch_bias_deg,
+        orientation = geolocator.orientation_from_quaternions(
+            pose.gimbal_q, pose.q, gimbal_frame="north"
         )
     else:
-        orientation = orientation_from_angles(
-            pose.yaw_deg,
-            pose.pitch_deg,
-            pose.roll_deg,
-            gimbal_pitch_deg=-90.0,
-            gimbal_frame="body",
-            heading_bias_deg=cam.heading_bias_deg,
-            gimbal_pitch_bias_deg=cam.gimbal_pitch_bias_deg,
+        orientation = geolocator.orientation_from_angles(
+            pose.yaw_deg, pose.pitch_deg, pose.roll_deg, gimbal_pitch_deg=-90.0
         )
     return CameraPose(
         t=pose.t,
