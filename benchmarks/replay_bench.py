@@ -16,6 +16,8 @@ The overhead of the replay over the detector alone is ``1 − fps_replay / fps_d
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import sys
 import tempfile
 import time
@@ -71,19 +73,16 @@ def main() -> int:
     n = len(frames)
     hfov = cfg.camera.hfov_deg
 
-    def detector_alone() -> float:
-        t0 = time.perf_counter()
+    def detector_alone() -> int:
         for f in frames:
             det.detect(f, alt_m=15.0, hfov_deg=hfov)
-        return n / (time.perf_counter() - t0)
+        return n
 
-    def full_replay() -> float:
-        res = replay(clip.video, flight, tmp / "out", cfg, det)
-        return res.frames_read / res.wall_s
+    def full_replay() -> int:
+        return replay(clip.video, flight, tmp / "out", cfg, det).frames_read
 
-    def sequential() -> float:
+    def sequential() -> int:
         proc = FrameProcessor(cfg)
-        t0 = time.perf_counter()
         cap = cv2.VideoCapture(str(clip.video))
         i = 0
         while True:
@@ -99,19 +98,28 @@ def main() -> int:
                 proc.geolocate(found.detections, pose, f.shape[1], f.shape[0])
             i += 1
         cap.release()
-        return i / (time.perf_counter() - t0)
+        return i
 
-    best = {"detector alone": 0.0, "replay": 0.0, "sequential": 0.0}
+    modes = {"detector alone": detector_alone, "replay": full_replay, "sequential": sequential}
+    wall: dict[str, list[float]] = {k: [] for k in modes}
+    cpu: dict[str, list[float]] = {k: [] for k in modes}
     for _ in range(args.rounds):
-        best["detector alone"] = max(best["detector alone"], detector_alone())
-        best["replay"] = max(best["replay"], full_replay())
-        best["sequential"] = max(best["sequential"], sequential())
-    print(f"clip: {n} frames {w}x{h}, model {Path(args.model).name}, best of {args.rounds} rounds")
-    for k, v in best.items():
-        print(f"  {k:15s} {v:6.2f} frames/s")
-    d, rp, sq = best["detector alone"], best["replay"], best["sequential"]
-    print(f"  replay / detector alone = {rp / d:.3f} (overhead {100 * (1 - rp / d):+.1f} %)")
-    print(f"  replay / sequential     = {rp / sq:.3f}")
+        for name, fn in modes.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            count = fn()
+            wall[name].append(count / (time.perf_counter() - w0))
+            cpu[name].append(1e3 * (time.process_time() - c0) / count)
+    print(f"clip: {n} frames {w}x{h}, model {Path(args.model).name}, {os.cpu_count()} CPUs, "
+          f"median of {args.rounds} interleaved rounds")  # fmt: skip
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    mcpu = {k: statistics.median(v) for k, v in cpu.items()}
+    for k in modes:
+        print(f"  {k:15s} {med[k]:6.2f} frames/s wall   {mcpu[k]:7.1f} CPU-ms/frame")
+    d, rp, sq = med["detector alone"], med["replay"], med["sequential"]
+    print(f"  wall: replay / detector alone = {rp / d:.3f} (overhead {100 * (1 - rp / d):+.1f} %)")
+    print(f"  wall: replay / sequential     = {rp / sq:.3f}")
+    dc, rc = mcpu["detector alone"], mcpu["replay"]
+    print(f"  CPU:  replay / detector alone = {rc / dc:.3f} (decode + geolocate + track + CSV)")
     return 0
 
 

@@ -1,11 +1,12 @@
 """The offline replay: a video and its flight log through the daemon's per-frame core.
 
-Frames are decoded on a reader thread (bounded queue) while the detector runs, so decoding
-hides behind inference; each frame's video time ``t = index / fps`` picks the interpolated
-telemetry sample, which becomes a `CameraPose` exactly as the daemon's would (datum,
-earth-framed gimbal, calibration biases); `FrameProcessor` does the rest — the same fixes,
-tracks and confirmations as `sard run`. Frames outside the log's span are counted, not
-processed.
+Three stages overlap: frames are decoded on a reader thread (bounded queue), detected on a
+detector thread one frame ahead, and tracked on the calling thread in order, so decoding and
+the per-frame core hide behind inference when a core is free. Each frame's video time
+``t = index / fps`` picks the interpolated telemetry sample, which becomes a `CameraPose`
+exactly as the daemon's would (datum, earth-framed gimbal, calibration biases);
+`FrameProcessor` does the rest: the same fixes, tracks and confirmations as `sard run`.
+Frames outside the log's span are counted, not processed.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +31,7 @@ import structlog
 
 from sard.alerts.annotate import Box, annotate
 from sard.config import SardConfig
-from sard.detect.detector import Detector
+from sard.detect.detector import Detector, DetectResult
 from sard.errors import InputError, RuntimeFailure
 from sard.geo.frames import orientation_from_angles
 from sard.replay.telemetry import FlightLog, Sample
@@ -39,6 +42,18 @@ log = structlog.get_logger("sard.replay")
 
 Image = npt.NDArray[np.uint8]
 QUEUE_FRAMES = 4
+LOOKAHEAD = 1
+"""Frames detected ahead of the one being tracked."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Job:
+    index: int
+    t: float
+    image: Image
+    pose: CameraPose | None
+    refusal: str | None
+    future: Future[tuple[DetectResult, float]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -239,12 +254,36 @@ def replay(
     res = ReplayResult(out_dir, info, truth=list(truth), warnings=list(flight.warnings))
     hfov = float(proc.intrinsics(info.width, info.height).hfov_deg[0])
     t_wall = time.perf_counter()
+
+    def timed_detect(image: Image, alt_m: float | None) -> tuple[DetectResult, float]:
+        d0 = time.perf_counter()
+        found = detector.detect(image, alt_m=alt_m, hfov_deg=hfov)
+        return found, time.perf_counter() - d0
+
+    def finish(job: _Job) -> None:
+        found, spent = job.future.result()
+        res.detect_s += spent
+        h, w = job.image.shape[:2]
+        out = proc.process(job.t, width=w, height=h, detections=found.detections,
+                           pose=job.pose, refusal=job.refusal)  # fmt: skip
+        _write_detections(writer, res, job.index, out)
+        if annotate_frames:
+            for track in out.update.newly_confirmed:
+                fx = float(proc.intrinsics(w, h).fx[0])
+                res.annotated.append(
+                    _annotate(frames_dir, job.index, job.image, out, track, pose=job.pose, fx=fx)
+                )
+        if progress:
+            progress(1)
+
     with (
         (out_dir / "detections.csv").open("w", newline="", encoding="utf-8") as det_fh,
         decoded_frames(video) as frames,
+        ThreadPoolExecutor(1, thread_name_prefix="replay-detect") as pool,
     ):
         writer = csv.writer(det_fh)
         writer.writerow(DET_COLUMNS)
+        pending: deque[_Job] = deque()
         for index, image in frames:
             res.frames_read += 1
             t = index / info.fps
@@ -255,25 +294,18 @@ def replay(
                     progress(1)
                 continue
             pose = camera_pose(sample, cfg, default_gimbal_pitch_deg)
-            refusal = pose if isinstance(pose, str) else None
             cam = None if isinstance(pose, str) else pose
-            h, w = image.shape[:2]
-            d0 = time.perf_counter()
-            found = detector.detect(image, alt_m=cam.alt_m if cam else None, hfov_deg=hfov)
-            res.detect_s += time.perf_counter() - d0
-            out = proc.process(t, width=w, height=h, detections=found.detections, pose=cam,
-                               refusal=refusal)  # fmt: skip
+            future = pool.submit(timed_detect, image, cam.alt_m if cam else None)
+            pending.append(_Job(index, t, image, cam, pose if isinstance(pose, str) else None,
+                                future))  # fmt: skip
             res.frames_posed += 1
             res.path.append((t, sample.lat_deg, sample.lon_deg))
-            _write_detections(writer, res, index, out)
-            if annotate_frames:
-                for track in out.update.newly_confirmed:
-                    fx = float(proc.intrinsics(w, h).fx[0])
-                    res.annotated.append(
-                        _annotate(frames_dir, index, image, out, track, pose=cam, fx=fx)
-                    )
-            if progress:
-                progress(1)
+            # Frame k is tracked while frame k+1 is being detected: the per-frame core and
+            # the CSV rows hide behind inference, and tracking still sees frames in order.
+            while len(pending) > LOOKAHEAD:
+                finish(pending.popleft())
+        while pending:
+            finish(pending.popleft())
     res.wall_s = time.perf_counter() - t_wall
     if res.frames_posed == 0:
         raise InputError(
