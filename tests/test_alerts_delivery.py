@@ -440,14 +440,16 @@ async def test_disk_full_degrades_keeps_sending_and_recovers(
             alert_id = await raise_one(svc, flight)  # no exception escapes
             assert alert_id is not None
             state = svc.state()
-            assert state.degraded is not None and "disk full" in state.degraded
-            assert state.volatile == 1
+            assert state.degraded is not None and "disk full" in state.degraded, state
+            assert state.volatile == 1, state
             await rx.wait_for(1)  # delivered from memory all the same
+            await until(lambda: svc.state().delivered == 1)
             assert await raise_one(svc, flight, 2) is None  # still once per session
+            assert "disk full" in (svc.state().degraded or ""), svc.state()
             await svc._db(lambda s: s.set_max_page_count(1_000_000))  # space freed
             await until(lambda: svc.state().degraded is None and svc.state().volatile == 0)
-            stored = await svc._db(lambda s: s.get_alert(alert_id))
-    assert stored is not None and stored.state == "delivered"
+            stored = await svc._db(lambda s: s.get_alert(alert_id), write=False)
+    assert stored is not None and stored.state == "delivered", stored
     assert rx.delivered_ids() == [alert_id]
 
 

@@ -223,8 +223,13 @@ class AlertService:
     async def _run(self, pool: ThreadPoolExecutor, fn: Callable[[], T]) -> T:
         return await asyncio.get_running_loop().run_in_executor(pool, fn)
 
-    async def _db(self, fn: Callable[[OutboxStore], T]) -> T:
-        """Run ``fn(store)`` on the outbox thread; storage errors become degraded + raise."""
+    async def _db(self, fn: Callable[[OutboxStore], T], *, write: bool = True) -> T:
+        """Run ``fn(store)`` on the outbox thread; storage errors become degraded + raise.
+
+        Only a successful *write* clears the degraded state (reads still work on a full disk),
+        and only once no alert is left held in memory: a nearly full disk takes a small
+        session-log row yet refuses the alert.
+        """
         store = self._store
         if store is None:
             raise _StoreDown(self._degraded.get("db", "outbox not open"))
@@ -236,7 +241,8 @@ class AlertService:
                 raise
             self._set_degraded("db", reason)
             raise _StoreDown(reason) from err
-        self._clear_degraded("db")
+        if write and all(it.durable for it in self._items.values()):
+            self._clear_degraded("db")
         return result
 
     # -- degraded state ----------------------------------------------------------------------
@@ -271,7 +277,7 @@ class AlertService:
     async def open_session(self) -> Session | None:
         """The session a previous run left open (feed it to `SessionTracker(resume=...)`)."""
         try:
-            return await self._db(lambda s: s.open_session())
+            return await self._db(lambda s: s.open_session(), write=False)
         except _StoreDown:
             return None
 
@@ -319,7 +325,9 @@ class AlertService:
         suppressed = self._suppressed_in_memory(session_id, track_id)
         if not suppressed:
             with contextlib.suppress(_StoreDown):
-                suppressed = await self._db(lambda s: s.suppressed(session_id, track_id, policy))
+                suppressed = await self._db(
+                    lambda s: s.suppressed(session_id, track_id, policy), write=False
+                )
         if suppressed:
             await self._log_person(
                 session_id=session_id,
@@ -664,15 +672,18 @@ class AlertService:
         """Write what the disk missed: volatile alerts, state changes; drop finished items."""
         if self._store is None and self._opened and not self._closed:
             await self._open_store()
+        wrote = False
         for item in list(self._items.values()):
             if not item.durable or item.dirty:
                 try:
                     await self._db(_persister(item))
                 except _StoreDown:
                     return
-                item.durable, item.dirty = True, False
+                item.durable, item.dirty, wrote = True, False, True
             if item.row.state != "queued":
                 del self._items[item.row.id]
+        if wrote and all(it.durable for it in self._items.values()):
+            self._clear_degraded("db")
 
 
 def redact_url(url: str) -> str:
