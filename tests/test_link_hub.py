@@ -70,6 +70,7 @@ async def test_values_arrive_and_match_the_flown_pose(
     assert _angle_diff(pose.gimbal_yaw_deg, truth.gimbal_yaw_deg) < 3.0
     assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
     assert pose.fix_type == 3 and pose.satellites == 14
+    await wait_for(lambda: hub.state().home is not None, 3.0, "HOME_POSITION (0.5 Hz)")
     state = hub.state()
     assert state.connected and state.fresh and state.armed is True and state.in_air is True
     assert state.home is not None and abs(state.home[0] - ORBIT.origin.lat_deg) < 1e-6
@@ -97,7 +98,7 @@ async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot
 
 
 async def test_armed_changes_follow_the_scenario(port: int) -> None:
-    sc = Scenario(name="hop", arm_at_s=1.0, disarm_at_s=3.0)
+    sc = Scenario(name="hop", arm_at_s=1.5, disarm_at_s=3.5)
     with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=sc):
         cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
         async with TelemetryHub(cfg) as hub:
@@ -106,9 +107,10 @@ async def test_armed_changes_follow_the_scenario(port: int) -> None:
             async with asyncio.timeout(8.0):
                 async for armed in hub.armed_changes():
                     seen.append(armed)
-                    if len(seen) == 3:
+                    if seen[-2:] == [True, False]:
                         break
-            assert seen == [False, True, False]
+            # [False, True, False], or [True, False] when the first heartbeat we saw was armed
+            assert seen in ([False, True, False], [True, False])
             await hub.wait_armed(False, timeout_s=1.0)  # already disarmed: returns at once
             assert hub.state().flight_mode == "STABILIZED"
         await asyncio.get_running_loop().shutdown_default_executor()
