@@ -27,7 +27,10 @@ from sard.errors import EXIT_OK, ModelError, UsageError
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser(
-        "model", help="inspect, install and quantize detector models", description=__doc__
+        "model",
+        help="inspect, install and quantize detector models",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     msub = parser.add_subparsers(dest="model_command", metavar="ACTION", parser_class=type(parser))
     p = msub.add_parser("inspect", help="print a model's manifest and tensors")

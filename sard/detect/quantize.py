@@ -233,8 +233,13 @@ def quantize(
             extra_options={
                 "UseQDQContribOps": mode == "w8a16",
                 # Histogram calibrators keep every intermediate output of every image unless
-                # told to fold them in batches: 64 images of YOLO11n at 640 took 14 GB.
-                "CalibMaxIntermediateOutputs": _fold_every(len(images)),
+                # told to fold them in batches (64 images of YOLO11n at 640: > 14 GB). MinMax
+                # is left unfolded: folded, its YOLOX int8 mAP@0.5 fell from 0.19 to 0.06.
+                **(
+                    {"CalibMaxIntermediateOutputs": _fold_every(len(images))}
+                    if opts.method != "minmax"
+                    else {}
+                ),
             },
         )
     qmodel = onnx.load(str(out))
