@@ -914,7 +914,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--drop", type=float, default=0.0, help="fraction of packets to drop")
     parser.add_argument("--system-id", type=int, default=1)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(name)s: %(message)s")
     try:
         scenario = load_scenario(args.scenario) if args.scenario else Scenario()
         fake = FakeAutopilot(args.connect, scenario=scenario, system_id=args.system_id)
@@ -923,16 +922,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     fake.drop_fraction = args.drop
     done = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
-    fake.start()
-    log.info("flying %s (%s) → %s:%d", scenario.name, scenario.autopilot, fake.host, fake.port)
-    done.wait(args.duration if args.duration > 0 else None)
-    fake.stop()
+    previous = {
+        sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        fake.start()
+        log.info("flying %s (%s) → %s:%d", scenario.name, scenario.autopilot, fake.host, fake.port)
+        done.wait(args.duration if args.duration > 0 else None)
+    finally:
+        fake.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if args.record:
         args.record.write_text(json.dumps(fake.record(), indent=1), encoding="utf-8")
     return 0
 
 
 if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(name)s: %(message)s")
     raise SystemExit(main())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -90,7 +91,7 @@ def test_send_text_reaches_the_fake_process(
             "--record",
             str(record),
             "--duration",
-            "4",
+            "60",
         ],
         cwd=REPO,
         stderr=subprocess.PIPE,
@@ -107,10 +108,11 @@ def test_send_text_reaches_the_fake_process(
                 "--connect",
                 f"udpin://127.0.0.1:{port}",
                 "--timeout",
-                "3",
+                "20",
             ]
         )
         assert code == 0 and "sent (warning)" in capsys.readouterr().out
+        proc.send_signal(signal.SIGTERM)  # the fake writes its record and exits 0
         _, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
