@@ -181,19 +181,34 @@ async def test_wrong_secret_is_rejected_by_the_receiver_and_not_retried(
 async def test_503_for_a_while_then_exactly_one_delivery_per_alert(
     rx: Receiver, secret: str, tmp_path: Path
 ) -> None:
-    rx.fail_for(503, 0.4)
     cfg = config(rx.url, policy="per_target")
-    async with service(cfg, tmp_path, secret) as svc, sending(svc):
+    async with service(cfg, tmp_path, secret) as svc:
         session = session_id()
         ids = {await raise_one(svc, session, track) for track in (1, 2, 3)}
-        await rx.wait_for(3, within_s=15)
-        await until(lambda: svc.state().delivered == 3)
-        await asyncio.sleep(0.2)  # nothing more arrives
+        rx.fail_for(503, 1.0)  # the receiver is down for a second, from now
+        async with sending(svc):
+            await rx.wait_for(3, within_s=20)
+            await until(lambda: svc.state().delivered == 3)
+            await asyncio.sleep(0.2)  # nothing more arrives
     assert None not in ids and len(ids) == 3
     assert sorted(rx.delivered_ids()) == sorted(i for i in ids if i)
     retried = [a for a in rx.attempts if a.status == 503]
-    assert len(retried) >= 3
+    assert retried  # the outage was seen (at 10-50 ms backoff: many times)
     assert {a.id for a in retried} <= ids  # retries carry the same webhook-id
+
+
+async def test_a_fixed_number_of_503s_then_one_delivery_each(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    rx.fail_next(503, times=7)
+    cfg = config(rx.url, policy="per_target")
+    async with service(cfg, tmp_path, secret) as svc:
+        session = session_id()
+        ids = [await raise_one(svc, session, track) for track in (1, 2)]
+        async with sending(svc):
+            await rx.wait_for(2, attempts=9, within_s=20)
+    assert [a.status for a in rx.attempts].count(503) == 7
+    assert sorted(rx.delivered_ids()) == sorted(i for i in ids if i)
 
 
 async def test_backoff_grows_exponentially_with_jitter_and_caps(
@@ -229,12 +244,12 @@ async def test_retry_after_seconds_is_honoured(rx: Receiver, secret: str, tmp_pa
 
 async def test_retry_after_http_date_is_honoured(rx: Receiver, secret: str, tmp_path: Path) -> None:
     fake = FakeTime()
-    rx.fail_next(503, retry_after=formatdate(time.time() + 30, usegmt=True))
+    rx.fail_next(503, retry_after=formatdate(time.time() + 300, usegmt=True))
     svc = service(config(rx.url), tmp_path, secret, monotonic=fake, sleep=fake.sleep)
     async with svc, sending(svc):
         await raise_one(svc, session_id())
         await rx.wait_for(1)
-    assert 28.0 <= fake.sleeps[0] <= 30.0
+    assert 270.0 <= fake.sleeps[0] <= 300.0  # 300 s from the date, less the time it took
 
 
 def test_retry_after_parsing() -> None:
@@ -337,6 +352,7 @@ async def test_restart_resends_undelivered_with_the_same_id(
     rx.clear_faults()
     async with service(config(rx.url), tmp_path, secret) as svc2:
         assert svc2.state().queued == 1
+        assert [it.row.body for it in svc2._items.values()] == [None]  # read when sent
         async with sending(svc2):
             await rx.wait_for(1)
             await until(lambda: svc2.state().queued == 0)

@@ -102,14 +102,18 @@ def storage_problem(err: BaseException) -> str | None:
 
 @dataclass(slots=True)
 class AlertRow:
-    """One alert as stored; ``body`` is the exact bytes that are signed and sent."""
+    """One alert as stored; ``body`` is the exact bytes that are signed and sent.
+
+    ``body`` is None when not loaded: queued rows are loaded without it, and the sender reads
+    it (`OutboxStore.body_of`) when it sends, so a long queue does not sit in memory.
+    """
 
     id: str
     session_id: str
     track_id: int | None
     created_at: float
     content_type: str
-    body: bytes
+    body: bytes | None
     state: AlertState = "queued"
     attempts: int = 0
     last_status: int | None = None
@@ -189,6 +193,8 @@ class OutboxStore:
         policy: Policy,
     ) -> bool:
         """Queue ``row`` and mark its session alerted, atomically; False if already alerted."""
+        if row.body is None:
+            raise ValueError("an alert is inserted with its body")
         db = self._db
         db.execute("BEGIN IMMEDIATE")
         try:
@@ -237,9 +243,9 @@ class OutboxStore:
         )
 
     def pending(self) -> list[AlertRow]:
-        """Every queued alert, oldest first."""
+        """Every queued alert, oldest first, without its body."""
         rows = self._db.execute(
-            "SELECT id, session_id, track_id, created_at, content_type, body, state, attempts, "
+            "SELECT id, session_id, track_id, created_at, content_type, NULL, state, attempts, "
             "last_status, last_error, delivered_at FROM alerts WHERE state = 'queued' "
             "ORDER BY created_at"
         ).fetchall()
@@ -250,7 +256,7 @@ class OutboxStore:
                 r[2],
                 float(r[3]),
                 str(r[4]),
-                bytes(r[5]),
+                None,
                 r[6],
                 int(r[7]),
                 r[8],
@@ -259,6 +265,11 @@ class OutboxStore:
             )
             for r in rows
         ]
+
+    def body_of(self, alert_id: str) -> bytes | None:
+        """The stored body of an alert (None: no such alert)."""
+        row = self._db.execute("SELECT body FROM alerts WHERE id = ?", (alert_id,)).fetchone()
+        return None if row is None else bytes(row[0])
 
     def get_alert(self, alert_id: str) -> AlertRow | None:
         rows = self._db.execute(

@@ -601,16 +601,29 @@ class AlertService:
     async def _deliver(self, http: aiohttp.ClientSession, item: _Item) -> None:
         assert self._signer is not None and self._url is not None
         row = item.row
+        body = row.body
+        if body is None:
+            try:
+                body = await self._db(lambda s: s.body_of(row.id), write=False)
+            except _StoreDown:
+                item.due = self._mono() + self._store_retry_s
+                return
+            if body is None:  # gone from the database (deleted by hand): nothing to send
+                log.error("alert.missing", alert=row.id)
+                del self._items[row.id]
+                return
         row.attempts += 1
         outcome = await attempt(
             http,
             self._url,
             self._signer,
             msg_id=row.id,
-            body=row.body,
+            body=body,
             content_type=row.content_type,
             now_s=self._wall(),
         )
+        # A durable row's body is read again for its next attempt; memory holds only the due.
+        row.body = None if item.durable else body
         row.last_status = outcome.status
         bound = log.bind(alert=row.id, attempt=row.attempts, status=outcome.status)
         if outcome.kind == "delivered":
