@@ -603,3 +603,18 @@ async def test_sqlite_is_owned_by_the_outbox_thread(secret: str, tmp_path: Path)
             store.counts()  # from the event loop's thread: refused, so nothing can block it
         owner = await svc._db(lambda s: threading.current_thread().name)
     assert owner.startswith("sard-outbox")
+
+
+async def test_a_bad_frame_still_alerts_without_the_image(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        alert_id = await svc.raise_alert(
+            session_id(), track_id=1, fix=pl.Fix(46.5, 6.6, 2.0), confidence=0.9,
+            detected_at=time.time(), drone=pl.DronePose(46.5, 6.6), detections=[],
+            frame=np.zeros((4, 4, 4), np.uint8), model="m",
+        )  # fmt: skip
+        await rx.wait_for(1)
+    [delivery] = rx.deliveries
+    assert delivery.id == alert_id and delivery.image is None
+    assert delivery.payload["image"] is None

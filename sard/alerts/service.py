@@ -33,6 +33,7 @@ from typing import Any, Self, TypeVar
 from urllib.parse import urlsplit
 
 import aiohttp
+import cv2
 import numpy as np
 import numpy.typing as npt
 import structlog
@@ -479,16 +480,21 @@ class AlertService:
         jpeg: bytes | None = None
         if frame is not None:
             fix_text = f"{fix.lat:.6f}, {fix.lon:.6f}  1-sigma {fix.sigma_m:.1f} m"
-            img = annotate(
-                frame,
-                detections,
-                target_track_id=track_id,
-                fix_text=fix_text,
-                sigma_m=fix.sigma_m,
-                gsd_m=gsd_m,
-                max_width=self.config.image_max_px,
-            )
-            jpeg = encode_jpeg(img, self.config.jpeg_quality)
+            try:
+                img = annotate(
+                    frame,
+                    detections,
+                    target_track_id=track_id,
+                    fix_text=fix_text,
+                    sigma_m=fix.sigma_m,
+                    gsd_m=gsd_m,
+                    max_width=self.config.image_max_px,
+                )
+                jpeg = encode_jpeg(img, self.config.jpeg_quality)
+            except (ValueError, TypeError, cv2.error) as err:
+                # A person found is never lost to an image glitch: the alert goes without it.
+                log.error("alert.image_failed", alert=alert_id, error=str(err),
+                          shape=getattr(frame, "shape", None))  # fmt: skip
         return payload, jpeg
 
     async def _log_person(
