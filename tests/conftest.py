@@ -63,8 +63,10 @@ def _no_leaked_threads_or_sockets() -> Iterator[None]:
         leaked = _leaked_threads(threads_before)
     if leaked:
         pytest.fail(f"test left threads running: {[t.name for t in leaked]}", pytrace=False)
-    gc.collect()
     sockets_left = _open_sockets() - sockets_before
+    if sockets_left:  # unreferenced sockets close on collection; only collect when needed
+        gc.collect()
+        sockets_left = _open_sockets() - sockets_before
     if sockets_left:
         pytest.fail(f"test left sockets open: {sorted(sockets_left)}", pytrace=False)
 

@@ -50,7 +50,7 @@ async def test_one_alert_per_session_and_statustext(
                 "detect": {"model": model, "tiling": "off", "input_size": 320},
                 "telemetry": {"connect": f"udpin://127.0.0.1:{link}"},
                 "mavlink": {"statustext_interval_s": 1.0},
-                "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.2},
+                "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.2, "geocode": False},
                 "health": {"port": 0},
             }
         )  # fmt: skip

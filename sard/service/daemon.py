@@ -19,12 +19,14 @@ import asyncio
 import contextlib
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import structlog
 
+from sard.alerts.state import resolve_state_dir
 from sard.camera import Frame, FrameReader, open_source
 from sard.config import SardConfig
 from sard.detect.detector import Detector, DetectResult
@@ -33,6 +35,7 @@ from sard.errors import RuntimeFailure
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
+from sard.service.lock import StateLock
 from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
@@ -151,6 +154,7 @@ class Service:
         )
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
         async with (
+            _locked(resolve_state_dir(cfg.service.state_dir)),
             TelemetryHub(cfg.telemetry) as hub,
             open_source(cfg.camera) as camera,
             DetectorExecutor(detector, workers=1) as executor,
@@ -322,6 +326,12 @@ class Service:
         if self._alerts is not None:
             checks.extend(self._alerts.checks())
         return HealthReport(tuple(checks))
+
+
+@contextlib.asynccontextmanager
+async def _locked(state_dir: Path) -> AsyncIterator[None]:
+    with StateLock(state_dir):
+        yield
 
 
 def _where(track: Track) -> dict[str, float]:
