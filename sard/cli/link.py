@@ -31,9 +31,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     cmds = parser.add_subparsers(dest="link_command", metavar="ACTION", required=True)
     probe = cmds.add_parser("probe", help="print one telemetry snapshot; exit 0 if all streams")
-    probe.add_argument("--connect", required=True, help="MAVSDK URL, e.g. udpin://0.0.0.0:14540")
+    probe.add_argument(
+        "--connect", required=True, metavar="URL", help="MAVSDK URL, e.g. udpin://0.0.0.0:14540"
+    )
     probe.add_argument(
         "--timeout",
+        metavar="S",
         type=float,
         default=10.0,
         help="seconds to wait for the autopilot and its streams (default 10)",
@@ -42,9 +45,22 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     probe.set_defaults(handler=run_probe)
     text = cmds.add_parser("send-text", help="send one STATUSTEXT")
     text.add_argument("text", help="the text (ASCII; MAVSDK chunks it past 50 characters)")
-    text.add_argument("--connect", required=True, help="MAVSDK URL, e.g. udpin://0.0.0.0:14540")
-    text.add_argument("--severity", choices=tuple(SEVERITY), default="info")
-    text.add_argument("--timeout", type=float, default=10.0, help="seconds to wait (default 10)")
+    text.add_argument(
+        "--connect", required=True, metavar="URL", help="MAVSDK URL, e.g. udpin://0.0.0.0:14540"
+    )
+    text.add_argument(
+        "--severity",
+        choices=tuple(SEVERITY),
+        default="info",
+        help="MAV_SEVERITY name (default info)",
+    )
+    text.add_argument(
+        "--timeout",
+        metavar="S",
+        type=float,
+        default=10.0,
+        help="seconds to wait for the autopilot (default 10)",
+    )
     text.set_defaults(handler=run_send_text)
 
 
