@@ -8,7 +8,9 @@ ways over the same frames, interleaved for ``--rounds`` rounds (best round of ea
 * ``detector alone``: the frames already decoded in memory, ``Detector.detect`` per frame;
 * ``replay``: `sard.replay.run.replay` (decode thread, detect, `FrameProcessor` geolocate +
   track, detections.csv, annotated frames) — the report's figures are not included;
-* ``sequential``: one thread: ``VideoCapture.read`` → ``detect`` → ``FrameProcessor.geolocate``.
+* ``sequential``: one thread: ``VideoCapture.read`` → ``detect`` → ``FrameProcessor.geolocate``;
+* ``decode alone`` and ``core alone`` (``FrameProcessor.process``: geolocate + track + fuse, on
+  the detections found beforehand): what the replay adds to the detector.
 
 The overhead of the replay over the detector alone is ``1 − fps_replay / fps_detector``.
 """
@@ -43,6 +45,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="1920x1080")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=None, help="onnxruntime threads ([detect])")
     args = ap.parse_args()
     configure_logging("warning", stream=sys.stderr)
     w, h = (int(x) for x in args.size.split("x"))
@@ -60,7 +63,7 @@ def main() -> int:
     clip = write_video(r, tmp / "clip.avi", 5.0, 5.0 + args.frames / fps, fps=fps)
     srt = write_dji_srt(clip.poses, tmp / "clip.SRT", fps)
     flight = read_flight_log(srt)
-    cfg = parse_config({})
+    cfg = parse_config({"detect": {"threads": args.threads}} if args.threads else {})
     det = Detector.from_config(cfg.detect.model_copy(update={"model": args.model}))
     cap = cv2.VideoCapture(str(clip.video))
     frames = []
@@ -100,7 +103,31 @@ def main() -> int:
         cap.release()
         return i
 
-    modes = {"detector alone": detector_alone, "replay": full_replay, "sequential": sequential}
+    poses = []
+    for i in range(n):
+        s = flight.at(i / fps)
+        assert s is not None
+        p = camera_pose(s, cfg, -90.0)
+        assert not isinstance(p, str)
+        poses.append(p)
+    dets = [det.detect(f, alt_m=15.0, hfov_deg=hfov).detections for f in frames]
+
+    def core_alone() -> int:
+        proc = FrameProcessor(cfg)
+        for i, (p, d) in enumerate(zip(poses, dets, strict=True)):
+            proc.process(i / fps, width=w, height=h, detections=d, pose=p)
+        return n
+
+    def decode_alone() -> int:
+        cap = cv2.VideoCapture(str(clip.video))
+        i = 0
+        while cap.read()[0]:
+            i += 1
+        cap.release()
+        return i
+
+    modes = {"detector alone": detector_alone, "replay": full_replay, "sequential": sequential,
+             "decode alone": decode_alone, "core alone": core_alone}  # fmt: skip
     wall: dict[str, list[float]] = {k: [] for k in modes}
     cpu: dict[str, list[float]] = {k: [] for k in modes}
     for _ in range(args.rounds):
@@ -110,6 +137,7 @@ def main() -> int:
             wall[name].append(count / (time.perf_counter() - w0))
             cpu[name].append(1e3 * (time.process_time() - c0) / count)
     print(f"clip: {n} frames {w}x{h}, model {Path(args.model).name}, {os.cpu_count()} CPUs, "
+          f"{cfg.detect.threads} onnxruntime threads, "
           f"median of {args.rounds} interleaved rounds")  # fmt: skip
     med = {k: statistics.median(v) for k, v in wall.items()}
     mcpu = {k: statistics.median(v) for k, v in cpu.items()}

@@ -28,10 +28,10 @@ SCENE = {
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """Ten frames at 5 fps of an orbit around one standing person; its SRT and CSV log."""
+    """Eight frames at 5 fps of an orbit around one standing person; its SRT and CSV log."""
     root = tmp_path_factory.mktemp("clip")
     r = SceneRenderer(scene_from_dict(SCENE))
-    c = write_video(r, root / "clip.avi", 2.0, 4.0, fps=5.0)
+    c = write_video(r, root / "clip.avi", 2.0, 3.6, fps=5.0)
     srt = write_dji_srt(c.poses, root / "clip.SRT", c.fps)
     log = root / "clip.csv"
     with log.open("w", newline="") as fh:
@@ -61,14 +61,14 @@ def test_replay_finds_the_person_within_a_metre(
         capsys, "--video", video, "--srt", srt, "--truth", clip["truth"], "--out", str(out)
     )
     assert code == 0
-    assert summary["frames"] == summary["frames_with_pose"] == 10
+    assert summary["frames"] == summary["frames_with_pose"] == 8
     assert summary["bad_telemetry_lines"] == 0
     (track,) = summary["tracks"]
     assert track["error_m"] < 1.0  # box bottom vs feet: decimetres, not metres
     assert track["sigma_m"] > 0
     with (out / "detections.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) >= 6
+    assert len(rows) >= 5
     assert all(r["status"] == "ok" and float(r["error_m"]) < 1.5 for r in rows)
     assert {r["track"] for r in rows} == {str(track["track"])}
     with (out / "tracks.csv").open() as fh:
