@@ -119,11 +119,9 @@ def test_stage2_starts_from_stage1_last(tmp_path: Path) -> None:
     assert s1["nbs"] == "8"
     assert s1["warmup_epochs"] == "0"
     assert plan.weights == tmp_path / "r" / "rgb-stage2" / "weights" / "last.pt"
-    assert plan.steps[0].argv[:3] == (
-        plan.steps[0].argv[0],
-        "-c",
-        LAUNCHER,
-    )  # cpu-quick sets threads
+    assert plan.steps[0].argv[0] == "yolo"
+    threaded = build_plan(data, weights, project=tmp_path / "r", threads=2, yolo="yolo")
+    assert threaded.steps[0].argv[1:4] == ("-c", LAUNCHER, "2")  # sets Ultralytics' torch threads
 
 
 def test_bad_inputs_are_usage_errors(tmp_path: Path) -> None:

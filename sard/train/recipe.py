@@ -59,24 +59,23 @@ PAPER = Profile(
 )
 CPU_QUICK = Profile(
     "cpu-quick",
-    "a few epochs on a small CPU (the HIT-UAV thermal run of docs/models.md): 960 px, batch 8 "
-    "without gradient accumulation, AdamW lr 5e-4 cosine, no warm-up, last epoch without "
-    "mosaic, mild scale jitter for tiny people, 1.9 h wall-clock limit",
+    "what fits a shared 2-core CPU in about an hour (the HIT-UAV thermal run of docs/models.md): "
+    "640 px, batch 8 without gradient accumulation (138 optimizer steps per 1,100 images instead "
+    "of ~17), AdamW lr 5e-4 cosine, no warm-up, last epoch without mosaic, 2 epochs",
     {
-        "epochs": 3,
-        "time": 1.9,
-        "imgsz": 960,
+        "epochs": 2,
+        "imgsz": 640,
         "batch": 8,
         "nbs": 8,
         "optimizer": "AdamW",
         "lr0": 0.0005,
-        "lrf": 0.1,
+        "lrf": 0.2,
         "cos_lr": True,
         "warmup_epochs": 0,
         "close_mosaic": 1,
         "mosaic": 1.0,
         "mixup": 0.0,
-        "scale": 0.3,
+        "scale": 0.5,
         "hsv_h": 0.0,
         "hsv_s": 0.0,
         "hsv_v": 0.3,
@@ -84,10 +83,8 @@ CPU_QUICK = Profile(
         "workers": 0,
         "device": "cpu",
         "amp": False,
-        "plots": False,
         "save_period": 1,
     },
-    threads=os.cpu_count() or 1,
 )
 PROFILES: dict[str, Profile] = {p.name: p for p in (PAPER, CPU_QUICK)}
 
@@ -171,9 +168,10 @@ def parse_overrides(items: Sequence[str]) -> dict[str, str]:
 
 def yolo_prefix(yolo: str | None, threads: int | None) -> list[str]:
     """The argv prefix running the Ultralytics CLI (``yolo`` or the thread-setting launcher)."""
-    if threads is not None:
-        return [sys.executable, "-c", LAUNCHER, str(threads)]
     exe = yolo or shutil.which("yolo") or str(Path(sys.executable).with_name("yolo"))
+    if threads is not None:  # the python beside the yolo executable has Ultralytics
+        python = Path(exe).with_name("python")
+        return [str(python) if python.exists() else sys.executable, "-c", LAUNCHER, str(threads)]
     return [exe]
 
 
