@@ -33,6 +33,7 @@ VARIANTS: dict[str, tuple[Mode, QuantOptions]] = {
     "int8-conv": ("int8", QuantOptions(op_types=("Conv",))),
     "int8-conv-qop": ("int8", QuantOptions(op_types=("Conv",), fmt="qoperator")),
     "int8-nosig": ("int8", QuantOptions(exclude_ops=("Sigmoid",))),
+    "int8-ends": ("int8", QuantOptions(exclude_ends=True)),
     "w8a16": ("w8a16", QuantOptions()),
 }
 

@@ -60,6 +60,8 @@ class QuantOptions:
     """Op types kept float everywhere (e.g. ``Sigmoid``, ``Mul`` of SiLU)."""
     op_types: tuple[str, ...] | None = None
     """Only quantize these op types (None = onnxruntime's defaults)."""
+    exclude_ends: bool = False
+    """Also keep float the stem (first) Conv and the convs that feed the tail directly."""
 
 
 def calibration_images(directory: Path, limit: int) -> list[Path]:
@@ -128,6 +130,28 @@ def tail_nodes(model: onnx.ModelProto) -> list[str]:
             for j in consumers.get(out, [])
         )
     return [n.name for i, n in enumerate(nodes) if not reaches_conv[i] and not _learned(n, fixed)]
+
+
+def end_convs(model: onnx.ModelProto, tail: set[str]) -> list[str]:
+    """The first Conv fed by the graph input, and every learned Conv whose output goes into
+    the tail (the last layer of each head branch): the usual "keep first and last in float"."""
+    nodes = list(model.graph.node)
+    producer = {out: n for n in nodes for out in n.output}
+    fixed = _fixed_convs(model)
+    ends = [
+        n.name
+        for n in nodes
+        if _learned(n, fixed) and any(c.name in tail for c in nodes if set(n.output) & set(c.input))
+    ]
+    inputs = {i.name for i in model.graph.input}
+    for n in _topological(nodes):
+        node = nodes[n]
+        if _learned(node, fixed):
+            if any(x in inputs or x not in producer or producer[x].op_type != "Conv"
+                   for x in node.input[:1]):  # fmt: skip
+                ends.append(node.name)
+            break
+    return ends
 
 
 def _learned(node: onnx.NodeProto, fixed: set[str]) -> bool:
@@ -212,6 +236,8 @@ def quantize(
         prepped = onnx.load(str(pre))
         exclude = tail_nodes(prepped) if opts.exclude_tail else []
         exclude += [n.name for n in prepped.graph.node if n.op_type in opts.exclude_ops]
+        if opts.exclude_ends:
+            exclude += end_convs(prepped, set(tail_nodes(prepped)))
         input_name = manifest.input_name or prepped.graph.input[0].name
         reader = _Reader(images, manifest, size, input_name)
         quantize_static(
