@@ -1,1 +1,4 @@
-"""Software-in-the-loop peers for tests and the demo: a MAVLink fake autopilot and scene renderer."""
+"""Software-in-the-loop peers for tests and the demo.
+
+A MAVLink fake autopilot, known-truth scenes, an RTSP server and the `sard demo` driver.
+"""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import inspect
+import logging
 import os
 import threading
 import time
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import structlog
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -49,6 +51,15 @@ def _leaked_threads(before: set[threading.Thread]) -> list[threading.Thread]:
         for t in threading.enumerate()
         if t not in before and t.is_alive() and not t.name.startswith(ALLOWED_THREAD_PREFIXES)
     ]
+
+
+@pytest.fixture(autouse=True)
+def _reset_logging() -> Iterator[None]:
+    """`sard.cli.main.main` points structlog at the stream of the moment (pytest's capture);
+    reset it after each test so later tasks never write to a closed stream."""
+    yield
+    structlog.reset_defaults()
+    logging.getLogger().handlers.clear()
 
 
 @pytest.fixture(autouse=True)
@@ -86,6 +97,9 @@ async def _loop_guard() -> AsyncIterator[None]:
         await asyncio.sleep(0.01)
     for task in pending:
         task.cancel()
+    # mavsdk.asyncio and asyncio.to_thread run blocking calls on the default executor: join it
+    # so a failing test reports its own failure, not a thread leak on top.
+    await loop.shutdown_default_executor()
     gc.collect()
     loop.set_exception_handler(None)
     if pending:
@@ -101,7 +115,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         func = getattr(item, "obj", None)
         if inspect.iscoroutinefunction(func) and isinstance(item, pytest.Function):
-            item.fixturenames.insert(0, "_loop_guard")
+            # inside the leak checks (set up after them, torn down before them), outside the
+            # test's own fixtures
+            names = item.fixturenames
+            after = (
+                names.index("_no_leaked_threads_or_sockets") + 1
+                if "_no_leaked_threads_or_sockets" in names
+                else 0
+            )
+            names.insert(after, "_loop_guard")
 
 
 @pytest.fixture

@@ -110,6 +110,7 @@ class Service:
         *,
         reporter_factory: Callable[[TelemetryHub], Reporter] | None = None,
         alerts_factory: Callable[[TelemetryHub, Metrics], AlertSink] | None = None,
+        camera_factory: Callable[[], FrameReader] | None = None,
         notifier: Notifier | None = None,
     ) -> None:
         self.config = config
@@ -117,6 +118,7 @@ class Service:
         self.notifier = notifier or Notifier()
         self._reporter_factory = reporter_factory
         self._alerts_factory = alerts_factory
+        self._camera_factory = camera_factory or (lambda: open_source(config.camera))
         self._stop = asyncio.Event()
         self._ready = asyncio.Event()
         self._progress = _Progress()
@@ -125,6 +127,8 @@ class Service:
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
         self._geolocator = Geolocator.from_config(config.geo, config.camera)
+        self.processor: FrameProcessor | None = None
+        """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
@@ -148,6 +152,7 @@ class Service:
             f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
         )
         processor = FrameProcessor(cfg)
+        self.processor = processor
         self._geolocator = processor.geolocator
         detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
             asyncio.Queue(QUEUE_DEPTH)
@@ -156,7 +161,7 @@ class Service:
         async with (
             _locked(resolve_state_dir(cfg.service.state_dir)),
             TelemetryHub(cfg.telemetry) as hub,
-            open_source(cfg.camera) as camera,
+            self._camera_factory() as camera,
             DetectorExecutor(detector, workers=1) as executor,
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
         ):

@@ -12,14 +12,17 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 
 import structlog
+from pydantic import SecretStr
 
 from sard.alerts.annotate import Box
 from sard.alerts.payload import DronePose, Fix
 from sard.alerts.service import AlertService
 from sard.alerts.session import SessionTracker
 from sard.alerts.state import resolve_state_dir
+from sard.camera import FrameReader
 from sard.config import SardConfig
 from sard.health import Check, Metrics
 from sard.mavlink import MavlinkOut
@@ -49,11 +52,18 @@ class MavlinkReporter:
 class SessionAlerts:
     """Sessions from the armed state, and the once-per-session webhook alert."""
 
-    def __init__(self, hub: TelemetryHub, metrics: Metrics, config: SardConfig) -> None:
+    def __init__(
+        self,
+        hub: TelemetryHub,
+        metrics: Metrics,
+        config: SardConfig,
+        secret: SecretStr | None = None,
+    ) -> None:
         self._hub = hub
         self._metrics = metrics
         self._cfg = config
-        self.service = AlertService(config.alerts, resolve_state_dir(config.service.state_dir))
+        state_dir = resolve_state_dir(config.service.state_dir)
+        self.service = AlertService(config.alerts, state_dir, secret=secret)
         self._sessions = SessionTracker(resume_s=config.alerts.session_resume_s)
         self._model = config.detect.model or "default"
         self._reported = {"delivered": 0, "failed": 0}
@@ -163,10 +173,20 @@ class SessionAlerts:
         return out
 
 
-def build_service(config: SardConfig) -> Service:
-    """The daemon `sard run` starts: every stage, MAVLink reports and webhook alerts."""
+def build_service(
+    config: SardConfig,
+    *,
+    secret: SecretStr | None = None,
+    camera_factory: Callable[[], FrameReader] | None = None,
+) -> Service:
+    """The daemon `sard run` starts: every stage, MAVLink reports and webhook alerts.
+
+    ``secret`` overrides the webhook secret from the environment/credentials (the demo makes
+    one up); ``camera_factory`` replaces the configured camera (the demo's scene camera).
+    """
     return Service(
         config,
         reporter_factory=lambda hub: MavlinkReporter(hub, config),
-        alerts_factory=lambda hub, metrics: SessionAlerts(hub, metrics, config),
+        alerts_factory=lambda hub, metrics: SessionAlerts(hub, metrics, config, secret),
+        camera_factory=camera_factory,
     )

@@ -1,0 +1,67 @@
+"""`sard demo` — the main job on embedded defaults, on loopback, against a known-truth scene.
+
+The fake autopilot flies the scenario, a scene camera renders what its camera sees, the real
+sard service detects, geolocates, tracks and reports, and a local webhook receiver checks the
+signature. Exit 0 only if exactly one alert was delivered, its fix is within 3 m of a planted
+person, and the autopilot received the STATUSTEXT; else 1 (2 for bad input or no model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import tempfile
+from pathlib import Path
+
+from sard.cli.output import emit_json, emit_line, emit_table
+from sard.config import load_config
+from sard.errors import EXIT_OK, EXIT_RUNTIME, InputError
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser("demo", help="run the whole system against a SITL scenario",
+                            description=__doc__)  # fmt: skip
+    parser.add_argument("--scenario", default="demo",
+                        help="a scenario of sitl/scenarios or a TOML path")  # fmt: skip
+    parser.add_argument("--config", help="base config (model, detector, tracker settings)")
+    parser.add_argument("--deadline", type=float, default=120.0,
+                        help="give up after this many seconds (default: 120)")  # fmt: skip
+    parser.add_argument("--scale", type=float, default=1.0,
+                        help="render at this fraction of the scenario's resolution")  # fmt: skip
+    parser.add_argument("--out", help="working folder (default: a new temporary folder)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl.demo import run_demo, scenario_path
+
+    if not scenario_path(args.scenario).is_file():
+        raise InputError(f"scenario {args.scenario}: no such scenario file")
+    if not (0.1 <= args.scale <= 1.0) or not (1.0 <= args.deadline <= 3600.0):
+        raise InputError("--scale must be in [0.1, 1] and --deadline in [1, 3600] s")
+    base = load_config(args.config) if args.config else None
+    workdir = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="sard-demo-"))
+    summary = asyncio.run(
+        run_demo(
+            args.scenario, workdir=workdir, deadline_s=args.deadline, scale=args.scale, base=base
+        )
+    )
+    if args.json:
+        emit_json(summary.to_json())
+    else:
+        planted, confirmed = len(summary.persons_planted), len(summary.tracks)
+        emit_line(f"scenario {summary.scenario}: {planted} person(s) planted, "
+                  f"{confirmed} track(s) confirmed in {summary.elapsed_s:.1f} s")  # fmt: skip
+        rows = [
+            {**t.__dict__, "lat": f"{t.lat:.7f}", "lon": f"{t.lon:.7f}"} for t in summary.tracks
+        ]
+        emit_table(rows, ["track_id", "lat", "lon", "sigma_m", "error_m", "hits"])
+        for text in summary.statustext_received:
+            emit_line(f"STATUSTEXT at the autopilot: {text}")
+        emit_line(f"webhook deliveries: {summary.alerts_delivered} {summary.alert_ids}")
+        if summary.alert_error_m is not None:
+            emit_line(f"alert fix error: {summary.alert_error_m:.2f} m")
+        emit_line(f"annotated frame: {summary.annotated_frame or '-'}")
+        emit_line("PASS" if summary.passed else "FAIL: " + "; ".join(summary.reasons))
+    return EXIT_OK if summary.passed else EXIT_RUNTIME

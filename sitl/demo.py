@@ -1,0 +1,246 @@
+"""`sard demo`: the whole system on loopback against a scene with known truth.
+
+It starts the fake autopilot flying the scenario, a scene camera rendering exactly what that
+autopilot's camera sees on the same clock, a webhook receiver verifying Standard Webhooks
+signatures, and the real sard service (model from config → `$SARD_MODEL` → model store). It
+stops after the first alert (plus a short grace to catch a duplicate) or at a deadline, and
+reports what happened against the truth.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import math
+import secrets
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+import structlog
+from pydantic import SecretStr
+
+from sard.alerts.receiver import Receiver
+from sard.alerts.state import alerts_dir
+from sard.camera import FrameReader
+from sard.config import SardConfig, parse_config
+from sard.detect.store import resolve_model
+from sard.service.wiring import build_service
+from sard.track import GroundPoint, ground_distance_m
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
+
+log = structlog.get_logger("sitl.demo")
+
+SCENARIOS = Path(__file__).with_name("scenarios")
+DEFAULT_SCENARIO = "demo"
+MAX_FIX_ERROR_M = 3.0
+DUPLICATE_GRACE_S = 2.0
+
+
+@dataclass
+class TrackResult:
+    track_id: int
+    lat: float
+    lon: float
+    sigma_m: float
+    error_m: float
+    hits: int
+
+
+@dataclass
+class DemoSummary:
+    scenario: str
+    persons_planted: list[dict[str, float]]
+    tracks: list[TrackResult]
+    statustext_received: list[str]
+    alerts_delivered: int
+    alert_ids: list[str]
+    alert_error_m: float | None
+    annotated_frame: str | None
+    workdir: str
+    elapsed_s: float
+    reasons: list[str] = field(default_factory=list)
+    """Why the demo did not pass (empty when it did)."""
+
+    @property
+    def passed(self) -> bool:
+        return not self.reasons
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "passed": self.passed,
+            "reasons": self.reasons,
+            "scenario": self.scenario,
+            "persons_planted": self.persons_planted,
+            "tracks": [t.__dict__ for t in self.tracks],
+            "statustext_received": self.statustext_received,
+            "alerts_delivered": self.alerts_delivered,
+            "alert_ids": self.alert_ids,
+            "alert_error_m": self.alert_error_m,
+            "annotated_frame": self.annotated_frame,
+            "workdir": self.workdir,
+            "elapsed_s": round(self.elapsed_s, 2),
+        }
+
+
+def scenario_path(name_or_path: str) -> Path:
+    """A scenario by name (``demo``, ``hover``… in `sitl/scenarios`) or by file path."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        return path
+    return SCENARIOS / f"{name_or_path}.toml"
+
+
+def planted(spec: SceneSpec) -> list[GroundPoint]:
+    """WGS84 positions of the scene's persons."""
+    o = spec.scenario.origin
+    out = []
+    for p in spec.persons:
+        if math.isfinite(p.lat_deg) and math.isfinite(p.lon_deg):
+            lat, lon = p.lat_deg, p.lon_deg
+        else:
+            lat, lon, _ = pymap3d.ned2geodetic(p.north_m, p.east_m, 0.0, o.lat_deg, o.lon_deg, 0.0)
+        out.append(_point(float(lat), float(lon)))
+    return out
+
+
+def _point(lat: float, lon: float) -> GroundPoint:
+    return GroundPoint(lat, lon, np.zeros((2, 2)), 0.0)
+
+
+def demo_config(
+    spec: SceneSpec, *, link_port: int, webhook_url: str, workdir: Path, model: Path,
+    scale: float, base: SardConfig | None = None,
+) -> SardConfig:  # fmt: skip
+    """The daemon's config for the demo: the scene's camera, loopback peers, a fresh state dir."""
+    st = spec.settings
+    data = base.model_dump(mode="json", exclude_none=True) if base else {}
+    data.update(
+        {
+            "service": {**data.get("service", {}), "state_dir": str(workdir / "state")},
+            "camera": {
+                **data.get("camera", {}),
+                "source": f"scene:{spec.scenario.name}",
+                "width": round(st.width * scale),
+                "height": round(st.height * scale),
+                "fps": st.fps,
+                "hfov_deg": st.hfov_deg,
+                "vfov_deg": st.vfov_deg,
+            },
+            "detect": {**data.get("detect", {}), "model": str(model)},
+            "telemetry": {**data.get("telemetry", {}), "connect": f"udpin://127.0.0.1:{link_port}"},
+            "mavlink": {**data.get("mavlink", {}), "statustext_interval_s": 2.0},
+            "alerts": {
+                **data.get("alerts", {}),
+                "webhook_url": webhook_url,
+                "retry_initial_s": 0.5,
+            },
+            "health": {**data.get("health", {}), "port": 0},
+        }
+    )
+    return parse_config(data, "demo config")
+
+
+async def run_demo(
+    scenario: str = DEFAULT_SCENARIO,
+    *,
+    workdir: Path,
+    deadline_s: float = 120.0,
+    scale: float = 1.0,
+    base: SardConfig | None = None,
+) -> DemoSummary:
+    """Run the scenario end to end; see the module docstring."""
+    t_start = time.monotonic()
+    spec = load_scene(scenario_path(scenario))
+    model = resolve_model(base.detect.model if base else None)
+    truth = planted(spec)
+    secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
+    link = free_udp_port()
+    await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)
+    async with Receiver(secret) as rx:
+        cfg = demo_config(spec, link_port=link, webhook_url=rx.url, workdir=workdir,
+                          model=model, scale=scale, base=base)  # fmt: skip
+        renderer = SceneRenderer(
+            spec, width=cfg.camera.width, height=cfg.camera.height,
+            hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,
+        )  # fmt: skip
+        with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=spec.scenario) as fake:
+
+            def scene_camera() -> FrameReader:
+                source = SceneSource(renderer, t0=fake.t0, fps=cfg.camera.fps)
+                return FrameReader(source, fps=cfg.camera.fps).start()
+
+            service = build_service(cfg, secret=SecretStr(secret), camera_factory=scene_camera)
+            task = asyncio.create_task(service.run(), name="sard service")
+            try:
+                await _until_alert_or_deadline(rx, fake, task, deadline_s)
+                if rx.deliveries:
+                    await asyncio.sleep(DUPLICATE_GRACE_S)
+            finally:
+                service.stop()
+                await asyncio.wait_for(task, timeout=15)
+            texts = [s.text for s in fake.statustexts]
+        deliveries = rx.deliveries
+    await asyncio.get_running_loop().shutdown_default_executor()
+
+    tracks = []
+    if service.processor is not None:
+        for tr in service.processor.tracker.confirmed:
+            pos = tr.position
+            if pos is not None:
+                err = min(ground_distance_m(pos, t) for t in truth) if truth else math.nan
+                tracks.append(TrackResult(tr.track_id, pos.lat_deg, pos.lon_deg, pos.sigma_m,
+                                          err, tr.hits))  # fmt: skip
+    ids = [d.id for d in deliveries]
+    alert_error = None
+    frame = None
+    if deliveries:
+        fix = deliveries[0].payload["fix"]
+        at = _point(float(fix["lat"]), float(fix["lon"]))
+        alert_error = min(ground_distance_m(at, t) for t in truth) if truth else math.nan
+        jpg = alerts_dir(workdir / "state") / f"{ids[0]}.jpg"
+        frame = str(jpg) if jpg.is_file() else None
+    reasons = []
+    if len(deliveries) != 1:
+        reasons.append(f"{len(deliveries)} alerts delivered, expected exactly 1")
+    if alert_error is not None and not alert_error <= MAX_FIX_ERROR_M:
+        reasons.append(
+            f"alert fix {alert_error:.2f} m from the nearest person (> {MAX_FIX_ERROR_M} m)"
+        )
+    if not any(t.startswith("SAR PERSON ") for t in texts):
+        reasons.append("the autopilot received no SAR PERSON STATUSTEXT")
+    return DemoSummary(
+        scenario=spec.scenario.name,
+        persons_planted=[{"lat": p.lat_deg, "lon": p.lon_deg} for p in truth],
+        tracks=tracks,
+        statustext_received=texts,
+        alerts_delivered=len(deliveries),
+        alert_ids=ids,
+        alert_error_m=alert_error,
+        annotated_frame=frame,
+        workdir=str(workdir),
+        elapsed_s=time.monotonic() - t_start,
+        reasons=reasons,
+    )
+
+
+async def _until_alert_or_deadline(
+    rx: Receiver, fake: FakeAutopilot, service: asyncio.Task[None], deadline_s: float
+) -> None:
+    """Until a delivery and a SAR STATUSTEXT arrived, the service died, or the deadline."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end and not service.done():
+        got_text = any(s.text.startswith("SAR PERSON ") for s in fake.statustexts)
+        if rx.deliveries and got_text:
+            return
+        with_timeout = min(0.5, max(0.0, end - time.monotonic()))
+        try:
+            await rx.wait_for(len(rx.deliveries) + 1, within_s=with_timeout)
+        except TimeoutError:
+            continue
+    if service.done():
+        service.result()  # re-raise why the service ended

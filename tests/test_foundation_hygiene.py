@@ -1,0 +1,57 @@
+"""The suite's own guards fail the tests they should: leaked tasks, threads, sockets, and
+task exceptions nobody retrieved (run in a separate pytest with this conftest)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+pytest_plugins = ["pytester"]
+
+LEAKY = """
+import asyncio, socket, threading, time
+
+async def test_leaks_a_task():
+    asyncio.get_running_loop().create_task(asyncio.sleep(10), name="leaky")
+
+async def test_loses_an_exception():
+    async def boom():
+        raise RuntimeError("boom")
+    task = asyncio.get_running_loop().create_task(boom())
+    await asyncio.sleep(0.01)
+    del task
+
+def test_leaks_a_thread():
+    threading.Thread(target=time.sleep, args=(5,), name="sleepy", daemon=True).start()
+
+KEEP = []
+
+def test_leaks_a_socket():
+    KEEP.append(socket.socket())
+
+async def test_clean_async():
+    await asyncio.to_thread(time.sleep, 0.01)
+
+def test_clean_sync():
+    asyncio.run(asyncio.sleep(0))
+"""
+
+
+def test_guards_catch_each_leak(pytester: pytest.Pytester) -> None:
+    conftest = Path(__file__).with_name("conftest.py").read_text(encoding="utf-8")
+    pytester.makeconftest(conftest)
+    pytester.makeini(
+        "[pytest]\nasyncio_mode = auto\nasyncio_default_fixture_loop_scope = function\n"
+    )
+    pytester.makepyfile(test_leaky=LEAKY)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=6, errors=4)
+    result.stdout.fnmatch_lines_random(
+        [
+            "test left asyncio tasks pending: ?'leaky'?",
+            "unhandled exception in the event loop: ?'boom'?",
+            "test left threads running: ?'sleepy'?",
+            "test left sockets open: *",
+        ]
+    )
