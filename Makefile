@@ -28,8 +28,7 @@ test: venv model-check
 	$(BIN)/pytest
 
 demo: venv
-	@echo "sard demo: until the end-to-end scenario lands, the demo geolocates the paper's 60 measurements (sard geolocate --fuse)."
-	$(BIN)/sard geolocate --input $(SHARED)/data/paper-geolocation/measurements.csv --fuse
+	$(BIN)/sard demo
 
 lint: venv
 	$(BIN)/ruff check sard tests sitl benchmarks

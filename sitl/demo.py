@@ -25,7 +25,7 @@ from pydantic import SecretStr
 
 from sard.alerts.receiver import Receiver
 from sard.alerts.state import alerts_dir
-from sard.camera import FrameReader
+from sard.camera import CameraUnavailable, FrameReader, Grabbed
 from sard.config import SardConfig, parse_config
 from sard.detect.store import resolve_model
 from sard.service.wiring import build_service
@@ -39,6 +39,33 @@ SCENARIOS = Path(__file__).with_name("scenarios")
 DEFAULT_SCENARIO = "demo"
 MAX_FIX_ERROR_M = 3.0
 DUPLICATE_GRACE_S = 2.0
+
+
+@dataclass(frozen=True)
+class DemoFaults:
+    """Faults injected into a demo run (seconds after the service started): for the e2e tests."""
+
+    webhook_503_s: float = 0.0
+    """The receiver answers 503 for this long from the start."""
+    link_blackhole_at_s: float | None = None
+    link_blackhole_s: float = 5.0
+    camera_cut_at_s: float | None = None
+    camera_cut_s: float = 3.0
+
+
+class _CuttableScene(SceneSource):
+    """The scene camera, with a window in which it fails like an unplugged camera."""
+
+    def __init__(self, *args: Any, cut: tuple[float, float] | None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._cut = cut
+        self.cut_reads = 0
+
+    def read(self) -> Grabbed | None:
+        if self._cut is not None and self._cut[0] <= time.monotonic() < self._cut[1]:
+            self.cut_reads += 1
+            raise CameraUnavailable("scene camera cut (fault injection)")
+        return super().read()
 
 
 @dataclass
@@ -61,6 +88,10 @@ class DemoSummary:
     alert_ids: list[str]
     alert_error_m: float | None
     annotated_frame: str | None
+    webhook_attempts: int
+    camera_restarts: int
+    detections_without_pose: int
+    """Detections that got no fix because the pose was stale or missing."""
     workdir: str
     elapsed_s: float
     reasons: list[str] = field(default_factory=list)
@@ -82,6 +113,9 @@ class DemoSummary:
             "alert_ids": self.alert_ids,
             "alert_error_m": self.alert_error_m,
             "annotated_frame": self.annotated_frame,
+            "webhook_attempts": self.webhook_attempts,
+            "camera_restarts": self.camera_restarts,
+            "detections_without_pose": self.detections_without_pose,
             "workdir": self.workdir,
             "elapsed_s": round(self.elapsed_s, 2),
         }
@@ -152,9 +186,11 @@ async def run_demo(
     deadline_s: float = 120.0,
     scale: float = 1.0,
     base: SardConfig | None = None,
+    faults: DemoFaults | None = None,
 ) -> DemoSummary:
     """Run the scenario end to end; see the module docstring."""
     t_start = time.monotonic()
+    faults = faults or DemoFaults()
     spec = load_scene(scenario_path(scenario))
     model = resolve_model(base.detect.model if base else None)
     truth = planted(spec)
@@ -169,10 +205,29 @@ async def run_demo(
             hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,
         )  # fmt: skip
         with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=spec.scenario) as fake:
+            cut = None
+            if faults.camera_cut_at_s is not None:
+                cut_at = time.monotonic() + faults.camera_cut_at_s
+                cut = (cut_at, cut_at + faults.camera_cut_s)
+
+            readers: list[FrameReader] = []
 
             def scene_camera() -> FrameReader:
-                source = SceneSource(renderer, t0=fake.t0, fps=cfg.camera.fps)
-                return FrameReader(source, fps=cfg.camera.fps).start()
+                source = _CuttableScene(renderer, t0=fake.t0, fps=cfg.camera.fps, cut=cut)
+                reader = FrameReader(
+                    source, fps=cfg.camera.fps, retry_interval_s=cfg.camera.retry_interval_s
+                )
+                readers.append(reader)
+                return reader.start()
+
+            if faults.webhook_503_s > 0:
+                rx.fail_for(503, faults.webhook_503_s)
+            blackhole = None
+            if faults.link_blackhole_at_s is not None:
+                loop = asyncio.get_running_loop()
+                blackhole = loop.call_later(
+                    faults.link_blackhole_at_s, fake.blackhole, faults.link_blackhole_s
+                )
 
             service = build_service(cfg, secret=SecretStr(secret), camera_factory=scene_camera)
             task = asyncio.create_task(service.run(), name="sard service")
@@ -181,9 +236,16 @@ async def run_demo(
                 if rx.deliveries:
                     await asyncio.sleep(DUPLICATE_GRACE_S)
             finally:
+                if blackhole is not None:
+                    blackhole.cancel()
                 service.stop()
                 await asyncio.wait_for(task, timeout=15)
             texts = [s.text for s in fake.statustexts]
+            attempts = len(rx.attempts)
+            restarts = sum(r.state().restarts for r in readers)
+            no_pose = service.metrics.registry.get_sample_value(
+                "sard_fixes_total", {"status": "no_pose"}
+            )
         deliveries = rx.deliveries
     await asyncio.get_running_loop().shutdown_default_executor()
 
@@ -222,6 +284,9 @@ async def run_demo(
         alert_ids=ids,
         alert_error_m=alert_error,
         annotated_frame=frame,
+        webhook_attempts=attempts,
+        camera_restarts=restarts,
+        detections_without_pose=int(no_pose or 0),
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
         reasons=reasons,

@@ -1,0 +1,73 @@
+"""End to end on loopback: the demo scenario, and the same flight under faults.
+
+Each run: the fake autopilot flies `sitl/scenarios/demo.toml`, the scene camera renders what
+its camera sees on the same clock, the real service detects, geolocates, tracks and reports,
+and the receiver verifies signatures. Rendered at half resolution to stay fast in CI.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+from pathlib import Path
+
+import pytest
+
+from sard.config import SardConfig, parse_config
+from sitl.demo import DemoFaults, run_demo
+
+pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture
+def model(shared_dir: Path) -> str:
+    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
+    if not path.is_file():
+        pytest.skip(f"needs the detector model at {path}")
+    return str(path)
+
+
+def base(model: str) -> SardConfig:
+    return parse_config({"detect": {"model": model}, "alerts": {"geocode": False}})
+
+
+async def test_demo_passes_with_one_alert_near_the_person(model: str, tmp_path: Path) -> None:
+    summary = await run_demo(workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model))
+    doc = summary.to_json()
+    assert summary.passed, summary.reasons
+    assert doc["alerts_delivered"] == 1
+    assert doc["alert_error_m"] is not None and doc["alert_error_m"] < 3.0
+    assert any(t.startswith("SAR PERSON ") for t in doc["statustext_received"])
+    assert doc["tracks"] and all(
+        {"lat", "lon", "sigma_m", "error_m"} <= t.keys() for t in doc["tracks"]
+    )
+    assert doc["annotated_frame"]
+    assert await asyncio.to_thread(Path(doc["annotated_frame"]).is_file)
+
+
+async def test_webhook_503_then_200_delivers_once(model: str, tmp_path: Path) -> None:
+    faults = DemoFaults(webhook_503_s=6.0)
+    summary = await run_demo(
+        workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
+    )
+    assert summary.passed, summary.reasons
+    assert summary.webhook_attempts >= 2  # refused at least once, then delivered
+    assert len(set(summary.alert_ids)) == 1
+
+
+async def test_link_black_holed_mid_flight(model: str, tmp_path: Path) -> None:
+    faults = DemoFaults(link_blackhole_at_s=2.0, link_blackhole_s=5.0)
+    summary = await run_demo(
+        workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
+    )
+    assert summary.passed, summary.reasons
+    assert summary.detections_without_pose > 0  # no fix was made from a stale pose
+
+
+async def test_camera_cut_mid_flight(model: str, tmp_path: Path) -> None:
+    faults = DemoFaults(camera_cut_at_s=1.0, camera_cut_s=3.0)
+    summary = await run_demo(
+        workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
+    )
+    assert summary.passed, summary.reasons
+    assert summary.camera_restarts >= 1
