@@ -115,8 +115,12 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario_from_dict(raw, source=str(p))
 
 
+SCENE_TABLES = ("scene", "person", "distractor")
+"""Tables a scenario file carries for the scene renderer (`sitl.scene`); the flight ignores them."""
+
+
 def scenario_from_dict(raw: dict[str, Any], *, source: str = "scenario") -> Scenario:
-    top = dict(raw)
+    top = {k: v for k, v in raw.items() if k not in SCENE_TABLES}
     origin = _section(Origin, top.pop("origin", {}), f"{source}: origin")
     flight = _section(Flight, top.pop("flight", {}), f"{source}: flight")
     sc = _section(Scenario, top, source)

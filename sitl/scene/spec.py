@@ -53,9 +53,6 @@ Pose = Literal["standing", "sitting", "lying"]
 DistractorKind = Literal["bag", "rock", "shadow"]
 RGB = tuple[int, int, int]
 
-SCENE_TABLES = ("scene", "person", "distractor")
-"""Top-level keys of a scenario file that belong to the scene, not to `sitl.scenario`."""
-
 SHIRTS: tuple[RGB, ...] = (
     (210, 35, 30), (235, 120, 20), (30, 80, 200), (240, 200, 30), (40, 150, 60),
     (150, 40, 160), (230, 230, 230), (20, 20, 25), (200, 60, 120), (60, 170, 200),
