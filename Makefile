@@ -33,7 +33,7 @@ demo: venv
 lint: venv
 	$(BIN)/ruff check sard tests sitl benchmarks
 	$(BIN)/ruff format --check sard tests sitl benchmarks
-	$(BIN)/mypy --strict sard tests
+	$(BIN)/mypy --strict sard tests sitl
 
 clean:
 	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache
