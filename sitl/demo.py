@@ -28,6 +28,7 @@ from sard.alerts.state import alerts_dir
 from sard.camera import CameraUnavailable, FrameReader, Grabbed
 from sard.config import SardConfig, parse_config
 from sard.detect.store import resolve_model
+from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
@@ -90,6 +91,11 @@ class DemoSummary:
     annotated_frame: str | None
     webhook_attempts: int
     camera_restarts: int
+    statustext_latency_s: list[float]
+    """Per STATUSTEXT: capture of the frame it reports → its first chunk at the autopilot."""
+    inference_mean_s: float | None
+    per_frame_error_m: list[float]
+    """Every single-frame fix of the confirmed tracks: distance to the nearest planted person."""
     detections_without_pose: int
     """Detections that got no fix because the pose was stale or missing."""
     workdir: str
@@ -115,6 +121,9 @@ class DemoSummary:
             "annotated_frame": self.annotated_frame,
             "webhook_attempts": self.webhook_attempts,
             "camera_restarts": self.camera_restarts,
+            "statustext_latency_s": [round(x, 4) for x in self.statustext_latency_s],
+            "inference_mean_s": self.inference_mean_s,
+            "per_frame_error_m": [round(x, 3) for x in self.per_frame_error_m],
             "detections_without_pose": self.detections_without_pose,
             "workdir": self.workdir,
             "elapsed_s": round(self.elapsed_s, 2),
@@ -187,6 +196,7 @@ async def run_demo(
     scale: float = 1.0,
     base: SardConfig | None = None,
     faults: DemoFaults | None = None,
+    linger_s: float = DUPLICATE_GRACE_S,
 ) -> DemoSummary:
     """Run the scenario end to end; see the module docstring."""
     t_start = time.monotonic()
@@ -234,13 +244,16 @@ async def run_demo(
             try:
                 await _until_alert_or_deadline(rx, fake, task, deadline_s)
                 if rx.deliveries:
-                    await asyncio.sleep(DUPLICATE_GRACE_S)
+                    await asyncio.sleep(linger_s)
             finally:
                 if blackhole is not None:
                     blackhole.cancel()
                 service.stop()
                 await asyncio.wait_for(task, timeout=15)
             texts = [s.text for s in fake.statustexts]
+            latencies = _statustext_latencies(service, fake)
+            inference = service.metrics.registry.get_sample_value("sard_inference_seconds_sum")
+            inferences = service.metrics.registry.get_sample_value("sard_inference_seconds_count")
             attempts = len(rx.attempts)
             restarts = sum(r.state().restarts for r in readers)
             no_pose = service.metrics.registry.get_sample_value(
@@ -250,8 +263,11 @@ async def run_demo(
     await asyncio.get_running_loop().shutdown_default_executor()
 
     tracks = []
+    per_frame: list[float] = []
     if service.processor is not None:
         for tr in service.processor.tracker.confirmed:
+            if truth:
+                per_frame += [min(ground_distance_m(f, t) for t in truth) for f in tr.fixes]
             pos = tr.position
             if pos is not None:
                 err = min(ground_distance_m(pos, t) for t in truth) if truth else math.nan
@@ -286,11 +302,24 @@ async def run_demo(
         annotated_frame=frame,
         webhook_attempts=attempts,
         camera_restarts=restarts,
+        statustext_latency_s=latencies,
+        per_frame_error_m=per_frame,
+        inference_mean_s=(inference or 0.0) / inferences if inferences else None,
         detections_without_pose=int(no_pose or 0),
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
         reasons=reasons,
     )
+
+
+def _statustext_latencies(service: Service, fake: FakeAutopilot) -> list[float]:
+    sent = getattr(service.reporter, "sent", None)
+    if not sent:
+        return []
+    captured: dict[str, float] = {}
+    for text, t_capture in sent:
+        captured.setdefault(text, t_capture)
+    return [rec.t_first - captured[rec.text] for rec in fake.statustexts if rec.text in captured]
 
 
 async def _until_alert_or_deadline(

@@ -87,6 +87,8 @@ class StatusTextRecord:
     id: int
     chunks: list[str]
     source: tuple[int, int]
+    t_first: float = float("nan")
+    """When the first chunk arrived (`t` is the last chunk's time)."""
 
 
 @dataclass
@@ -602,12 +604,12 @@ class FakeAutopilot:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
         text = text.rstrip("\x00")
         if msg.id == 0:
-            self._statustexts.append(StatusTextRecord(now, msg.severity, text, 0, [text], src))
+            self._statustexts.append(StatusTextRecord(now, msg.severity, text, 0, [text], src, now))
             return
         key = (src[0], src[1], msg.id)
         rec = self._partial.get(key)
         if rec is None:
-            rec = self._partial[key] = StatusTextRecord(now, msg.severity, "", msg.id, [], src)
+            rec = self._partial[key] = StatusTextRecord(now, msg.severity, "", msg.id, [], src, now)
         if msg.chunk_seq == len(rec.chunks):
             rec.chunks.append(text)
             rec.t = now

@@ -29,8 +29,9 @@ import structlog
 from sard.alerts.state import resolve_state_dir
 from sard.camera import Frame, FrameReader, open_source
 from sard.config import SardConfig
+from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
-from sard.detect.executor import DetectorExecutor, LatestExecutor
+from sard.detect.executor import DetectorExecutor
 from sard.errors import RuntimeFailure
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
@@ -46,6 +47,9 @@ log = structlog.get_logger("sard.service")
 
 QUEUE_DEPTH = 4
 """Items a stage may hold back before the oldest is dropped (frames are worth more fresh)."""
+
+STUCK_INFERENCE_S = 10.0
+"""One detect() call longer than this is stuck: the executor is replaced (see `_Inference`)."""
 
 
 class _StopRequested(Exception):
@@ -101,6 +105,50 @@ def _put_latest(queue: asyncio.Queue[Any], item: Any, on_drop: Callable[[], None
     queue.put_nowait(item)
 
 
+class _Inference:
+    """The detector executor, replaced when one inference is stuck.
+
+    The daemon submits one frame at a time, so a call that has not returned after ``stuck_s``
+    is an inference that hangs (a wedged driver, a pathological input), not a queue. A Python
+    thread cannot be killed: the stuck executor is abandoned (it is closed at shutdown, within
+    the stop deadline) and a fresh one takes the next frame, so detection goes on.
+    """
+
+    def __init__(self, detector: Detector, stuck_s: float, on_restart: Callable[[], None]) -> None:
+        self._detector = detector
+        self._stuck_s = stuck_s
+        self._on_restart = on_restart
+        self.current: DetectorExecutor = DetectorExecutor(detector, workers=1)
+        self._abandoned: list[DetectorExecutor] = []
+        self.restarts = 0
+
+    async def submit_latest(self, image: Any, **kwargs: Any) -> DetectResult | None:
+        executor = self.current
+        try:
+            async with asyncio.timeout(self._stuck_s):
+                return await executor.submit_latest(image, **kwargs)
+        except TimeoutError:
+            if executor is self.current:
+                self.restarts += 1
+                log.error("detector_stuck", after_s=self._stuck_s, restarts=self.restarts)
+                self._abandoned.append(executor)
+                self.current = DetectorExecutor(self._detector, workers=1)
+                self._on_restart()
+            return None
+
+    async def __aenter__(self) -> _Inference:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.current.aclose()
+        for old in self._abandoned:
+            # bounded: a call that is stuck for good must not hold the shutdown hostage
+            try:
+                await asyncio.wait_for(old.aclose(), timeout=self._stuck_s)
+            except TimeoutError:
+                log.error("detector_thread_abandoned", after_s=self._stuck_s)
+
+
 class Service:
     """The daemon. Construct with a validated config; `run` until `stop`."""
 
@@ -111,7 +159,9 @@ class Service:
         reporter_factory: Callable[[TelemetryHub], Reporter] | None = None,
         alerts_factory: Callable[[TelemetryHub, Metrics], AlertSink] | None = None,
         camera_factory: Callable[[], FrameReader] | None = None,
+        detector_factory: Callable[[DetectConfig], Detector] | None = None,
         notifier: Notifier | None = None,
+        stuck_inference_s: float = STUCK_INFERENCE_S,
     ) -> None:
         self.config = config
         self.metrics = Metrics()
@@ -119,6 +169,8 @@ class Service:
         self._reporter_factory = reporter_factory
         self._alerts_factory = alerts_factory
         self._camera_factory = camera_factory or (lambda: open_source(config.camera))
+        self._detector_factory = detector_factory or Detector.from_config
+        self._stuck_inference_s = stuck_inference_s
         self._stop = asyncio.Event()
         self._ready = asyncio.Event()
         self._progress = _Progress()
@@ -127,6 +179,7 @@ class Service:
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
         self._geolocator = Geolocator.from_config(config.geo, config.camera)
+        self.reporter: Reporter | None = None
         self.processor: FrameProcessor | None = None
         """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
@@ -146,7 +199,7 @@ class Service:
     async def run(self) -> None:
         cfg = self.config
         loop = asyncio.get_running_loop()
-        detector = await loop.run_in_executor(None, Detector.from_config, cfg.detect)
+        detector = await loop.run_in_executor(None, self._detector_factory, cfg.detect)
         self._detector = detector
         self._progress.model = (
             f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
@@ -162,11 +215,14 @@ class Service:
             _locked(resolve_state_dir(cfg.service.state_dir)),
             TelemetryHub(cfg.telemetry) as hub,
             self._camera_factory() as camera,
-            DetectorExecutor(detector, workers=1) as executor,
+            _Inference(
+                detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
+            ) as executor,
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
         ):
             self._hub, self._camera, self.health_port = hub, camera, port
             reporter = self._reporter_factory(hub) if self._reporter_factory else None
+            self.reporter = reporter
             alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
             self._alerts = alerts
             log.info("service_started", health_port=port, camera=cfg.camera.source,
@@ -193,7 +249,7 @@ class Service:
         self,
         camera: FrameReader,
         hub: TelemetryHub,
-        executor: LatestExecutor[DetectResult],
+        executor: _Inference,
         out: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
     ) -> None:
         """Latest frame → its pose at capture time → detections (in the executor)."""

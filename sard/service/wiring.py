@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 
 import structlog
@@ -41,12 +42,16 @@ class MavlinkReporter:
 
     def __init__(self, hub: TelemetryHub, config: SardConfig) -> None:
         self._out = MavlinkOut(hub, config.mavlink)
+        self.sent: deque[tuple[str, float]] = deque(maxlen=1000)
+        """(text, capture time of the frame it reports) of recent STATUSTEXTs, for latency."""
 
     async def report(self, person: PersonReport) -> None:
         where = person.where
-        await self._out.report_person(
+        outcome = await self._out.report_person(
             where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id
         )
+        if outcome.sent:
+            self.sent.append((outcome.text, person.frame.t_capture))
 
 
 class SessionAlerts:
