@@ -23,6 +23,9 @@ class Metrics:
         self.inference_seconds = Histogram(
             "sard_inference_seconds", "Time of one detect() call.", buckets=_MS_BUCKETS, registry=r
         )
+        self.detector_restarts = Counter(
+            "sard_detector_restarts", "Executors replaced after a stuck inference.", registry=r
+        )
         self.tiles = Gauge("sard_tiles_per_frame", "Detector passes of the last frame.", registry=r)
         self.detections = Counter("sard_detections", "Person detections.", registry=r)
         self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
