@@ -32,6 +32,7 @@ from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.invariants import check_outgoing
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 
 log = structlog.get_logger("sitl.demo")
@@ -251,6 +252,7 @@ async def run_demo(
                 service.stop()
                 await asyncio.wait_for(task, timeout=15)
             texts = [s.text for s in fake.statustexts]
+            bad_mavlink = check_outgoing(fake)  # the SITL invariant: sane lat/lon, sard's ids
             latencies = _statustext_latencies(service, fake)
             inference = service.metrics.registry.get_sample_value("sard_inference_seconds_sum")
             inferences = service.metrics.registry.get_sample_value("sard_inference_seconds_count")
@@ -282,7 +284,7 @@ async def run_demo(
         alert_error = min(ground_distance_m(at, t) for t in truth) if truth else math.nan
         jpg = alerts_dir(workdir / "state") / f"{ids[0]}.jpg"
         frame = str(jpg) if jpg.is_file() else None
-    reasons = []
+    reasons = [f"bad MAVLink out: {p}" for p in bad_mavlink]
     if len(deliveries) != 1:
         reasons.append(f"{len(deliveries)} alerts delivered, expected exactly 1")
     if alert_error is not None and not alert_error <= MAX_FIX_ERROR_M:
