@@ -130,3 +130,28 @@ def test_closed_stdout_pipe_is_quiet_exit_141(shared_dir: Path, tmp_path: Path) 
     assert proc.stdout.strip() == "141"
     assert "Traceback" not in proc.stderr
     assert "internal error" not in proc.stderr
+
+
+def test_static_help_matches_each_subcommand_module() -> None:
+    """`sard --help` lists commands without importing them; the list must not drift."""
+    import argparse
+
+    from sard.cli.main import COMMANDS, build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    registered = {c.dest: c.help for c in sub._choices_actions}
+    assert registered == COMMANDS
+
+
+def test_help_does_not_import_the_heavy_stages() -> None:
+    code = (
+        "import sys; from sard.cli.main import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('onnxruntime', 'onnx', 'mavsdk', 'cv2') if m in sys.modules]\n"
+        "print('heavy=' + ','.join(heavy))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert proc.stdout.strip().splitlines()[-1] == "heavy="

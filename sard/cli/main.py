@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -23,22 +22,26 @@ from sard.cli.output import emit_error
 from sard.errors import EXIT_RUNTIME, EXIT_USAGE, SardError
 from sard.logs import configure_logging
 
-COMMANDS = (
-    "run",
-    "check",
-    "health",
-    "geolocate",
-    "calibrate",
-    "detect",
-    "eval",
-    "bench",
-    "replay",
-    "demo",
-    "model",
-    "link",
-    "dataset",
-)
-"""Subcommand modules in `--help` order; each issue adds its module (missing ones are skipped)."""
+COMMANDS: dict[str, str] = {
+    "run": "run the daemon",
+    "check": "validate a config file",
+    "health": "health of the daemon, or of this setup",
+    "geolocate": "geolocate pixels from a CSV of poses (see docs/geolocation.md)",
+    "calibrate": "fit camera biases to fixes of a known target",
+    "detect": "detect people in images",
+    "eval": "score the detector on a labelled dataset",
+    "bench": "time the detector",
+    "replay": "replay a recorded flight (video + DJI .SRT or log)",
+    "demo": "run the whole system against a SITL scenario",
+    "model": "inspect, install and quantize detector models",
+    "link": "probe the autopilot link, send a STATUSTEXT",
+    "dataset": "convert, split and inspect labelled datasets",
+}
+"""Subcommands in `--help` order with their one-line help (a test checks each module agrees).
+
+Only the module of the command being run is imported: the stages pull in onnxruntime, onnx,
+MAVSDK and OpenCV, and `sard check` or `sard --help` should not wait for all of them.
+"""
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -58,8 +61,9 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full `sard` parser with every available subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The `sard` parser; with ``only``, just that subcommand's module is imported (the others
+    are listed by name and help). ``only=None`` imports and registers every subcommand."""
     parser = _Parser(prog="sard", description="Search-and-rescue daemon for drones.")
     parser.add_argument("--version", action="version", version=f"sard {__version__}")
     parser.add_argument(
@@ -70,17 +74,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name in COMMANDS:
-        module_name = f"sard.cli.{name.replace('-', '_')}"
-        if importlib.util.find_spec(module_name) is None:
+    for name, help_text in COMMANDS.items():
+        if only is not None and name != only:
+            sub.add_parser(name, help=help_text, add_help=False)
             continue
-        cast(_Registrar, importlib.import_module(module_name)).register(sub)
+        module = cast(_Registrar, importlib.import_module(f"sard.cli.{name}"))
+        module.register(sub)
     return parser
+
+
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first argument that is not a global option)."""
+    args = iter(argv)
+    for arg in args:
+        if arg == "--log-level":
+            next(args, None)
+        elif not arg.startswith("-"):
+            return arg if arg in COMMANDS else None
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI and return its exit code (see docs/cli.md)."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(only=_command_in(argv) or "")
     args = parser.parse_args(argv)
     configure_logging(args.log_level or "warning", stream=sys.stderr)
     handler: Handler | None = getattr(args, "handler", None)
