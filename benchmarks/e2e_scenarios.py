@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import sys
 import tempfile
 import tomllib
 from pathlib import Path
@@ -22,6 +23,7 @@ from typing import Any
 import tomlkit
 
 from sard.config import parse_config
+from sard.logs import configure_logging
 from sitl.demo import SCENARIOS, run_demo
 
 VARIANTS = [
@@ -66,6 +68,7 @@ async def main() -> None:
     ap.add_argument("--scale", type=float, default=0.5)
     ap.add_argument("--deadline", type=float, default=60.0)
     args = ap.parse_args()
+    configure_logging("warning", stream=sys.stderr)
     base = tomllib.loads((SCENARIOS / "demo.toml").read_text(encoding="utf-8"))
     cfg = parse_config({"alerts": {"geocode": False}, "mavlink": {"statustext_interval_s": 1.0}})
     print(

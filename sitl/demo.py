@@ -262,8 +262,6 @@ async def run_demo(
                 "sard_fixes_total", {"status": "no_pose"}
             )
         deliveries = rx.deliveries
-    await asyncio.get_running_loop().shutdown_default_executor()
-
     tracks = []
     per_frame: list[float] = []
     if service.processor is not None:
@@ -318,10 +316,16 @@ def _statustext_latencies(service: Service, fake: FakeAutopilot) -> list[float]:
     sent = getattr(service.reporter, "sent", None)
     if not sent:
         return []
-    captured: dict[str, float] = {}
+    captures: dict[str, list[float]] = {}
     for text, t_capture in sent:
-        captured.setdefault(text, t_capture)
-    return [rec.t_first - captured[rec.text] for rec in fake.statustexts if rec.text in captured]
+        captures.setdefault(text, []).append(t_capture)
+    out = []
+    for rec in fake.statustexts:
+        # the same text can go out twice (same rounded fix): pair with the latest capture before
+        before = [t for t in captures.get(rec.text, []) if t <= rec.t_first]
+        if before:
+            out.append(rec.t_first - max(before))
+    return out
 
 
 async def _until_alert_or_deadline(
