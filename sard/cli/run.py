@@ -6,8 +6,9 @@ import argparse
 import asyncio
 import sys
 
+from sard.cli.output import emit_error
 from sard.config import load_config
-from sard.errors import EXIT_OK
+from sard.errors import EXIT_OK, ConfigError
 from sard.logs import configure_logging
 
 
@@ -18,7 +19,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_config(args.config)
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        # refuse to start, and say everything that is wrong at once (as `sard check` does)
+        for line in err.errors:
+            emit_error(f"{err.source}: {line}")
+        return err.exit_code
     # The daemon logs to stdout (journald); CLI tools keep stdout for results.
     configure_logging(args.log_level or config.service.log_level, stream=sys.stdout)
     from sard.service.daemon import run_until_signalled
