@@ -25,9 +25,11 @@ from sard.alerts.session import SessionTracker
 from sard.alerts.state import resolve_state_dir
 from sard.camera import FrameReader
 from sard.config import SardConfig
-from sard.health import Check, Metrics
+from sard.config.detect import DetectConfig
+from sard.detect.detector import Detector
+from sard.health import Check, Metrics, Notifier
 from sard.mavlink import MavlinkOut
-from sard.service.daemon import PersonReport, Service
+from sard.service.daemon import STUCK_INFERENCE_S, PersonReport, Service
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
@@ -183,15 +185,22 @@ def build_service(
     *,
     secret: SecretStr | None = None,
     camera_factory: Callable[[], FrameReader] | None = None,
+    detector_factory: Callable[[DetectConfig], Detector] | None = None,
+    notifier: Notifier | None = None,
+    stuck_inference_s: float = STUCK_INFERENCE_S,
 ) -> Service:
     """The daemon `sard run` starts: every stage, MAVLink reports and webhook alerts.
 
     ``secret`` overrides the webhook secret from the environment/credentials (the demo makes
-    one up); ``camera_factory`` replaces the configured camera (the demo's scene camera).
+    one up); ``camera_factory`` replaces the configured camera (the demo's scene camera);
+    ``detector_factory``, ``notifier`` and ``stuck_inference_s`` are for fault injection.
     """
     return Service(
         config,
         reporter_factory=lambda hub: MavlinkReporter(hub, config),
         alerts_factory=lambda hub, metrics: SessionAlerts(hub, metrics, config, secret),
         camera_factory=camera_factory,
+        detector_factory=detector_factory,
+        notifier=notifier,
+        stuck_inference_s=stuck_inference_s,
     )
