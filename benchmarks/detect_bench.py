@@ -15,6 +15,7 @@ import argparse
 import gc
 import json
 import os
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 
 from sard.detect.detector import Detector, Settings
+from sard.logs import configure_logging
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 FRAMES = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches" / "images"
@@ -115,4 +117,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    configure_logging("warning", stream=sys.stderr)  # no per-frame debug lines on stdout
     main()

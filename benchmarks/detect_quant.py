@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import numpy as np
 from sard.detect.detector import Detector, Settings
 from sard.detect.eval import evaluate, load_dataset
 from sard.detect.quantize import Mode, QuantOptions, quantize
+from sard.logs import configure_logging
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 VARIANTS: dict[str, tuple[Mode, QuantOptions]] = {
@@ -104,5 +106,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    configure_logging("warning", stream=sys.stderr)  # no per-frame debug lines on stdout
     cv2.setNumThreads(1)
     main()

@@ -12,7 +12,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from sard.cli.main import main
 from sard.detect.detector import Detector, Settings
-from sard.detect.quantize import quantize, tail_nodes
+from sard.detect.quantize import end_convs, quantize, tail_nodes
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.errors import InputError
 
@@ -48,6 +48,11 @@ def test_tail_is_everything_after_the_last_learned_conv() -> None:
     # The DFL conv (weights 0..n-1, one output channel) is arithmetic: it and the softmax
     # feeding it stay float.
     assert sorted(tail_nodes(_graph(dfl=True))) == ["cat_bins", "dfl", "final", "sig", "softmax"]
+
+
+def test_end_convs_are_the_stem_and_the_last_head_convs() -> None:
+    g = _graph(dfl=True)
+    assert sorted(end_convs(g, set(tail_nodes(g)))) == ["c1", "c2"]
 
 
 @pytest.fixture
