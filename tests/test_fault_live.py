@@ -1,0 +1,179 @@
+"""Live sessions of the whole daemon under faults: GPS loss, SIGTERM mid-delivery, secrets.
+
+Each test runs the demo scenario (`sitl.live`: fake autopilot + scene camera + receiver + the
+real service, half resolution) on 127.0.0.1. Figures go into `record_property` and the
+assertion messages. Every session ends with the SITL invariant (`sitl.invariants`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import json
+import os
+import signal
+import sqlite3
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import aiohttp
+import pytest
+
+from sard.logs import configure_logging
+from sard.service.pipeline import FrameOutcome
+from sitl.fake_autopilot import wait_for
+from sitl.invariants import assert_outgoing_ok
+from sitl.live import child_argv, live_peers, scene_service
+
+pytestmark = [pytest.mark.fault, pytest.mark.e2e]
+
+Record = Callable[[str, object], None]
+
+
+@pytest.fixture
+def model(shared_dir: Path) -> str:
+    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
+    if not path.is_file():
+        pytest.skip(f"needs the detector model at {path}")
+    return str(path)
+
+
+async def test_gps_loss_withholds_fixes_then_recovers(
+    model: str, tmp_path: Path, record_property: Record
+) -> None:
+    async with live_peers(tmp_path, model=model) as peers:
+        service = scene_service(peers)
+        service.outcomes = outcomes = asyncio.Queue[FrameOutcome](256)
+        task = asyncio.create_task(service.run(), name="service under test")
+        seen: list[tuple[float, bool, bool]] = []  # (t_capture, has pose, has a fix)
+
+        async def watch(until: Callable[[], bool], within_s: float) -> float:
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < within_s:
+                with contextlib.suppress(TimeoutError):
+                    o = await asyncio.wait_for(outcomes.get(), 0.5)
+                    fixed = o.fixes is not None and bool(o.fixes.ok.any())
+                    seen.append((o.t, o.pose is not None, fixed))
+                if until():
+                    return time.monotonic() - t0
+            raise TimeoutError(f"not within {within_s} s: {seen[-5:]}")
+
+        try:
+            await watch(lambda: bool(seen) and seen[-1][2], 60.0)  # a fix from a good pose
+            t_loss = time.monotonic()
+            peers.fake.gps_loss(6.0)
+            await watch(lambda: any(t >= t_loss and not pose for t, pose, _ in seen), 5.0)
+            withheld_s = next(t for t, pose, _ in seen if t >= t_loss and not pose) - t_loss
+            await watch(lambda: time.monotonic() >= t_loss + 6.0, 10.0)
+            lost = (t_loss + withheld_s, t_loss + 6.0)
+            fixes_during = [t for t, _, fix in seen if lost[0] <= t < lost[1] and fix]
+            t_back = time.monotonic()
+            await watch(lambda: any(t >= t_back and fix for t, _, fix in seen), 10.0)
+            recovered_s = next(t for t, _, fix in seen if t >= t_back and fix) - t_back
+        finally:
+            service.stop()
+            await asyncio.wait_for(task, timeout=15)
+        assert_outgoing_ok(peers.fake)
+    await asyncio.get_running_loop().shutdown_default_executor()
+    record_property("gps_loss_withheld_after_s", withheld_s)
+    record_property("gps_back_fix_after_s", recovered_s)
+    figures = f"withheld {withheld_s:.2f} s after the loss, a fix {recovered_s:.2f} s after"
+    assert withheld_s <= 2.0, figures
+    assert fixes_during == [], figures  # no fix from a pose without GPS
+    assert recovered_s <= 5.0, figures
+
+
+def _integrity(db: Path) -> tuple[str, dict[str, int]]:
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        ok = con.execute("PRAGMA integrity_check").fetchone()[0]
+        counts = dict(con.execute("SELECT state, COUNT(*) FROM alerts GROUP BY state").fetchall())
+    finally:
+        con.close()
+    return ok, counts
+
+
+async def test_sigterm_mid_delivery_exits_0_and_keeps_the_outbox(
+    model: str, tmp_path: Path, record_property: Record
+) -> None:
+    async with live_peers(tmp_path, model=model) as peers:
+        argv, env = child_argv(peers)
+        peers.rx.hang_next()  # the first delivery hangs: SIGTERM arrives mid-request
+        logs = tmp_path / "child.log"
+        with logs.open("wb") as out:
+            child = await asyncio.create_subprocess_exec(*argv, env=env, stdout=out, stderr=out)
+            try:
+                await peers.rx.wait_for(0, attempts=1, within_s=90)
+                t_term = time.monotonic()
+                child.send_signal(signal.SIGTERM)
+                rc = await asyncio.wait_for(child.wait(), 30)
+                stop_s = time.monotonic() - t_term
+            finally:
+                if child.returncode is None:
+                    child.kill()
+                    await child.wait()
+        peers.rx.release()
+        ok, counts = await asyncio.to_thread(_integrity, peers.state_dir / "outbox.sqlite3")
+        queued_id = peers.rx.attempts[0].id
+        # the outbox is intact: a restart delivers the queued alert, under the same id
+        with logs.open("ab") as out:
+            child = await asyncio.create_subprocess_exec(*argv, env=env, stdout=out, stderr=out)
+            try:
+                await peers.rx.wait_for(1, within_s=90)
+            finally:
+                child.send_signal(signal.SIGTERM)
+                rc2 = await asyncio.wait_for(child.wait(), 30)
+        assert_outgoing_ok(peers.fake)
+    text = logs.read_text("utf-8", "replace")
+    record_property("sigterm_exit_s", stop_s)
+    figures = f"exit {rc} after {stop_s:.2f} s; outbox {ok} {counts}"
+    assert rc == 0 and stop_s <= 10.0, figures
+    assert ok == "ok" and counts.get("queued") == 1, figures
+    assert peers.rx.delivered_ids() == [queued_id] and rc2 == 0, figures
+    for bad in ("Traceback", "Task was destroyed", "never retrieved", "did not stop"):
+        assert bad not in text, bad
+
+
+async def test_secret_never_leaks_and_health_binds_loopback(
+    model: str, tmp_path: Path, record_property: Record
+) -> None:
+    log = io.StringIO()
+    configure_logging("debug", json=True, stream=log)
+    async with live_peers(tmp_path, model=model) as peers:
+        service = scene_service(peers)
+        task = asyncio.create_task(service.run(), name="service under test")
+        try:
+            await peers.rx.wait_for(1, within_s=60)
+            copies = peers.state_dir / "alerts"
+            await wait_for(lambda: len(list(copies.glob("*.json"))) == 1, 10.0, "operator copy")
+            port = service.health_port
+            async with aiohttp.ClientSession() as http:
+                async with http.get(f"http://127.0.0.1:{port}/healthz") as r:
+                    health = await r.text()
+                async with http.get(f"http://127.0.0.1:{port}/metrics") as r:
+                    metrics = await r.text()
+            tcp = await asyncio.to_thread(Path("/proc/net/tcp").read_text, "ascii")
+        finally:
+            service.stop()
+            await asyncio.wait_for(task, timeout=15)
+        assert_outgoing_ok(peers.fake)
+        secret = peers.secret
+    await asyncio.get_running_loop().shutdown_default_executor()
+    key = secret.removeprefix("whsec_")
+    files = [p for p in peers.state_dir.rglob("*") if p.is_file()]
+    needles = [secret.encode(), key.encode(), json.dumps(key).encode()]
+    leaks = [str(p) for p in files for n in needles if n in p.read_bytes()]
+    for name, text in (("logs", log.getvalue()), ("healthz", health), ("metrics", metrics)):
+        if key in text:
+            leaks.append(name)
+    listening = [
+        line.split()[1]
+        for line in tcp.splitlines()[1:]
+        if line.split()[3] == "0A" and int(line.split()[1].split(":")[1], 16) == port
+    ]
+    record_property("files_scanned", len(files))
+    assert len(log.getvalue()) > 1000 and len(files) >= 4, (len(log.getvalue()), files)
+    assert leaks == [], leaks
+    assert listening == [f"0100007F:{port:04X}"], listening  # 127.0.0.1 only
