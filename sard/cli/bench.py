@@ -2,7 +2,8 @@
 
 Quantized variants (``--modes int8,w8a16``) are taken from ``--int8``/``--w8a16`` files, or made
 on the fly from ``--calib DIR`` (cached under ``--work``). The frame is ``--image`` (default: a
-1920×1080 frame of noise, so the letterbox does real work).
+1920×1080 frame of noise, so the letterbox does real work). All rows are measured round-robin
+(one run of each per round), so their ratios are comparable on a shared CPU.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from sard.cli.detect import add_model_args, detect_config
 from sard.cli.output import emit_json, emit_table
-from sard.detect.bench import bench
+from sard.detect.bench import Case, bench_interleaved
 from sard.detect.detector import Detector, Settings
 from sard.detect.quantize import quantize
 from sard.detect.store import resolve_model
@@ -84,28 +85,22 @@ def run(args: argparse.Namespace) -> int:
             paths[mode] = work / f"{src.stem}_{mode}.onnx"
             if not paths[mode].exists():
                 quantize(src, paths[mode], mode, Path(args.calib), manifest_path=None)
-        rows = []
-        for size in _ints(args.sizes):
-            for mode in modes:
-                det = Detector.load(
-                    paths[mode],
-                    input_size=size,
-                    threads=cfg.threads,
-                    settings=Settings.from_config(cfg),
-                )
-                for tiling in (t for t in args.tilings.split(",") if t):
-                    row = bench(
-                        det,
-                        frame,
-                        tiling=tiling,
-                        runs=args.runs,
-                        warmup=args.warmup,
-                        mode=mode,
-                        model=src.name,
-                        alt_m=args.alt,
-                        hfov_deg=args.hfov,
-                    )
-                    rows.append(row.as_dict())
+        cases = [
+            Case(
+                Detector.load(paths[mode], input_size=size, threads=cfg.threads,
+                              settings=Settings.from_config(cfg)),
+                tiling, mode, src.name,
+            )
+            for size in _ints(args.sizes)
+            for mode in modes
+            for tiling in (t for t in args.tilings.split(",") if t)
+        ]  # fmt: skip
+        # Round-robin over every row: on a shared CPU the rows' ratios stay comparable.
+        rows = [
+            r.as_dict()
+            for r in bench_interleaved(cases, frame, runs=args.runs, warmup=args.warmup,
+                                       alt_m=args.alt, hfov_deg=args.hfov)
+        ]  # fmt: skip
     if args.json:
         emit_json(rows)
     else:

@@ -1,9 +1,10 @@
-"""Latency of a detector: ``session.run`` alone next to the whole ``detect()`` call.
+"""Latency of detectors: ``session.run`` alone next to the whole ``detect()`` call.
 
 Each ``detect()`` records its own ``session.run`` time, so pre+post overhead is measured inside
 the very same call (``detect_ms - run_ms``) rather than across runs that the shared CPU makes
 noisy. ``run_only`` additionally times bare ``session.run`` on a prepared blob, interleaved
-with the ``detect()`` calls.
+with the ``detect()`` calls. `bench_interleaved` runs several configurations round-robin, so
+that on a shared CPU every row sees the same load and their ratios can be compared.
 """
 
 from __future__ import annotations
@@ -92,3 +93,67 @@ def bench(
         overhead_ms_median=_median(overhead_ms),
         overhead_pct=100.0 * _median(overhead_ms) / max(_median(in_run), 1e-9),
     )
+
+
+@dataclass(frozen=True, slots=True)
+class Case:
+    """One row to measure: a loaded detector, a tiling, and labels for the row."""
+
+    detector: Detector
+    tiling: str
+    mode: str
+    model: str
+
+
+def bench_interleaved(
+    cases: list[Case],
+    frame: ImageArray,
+    *,
+    runs: int = 20,
+    warmup: int = 3,
+    alt_m: float | None = None,
+    hfov_deg: float | None = None,
+) -> list[BenchRow]:
+    """Like `bench` for every case, one run of each case per round."""
+    blobs = []
+    for c in cases:
+        blob = np.zeros((1, 3, c.detector.input_size, c.detector.input_size), np.float32)
+        blob[...] = c.detector._letterboxer()(frame)[0]
+        blobs.append(blob)
+    for _ in range(warmup):
+        for c, blob in zip(cases, blobs, strict=True):
+            c.detector.run(blob)
+            c.detector.detect(frame, alt_m, hfov_deg, tiling=c.tiling)
+    run_ms: list[list[float]] = [[] for _ in cases]
+    detect_ms: list[list[float]] = [[] for _ in cases]
+    overhead_ms: list[list[float]] = [[] for _ in cases]
+    passes = [1] * len(cases)
+    for _ in range(runs):
+        for i, (c, blob) in enumerate(zip(cases, blobs, strict=True)):
+            t0 = time.perf_counter()
+            c.detector.run(blob)
+            run_ms[i].append((time.perf_counter() - t0) * 1e3)
+            result = c.detector.detect(frame, alt_m, hfov_deg, tiling=c.tiling)
+            passes[i] = result.tiles
+            detect_ms[i].append(result.ms)
+            overhead_ms[i].append(result.ms - result.run_ms)
+    rows = []
+    for i, c in enumerate(cases):
+        in_run = [d - o for d, o in zip(detect_ms[i], overhead_ms[i], strict=True)]
+        rows.append(
+            BenchRow(
+                model=c.model,
+                size=c.detector.input_size,
+                mode=c.mode,
+                tiling=c.tiling,
+                passes=passes[i],
+                runs=runs,
+                run_ms_median=_median(run_ms[i]),
+                run_ms_p90=_p90(run_ms[i]),
+                detect_ms_median=_median(detect_ms[i]),
+                detect_ms_p90=_p90(detect_ms[i]),
+                overhead_ms_median=_median(overhead_ms[i]),
+                overhead_pct=100.0 * _median(overhead_ms[i]) / max(_median(in_run), 1e-9),
+            )
+        )
+    return rows
