@@ -80,10 +80,10 @@ def run(args: argparse.Namespace) -> int:
             if given:
                 paths[mode] = Path(given)
                 continue
-            if not args.calib:
-                raise UsageError(f"--modes {mode}: give --{mode} MODEL or --calib DIR")
             paths[mode] = work / f"{src.stem}_{mode}.onnx"
             if not paths[mode].exists():
+                if not args.calib:
+                    raise UsageError(f"--modes {mode}: give --{mode} MODEL or --calib DIR")
                 quantize(src, paths[mode], mode, Path(args.calib), manifest_path=None)
         cases = [
             Case(
