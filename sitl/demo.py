@@ -265,7 +265,7 @@ async def run_demo(
     tracks = []
     per_frame: list[float] = []
     if service.processor is not None:
-        for tr in service.processor.tracker.confirmed:
+        for tr in service.processor.confirmed.values():
             if truth:
                 per_frame += [min(ground_distance_m(f, t) for t in truth) for f in tr.fixes]
             pos = tr.position

@@ -19,7 +19,9 @@ from sard.geo.fix import Fixes
 from sard.geo.frames import Orientation
 from sard.geo.fusion import fuse_fixes
 from sard.geo.intrinsics import Intrinsics
-from sard.track import FrameResult, GroundPoint, Observation, Tracker
+from sard.track import FrameResult, GroundPoint, Observation, Track, Tracker
+
+MAX_CONFIRMED_KEPT = 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +85,8 @@ class FrameProcessor:
             fuse=lambda pts: fuse_points(pts, geo.fusion_gate_chi2, geo.fusion_common_sigma_m),
         )
         self._by_size: dict[tuple[int, int], Geolocator] = {}
+        self.confirmed: dict[int, Track] = {}
+        """Every track confirmed so far, also after the tracker dropped it (for reports)."""
 
     def at_size(self, width: int, height: int) -> Geolocator:
         """The geolocator for frames of this size (focal lengths scale with the image)."""
@@ -133,6 +137,10 @@ class FrameProcessor:
                 )  # fmt: skip
             observations.append(Observation(det.box, det.score, point))
         update = self.tracker.update(t, observations)
+        for track in update.newly_confirmed:
+            self.confirmed[track.track_id] = track
+            if len(self.confirmed) > MAX_CONFIRMED_KEPT:
+                del self.confirmed[next(iter(self.confirmed))]
         return FrameOutcome(
             t=t, detections=list(detections), fixes=fixes,
             update=update, pose=pose, refusal=refusal if pose is None else None,
