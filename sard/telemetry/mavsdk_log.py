@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import structlog
 from mavsdk import LogLevel, log_subscribe
@@ -29,10 +30,45 @@ def _on_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
     return True
 
 
+def _on_raw_log(level: int, message: bytes | None, file: bytes | None, line: int, _: Any) -> bool:
+    """The C callback: MAVSDK logs what the autopilot sends (STATUSTEXT…), which need not be
+    UTF-8. mavsdk's own wrapper decodes strictly, and on a bad byte prints "Error in log
+    callback" to stdout (a raw line among journald's JSON) and loses the message; here bad bytes
+    become U+FFFD and the line still reaches structlog."""
+    try:
+        text = message.decode("utf-8", "replace") if message else ""
+        where = file.decode("utf-8", "replace") if file else None
+        try:
+            kind = LogLevel(level)
+        except ValueError:
+            kind = LogLevel.ERROR
+        return _on_log(kind, text, where, line)
+    except Exception:  # never raise into C; MAVSDK then prints the line itself
+        return False
+
+
+_callback_ref: Any = None
+"""Keeps the ctypes callback alive for as long as MAVSDK may call it."""
+
+
+def _subscribe() -> None:
+    global _callback_ref  # noqa: PLW0603  (see route_mavsdk_logs)
+    try:  # mavsdk 4.x: the ctypes prototype and library behind `log_subscribe`
+        from mavsdk import logging as mavsdk_logging
+
+        proto = mavsdk_logging.LogCallback
+        lib = mavsdk_logging._cmavsdk_lib
+    except (ImportError, AttributeError):  # another binding: its own (strict) wrapper
+        log_subscribe(_on_log)
+        return
+    _callback_ref = proto(_on_raw_log)
+    lib.mavsdk_log_subscribe(_callback_ref, None)
+
+
 def route_mavsdk_logs() -> None:
     """Install the process-wide MAVSDK log callback once (idempotent, thread-safe)."""
     global _installed  # noqa: PLW0603  (MAVSDK's log subscription is process-global too)
     with _lock:
         if not _installed:
-            log_subscribe(_on_log)
+            _subscribe()
             _installed = True

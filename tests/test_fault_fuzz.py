@@ -1,0 +1,71 @@
+"""Mutated MAVLink into sard's MAVLink input (MAVSDK behind `TelemetryHub`), on 127.0.0.1.
+
+`sitl.mavfuzz` builds valid frames of every message sard reads and mutates each one (half keep a
+valid CRC so that NaN, inf, extreme integers and random bytes reach the decoders). The fake
+autopilot streams the real flight meanwhile: the hub must keep a pose (no stall > 3 s), raise
+nothing, and still talk to the autopilot afterwards. NaN/inf/out-of-range telemetry values are
+also property-tested at the buffer (tests/test_link_buffer.py) and injected by the fake
+(tests/test_link_faults.py::test_corrupt_values_are_rejected_counted_and_give_no_pose).
+`benchmarks/fuzz_mavlink.py` runs the same with 10⁶ frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from collections.abc import Callable
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from sard.config.link import TelemetryConfig
+from sard.telemetry import TelemetryHub
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.mavfuzz import KINDS, fuzz_hub
+
+pytestmark = [pytest.mark.fault, pytest.mark.e2e]
+
+
+async def test_20k_mutated_frames_raise_nothing_and_never_stall(
+    record_property: Callable[[str, object], None],
+) -> None:
+    figures = await fuzz_hub(20_000, seed=1, rate_hz=5000.0)
+    await asyncio.get_running_loop().shutdown_default_executor()
+    for key in ("seconds", "longest_without_pose_s", "healthy_after_s", "rejected"):
+        record_property(key, figures[key])
+    assert set(figures["kinds"]) == set(KINDS), figures
+    assert figures["unhandled"] == [], figures
+    assert figures["longest_without_pose_s"] < 3.0, figures
+    assert figures["healthy_after_s"] is not None, figures
+    assert figures["statustext_after"], figures  # the outgoing path still works
+    assert sum(figures["rejected"].values()) > 0, figures  # the bad values were seen, and refused
+
+
+async def test_non_utf8_statustext_is_logged_not_printed_raw(
+    capfd: pytest.CaptureFixture[str],
+) -> None:
+    """Found by the fuzzer: MAVSDK logs the autopilot's STATUSTEXT; bytes that are not UTF-8
+    made mavsdk's log wrapper print "Error in log callback" (a raw line in journald's JSON)."""
+    port = free_udp_port()
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as fake:
+        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
+        async with TelemetryHub(cfg) as hub:
+            await hub.wait_connected(timeout_s=10.0)
+            mav = mav2.MAVLink(None, srcSystem=fake.system_id, srcComponent=1)
+            frame = mav.statustext_encode(6, b"bad \xff\xfe\x98 bytes", 0, 0).pack(mav)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                sock.sendto(frame, ("127.0.0.1", port))
+            out: list[str] = []
+
+            def logged() -> bool:
+                got = capfd.readouterr()
+                out.extend((got.out, got.err))
+                return any("MAVLink: info: bad \ufffd" in o for o in out)
+
+            await wait_for(logged, 5.0, "the STATUSTEXT in the structured log")
+    await asyncio.get_running_loop().shutdown_default_executor()
+    logged()
+    text = "".join(out)
+    assert "Error in log callback" not in text
+    line = next(x for x in text.splitlines() if "MAVLink: info: bad" in x)
+    assert "source=system_impl.cpp" in line, line  # through structlog, not MAVSDK's own print
