@@ -1,0 +1,74 @@
+"""The autopilot link through a lossy UDP relay (`sitl.udp_proxy`): black-holed both ways.
+
+tests/test_link_faults.py already covers the fake autopilot's own fault hooks (black-hole of
+its sends, reboot from a new source port, heartbeat loss, 20 % loss, corrupt values); here the
+radio is a separate relay that also loses what sard sends, and the pose error against the truth
+is measured. `benchmarks/packet_loss.py` runs 5 % and 20 % loss for minutes through it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from sard.config.link import TelemetryConfig
+from sard.telemetry import PoseUnavailable, TelemetryHub
+from sard.track import GroundPoint, ground_distance_m
+from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.scenario import Flight, Scenario
+from sitl.udp_proxy import UdpProxy
+
+pytestmark = [pytest.mark.fault, pytest.mark.e2e]
+SURVEY = Scenario(name="survey", arm_at_s=0.0, flight=Flight(pattern="lawnmower"))
+
+
+def _pose(hub: TelemetryHub) -> bool:
+    hub.pose_at(time.monotonic())
+    return True
+
+
+async def test_blackholed_relay_is_stale_then_resumes(
+    record_property: Callable[[str, object], None],
+) -> None:
+    port = free_udp_port()
+    with (
+        UdpProxy(port) as proxy,
+        FakeAutopilot(f"udpout://127.0.0.1:{proxy.port}", scenario=SURVEY, seed=3) as fake,
+    ):
+        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
+        async with TelemetryHub(cfg) as hub:
+            await hub.wait_connected(timeout_s=10.0)
+            await wait_for(lambda: hub.state().healthy, 10.0, "a healthy link")
+            proxy.blackhole(5.0)
+            t0 = time.monotonic()
+            stale_s = await wait_for(lambda: not hub.state().fresh, 3.5, "stale reported")
+            with pytest.raises(PoseUnavailable):  # no fix can be made from a stale pose
+                hub.pose_at(time.monotonic())
+            await wait_for(lambda: not hub.state().connected, 3.5, "link down")
+            down_s = time.monotonic() - t0
+            await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
+            resumed_s = await wait_for(lambda: hub.state().healthy, 2.0, "resumed")
+            await wait_for(lambda: _pose(hub), 1.0, "a pose", retry_on=(PoseUnavailable,))
+            now = time.monotonic() - 0.15
+            got, truth = hub.pose_at(now), fake.true_pose(now)
+            zero = np.zeros((2, 2))
+            err_m = ground_distance_m(
+                GroundPoint(got.lat_deg, got.lon_deg, zero, 0.0),
+                GroundPoint(truth.lat_deg, truth.lon_deg, zero, 0.0),
+            )
+        dropped = proxy.stats.up.dropped + proxy.stats.down.dropped
+    await asyncio.get_running_loop().shutdown_default_executor()
+    figures = (
+        f"stale after {stale_s:.2f} s, down after {down_s:.2f} s, healthy {resumed_s:.2f} s "
+        f"after restore, pose error {err_m:.2f} m, {dropped} datagrams dropped"
+    )
+    for key, value in (("stale_s", stale_s), ("down_s", down_s), ("resumed_s", resumed_s),
+                       ("pose_error_m", err_m)):  # fmt: skip
+        record_property(key, value)
+    assert proxy.stats.down.dropped > 0, figures  # what sard sent was lost too
+    assert stale_s <= 3.5 and resumed_s <= 2.0, figures
+    assert err_m < 2.0, figures
