@@ -61,10 +61,16 @@ def _ios(box: FloatArray, others: FloatArray) -> FloatArray:
     return np.asarray(inter / np.maximum(np.minimum(area, areas), 1e-9), dtype=np.float32)
 
 
-def nmm(c: Candidates, threshold: float, max_det: int) -> Candidates:
-    """Greedy non-max *merging* (SAHI's GREEDYNMM): boxes of one class whose intersection over
-    the smaller box reaches ``threshold`` are merged into the best one's union box, keeping its
-    score. This joins a person cut in two by a tile border instead of keeping a half box."""
+def nmm(c: Candidates, threshold: float, max_det: int, peer_ratio: float = 0.5) -> Candidates:
+    """Greedy non-max *merging* (after SAHI's GREEDYNMM) for results from several tiles.
+
+    Taking boxes best first, every other box of the same class whose intersection over the
+    smaller box reaches ``threshold`` is removed. If its score is at least ``peer_ratio`` of the
+    best box's score, it is a *peer*, and the best box grows to the union with it. This joins a
+    person cut in two by a tile border. Weaker overlapping boxes are only suppressed: merging
+    them too would let one confident box swallow the low-score clutter around it, which cost
+    YOLOX-nano 0.49 → 0.16 mAP@0.5 with 2×2 tiles at the evaluation threshold of 0.001.
+    """
     if len(c) == 0:
         return c
     order = np.argsort(-c.scores, kind="stable")
@@ -79,17 +85,18 @@ def nmm(c: Candidates, threshold: float, max_det: int) -> Candidates:
         box = boxes[i]
         if rest.size:
             hit = rest[_ios(box, boxes[rest]) >= threshold]
-            if hit.size:
-                group = boxes[np.concatenate(([i], hit))]
+            peers = hit[scores[hit] >= peer_ratio * scores[i]]
+            if peers.size:
+                group = boxes[np.concatenate(([i], peers))]
                 box = np.concatenate((group[:, :2].min(axis=0), group[:, 2:].max(axis=0)))
-                alive[hit] = False
+            alive[hit] = False
         out_boxes.append(box)
         out_scores.append(scores[i])
         out_ids.append(ids[i])
         if len(out_boxes) >= max_det:
             break
     return Candidates(
-        np.asarray(out_boxes, np.float32),
+        np.asarray(out_boxes, np.float32).reshape(-1, 4),
         np.asarray(out_scores, np.float32),
         np.asarray(out_ids, np.int64),
     )
