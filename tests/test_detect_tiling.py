@@ -115,7 +115,7 @@ def test_nmm_joins_a_person_cut_by_a_tile_border() -> None:
 def test_nmm_suppresses_weak_overlaps_instead_of_growing() -> None:
     # A confident person and low-score clutter around it (what conf 0.001 yields): the clutter
     # must not stretch the person's box.
-    c = _c([[100, 100, 120, 140], [90, 95, 125, 160], [110, 120, 140, 150]], [0.8, 0.05, 0.02])
+    c = _c([[100, 100, 120, 140], [90, 95, 125, 160], [105, 110, 125, 145]], [0.8, 0.05, 0.02])
     merged = nmm(c, 0.5, 100)
     assert merged.boxes.tolist() == [[100, 100, 120, 140]]
 
