@@ -103,16 +103,20 @@ class TruePose:
     in_air: bool
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Parse a scenario TOML; unknown keys and bad values raise `ScenarioError`."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A scenario file's tables; an unreadable file or bad TOML raises `ScenarioError`."""
     p = Path(path)
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except OSError as err:
         raise ScenarioError(f"{p}: cannot read: {err.strerror}") from err
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{p}: not TOML: {err}") from err
-    return scenario_from_dict(raw, source=str(p))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Parse a scenario TOML; unknown keys and bad values raise `ScenarioError`."""
+    return scenario_from_dict(read_toml(path), source=str(path))
 
 
 SCENE_TABLES = ("scene", "person", "distractor")

@@ -40,14 +40,13 @@ from __future__ import annotations
 
 import math
 import random
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import pymap3d
 
-from sitl.scenario import Scenario, ScenarioError, scenario_from_dict
+from sitl.scenario import Scenario, ScenarioError, read_toml, scenario_from_dict
 
 Pose = Literal["standing", "sitting", "lying"]
 DistractorKind = Literal["bag", "rock", "shadow"]
@@ -125,14 +124,7 @@ def load_scene(path: str | Path) -> SceneSpec:
 
     Errors (unreadable file, unknown key, bad value) raise `ScenarioError` naming the field.
     """
-    p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ScenarioError(f"{p}: cannot read: {err.strerror}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{p}: not TOML: {err}") from err
-    return scene_from_dict(raw, source=str(p))
+    return scene_from_dict(read_toml(path), source=str(path))
 
 
 def scene_from_dict(raw: dict[str, Any], *, source: str = "scenario") -> SceneSpec:
