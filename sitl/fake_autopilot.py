@@ -43,6 +43,12 @@ log = logging.getLogger("sitl.fake_autopilot")
 Corruption = Literal["nan", "inf", "absurd"]
 CorruptTarget = Literal["attitude", "position", "gimbal"]
 
+MISSION_ITEM_KEYS = (
+    "frame", "command", "current", "autocontinue", "param1", "param2", "param3", "param4",
+    "x", "y", "z", "mission_type",
+)  # fmt: skip
+"""The MISSION_ITEM_INT fields the fake stores and records."""
+
 GIMBAL_DEVICE_ID = 1
 """ArduPilot-style: the autopilot (component 1) is the gimbal manager of a non-MAVLink gimbal 1."""
 
@@ -734,22 +740,8 @@ class FakeAutopilot:
     # mission protocol ------------------------------------------------------
     @staticmethod
     def _item(seq: int, it: dict[str, Any]) -> dict[str, Any]:
-        keys = (
-            "frame",
-            "command",
-            "current",
-            "autocontinue",
-            "param1",
-            "param2",
-            "param3",
-            "param4",
-            "x",
-            "y",
-            "z",
-            "mission_type",
-        )
         out: dict[str, Any] = {"seq": seq}
-        for k in keys:
+        for k in MISSION_ITEM_KEYS:
             out[k] = it.get(k, 0)
         return out
 
@@ -832,23 +824,7 @@ class FakeAutopilot:
         up.items.append(
             self._item(
                 msg.seq,
-                {
-                    k: getattr(msg, k)
-                    for k in (
-                        "frame",
-                        "command",
-                        "current",
-                        "autocontinue",
-                        "param1",
-                        "param2",
-                        "param3",
-                        "param4",
-                        "x",
-                        "y",
-                        "z",
-                        "mission_type",
-                    )
-                },
+                {k: getattr(msg, k) for k in MISSION_ITEM_KEYS},
             )
         )
         up.last_rx = now
