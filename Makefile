@@ -35,5 +35,13 @@ lint: venv
 	$(BIN)/ruff format --check sard tests sitl benchmarks
 	$(BIN)/mypy --strict sard tests sitl
 
+# The long reliability runs (docs/reliability.md): ~1 h 45 min in all. Fast cases: pytest -m fault.
+reliability: venv model-check
+	nice -n 10 $(BIN)/python benchmarks/soak.py --minutes 30
+	nice -n 10 $(BIN)/python benchmarks/crashloop.py --kills 100
+	nice -n 10 $(BIN)/python benchmarks/packet_loss.py --minutes 10 --loss 0.05 0.20
+	nice -n 10 $(BIN)/python benchmarks/webhook_down.py --minutes 10
+	nice -n 10 $(BIN)/python benchmarks/fuzz_mavlink.py --frames 1000000
+
 clean:
 	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache

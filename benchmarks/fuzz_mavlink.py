@@ -1,0 +1,46 @@
+"""Fuzz: 10⁶ mutated MAVLink frames into sard's MAVLink input while the real link runs.
+
+    nice -n 10 .venv/bin/python benchmarks/fuzz_mavlink.py [--frames 1000000] [--rate 5000]
+
+`sitl.mavfuzz.fuzz_hub`: the fake autopilot streams the survey flight to a real `TelemetryHub`
+(MAVSDK 4) while mutated datagrams (`sitl.mavfuzz.KINDS`; about half with a valid CRC so that
+NaN/inf/extreme values reach the decoders) hit the same UDP port from the autopilot's ids.
+A native crash ends this process (the exit status says so). Prints the figures as JSON; exits 1
+on an unhandled exception, a stall > 3 s without a pose, or a dead link afterwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import sys
+
+import structlog
+
+from sitl.mavfuzz import fuzz_hub
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=1_000_000)
+    parser.add_argument("--rate", type=float, default=5000.0, help="datagrams per second")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.CRITICAL))
+    figures = asyncio.run(fuzz_hub(args.frames, seed=args.seed, rate_hz=args.rate))
+    figures["passed"] = bool(
+        not figures["unhandled"]
+        and figures["longest_without_pose_s"] < 3.0
+        and figures["healthy_after_s"] is not None
+        and figures["statustext_after"]
+    )
+    figures["frames_per_s"] = round(args.frames / figures["seconds"], 1)
+    print(json.dumps({"fuzz_mavlink": figures}), flush=True)
+    return 0 if figures["passed"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
