@@ -6,9 +6,11 @@ The fake autopilot flies the lawnmower survey through `sitl.udp_proxy.UdpProxy` 
 `TelemetryHub`. Per loss level, after a loss-free baseline of ``--baseline`` seconds: every
 100 ms the pose 0.1 s ago is asked for and compared with the fake's true pose (position error),
 every 2 s a person is reported (STATUSTEXT + ROI), and at the end the true loss (the relay's
-counts) is set beside sard's view of it: 1 − (position samples received per second under loss /
+counts) is set beside sard's view of it (sard exports no loss metric: MAVSDK hides the
+MAVLink sequence numbers): 1 − (position samples received per second under loss /
 the same rate in the baseline). Prints one JSON line per loss level; exits 1 on a crash, a
-pose gap > 3 s, or a STATUSTEXT that never got through.
+pose gap > 3 s, or a STATUSTEXT that never got through. Each level ends with a soft reboot
+of the autopilot (new source port): the time until sard receives a pose again.
 """
 
 from __future__ import annotations
@@ -89,6 +91,16 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
             rate = (hub.state().streams["position"].count - n1) / elapsed
             proxy.drop_fraction = 0.0
             healthy_after = await wait_for(lambda: hub.state().healthy, 10.0, "healthy again")
+            # then a soft reboot of the autopilot (new source port, stream rates forgotten)
+            old_port = fake.source_port
+            fake.reboot(downtime_s=1.0)
+            await asyncio.sleep(1.0)
+            t_boot = time.monotonic()
+            await wait_for(lambda: hub.state().healthy, 10.0, "streams after reboot")
+            await wait_for(lambda: bool(hub.pose_at(time.monotonic())), 10.0, "pose after reboot",
+                           retry_on=(PoseUnavailable,))  # fmt: skip
+            reboot_s = time.monotonic() - t_boot
+            new_port = fake.source_port != old_port
             running = hub.running
         await asyncio.sleep(1.0)
         received = {s.text.split("|")[0].strip() for s in fake.statustexts}
@@ -112,9 +124,11 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
         "statustext_sent_ok": texts_ok,
         "statustext_received": len(received),
         "healthy_after_s": round(healthy_after, 2),
+        "reboot_new_port": new_port,
+        "receiving_after_reboot_s": round(reboot_s, 2),
         "hub_running": running,
         "bad_mavlink": bad,
-        "passed": running and longest < 3.0 and texts_ok == reports and not bad,
+        "passed": running and longest < 3.0 and texts_ok == reports and not bad and reboot_s <= 5,
     }
 
 
