@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from sard.config import SardConfig, parse_config
-from sard.health import Notifier
+from sard.errors import RuntimeFailure
+from sard.health import Check, Notifier
 from sard.service.daemon import Service
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 from sitl.scenario import Flight, Scenario
@@ -109,3 +110,30 @@ async def test_ready_health_watchdog_and_graceful_stop(
             stop_messages.append(await next_message(notify_socket, within_s=2))
     notifier.close()
     await asyncio.get_running_loop().shutdown_default_executor()
+
+
+class _BrokenSender:
+    """An alert sink whose sender task has a programming error."""
+
+    async def run(self) -> None:
+        await asyncio.sleep(0.2)
+        raise TypeError("boom")
+
+    async def raise_alert(self, person: object) -> str | None:
+        return None
+
+    def checks(self) -> list[Check]:
+        return []
+
+
+async def test_a_programming_error_stops_the_service_naming_the_task(
+    shared_dir: Path, frames_dir: Path, tmp_path: Path
+) -> None:
+    port = free_udp_port()
+    cfg = daemon_config(port, frames_dir, model_path(shared_dir), tmp_path / "state")
+    service = Service(cfg, alerts_factory=lambda _hub, _metrics: _BrokenSender())
+    with (
+        FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER),
+        pytest.raises(RuntimeFailure, match=r"task 'alert sender' failed: TypeError: boom"),
+    ):
+        await asyncio.wait_for(service.run(), timeout=30)

@@ -19,7 +19,7 @@ import asyncio
 import contextlib
 import signal
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -32,7 +32,7 @@ from sard.config import SardConfig
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.detect.executor import DetectorExecutor
-from sard.errors import RuntimeFailure
+from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
@@ -54,6 +54,36 @@ STUCK_INFERENCE_S = 10.0
 
 class _StopRequested(Exception):
     """Raised inside the TaskGroup to cancel every task on a graceful stop."""
+
+
+class TaskFailed(Exception):
+    """A task of the service raised: ``task`` names it, ``__cause__`` is what it raised."""
+
+    def __init__(self, task: str, error: BaseException) -> None:
+        super().__init__(f"task {task!r} failed: {type(error).__name__}: {error}")
+        self.task = task
+        self.error = error
+
+
+async def _supervised(name: str, coro: Coroutine[Any, Any, None]) -> None:
+    """Run one task; an exception leaves it as `TaskFailed` naming the task (and is logged
+    with its traceback), so the service stops with context instead of a bare traceback."""
+    try:
+        await coro
+    except (_StopRequested, asyncio.CancelledError):
+        raise
+    except Exception as err:
+        log.exception("task_failed", task=name)
+        raise TaskFailed(name, err) from err
+
+
+def _first_failure(group: BaseExceptionGroup[TaskFailed]) -> SardError:
+    """What the CLI reports: a user-facing error of a task as is, else a runtime failure."""
+    failures = [e for e in group.exceptions if isinstance(e, TaskFailed)]
+    for failure in failures:
+        if isinstance(failure.error, SardError):
+            return failure.error
+    return RuntimeFailure("; ".join(str(f) for f in failures) or "a task failed")
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,39 +241,57 @@ class Service:
             asyncio.Queue(QUEUE_DEPTH)
         )
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
+        hub = TelemetryHub(cfg.telemetry)
+        self._hub = hub
         async with (
             _locked(resolve_state_dir(cfg.service.state_dir)),
-            TelemetryHub(cfg.telemetry) as hub,
             self._camera_factory() as camera,
             _Inference(
                 detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
             ) as executor,
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
         ):
-            self._hub, self._camera, self.health_port = hub, camera, port
+            self._camera, self.health_port = camera, port
             reporter = self._reporter_factory(hub) if self._reporter_factory else None
             self.reporter = reporter
             alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
             self._alerts = alerts
             log.info("service_started", health_port=port, camera=cfg.camera.source,
                      link=cfg.telemetry.connect)  # fmt: skip
+            tasks: dict[str, Coroutine[Any, Any, None]] = {
+                "telemetry": hub.run(),
+                "camera": self._watch_camera(camera),
+                "detect": self._detect(camera, hub, executor, detected),
+                "track+geolocate": self._track(processor, detected, confirmed, alerts),
+                "mavlink out": self._mavlink_out(confirmed, reporter),
+                **({"alert sender": alerts.run()} if alerts is not None else {}),
+                "systemd notifier": self._notify(),
+                "systemd watchdog": self._watchdog(),
+                "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
+                "stop": self._until_stopped(),
+            }
             try:
                 async with asyncio.TaskGroup() as tg:
-                    tg.create_task(self._detect(camera, hub, executor, detected), name="detect")
-                    tg.create_task(
-                        self._track(processor, detected, confirmed, alerts), name="track+geolocate"
-                    )
-                    tg.create_task(self._mavlink_out(confirmed, reporter), name="mavlink out")
-                    if alerts is not None:
-                        tg.create_task(alerts.run(), name="alert sender")
-                    tg.create_task(self._notify(), name="systemd notifier")
-                    tg.create_task(self._watchdog(), name="systemd watchdog")
-                    tg.create_task(measure_loop_lag(self.metrics.loop_lag.observe), name="loop lag")
-                    tg.create_task(self._until_stopped(), name="stop")
+                    for name, coro in tasks.items():
+                        tg.create_task(_supervised(name, coro), name=name)
             except* _StopRequested as group:
                 log.info("service_stopping", why=[repr(e) for e in group.exceptions])
+            except* TaskFailed as group:
+                raise _first_failure(group) from group
             finally:
                 self.notifier.stopping()
+
+    async def _watch_camera(self, camera: FrameReader) -> None:
+        """Camera state into metrics, and one log line per online/offline change."""
+        online: bool | None = None
+        while True:
+            state = camera.state()
+            self.metrics.camera_online.set(1 if state.online else 0)
+            if state.online != online:
+                online = state.online
+                log.info("camera_online" if online else "camera_offline", reason=state.reason,
+                         restarts=state.restarts)  # fmt: skip
+            await asyncio.sleep(0.5)
 
     async def _detect(
         self,
@@ -257,7 +305,6 @@ class Service:
         cfg = self.config
         while True:
             frame = await camera.latest(after_seq=seq, timeout=1.0)
-            self.metrics.camera_online.set(1 if camera.state().online else 0)
             if frame is None:
                 continue
             if seq and frame.seq > seq + 1:
