@@ -42,14 +42,7 @@ def yolox() -> Detector:
     return Detector.load(_model(), threads=2, settings=Settings(tiling="off"))
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "yolox_nano_coco_dyn.onnx",
-        # YOLO11n's session takes seconds to optimise on a loaded 2-core machine.
-        pytest.param("yolo11n_coco_dyn.onnx", marks=pytest.mark.slow),
-    ],
-)
+@pytest.mark.parametrize("name", ["yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx"])
 def test_both_heads_find_the_person_in_panel1(name: str) -> None:
     det = Detector.load(_model(name), settings=Settings(tiling="off"))
     result = det.detect(_panel(1))
