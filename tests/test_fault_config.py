@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from sard.cli.main import main
+
 pytestmark = pytest.mark.fault
 
 MISTAKES = """\
@@ -68,11 +70,12 @@ def test_every_mistake_is_listed_and_nothing_starts(tmp_path: Path) -> None:
     ],
 )
 def test_unreadable_files_are_refused_in_one_line(
-    tmp_path: Path, content: bytes, expected: str
+    tmp_path: Path, content: bytes, expected: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_bytes(content)
-    done = sard_run(bad, tmp_path)
-    assert done.returncode == 2, done.stderr
-    assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
-    assert "Traceback" not in done.stderr
+    rc = main(["run", "--config", str(bad)])  # in process: the same entry point, faster
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.count("\n") == 1 and expected in err, err
+    assert "Traceback" not in err

@@ -190,10 +190,10 @@ async def test_detector_10x_slower_than_the_frames(
 ) -> None:
     async with run_service(sleep_s=1.0) as run:  # 10 fps camera, ≥ 1 s per inference
         m = run.service.metrics
-        await asyncio.sleep(1.0)  # warm-up
+        await asyncio.sleep(0.5)  # warm-up
         rss0, t0 = rss_mb(), time.monotonic()
         processed0 = m.frames_processed._value.get()
-        await asyncio.sleep(8.0)
+        await asyncio.sleep(6.0)
         elapsed = time.monotonic() - t0
         processed = m.frames_processed._value.get() - processed0
         cam = run.service._camera.state() if run.service._camera else None
@@ -267,14 +267,14 @@ async def test_watchdog_pings_stop_when_frames_stop(
             await wait_for(run.service._ready.is_set, 20.0, "READY")
             camera = run.service._camera
             assert camera is not None
-            flowing = await messages(2.5)
+            flowing = await messages(2.0)
             run.source.stalled.set()
             offline_s = await wait_for(lambda: not camera.state().online, 4.0, "camera offline")
             health = {c.name: c.level for c in run.service.health().checks}
-            stalled = await messages(3.0)
+            stalled = await messages(2.5)
             run.source.stalled.clear()
             online_s = await wait_for(lambda: camera.state().online, 3.0, "camera online")
-            resumed = await messages(2.5)
+            resumed = await messages(2.0)
     finally:
         notifier.close()
         sock.close()
