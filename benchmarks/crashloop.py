@@ -56,6 +56,10 @@ def integrity(state: Path) -> str:
         con.close()
 
 
+def _size(path: Path) -> int:
+    return path.stat().st_size if path.exists() else 0
+
+
 def phase(log: Path, offset: int) -> str:
     """The last milestone the run logged before it was killed."""
     last = "starting"
@@ -132,16 +136,19 @@ async def crashloop(kills: int, seed: int, max_delay: float, model: str | None) 
 
 
 async def _drain(peers: Peers, argv: list[str], env: dict[str, str], log: Path) -> float | None:
-    """Run once more until nothing is queued (60 s at most), then SIGTERM; seconds taken."""
+    """Run once more until it is ready and nothing is queued (90 s at most), then SIGTERM
+    (before `service_started` the signal handlers are not installed yet); seconds taken."""
     t0 = time.monotonic()
+    offset = _size(log)
     with log.open("ab") as out:
         child = await asyncio.create_subprocess_exec(*argv, env=env, stdout=out, stderr=out)
         took: float | None = None
         try:
-            while time.monotonic() - t0 < 60:
+            while time.monotonic() - t0 < 90:
                 await asyncio.sleep(1.0)
                 states = outbox(peers.state_dir).values()
-                if states and "queued" not in states:
+                started = phase(log, offset) != "starting"
+                if started and "queued" not in states:
                     took = round(time.monotonic() - t0, 1)
                     break
         finally:
