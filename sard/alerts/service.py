@@ -637,6 +637,12 @@ class AlertService:
             row.state, row.delivered_at, row.last_error = "delivered", now, None
             self._counts.delivered += 1
             bound.info("alert.delivered", latency_s=round(now - row.created_at, 3))
+            # A 2xx speaks for the endpoint (as Retry-After does): the alerts that were backing
+            # off while it was down go now, not minutes later when their own backoff ends.
+            mono = self._mono()
+            for other in self._items.values():
+                if other.row.state == "queued" and other.due > mono:
+                    other.due = mono
         elif outcome.kind == "failed":
             row.state, row.last_error = "failed", outcome.reason
             self._counts.failed += 1
