@@ -271,6 +271,14 @@ async def test_watchdog_pings_stop_when_frames_stop(
             run.source.stalled.set()
             offline_s = await wait_for(lambda: not camera.state().online, 4.0, "camera offline")
             health = {c.name: c.level for c in run.service.health().checks}
+            # a frame grabbed before the stall may still be in inference on a loaded machine:
+            # the pings must stop once nothing is processed any more (that is the contract)
+            processed = run.service.metrics.frames_processed._value.get
+            for _ in range(100):
+                before = processed()
+                await messages(0.6)  # one watchdog interval and a bit, pings discarded
+                if processed() == before:
+                    break
             stalled = await messages(2.5)
             run.source.stalled.clear()
             online_s = await wait_for(lambda: camera.state().online, 3.0, "camera online")
