@@ -179,10 +179,11 @@ class Detector:
         return det
 
     @classmethod
-    def from_config(cls, cfg: DetectConfig) -> Detector:
-        """The detector the `[detect]` section describes (model via `resolve_model`)."""
+    def from_config(cls, cfg: DetectConfig, kind: str = "rgb") -> Detector:
+        """The detector the `[detect]` section describes (model via `resolve_model`, whose
+        last resort is the project's model for the camera ``kind``)."""
         return cls.load(
-            resolve_model(cfg.model),
+            resolve_model(cfg.model, kind),
             manifest=cfg.manifest,
             input_size=cfg.input_size,
             threads=cfg.threads,

@@ -46,8 +46,16 @@ def _missing(what: str) -> ModelError:
     )
 
 
-def resolve_model(configured: str | None) -> Path:
-    """The model file to load: config value, then ``$SARD_MODEL``, then the store."""
+BUNDLED_MODELS = {
+    "thermal": Path(__file__).resolve().parents[2] / "models/thermal/yolo11n-hituav-thermal.onnx",
+}
+"""Models trained by this project and committed with it (a source checkout; see docs/models.md),
+the default for their `camera.kind` when nothing else names a model."""
+
+
+def resolve_model(configured: str | None, kind: str = "rgb") -> Path:
+    """The model file to load: config value, then ``$SARD_MODEL``, then the store, then the
+    project's own model for this camera ``kind`` (thermal) when the checkout has one."""
     if configured:
         path = Path(configured).expanduser()
         if path.is_file():
@@ -62,6 +70,9 @@ def resolve_model(configured: str | None) -> Path:
             return path
         raise _missing(f"SARD_MODEL={env} not found")
     store = store_dir()
+    bundled = BUNDLED_MODELS.get(kind)
+    if kind != "rgb" and bundled is not None and bundled.is_file():
+        return bundled
     if (store / DEFAULT_MODEL).is_file():
         return store / DEFAULT_MODEL
     found = sorted(store.glob("*.onnx")) if store.is_dir() else []

@@ -199,7 +199,9 @@ class Service:
         self._reporter_factory = reporter_factory
         self._alerts_factory = alerts_factory
         self._camera_factory = camera_factory or (lambda: open_source(config.camera))
-        self._detector_factory = detector_factory or Detector.from_config
+        self._detector_factory = detector_factory or (
+            lambda d: Detector.from_config(d, kind=config.camera.kind)
+        )
         self._stuck_inference_s = stuck_inference_s
         self._stop = asyncio.Event()
         self._ready = asyncio.Event()
