@@ -80,21 +80,31 @@ def decode_ultralytics(out: FloatArray, conf: float, classes: IntArray, nc: int)
     return Candidates(boxes, scores[keep].astype(np.float32), ids[keep])
 
 
+def _objectness_scored(
+    p: FloatArray, conf: float, classes: IntArray
+) -> tuple[IntArray, FloatArray, IntArray] | None:
+    """Rows of ``[N, 5+nc]`` whose objectness × class score reaches ``conf``: (rows, scores,
+    class ids), or None. Shared by the YOLOv5 and YOLOX layouts."""
+    obj = p[:, 4]
+    pre = np.flatnonzero(obj >= conf)  # obj × cls ≤ obj: a cheap first cut
+    if pre.size == 0:
+        return None
+    scores, ids = _best(p[pre][:, 5 + classes].T * obj[pre], classes)
+    keep = scores >= conf
+    if not keep.any():
+        return None
+    return pre[keep], scores[keep].astype(np.float32), ids[keep]
+
+
 def decode_yolov5(out: FloatArray, conf: float, classes: IntArray, nc: int) -> Candidates:
     """YOLOv5 ``[1, N, 5+nc]``: score = objectness × class score."""
     _check(out, 5, 2, nc, "yolov5")
     p = out[0]
-    obj = p[:, 4]
-    pre = np.flatnonzero(obj >= conf)  # obj × cls ≤ obj: a cheap first cut
-    if pre.size == 0:
+    found = _objectness_scored(p, conf, classes)
+    if found is None:
         return empty()
-    cls = p[pre][:, 5 + classes].T * obj[pre]
-    scores, ids = _best(cls, classes)
-    keep = scores >= conf
-    if not keep.any():
-        return empty()
-    rows = pre[keep]
-    return Candidates(_cxcywh_to_xyxy(p[rows, :4]), scores[keep].astype(np.float32), ids[keep])
+    rows, scores, ids = found
+    return Candidates(_cxcywh_to_xyxy(p[rows, :4]), scores, ids)
 
 
 @lru_cache(maxsize=16)
@@ -132,18 +142,12 @@ def decode_yolox(
             f"{in_w}x{in_h} give {grid.shape[0]}"
         )
     p = out[0]
-    obj = p[:, 4]
-    pre = np.flatnonzero(obj >= conf)
-    if pre.size == 0:
+    found = _objectness_scored(p, conf, classes)
+    if found is None:
         return empty()
-    cls = p[pre][:, 5 + classes].T * obj[pre]
-    scores, ids = _best(cls, classes)
-    keep = scores >= conf
-    if not keep.any():
-        return empty()
-    rows = pre[keep]
+    rows, scores, ids = found
     raw = p[rows, :4]
     xywh = np.empty_like(raw)
     xywh[:, :2] = (raw[:, :2] + grid[rows]) * step[rows]
     xywh[:, 2:] = np.exp(raw[:, 2:]) * step[rows]
-    return Candidates(_cxcywh_to_xyxy(xywh), scores[keep].astype(np.float32), ids[keep])
+    return Candidates(_cxcywh_to_xyxy(xywh), scores, ids)
