@@ -10,7 +10,6 @@ from mavsdk import LogLevel, log_subscribe
 
 _log = structlog.get_logger("mavsdk")
 _lock = threading.Lock()
-_installed = False
 
 
 def _on_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
@@ -66,9 +65,10 @@ def _subscribe() -> None:
 
 
 def route_mavsdk_logs() -> None:
-    """Install the process-wide MAVSDK log callback once (idempotent, thread-safe)."""
-    global _installed  # noqa: PLW0603  (MAVSDK's log subscription is process-global too)
+    """(Re)install the process-wide MAVSDK log callback; called by every hub as it starts.
+
+    Subscribing replaces the previous callback (no line is logged twice); doing it per hub
+    matters because after an earlier ``Mavsdk`` was destroyed its subscription was seen to be
+    gone (the non-UTF-8 STATUSTEXT test failed after another hub had run in the process)."""
     with _lock:
-        if not _installed:
-            _subscribe()
-            _installed = True
+        _subscribe()
