@@ -65,15 +65,7 @@ class Intrinsics:
         with np.errstate(invalid="ignore", divide="ignore"):
             fx = (w / 2) / np.tan(np.radians(_f64(hfov_deg)) / 2)
             fy = (h / 2) / np.tan(np.radians(_f64(vfov_deg)) / 2)
-        return cls(
-            fx=fx,
-            fy=fy,
-            ppx=w / 2 if ppx is None else _f64(ppx),
-            ppy=h / 2 if ppy is None else _f64(ppy),
-            width=w,
-            height=h,
-            distortion=tuple(float(k) for k in distortion),
-        )
+        return cls.from_focal(w, h, fx, fy, ppx=ppx, ppy=ppy, distortion=distortion)
 
     @classmethod
     def from_focal(
