@@ -210,7 +210,6 @@ class Service:
         self._camera: FrameReader | None = None
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
-        self._geolocator = Geolocator.from_config(config.geo, config.camera)
         self.reporter: Reporter | None = None
         self.processor: FrameProcessor | None = None
         """The per-frame core of the running service (its tracker holds the tracks)."""
@@ -238,7 +237,6 @@ class Service:
         )
         processor = FrameProcessor(cfg)
         self.processor = processor
-        self._geolocator = processor.geolocator
         detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
             asyncio.Queue(QUEUE_DEPTH)
         )
@@ -263,7 +261,7 @@ class Service:
             tasks: dict[str, Coroutine[Any, Any, None]] = {
                 "telemetry": hub.run(),
                 "camera": self._watch_camera(camera),
-                "detect": self._detect(camera, hub, executor, detected),
+                "detect": self._detect(camera, hub, processor.geolocator, executor, detected),
                 "track+geolocate": self._track(processor, detected, confirmed, alerts),
                 "mavlink out": self._mavlink_out(confirmed, reporter),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
@@ -299,6 +297,7 @@ class Service:
         self,
         camera: FrameReader,
         hub: TelemetryHub,
+        geolocator: Geolocator,
         executor: _Inference,
         out: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
     ) -> None:
@@ -314,7 +313,7 @@ class Service:
             seq = frame.seq
             self.metrics.frames.inc()
             self._progress.first_frame = True
-            pose, refusal = self._pose(hub, frame.t_capture)
+            pose, refusal = self._pose(hub, geolocator, frame.t_capture)
             result = await executor.submit_latest(
                 frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
             )
@@ -327,10 +326,12 @@ class Service:
             _put_latest(out, (frame, pose, refusal, result),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
-    def _pose(self, hub: TelemetryHub, t: float) -> tuple[CameraPose | None, str | None]:
+    def _pose(
+        self, hub: TelemetryHub, geolocator: Geolocator, t: float
+    ) -> tuple[CameraPose | None, str | None]:
         """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…)."""
         try:
-            return camera_pose(hub.pose_at(t), self._geolocator), None
+            return camera_pose(hub.pose_at(t), geolocator), None
         except PoseUnavailable as err:
             return None, str(err)
 
