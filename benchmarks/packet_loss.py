@@ -6,10 +6,10 @@ The fake autopilot flies the lawnmower survey through `sitl.udp_proxy.UdpProxy` 
 `TelemetryHub`. Per loss level, after a loss-free baseline of ``--baseline`` seconds: every
 100 ms the pose 0.1 s ago is asked for and compared with the fake's true pose (position error),
 every 2 s a person is reported (STATUSTEXT + ROI), and at the end the true loss (the relay's
-counts) is set beside sard's view of it (sard exports no loss metric: MAVSDK hides the
-MAVLink sequence numbers): 1 − (position samples received per second under loss /
-the same rate in the baseline). Prints one JSON line per loss level; exits 1 on a crash, a
-pose gap > 3 s, or a STATUSTEXT that never got through. Each level ends with a soft reboot
+counts) is set beside the loss sard exports (`sard.telemetry.seqloss`: sequence-number gaps,
+`sard_link_packets_lost_total`). Prints one JSON line per loss level; exits 1 on a crash, a
+pose gap > 3 s, a STATUSTEXT that never got through, or an exported loss more than one point
+from the truth. Each level ends with a soft reboot
 of the autopilot (new source port): the time until sard receives a pose again.
 """
 
@@ -22,6 +22,7 @@ import logging
 import statistics
 import sys
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -62,6 +63,7 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
             out = MavlinkOut(hub, MavlinkConfig(mark="roi", statustext_interval_s=0.0,
                                                 command_timeout_s=3.0))  # fmt: skip
             proxy.reset_stats()
+            loss0 = hub.state().loss
             proxy.drop_fraction = fraction
             n1, t1 = hub.state().streams["position"].count, time.monotonic()
             errors: list[float] = []
@@ -90,6 +92,8 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
             elapsed = time.monotonic() - t1
             rate = (hub.state().streams["position"].count - n1) / elapsed
             proxy.drop_fraction = 0.0
+            await asyncio.sleep(0.5)  # the gaps of the last lost messages close
+            loss1, up = hub.state().loss, replace(proxy.stats.up)
             healthy_after = await wait_for(lambda: hub.state().healthy, 10.0, "healthy again")
             # then a soft reboot of the autopilot (new source port, stream rates forgotten)
             old_port = fake.source_port
@@ -106,12 +110,17 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
         received = {s.text.split("|")[0].strip() for s in fake.statustexts}
         bad = check_outgoing(fake)
     errors.sort()
+    assert loss0 is not None and loss1 is not None
+    lost, got = loss1.lost - loss0.lost, loss1.received - loss0.received
+    exported = 100 * lost / max(1, lost + got)
     return {
         "loss_set": fraction,
         "seconds": round(elapsed, 1),
-        "true_loss_up_pct": round(100 * proxy.stats.up.loss, 2),
+        "true_loss_up_pct": round(100 * up.loss, 2),
         "true_loss_down_pct": round(100 * proxy.stats.down.loss, 2),
-        "sard_estimated_loss_pct": round(100 * (1 - rate / base_rate), 2),
+        "sard_exported_loss_pct": round(exported, 2),
+        "messages_received_lost": [got, lost],
+        "rate_based_estimate_pct": round(100 * (1 - rate / base_rate), 2),
         "position_rate_hz": [round(base_rate, 2), round(rate, 2)],
         "pose_available_pct": round(100 * (asked - refused) / asked, 2),
         "longest_without_pose_s": round(longest, 2),
@@ -128,7 +137,12 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
         "receiving_after_reboot_s": round(reboot_s, 2),
         "hub_running": running,
         "bad_mavlink": bad,
-        "passed": running and longest < 3.0 and texts_ok == reports and not bad and reboot_s <= 5,
+        "passed": running
+        and longest < 3.0
+        and texts_ok == reports
+        and not bad
+        and reboot_s <= 5
+        and abs(exported - 100 * up.loss) <= 1.0,
     }
 
 

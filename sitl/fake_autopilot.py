@@ -200,6 +200,7 @@ class FakeAutopilot:
         vehicle's heading (``YAW_IN_VEHICLE_FRAME``, ArduPilot-style follow mode)."""
         self._rng = random.Random(seed)
         self._mav = mav2.MAVLink(None, srcSystem=system_id, srcComponent=1)
+        self._seqs: dict[int, int] = {}
         self._mav.robust_parsing = True
         px4 = self.scenario.autopilot == "px4"
         self._period: dict[int, float] = {}
@@ -243,6 +244,8 @@ class FakeAutopilot:
         self._params: dict[str, float] = {"SYSID_THISMAV": float(system_id), "MNT1_TYPE": 6.0}
         self._heard = False
         self.sent = 0
+        self.dropped = 0
+        """Messages lost "in the air" (drop_fraction, black-hole, silence): the truth for loss."""
         self.received = 0
         self.reboots = 0
 
@@ -375,9 +378,17 @@ class FakeAutopilot:
     def _send(self, msg: Any, src_comp: int = 1) -> None:
         now = time.monotonic()
         sock, peer = self._sock, self._peer
-        if sock is None or peer is None or self._lost(now):
+        if sock is None or peer is None:
+            return
+        # One sequence counter per component, advanced for every message sent "into the air",
+        # lost or not: a receiver counts the gaps as loss, as it would from a real autopilot.
+        seq = self._seqs.get(src_comp, 0)
+        self._seqs[src_comp] = (seq + 1) % 256
+        if self._lost(now):
+            self.dropped += 1
             return
         self._mav.srcComponent = src_comp
+        self._mav.seq = seq
         data = msg.pack(self._mav)
         try:
             sock.sendto(data, peer)

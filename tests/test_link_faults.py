@@ -89,6 +89,7 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     out = MavlinkOut(
         hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0, command_timeout_s=3.0)
     )
+    before, sent0, dropped0 = hub.state().loss, fake.sent, fake.dropped
     fake.drop_fraction = 0.2
     t_end = time.monotonic() + seconds
     poses = refused = reports = 0
@@ -109,6 +110,14 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     await wait_for(lambda: hub.state().healthy, 5.0, "a healthy link after the loss")
     assert hub.running and poses > refused  # 20 % loss thins the streams, it does not stop them
     assert reports >= 2 and out.stats.sent + out.stats.failed >= reports
+    # the exported loss (sequence gaps) against the fake's own count of what it lost
+    await asyncio.sleep(0.3)
+    after = hub.state().loss
+    assert before is not None and after is not None
+    lost, received = after.lost - before.lost, after.received - before.received
+    true_lost, true_sent = fake.dropped - dropped0, fake.sent - sent0
+    measured, truth = lost / (lost + received), true_lost / (true_lost + true_sent)
+    assert 0.1 < truth < 0.3 and abs(measured - truth) <= 0.01, (measured, truth)
 
 
 async def test_packet_loss_20pct_5s(hub: TelemetryHub, fake: FakeAutopilot) -> None:

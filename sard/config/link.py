@@ -53,6 +53,11 @@ class TelemetryConfig(Section):
     require_gimbal: bool = Field(
         True, description="Refuse a pose without gimbal attitude (false: fixed camera mount)."
     )
+    measure_loss: bool = Field(
+        True,
+        description="Count MAVLink packet loss from sequence gaps: MAVSDK forwards what it "
+        "receives to a socket on 127.0.0.1 that sard reads (health and `/metrics`).",
+    )
 
 
 class MavlinkConfig(Section):

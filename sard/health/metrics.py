@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
+
 from prometheus_client import (
     REGISTRY,
     CollectorRegistry,
@@ -10,6 +13,11 @@ from prometheus_client import (
     Histogram,
     generate_latest,
 )
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
+from prometheus_client.registry import Collector
+
+if TYPE_CHECKING:
+    from sard.telemetry import LinkState
 
 _MS_BUCKETS = (0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.28, 2.56, 5.12)
 
@@ -44,18 +52,54 @@ class Metrics:
         self.link_up = Gauge(
             "sard_link_up", "1 while the autopilot heartbeat is fresh.", registry=r
         )
-        self.stream_age = Gauge(
-            "sard_link_stream_age_seconds",
-            "Age of the newest sample per stream.",
-            ["stream"],
-            registry=r,
-        )
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r
         )
 
+    def watch_link(self, state: Callable[[], LinkState]) -> None:
+        """Export the link's stream ages and packet loss, read from ``state()`` at each scrape."""
+        self.registry.register(_LinkCollector(state))
+
     def render(self) -> bytes:
         """This service's metrics, then the process-wide default registry: the detector's
         (`sard.detect.metrics`) and prometheus-client's process collector (RSS, open files)."""
         return generate_latest(self.registry) + generate_latest(REGISTRY)
+
+
+class _LinkCollector(Collector):
+    def __init__(self, state: Callable[[], LinkState]) -> None:
+        self._state = state
+
+    def describe(self) -> list[object]:
+        return []  # collected on demand only: the hub may not be running yet
+
+    def collect(self) -> Iterator[CounterMetricFamily | GaugeMetricFamily]:
+        s = self._state()
+        age = GaugeMetricFamily(
+            "sard_link_stream_age_seconds",
+            "Age of the newest sample per stream.",
+            labels=["stream"],
+        )
+        for name, stream in s.streams.items():
+            if stream.age_s is not None:
+                age.add_metric([name], stream.age_s)
+        yield age
+        if s.loss is None:
+            return
+        yield CounterMetricFamily(
+            "sard_link_packets_received",
+            "MAVLink messages received from the autopilot (counted by sequence number).",
+            value=s.loss.received,
+        )
+        yield CounterMetricFamily(
+            "sard_link_packets_lost",
+            "MAVLink messages lost on the way in (sequence-number gaps).",
+            value=s.loss.lost,
+        )
+        if s.loss.window_loss is not None:
+            yield GaugeMetricFamily(
+                "sard_link_packet_loss_ratio",
+                "Lost / (received + lost) over the last 60 s.",
+                value=s.loss.window_loss,
+            )

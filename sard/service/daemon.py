@@ -243,6 +243,7 @@ class Service:
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
         hub = TelemetryHub(cfg.telemetry)
         self._hub = hub
+        self.metrics.watch_link(hub.state)
         async with (
             _locked(resolve_state_dir(cfg.service.state_dir)),
             self._camera_factory() as camera,

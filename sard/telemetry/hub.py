@@ -32,13 +32,22 @@ from mavsdk.asyncio import (
     MavsdkError,
     System,
 )
+from mavsdk.asyncio.enums import ForwardingOption
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
+from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
 from sard.config.link import TelemetryConfig
 from sard.errors import RuntimeFailure, UsageError
 from sard.telemetry.buffer import GpsSample, Pose, PoseBuffer, PositionSample, Series
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
+from sard.telemetry.seqloss import (
+    OWN_SOURCE,
+    LossListener,
+    LossStats,
+    SequenceLoss,
+    open_listener,
+)
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
@@ -83,6 +92,8 @@ class LinkState:
     home: tuple[float, float, float] | None
     """Home lat, lon (deg), AMSL altitude (m)."""
     heading_deg: float | None
+    loss: LossStats | None = None
+    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off."""
 
     @property
     def healthy(self) -> bool:
@@ -91,6 +102,9 @@ class LinkState:
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["healthy"] = self.healthy
+        if self.loss is not None:
+            d["loss"]["loss"] = self.loss.loss
+            d["loss"]["window_loss"] = self.loss.window_loss
         return d
 
 
@@ -121,6 +135,7 @@ class TelemetryHub:
         self._rates_at = -math.inf
         self._task: asyncio.Task[None] | None = None
         self._done = False
+        self.loss = SequenceLoss(clock=clock) if config.measure_loss else None
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -189,6 +204,7 @@ class TelemetryHub:
             satellites=None if gps is None else gps[1].satellites,
             home=None if home is None else home[1],
             heading_deg=None if heading is None else float(heading[1]),
+            loss=None if self.loss is None else self.loss.stats(),
         )
 
     def euler_deg(self) -> tuple[float, float, float] | None:
@@ -265,12 +281,20 @@ class TelemetryHub:
         route_mavsdk_logs()
         url = self.config.connect
         mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        listener: LossListener | None = None
         try:
+            if self.loss is not None:
+                listener = await open_listener(self.loss)
+            forwarding = ForwardingOption.OFF if listener is None else ForwardingOption.ON
             try:
-                await mavsdk.add_any_connection(url)
+                await mavsdk.add_any_connection(url, forwarding)
             except MavsdkConnectionError as err:
                 raise UsageError(f"cannot open {url}: {err}") from err
-            log.info("link_listening", url=url)
+            if listener is not None:
+                # MAVSDK re-sends what it accepted, sequence numbers intact, to the loss counter
+                side = f"udpout://127.0.0.1:{listener.port}"
+                await mavsdk.add_any_connection(side, ForwardingOption.ON)
+            log.info("link_listening", url=url, loss_counter=listener is not None)
             system: System | None = None
             while system is None:
                 system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
@@ -286,6 +310,8 @@ class TelemetryHub:
                 await self._drain_inflight()
             finally:
                 mavsdk.destroy()
+                if listener is not None:
+                    listener.close()
 
     async def _drain_inflight(self) -> None:
         pending = [t for t in self._inflight if not t.done()]
@@ -295,6 +321,7 @@ class TelemetryHub:
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
         gimbal = GimbalAsync(system)
+        direct = MavlinkDirectAsync(system) if self.loss is not None else None
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
@@ -312,6 +339,8 @@ class TelemetryHub:
                     ("heading", tel.subscribe_heading(), self._on_heading),
                     ("euler", tel.subscribe_attitude_euler(), self._on_euler),
                 ]
+                if direct is not None:
+                    streams.append(("kept", direct.subscribe_message(""), self._on_direct))
                 for name, gen, handler in streams:
                     tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
         finally:
@@ -320,6 +349,8 @@ class TelemetryHub:
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
                 gimbal.destroy()
+                if direct is not None:
+                    direct.destroy()
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
@@ -444,6 +475,11 @@ class TelemetryHub:
             self._aux["euler"].append(t, value)
         else:
             self._aux["euler"].reject()
+
+    def _on_direct(self, t: float, m: Any) -> None:
+        # what MAVSDK kept for itself never reaches the loss counter's socket (seqloss doc)
+        if self.loss is not None and (m.target_system_id, m.target_component_id) == OWN_SOURCE:
+            self.loss.add_kept()
 
     def _aux_setter(self, name: str, cast: Callable[[Any], Any]) -> Callable[[float, Any], None]:
         def handle(t: float, value: Any) -> None:
