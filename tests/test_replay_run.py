@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -114,3 +115,47 @@ def test_bad_inputs_exit_2_with_one_line(
         assert code == 2, args
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("sard: error: ") and why in lines[0]
+
+
+ZOOMED = {
+    "name": "replay-zoom",
+    "flight": {"pattern": "hover", "altitude_m": 15.0, "gimbal_pitch_deg": -50.0,
+               "climb_rate_m_s": 20.0},
+    "scene": {"seed": 3, "width": 640, "height": 360, "ground_res_m": 0.05, "extent_m": 40.0},
+    "person": [{"north_m": 12.6, "east_m": 2.5, "pose": "standing", "shirt": "#d02020"}],
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def zoomed_clip(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A hover whose camera zooms 2× digitally (half the tangent of each half-FOV), with one
+    SRT that says so and one that claims no zoom."""
+    root = tmp_path_factory.mktemp("zoom")
+    half = [math.degrees(2 * math.atan(math.tan(math.radians(f) / 2) / 2)) for f in (76.0, 49.0)]
+    r = SceneRenderer(scene_from_dict(ZOOMED), hfov_deg=half[0], vfov_deg=half[1])
+    c = write_video(r, root / "zoom.avi", 2.0, 3.6, fps=5.0)
+    person = r.spec.persons[0]
+    return {
+        "video": c.video,
+        "zoom2": write_dji_srt(c.poses, root / "zoom2.SRT", c.fps, dzoom_ratio=2.0),
+        "zoom1": write_dji_srt(c.poses, root / "zoom1.SRT", c.fps, dzoom_ratio=1.0),
+        "truth": f"{person.lat_deg:.9f},{person.lon_deg:.9f}",
+    }
+
+
+@needs_model
+def test_replay_applies_the_srt_digital_zoom(
+    zoomed_clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    errors = {}
+    for name in ("zoom2", "zoom1"):
+        code, summary, err = run_replay(
+            capsys, "--video", str(zoomed_clip["video"]), "--srt", str(zoomed_clip[name]),
+            "--truth", zoomed_clip["truth"], "--out", str(tmp_path / name), "--no-annotate",
+        )  # fmt: skip
+        assert code == 0, err
+        (track,) = summary["tracks"]
+        errors[name] = track["error_m"]
+    # with the zoom the fix lands on the person; read as unzoomed, the off-axis person is
+    # placed at twice the angle from the optical axis: metres away
+    assert errors["zoom2"] < 1.0 and errors["zoom1"] > 2.0, errors

@@ -176,3 +176,24 @@ def test_csv_and_jsonl_logs_interpolate(tmp_path: Path) -> None:
     (tmp_path / "log.txt").write_text("t\n")
     with pytest.raises(InputError, match="unknown telemetry format"):
         read_flight_log(tmp_path / "log.txt")
+
+
+def test_zoom_from_focal_length_and_digital_zoom(tmp_path: Path) -> None:
+    """The configured FOV holds at the first focal_len; changes and dzoom_ratio scale it."""
+    path = tmp_path / "zoom.csv"
+    path.write_text(
+        "t,lat,lon,focal_len,dzoom_ratio\n"
+        "0.0,50.0,18.0,24,1.0\n"
+        "1.0,50.0,18.0,48,1.0\n"
+        "2.0,50.0,18.0,48,1.5\n"
+        "3.0,50.0,18.0,,\n"
+        "4.0,50.0,18.0,48,20000\n"  # DJI Mini 2's fixed point: 20000 = 2×
+    )
+    log = read_flight_log(path)
+    zooms = [log.zoom(s) for s in log.samples]
+    assert zooms == pytest.approx([1.0, 2.0, 3.0, 1.0, 4.0])
+    step = log.at(0.9)  # zoom steps with the cue, it is not blended between cues
+    assert step is not None and log.zoom(step) == pytest.approx(1.0)
+    plain = tmp_path / "plain.csv"
+    plain.write_text("t,lat,lon,dzoom_ratio\n0,50,18,0\n1,50,18,-2\n")
+    assert {read_flight_log(plain).zoom(s) for s in read_flight_log(plain).samples} == {1.0}

@@ -54,6 +54,7 @@ class _Job:
     pose: CameraPose | None
     refusal: str | None
     future: Future[tuple[DetectResult, float]]
+    zoom: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,10 +253,9 @@ def replay(
     frames_dir = out_dir / "frames"
     proc = FrameProcessor(cfg)
     res = ReplayResult(out_dir, info, truth=list(truth), warnings=list(flight.warnings))
-    hfov = float(proc.intrinsics(info.width, info.height).hfov_deg[0])
     t_wall = time.perf_counter()
 
-    def timed_detect(image: Image, alt_m: float | None) -> tuple[DetectResult, float]:
+    def timed_detect(image: Image, alt_m: float | None, hfov: float) -> tuple[DetectResult, float]:
         d0 = time.perf_counter()
         found = detector.detect(image, alt_m=alt_m, hfov_deg=hfov)
         return found, time.perf_counter() - d0
@@ -265,11 +265,11 @@ def replay(
         res.detect_s += spent
         h, w = job.image.shape[:2]
         out = proc.process(job.t, width=w, height=h, detections=found.detections,
-                           pose=job.pose, refusal=job.refusal)  # fmt: skip
+                           pose=job.pose, refusal=job.refusal, zoom=job.zoom)  # fmt: skip
         _write_detections(writer, res, job.index, out)
         if annotate_frames:
             for track in out.update.newly_confirmed:
-                fx = float(proc.intrinsics(w, h).fx[0])
+                fx = float(proc.intrinsics(w, h, job.zoom).fx[0])
                 res.annotated.append(
                     _annotate(frames_dir, job.index, job.image, out, track, pose=job.pose, fx=fx)
                 )
@@ -295,9 +295,11 @@ def replay(
                 continue
             pose = camera_pose(sample, cfg, default_gimbal_pitch_deg)
             cam = None if isinstance(pose, str) else pose
-            future = pool.submit(timed_detect, image, cam.alt_m if cam else None)
+            zoom = flight.zoom(sample)
+            hfov = float(proc.intrinsics(info.width, info.height, zoom).hfov_deg[0])
+            future = pool.submit(timed_detect, image, cam.alt_m if cam else None, hfov)
             pending.append(_Job(index, t, image, cam, pose if isinstance(pose, str) else None,
-                                future))  # fmt: skip
+                                future, zoom))  # fmt: skip
             res.frames_posed += 1
             res.path.append((t, sample.lat_deg, sample.lon_deg))
             # Frame k is tracked while frame k+1 is being detected: the per-frame core and

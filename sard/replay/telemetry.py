@@ -15,6 +15,10 @@ CSV/JSONL columns / keys (``t``, ``lat`` and ``lon`` required; the rest optional
     gimbal_pitch_deg  earth frame: 0 = horizon, −90 = nadir
     gimbal_yaw_deg    earth frame, from north (absent: along the vehicle heading)
     gimbal_roll_deg
+    focal_len         lens focal length, any unit (DJI: 35 mm equivalent); a change scales the
+                      configured field of view by first focal_len / this one
+    dzoom_ratio       digital zoom factor (1 = none; DJI's fixed-point 10000 = 1 too); narrows
+                      the field of view by the same factor
 """
 
 from __future__ import annotations
@@ -42,9 +46,12 @@ _KEYS = {
     "pitch_deg": "pitch_deg", "roll_deg": "roll_deg",
     "gimbal_pitch_deg": "gimbal_pitch_deg", "gimbal_yaw_deg": "gimbal_yaw_deg",
     "gimbal_roll_deg": "gimbal_roll_deg",
+    "focal_len": "focal_len", "focal_len_mm": "focal_len", "dzoom_ratio": "dzoom_ratio",
+    "dzoom": "dzoom_ratio",
 }  # fmt: skip
 _ANGLES = ("yaw_deg", "pitch_deg", "roll_deg", "gimbal_pitch_deg", "gimbal_yaw_deg",
            "gimbal_roll_deg")  # fmt: skip
+_OPTIONAL = ("alt_m", "alt_amsl_m", *_ANGLES, "focal_len", "dzoom_ratio")
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +69,8 @@ class Sample:
     gimbal_pitch_deg: float = math.nan
     gimbal_yaw_deg: float = math.nan
     gimbal_roll_deg: float = math.nan
+    focal_len: float = math.nan
+    dzoom_ratio: float = math.nan
     line: int = 0
 
 
@@ -76,13 +85,30 @@ class FlightLog:
     """``srt``, ``csv`` or ``jsonl``."""
     warnings: list[str] = field(default_factory=list)
     _times: list[float] = field(default_factory=list, repr=False)
+    _ref_focal: float = field(default=math.nan, repr=False)
 
     def __post_init__(self) -> None:
         self._times = [s.t for s in self.samples]
+        focal = (s.focal_len for s in self.samples if _positive(s.focal_len))
+        self._ref_focal = next(focal, math.nan)
 
     @property
     def t_first(self) -> float:
         return self.samples[0].t
+
+    def zoom(self, sample: Sample) -> float:
+        """How much longer the focal length is at ``sample`` than the configured camera's.
+
+        The configured field of view is taken to hold at the log's first ``focal_len``; a
+        digital zoom (``dzoom_ratio``) multiplies on top. 1.0 when the log has neither.
+        """
+        factor = 1.0
+        if _positive(sample.focal_len) and _positive(self._ref_focal):
+            factor = sample.focal_len / self._ref_focal
+        dzoom = sample.dzoom_ratio
+        if _positive(dzoom):
+            factor *= dzoom / 10000 if dzoom >= 100 else dzoom  # Mini 2: 10000 = 1×
+        return factor
 
     def at(self, t: float) -> Sample | None:
         """The interpolated sample at video time ``t``; None outside ``[t_first, t_end]``."""
@@ -98,6 +124,10 @@ class FlightLog:
         span = b.t - a.t
         k = 0.0 if span <= 0 else (t - a.t) / span
         return _lerp(a, b, k, t)
+
+
+def _positive(x: float) -> bool:
+    return math.isfinite(x) and x > 0
 
 
 def _lerp(a: Sample, b: Sample, k: float, t: float) -> Sample:
@@ -121,7 +151,8 @@ def _lerp(a: Sample, b: Sample, k: float, t: float) -> Sample:
         roll_deg=mix(a.roll_deg, b.roll_deg),
         gimbal_pitch_deg=mix(a.gimbal_pitch_deg, b.gimbal_pitch_deg),
         gimbal_yaw_deg=arc(a.gimbal_yaw_deg, b.gimbal_yaw_deg),
-        gimbal_roll_deg=mix(a.gimbal_roll_deg, b.gimbal_roll_deg), line=a.line,
+        gimbal_roll_deg=mix(a.gimbal_roll_deg, b.gimbal_roll_deg),
+        focal_len=a.focal_len, dzoom_ratio=a.dzoom_ratio, line=a.line,  # zoom steps, no blend
     )  # fmt: skip
 
 
@@ -139,6 +170,8 @@ def from_srt(log: SrtLog) -> FlightLog:
             gimbal_pitch_deg=s.gimbal_pitch_deg,
             gimbal_yaw_deg=s.gimbal_yaw_deg,
             gimbal_roll_deg=s.gimbal_roll_deg,
+            focal_len=s.focal_len,
+            dzoom_ratio=s.dzoom_ratio,
             line=s.line,
         )
         for s in log.samples
@@ -186,7 +219,7 @@ def _rows_to_log(
             continue
         samples.append(Sample(
             t=vals["t"], lat_deg=vals["lat"], lon_deg=vals["lon"],
-            line=line, **{k: vals[k] for k in ("alt_m", "alt_amsl_m", *_ANGLES) if k in vals},
+            line=line, **{k: vals[k] for k in _OPTIONAL if k in vals},
         ))  # fmt: skip
     if not samples:
         why = f"; first problem: {warnings[0]}" if warnings else ""

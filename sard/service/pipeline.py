@@ -84,34 +84,45 @@ class FrameProcessor:
             config.track,
             fuse=lambda pts: fuse_points(pts, geo.fusion_gate_chi2, geo.fusion_common_sigma_m),
         )
-        self._by_size: dict[tuple[int, int], Geolocator] = {}
+        self._by_size: dict[tuple[int, int, float], Geolocator] = {}
         self.confirmed: dict[int, Track] = {}
         """Every track confirmed so far, also after the tracker dropped it (for reports)."""
 
-    def at_size(self, width: int, height: int) -> Geolocator:
-        """The geolocator for frames of this size (focal lengths scale with the image)."""
-        key = (width, height)
+    def at_size(self, width: int, height: int, zoom: float = 1.0) -> Geolocator:
+        """The geolocator for frames of this size (focal lengths scale with the image) and
+        zoom (focal lengths × ``zoom`` about the same principal point: a digital zoom crops
+        the centre)."""
+        key = (width, height, round(zoom, 4))
         if key not in self._by_size:
+            if len(self._by_size) >= 64:
+                self._by_size.clear()  # a zoom lever sweeping through values: stay bounded
             cam, base = self._cfg.camera, self.geolocator
             ins = base.intrinsics
-            if key != (cam.width, cam.height):
+            if (width, height) != (cam.width, cam.height):
                 sx, sy = width / cam.width, height / cam.height
                 ins = replace(
                     ins,
                     fx=ins.fx * sx, fy=ins.fy * sy, ppx=ins.ppx * sx, ppy=ins.ppy * sy,
                     width=ins.width * sx, height=ins.height * sy,
                 )  # fmt: skip
+            if key[2] != 1.0:
+                ins = replace(ins, fx=ins.fx * key[2], fy=ins.fy * key[2])
             self._by_size[key] = replace(base, intrinsics=ins)
         return self._by_size[key]
 
-    def intrinsics(self, width: int, height: int) -> Intrinsics:
-        return self.at_size(width, height).intrinsics
+    def intrinsics(self, width: int, height: int, zoom: float = 1.0) -> Intrinsics:
+        return self.at_size(width, height, zoom).intrinsics
 
     def geolocate(
-        self, detections: Sequence[Detection], pose: CameraPose, width: int, height: int
+        self,
+        detections: Sequence[Detection],
+        pose: CameraPose,
+        width: int,
+        height: int,
+        zoom: float = 1.0,
     ) -> Fixes:
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
-        return self.at_size(width, height).fix_boxes(
+        return self.at_size(width, height, zoom).fix_boxes(
             pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation
         )
 
@@ -124,9 +135,12 @@ class FrameProcessor:
         detections: Sequence[Detection],
         pose: CameraPose | None,
         refusal: str | None = None,
+        zoom: float = 1.0,
     ) -> FrameOutcome:
         """Geolocate (when a pose is given) and track one frame's detections."""
-        fixes = self.geolocate(detections, pose, width, height) if pose and detections else None
+        fixes = (
+            self.geolocate(detections, pose, width, height, zoom) if pose and detections else None
+        )
         observations = []
         for i, det in enumerate(detections):
             point = None

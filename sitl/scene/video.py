@@ -108,8 +108,11 @@ def write_dji_srt(
     decimals: int = 7,
     gimbal: bool = True,
     alt_amsl_offset_m: float = 0.0,
+    dzoom_ratio: float = 1.0,
 ) -> Path:
-    """Write one DJI .SRT cue per frame; cue k spans ``[k/fps, (k+1)/fps)`` of video time."""
+    """Write one DJI .SRT cue per frame; cue k spans ``[k/fps, (k+1)/fps)`` of video time.
+
+    ``dzoom_ratio`` is only written: render the frames with the zoomed field of view."""
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError("fps must be finite and > 0")
     out = Path(path)
@@ -125,7 +128,7 @@ def write_dji_srt(
             f'<font size="28">FrameCnt: {k + 1}, DiffTime: {round(1000 / fps)}ms',
             stamp.strftime("%Y-%m-%d %H:%M:%S.") + f"{stamp.microsecond // 1000:03d}",
             "[iso: 100] [shutter: 1/1000.0] [fnum: 2.8] [ev: 0] [focal_len: 24.00] "
-            "[dzoom_ratio: 1.00]",
+            f"[dzoom_ratio: {dzoom_ratio:.2f}]",
             f"[latitude: {p.lat_deg:.{decimals}f}] [longitude: {p.lon_deg:.{decimals}f}] "
             f"[rel_alt: {p.alt_rel_m:.3f} abs_alt: {p.alt_amsl_m + alt_amsl_offset_m:.3f}]",
         ]
