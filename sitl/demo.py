@@ -198,15 +198,21 @@ async def run_demo(
     base: SardConfig | None = None,
     faults: DemoFaults | None = None,
     linger_s: float = DUPLICATE_GRACE_S,
+    relay: tuple[int, int] | None = None,
 ) -> DemoSummary:
-    """Run the scenario end to end; see the module docstring."""
+    """Run the scenario end to end; see the module docstring.
+
+    ``relay = (vehicle_port, sard_port)``: the link goes through a router the caller runs (a
+    ground station such as MAVProxy): the fake sends to ``vehicle_port`` on 127.0.0.1, sard
+    listens on ``sard_port``.
+    """
     t_start = time.monotonic()
     faults = faults or DemoFaults()
     spec = load_scene(scenario_path(scenario))
     model = resolve_model(base.detect.model if base else None)
     truth = planted(spec)
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
-    link = free_udp_port()
+    vehicle, link = relay or (0, free_udp_port())
     await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)
     async with Receiver(secret) as rx:
         cfg = demo_config(spec, link_port=link, webhook_url=rx.url, workdir=workdir,
@@ -215,7 +221,8 @@ async def run_demo(
             spec, width=cfg.camera.width, height=cfg.camera.height,
             hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,
         )  # fmt: skip
-        with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=spec.scenario) as fake:
+        fake_to = f"udpout://127.0.0.1:{vehicle if relay else link}"
+        with FakeAutopilot(fake_to, scenario=spec.scenario) as fake:
             cut = None
             if faults.camera_cut_at_s is not None:
                 cut_at = time.monotonic() + faults.camera_cut_at_s

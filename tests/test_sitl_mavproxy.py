@@ -18,9 +18,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from sard.config import parse_config
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import TelemetryHub
+from sitl.demo import run_demo
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
@@ -105,3 +107,28 @@ async def test_statustext_through_mavproxy(gcs: tuple[int, int, Path]) -> None:
     ours = [t for t in _tlog_texts(tlog) if t[1] != 1]  # not from the autopilot component
     assert ours[0][2:] == (1, "SAR PERSON 50.294249,18.673323 92%".ljust(49) + "|")
     assert ours[1][3] == "trk 17 sigma 3.2m"
+
+
+@pytest.fixture
+def model(shared_dir: Path) -> str:
+    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
+    if not path.is_file():
+        pytest.skip(f"needs the detector model at {path}")
+    return str(path)
+
+
+async def test_whole_demo_through_mavproxy(
+    gcs: tuple[int, int, Path], model: str, tmp_path: Path
+) -> None:
+    """The demo flight with MAVProxy between the autopilot and sard: the service's own
+    STATUSTEXT reaches the autopilot and the ground station, and the alert is delivered."""
+    vehicle_port, sard_port, tlog = gcs
+    base = parse_config({"detect": {"model": model}, "alerts": {"geocode": False}})
+    summary = await run_demo(
+        workdir=tmp_path / "demo", scale=0.5, deadline_s=60, base=base,
+        relay=(vehicle_port, sard_port),
+    )  # fmt: skip
+    assert summary.passed, summary.reasons
+    seen = [t for t in _tlog_texts(tlog) if t[1] != 1 and t[3].startswith("SAR PERSON")]
+    assert seen, "MAVProxy's tlog has no SAR PERSON STATUSTEXT from sard"
+    assert any(t.startswith(seen[0][3].rstrip("| ").rstrip()) for t in summary.statustext_received)
