@@ -6,13 +6,16 @@ One rendered clip (an orbit at 15 m around three standing persons, MJPG AVI + DJ
 ways over the same frames, interleaved for ``--rounds`` rounds (best round of each reported):
 
 * ``detector alone``: the frames already decoded in memory, ``Detector.detect`` per frame;
+* ``read + detect``: the detector alone *on the clip*: ``VideoCapture.read`` → ``detect``, one
+  thread (the least any tool must do to look at every frame of the video);
 * ``replay``: `sard.replay.run.replay` (decode thread, detect, `FrameProcessor` geolocate +
   track, detections.csv, annotated frames) — the report's figures are not included;
 * ``sequential``: one thread: ``VideoCapture.read`` → ``detect`` → ``FrameProcessor.geolocate``;
 * ``decode alone`` and ``core alone`` (``FrameProcessor.process``: geolocate + track + fuse, on
   the detections found beforehand): what the replay adds to the detector.
 
-The overhead of the replay over the detector alone is ``1 − fps_replay / fps_detector``.
+The overhead of the replay over the detector alone is ``1 − fps_replay / fps_detector``, printed
+against both detector rows.
 """
 
 from __future__ import annotations
@@ -81,6 +84,18 @@ def main() -> int:
             det.detect(f, alt_m=15.0, hfov_deg=hfov)
         return n
 
+    def read_detect() -> int:
+        cap = cv2.VideoCapture(str(clip.video))
+        i = 0
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            det.detect(f, alt_m=15.0, hfov_deg=hfov)
+            i += 1
+        cap.release()
+        return i
+
     def full_replay() -> int:
         return replay(clip.video, flight, tmp / "out", cfg, det).frames_read
 
@@ -126,7 +141,8 @@ def main() -> int:
         cap.release()
         return i
 
-    modes = {"detector alone": detector_alone, "replay": full_replay, "sequential": sequential,
+    modes = {"detector alone": detector_alone, "read + detect": read_detect,
+             "replay": full_replay, "sequential": sequential,
              "decode alone": decode_alone, "core alone": core_alone}  # fmt: skip
     wall: dict[str, list[float]] = {k: [] for k in modes}
     cpu: dict[str, list[float]] = {k: [] for k in modes}
@@ -145,6 +161,10 @@ def main() -> int:
         print(f"  {k:15s} {med[k]:6.2f} frames/s wall   {mcpu[k]:7.1f} CPU-ms/frame")
     d, rp, sq = med["detector alone"], med["replay"], med["sequential"]
     print(f"  wall: replay / detector alone = {rp / d:.3f} (overhead {100 * (1 - rp / d):+.1f} %)")
+    rd = med["read + detect"]
+    print(
+        f"  wall: replay / read + detect  = {rp / rd:.3f} (overhead {100 * (1 - rp / rd):+.1f} %)"
+    )
     print(f"  wall: replay / sequential     = {rp / sq:.3f}")
     dc, rc = mcpu["detector alone"], mcpu["replay"]
     print(f"  CPU:  replay / detector alone = {rc / dc:.3f} (decode + geolocate + track + CSV)")
