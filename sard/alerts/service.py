@@ -52,6 +52,8 @@ from sard.errors import ConfigError
 
 log = structlog.get_logger("sard.alerts")
 T = TypeVar("T")
+MAX_UNWRITTEN = 64
+"""Alert files held in memory while the disk refuses them (a few hundred kB each)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +146,8 @@ class AlertService:
         self._counts_loaded = False
         self._counts = _Counters()
         self._degraded: dict[str, str] = {}
+        self._unwritten: dict[str, tuple[dict[str, Any], bytes | None]] = {}
+        """Alert files the disk refused (full, read-only): written again with the outbox."""
         self._disabled: str | None = None
         self._not_before = 0.0
         self._last_error: str | None = None
@@ -532,7 +536,9 @@ class AlertService:
 
     async def _write_files(
         self, alert_id: str, payload: dict[str, Any], jpeg: bytes | None
-    ) -> None:
+    ) -> bool:
+        """The operator's copy (JSON + annotated JPEG); kept in memory and retried with the
+        outbox (`_persist_pending`) while the disk refuses it."""
         folder = alerts_dir(self.state_dir)
 
         def write() -> None:
@@ -545,8 +551,13 @@ class AlertService:
             await self._run(self._build_pool, write)
         except OSError as err:
             self._set_degraded("files", storage_problem(err) or str(err))
-        else:
+            if len(self._unwritten) < MAX_UNWRITTEN or alert_id in self._unwritten:
+                self._unwritten[alert_id] = (payload, jpeg)
+            return False
+        self._unwritten.pop(alert_id, None)
+        if not self._unwritten:
             self._clear_degraded("files")
+        return True
 
     # -- endpoint ----------------------------------------------------------------------------
 
@@ -694,9 +705,13 @@ class AlertService:
             await self._db(lambda s: s.disable_endpoint(url, now, reason))
 
     async def _persist_pending(self) -> None:
-        """Write what the disk missed: volatile alerts, state changes; drop finished items."""
+        """Write what the disk missed: volatile alerts, state changes, alert files; drop
+        finished items."""
         if self._store is None and self._opened and not self._closed:
             await self._open_store()
+        for alert_id, (payload, jpeg) in list(self._unwritten.items()):
+            if not await self._write_files(alert_id, payload, jpeg):
+                break
         wrote = False
         for item in list(self._items.values()):
             if not item.durable or item.dirty:
@@ -737,8 +752,12 @@ def _persister(item: _Item) -> Callable[[OutboxStore], None]:
 
 def _atomic_write(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a half-written temp file must not eat the freed space
+        raise
