@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import signal
 import sqlite3
 import time
@@ -177,3 +178,9 @@ async def test_secret_never_leaks_and_health_binds_loopback(
     assert len(log.getvalue()) > 1000 and len(files) >= 4, (len(log.getvalue()), files)
     assert leaks == [], leaks
     assert listening == [f"0100007F:{port:04X}"], listening  # 127.0.0.1 only
+    # the link's packet loss and stream ages are exported, read from the hub at the scrape
+    received = re.search(r"^sard_link_packets_received_total (\S+)$", metrics, re.M)
+    assert received is not None and float(received.group(1)) > 10, metrics
+    assert re.search(r"^sard_link_packets_lost_total 0\.0$", metrics, re.M), metrics  # no loss
+    assert re.search(r'^sard_link_stream_age_seconds\{stream="attitude"\} ', metrics, re.M)
+    assert "packet loss 0.0 % over the last 60 s" in health, health

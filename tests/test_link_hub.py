@@ -112,7 +112,9 @@ async def test_armed_changes_follow_the_scenario(port: int) -> None:
             # [False, True, False], or [True, False] when the first heartbeat we saw was armed
             assert seen in ([False, True, False], [True, False])
             await hub.wait_armed(False, timeout_s=1.0)  # already disarmed: returns at once
-            assert hub.state().flight_mode == "STABILIZED"
+            # armed and flight mode come from one HEARTBEAT but reach Python through two
+            # MAVSDK streams, in either order
+            await wait_for(lambda: hub.state().flight_mode == "STABILIZED", 2.0, "the mode")
         await asyncio.get_running_loop().shutdown_default_executor()
 
 

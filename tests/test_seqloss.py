@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav2
 
-from sard.telemetry.seqloss import OWN_SOURCE, SequenceLoss, frame_headers
+from sard.service.daemon import _link_loss_check
+from sard.telemetry.seqloss import OWN_SOURCE, LossStats, SequenceLoss, frame_headers
 
 
 class Clock:
@@ -124,3 +125,11 @@ def test_messages_kept_by_mavsdk_fill_their_gaps() -> None:
     loss.add_kept()
     s = loss.stats()
     assert (s.received, s.lost, s.window_received, s.window_lost) == (4, 1, 4, 1)
+
+
+def test_link_health_reports_the_loss_and_degrades_when_most_is_lost() -> None:
+    assert _link_loss_check(None).level == "ok"
+    low = _link_loss_check(LossStats(100, 5, 95, 5))
+    assert (low.level, low.reason) == ("ok", "packet loss 5.0 % over the last 60 s")
+    high = _link_loss_check(LossStats(100, 500, 40, 60))
+    assert (high.level, high.reason) == ("degraded", "packet loss 60.0 % over the last 60 s")

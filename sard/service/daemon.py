@@ -41,6 +41,7 @@ from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
+from sard.telemetry.seqloss import LossStats
 from sard.track import GroundPoint, Track
 
 log = structlog.get_logger("sard.service")
@@ -50,6 +51,9 @@ QUEUE_DEPTH = 4
 
 STUCK_INFERENCE_S = 10.0
 """One detect() call longer than this is stuck: the executor is replaced (see `_Inference`)."""
+
+HIGH_LOSS = 0.5
+"""Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
 
 
 class _StopRequested(Exception):
@@ -434,10 +438,19 @@ class Service:
                 ]
                 checks.append(Check.degraded("link", f"stale streams: {', '.join(stale)}"))
             else:
-                checks.append(Check.ok("link"))
+                checks.append(_link_loss_check(link.loss))
         if self._alerts is not None:
             checks.extend(self._alerts.checks())
         return HealthReport(tuple(checks))
+
+
+def _link_loss_check(loss: LossStats | None) -> Check:
+    """A fresh link: ok with its packet loss, degraded when most messages are lost."""
+    ratio = None if loss is None else loss.window_loss
+    if ratio is None:
+        return Check.ok("link")
+    text = f"packet loss {100 * ratio:.1f} % over the last 60 s"
+    return Check.degraded("link", text) if ratio >= HIGH_LOSS else Check.ok("link", text)
 
 
 @contextlib.asynccontextmanager
