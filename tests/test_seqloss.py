@@ -133,3 +133,14 @@ def test_link_health_reports_the_loss_and_degrades_when_most_is_lost() -> None:
     assert (low.level, low.reason) == ("ok", "packet loss 5.0 % over the last 60 s")
     high = _link_loss_check(LossStats(100, 500, 40, 60))
     assert (high.level, high.reason) == ("degraded", "packet loss 60.0 % over the last 60 s")
+
+
+def test_restart_forgets_counts_but_not_the_last_sequence_numbers() -> None:
+    clock = Clock()
+    loss = SequenceLoss(clock=clock)
+    for seq in (0, 3):
+        loss.add(1, 1, seq)
+    loss.restart()
+    assert (loss.stats().received, loss.stats().lost) == (0, 0)
+    loss.add(1, 1, 5)  # one lost after the restart, measured against seq 3
+    assert (loss.stats().received, loss.stats().lost) == (1, 1)

@@ -43,6 +43,7 @@ from sard.telemetry.buffer import GpsSample, Pose, PoseBuffer, PositionSample, S
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.seqloss import (
     OWN_SOURCE,
+    WARM_UP_S,
     LossListener,
     LossStats,
     SequenceLoss,
@@ -284,16 +285,16 @@ class TelemetryHub:
         listener: LossListener | None = None
         try:
             if self.loss is not None:
+                # MAVSDK re-sends what it accepts, sequence numbers intact, to the loss
+                # counter; added first, so that the autopilot's first message is forwarded too
                 listener = await open_listener(self.loss)
+                side = f"udpout://127.0.0.1:{listener.port}"
+                await mavsdk.add_any_connection(side, ForwardingOption.ON)
             forwarding = ForwardingOption.OFF if listener is None else ForwardingOption.ON
             try:
                 await mavsdk.add_any_connection(url, forwarding)
             except MavsdkConnectionError as err:
                 raise UsageError(f"cannot open {url}: {err}") from err
-            if listener is not None:
-                # MAVSDK re-sends what it accepted, sequence numbers intact, to the loss counter
-                side = f"udpout://127.0.0.1:{listener.port}"
-                await mavsdk.add_any_connection(side, ForwardingOption.ON)
             log.info("link_listening", url=url, loss_counter=listener is not None)
             system: System | None = None
             while system is None:
@@ -324,6 +325,12 @@ class TelemetryHub:
         direct = MavlinkDirectAsync(system) if self.loss is not None else None
         try:
             async with asyncio.TaskGroup() as tg:
+                if direct is not None:  # first: it must see the replies to the rate requests
+                    tg.create_task(
+                        self._consume("kept", direct.subscribe_message(""), self._on_direct),
+                        name="telemetry.kept",
+                    )
+                    tg.create_task(self._start_loss_count(), name="telemetry.loss")
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
                 tg.create_task(self._keep_rates(tel), name="telemetry.rates")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
@@ -339,8 +346,6 @@ class TelemetryHub:
                     ("heading", tel.subscribe_heading(), self._on_heading),
                     ("euler", tel.subscribe_attitude_euler(), self._on_euler),
                 ]
-                if direct is not None:
-                    streams.append(("kept", direct.subscribe_message(""), self._on_direct))
                 for name, gen, handler in streams:
                     tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
         finally:
@@ -358,6 +363,11 @@ class TelemetryHub:
         async with contextlib.aclosing(gen) as samples:
             async for sample in samples:
                 handle(self._clock(), sample)
+
+    async def _start_loss_count(self) -> None:
+        await asyncio.sleep(WARM_UP_S)
+        if self.loss is not None:
+            self.loss.restart()
 
     async def _watch_connection(self, system: System) -> None:
         async with contextlib.aclosing(system.is_connected_state()) as states:

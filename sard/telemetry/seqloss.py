@@ -15,7 +15,8 @@ commands, which come back on the side socket too) are ignored.
 MAVSDK does not forward a message addressed only to itself (a COMMAND_ACK, a MISSION_REQUEST
 for sard's upload): those leave a gap on the side socket although they arrived. The hub counts
 them through MAVSDK's MavlinkDirect subscription (`SequenceLoss.add_kept`), and each one
-cancels one gap.
+cancels one gap. MAVSDK's own requests when an autopilot appears are answered before that
+subscription can exist, so the hub starts counting `WARM_UP_S` after the first connection.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ log = structlog.get_logger("sard.telemetry")
 
 OWN_SOURCE = (1, 195)
 """(system, component) MAVSDK uses for a companion computer: sard's own messages."""
+
+WARM_UP_S = 2.0
+"""Counting starts this long after the autopilot first appears (see the module doc)."""
 
 _V1, _V2 = 0xFE, 0xFD
 _SIGNED = 0x01
@@ -122,6 +126,11 @@ class SequenceLoss:
         bucket = self._bucket(now)
         bucket[1] += 1
         bucket[2] += gap
+
+    def restart(self) -> None:
+        """Forget the counts (not the last sequence numbers): counting starts now."""
+        self.received = self.gaps = self.kept = 0
+        self._buckets.clear()
 
     def add_kept(self) -> None:
         """One message MAVSDK received but kept (addressed to sard): it fills one gap."""
