@@ -2,11 +2,14 @@
 
     nice -n 10 .venv/bin/python benchmarks/detect_bench.py overhead --size 640 --runs 40
     nice -n 10 .venv/bin/python benchmarks/detect_bench.py memory --frames 1000 --size 320
+    .venv/bin/python benchmarks/detect_bench.py rect --size 640 --runs 30 [--model M]
 
 `overhead` measures, inside the same detect() calls, the time spent outside session.run
 (letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
 `memory` runs N frames (cycling real frames, alternating untiled and 2x2 tiled) and reports RSS
 and Python-heap growth between frame 100 and frame N: per-frame growth should be ~0.
+`rect` times detect() with the square letterbox against the frame's aspect (`detect.rect`),
+interleaved on the same real frames. `--square` runs `overhead`/`memory` with the square.
 """
 
 from __future__ import annotations
@@ -47,12 +50,13 @@ def _rss_mb() -> float:
 
 def overhead(args: argparse.Namespace) -> None:
     det = Detector.load(_model(args.model), input_size=args.size, threads=args.threads,
-                        settings=Settings(tiling="off"))  # fmt: skip
+                        settings=Settings(tiling="off", rect=not args.square))  # fmt: skip
     frame = _frames(1)[0]
     for _ in range(5):
         det.detect(frame)
     run, over, pre, post = [], [], [], []
-    lb = det._letterboxer()
+    shape = det.input_shape(frame.shape[1], frame.shape[0])
+    lb = det._letterboxer(shape)
     for _ in range(args.runs):
         r = det.detect(frame)
         run.append(r.run_ms)
@@ -62,12 +66,13 @@ def overhead(args: argparse.Namespace) -> None:
         t1 = time.perf_counter()
         out = det.run(blob)
         t2 = time.perf_counter()
-        det.decode(out, 0.25)
+        det.decode(out, 0.25, shape)
         t3 = time.perf_counter()
         pre.append((t1 - t0) * 1e3)
         post.append((t3 - t2) * 1e3)
     row = {
-        "model": det.path.name, "size": args.size, "frame": f"{frame.shape[1]}x{frame.shape[0]}",
+        "model": det.path.name, "size": args.size, "input": "x".join(map(str, shape)),
+        "frame": f"{frame.shape[1]}x{frame.shape[0]}",
         "runs": args.runs, "run_ms_median": round(float(np.median(run)), 2),
         "overhead_ms_median": round(float(np.median(over)), 3),
         "letterbox_ms_median": round(float(np.median(pre)), 3),
@@ -79,7 +84,7 @@ def overhead(args: argparse.Namespace) -> None:
 
 def memory(args: argparse.Namespace) -> None:
     det = Detector.load(_model(args.model), input_size=args.size, threads=args.threads,
-                        settings=Settings(tiling="off"))  # fmt: skip
+                        settings=Settings(tiling="off", rect=not args.square))  # fmt: skip
     frames = _frames(4)
     tracemalloc.start()
     samples = {}
@@ -103,17 +108,51 @@ def memory(args: argparse.Namespace) -> None:
     }))  # fmt: skip
 
 
+def rect(args: argparse.Namespace) -> None:
+    """Square versus the frame's aspect, one detect() of each in turn on real 1920x1080 frames."""
+    model = _model(args.model)
+    dets = {
+        r: Detector.load(
+            model,
+            input_size=args.size,
+            threads=args.threads,
+            settings=Settings(tiling="off", rect=r),
+        )
+        for r in (False, True)
+    }
+    frames = _frames(3)
+    ms: dict[bool, list[float]] = {False: [], True: []}
+    runs: dict[bool, list[float]] = {False: [], True: []}
+    for i in range(args.runs + 3):
+        for r, det in dets.items():
+            res = det.detect(frames[i % len(frames)])
+            if i >= 3:
+                ms[r].append(res.ms)
+                runs[r].append(res.run_ms)
+    sq, rc = float(np.median(ms[False])), float(np.median(ms[True]))
+    print(json.dumps({
+        "model": dets[True].path.name, "size": args.size, "runs": args.runs,
+        "square_input": "x".join(map(str, dets[False].input_shape(1920, 1080))),
+        "rect_input": "x".join(map(str, dets[True].input_shape(1920, 1080))),
+        "square_detect_ms": round(sq, 2), "rect_detect_ms": round(rc, 2),
+        "square_run_ms": round(float(np.median(runs[False])), 2),
+        "rect_run_ms": round(float(np.median(runs[True])), 2),
+        "rect_over_square": round(rc / sq, 3),
+    }))  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=("overhead", "memory"))
+    ap.add_argument("what", choices=("overhead", "memory", "rect"))
     ap.add_argument("--model")
     ap.add_argument("--size", type=int, default=640)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--square", action="store_true", help="square letterbox (detect.rect off)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    overhead(args) if args.what == "overhead" else memory(args)
+    {"overhead": overhead, "memory": memory, "rect": rect}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -19,9 +19,11 @@ from sard.errors import ModelError
 PERSON = np.asarray([0], np.int64)
 
 
-def _yolov5_detector(tmp_path: Path, rows: list[list[float]]) -> Detector:
+def _yolov5_detector(tmp_path: Path, rows: list[list[float]], rect: bool = False) -> Detector:
+    """A graph whose output is ``rows`` whatever the input: rows are in input pixels of the
+    square 64x64 letterbox unless ``rect`` (then of the frame-aspect input)."""
     model = constant_head_model(tmp_path / "v5.onnx", rows, manifest=tiny_manifest())
-    return Detector.load(model, settings=Settings(tiling="off"))
+    return Detector.load(model, settings=Settings(tiling="off", rect=rect))
 
 
 def test_yolov5_graph_end_to_end_maps_boxes_to_source(tmp_path: Path) -> None:
@@ -39,6 +41,15 @@ def test_yolov5_graph_end_to_end_maps_boxes_to_source(tmp_path: Path) -> None:
     assert d.score == pytest.approx(0.72, abs=1e-6)
     assert d.box == pytest.approx((48.0, 16.0, 80.0, 48.0))
     assert result.tiles == 1
+
+
+def test_rect_input_maps_the_same_person_to_the_same_source_box(tmp_path: Path) -> None:
+    """128x64 frame, rect: a 64x32 input without padding; the person of the square test sits
+    16 px higher there (no 16 px pad) and lands on the same source box."""
+    det = _yolov5_detector(tmp_path, [[32, 16, 16, 16, 0.9, 0.8, 0.1]], rect=True)
+    assert det.input_shape(128, 64) == (64, 32)
+    (d,) = det.detect(np.zeros((64, 128, 3), np.uint8)).detections
+    assert d.box == pytest.approx((48.0, 16.0, 80.0, 48.0))
 
 
 def test_yolov5_nms_and_detection_cap(tmp_path: Path) -> None:

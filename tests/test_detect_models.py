@@ -107,3 +107,28 @@ def test_renamed_shared_model_is_still_known_by_hash(tmp_path: Path) -> None:
 def test_input_size_refused_by_stride() -> None:
     with pytest.raises(ModelError, match="multiple of 32"):
         Detector.load(_model("yolox_nano_coco_dyn.onnx"), input_size=650)
+
+
+def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - w * h
+    return w * h / union
+
+
+@pytest.mark.parametrize("name", ["yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx"])
+def test_rect_letterbox_finds_the_same_people(name: str) -> None:
+    """Both heads at 640 on panel1 (328x259): the frame's aspect (a 640x512 input) gives the
+    same boxes as the 640x640 square, at the same scale."""
+    panel = _panel(1)
+    square = Detector.load(_model(name), settings=Settings(tiling="off", rect=False))
+    rect = Detector.load(_model(name), settings=Settings(tiling="off", rect=True))
+    assert rect.free_aspect and rect.input_shape(328, 259) == (640, 512)
+    assert rect.input_shape(1920, 1080) == (640, 384)
+    assert square.input_shape(328, 259) == (640, 640)
+    a, b = square.detect(panel), rect.detect(panel)
+    assert len(a.detections) >= 1
+    for d in a.detections:
+        if d.score >= 0.4:
+            best = max(b.detections, key=lambda e: _iou(d.box, e.box))
+            assert _iou(d.box, best.box) > 0.8 and abs(best.score - d.score) < 0.15, (d, best)

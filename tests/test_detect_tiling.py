@@ -4,14 +4,17 @@ distance and respects the cap; NMS / greedy merging across tiles."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from sard.detect.detector import Detector, Settings
 from sard.detect.heads import Candidates
 from sard.detect.postprocess import clip, nmm, nms
+from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.detect.tiling import PERSON_HEIGHT_M, TilePlan, gsd_m_per_px, plan
 
 
@@ -123,3 +126,19 @@ def test_nmm_suppresses_weak_overlaps_instead_of_growing() -> None:
 def test_clip_drops_boxes_outside() -> None:
     c = clip(_c([[-5, -5, 10, 10], [200, 200, 220, 220]], [0.9, 0.8]), 100, 100)
     assert c.boxes.tolist() == [[0, 0, 10, 10]]
+
+
+def test_rect_input_shapes_keep_the_square_scale(tmp_path: Path) -> None:
+    """Long side = input size, short side rounded up to the stride; square when fixed."""
+    model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.9, 0.0]],
+                                manifest=tiny_manifest())  # fmt: skip
+    det = Detector.load(model, threads=1, settings=Settings(tiling="off"))
+    det.free_aspect = True  # as a model with symbolic height and width
+    det.input_size = 640
+    assert det.input_shape(1920, 1080) == (640, 384)
+    assert det.input_shape(1080, 1920) == (384, 640)
+    assert det.input_shape(640, 512) == (640, 512)
+    assert det.input_shape(20, 4000) == (32, 640)  # never below one stride
+    assert det.input_shape(777, 777) == (640, 640)
+    det.free_aspect = False
+    assert det.input_shape(1920, 1080) == (640, 640)

@@ -37,6 +37,12 @@ class DetectConfig(Section):
     )
     max_detections: int = Field(100, ge=1, le=10000, description="Cap on detections per frame.")
     threads: int = Field(2, ge=1, le=64, description="onnxruntime intra-op threads.")
+    rect: bool = Field(
+        True,
+        description="Models with free input height and width: letterbox each pass to its "
+        "aspect (long side = input size, short side rounded up to the stride) instead of a "
+        "square: the same scale, fewer padded pixels, a faster run.",
+    )
     manifest: str | None = Field(
         None,
         max_length=4096,

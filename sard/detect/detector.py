@@ -79,6 +79,7 @@ class Settings:
     max_det: int = 100
     merge: str = "nmm"
     merge_threshold: float = 0.5
+    rect: bool = True
 
     @classmethod
     def from_config(cls, cfg: DetectConfig) -> Settings:
@@ -93,6 +94,7 @@ class Settings:
             max_det=cfg.max_detections,
             merge=cfg.tile_merge,
             merge_threshold=cfg.merge_threshold,
+            rect=cfg.rect,
         )
 
 
@@ -119,6 +121,9 @@ class Detector:
     input_name: str
     input_size: int
     settings: Settings = field(default_factory=Settings)
+    free_aspect: bool = False
+    """The session takes any height and width (both input dims symbolic): `Settings.rect`
+    letterboxes to the frame's aspect instead of a square."""
     _local: threading.local = field(default_factory=threading.local, repr=False)
 
     @classmethod
@@ -166,7 +171,8 @@ class Detector:
             raise ModelError(
                 f"{path}: input size {size} refused: must be a multiple of {man.stride}"
             )
-        det = cls(path, man, source, digest, session, name, size, settings or Settings())
+        free = man.dynamic and not fixed
+        det = cls(path, man, source, digest, session, name, size, settings or Settings(), free)
         det._warm_up()
         log.info(
             "detector.loaded",
@@ -207,11 +213,31 @@ class Detector:
     def manifest_dict(self) -> dict[str, Any]:
         return self.manifest.model_dump(mode="json")
 
-    def _letterboxer(self) -> Letterboxer:
-        lb: Letterboxer | None = getattr(self._local, "lb", None)
+    def input_shape(self, src_w: int, src_h: int) -> tuple[int, int]:
+        """Model input ``(width, height)`` for a source (or tile) of this size: the square
+        ``input_size``, or with `Settings.rect` on a free-aspect model the frame's aspect —
+        long side ``input_size``, short side rounded up to the stride (as Ultralytics' own
+        rectangular inference), so the content is scaled exactly as in the square."""
+        size = self.input_size
+        if not (self.settings.rect and self.free_aspect):
+            return size, size
+        stride = self.manifest.stride
+        scale = size / max(src_w, src_h)
+
+        def side(n: int) -> int:
+            return min(size, max(stride, -(-round(n * scale) // stride) * stride))
+
+        return side(src_w), side(src_h)
+
+    def _letterboxer(self, shape: tuple[int, int] | None = None) -> Letterboxer:
+        """This thread's letterboxer for an input ``(width, height)`` (default: square)."""
+        in_w, in_h = shape or (self.input_size, self.input_size)
+        boxes: dict[tuple[int, int], Letterboxer] | None = getattr(self._local, "lbs", None)
+        if boxes is None:
+            boxes = self._local.lbs = {}
+        lb = boxes.get((in_w, in_h))
         if lb is None:
-            lb = Letterboxer(self.manifest, self.input_size, self.input_size)
-            self._local.lb = lb
+            lb = boxes[(in_w, in_h)] = Letterboxer(self.manifest, in_w, in_h)
         return lb
 
     def run(self, blob: FloatArray) -> FloatArray:
@@ -219,7 +245,11 @@ class Detector:
         out = self.session.run(None, {self.input_name: blob})[0]
         return np.asarray(out, dtype=np.float32)
 
-    def decode(self, out: FloatArray, conf: float) -> Candidates:
+    def decode(
+        self, out: FloatArray, conf: float, shape: tuple[int, int] | None = None
+    ) -> Candidates:
+        """Candidates from the first output of an input of ``shape`` = (width, height)."""
+        in_w, in_h = shape or (self.input_size, self.input_size)
         m = self.manifest
         classes = np.asarray(m.person_classes, np.int64)
         if m.head == "ultralytics":
@@ -231,8 +261,8 @@ class Detector:
             conf,
             classes,
             m.num_classes,
-            in_h=self.input_size,
-            in_w=self.input_size,
+            in_h=in_h,
+            in_w=in_w,
             strides=m.strides,
         )
 
@@ -266,15 +296,15 @@ class Detector:
         windows = list(tp.tiles)
         if tp.full_frame or not windows:
             windows.insert(0, (0, 0, width, height))
-        lb = self._letterboxer()
         parts: list[Candidates] = []
         run_s = 0.0
         for x0, y0, x1, y1 in windows:
-            blob, geom = lb(frame[y0:y1, x0:x1], (x0, y0))
+            shape = self.input_shape(x1 - x0, y1 - y0)
+            blob, geom = self._letterboxer(shape)(frame[y0:y1, x0:x1], (x0, y0))
             r0 = time.perf_counter()
             out = self.run(blob)
             run_s += time.perf_counter() - r0
-            cands = self.decode(out, threshold)
+            cands = self.decode(out, threshold, shape)
             if len(cands):
                 geom.to_source(cands.boxes)
                 parts.append(nms(cands, s.iou, s.max_det))
