@@ -13,10 +13,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from test_alerts_delivery import config, raise_one, sending, service, session_id, until
 
 from sard.alerts.receiver import Receiver
 from sard.alerts.state import alerts_dir
-from tests.test_alerts_delivery import config, raise_one, sending, service, session_id, until
 
 pytestmark = pytest.mark.fault
 
