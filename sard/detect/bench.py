@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sard.detect.detector import Detector
-from sard.detect.preprocess import ImageArray
+from sard.detect.preprocess import FloatArray, ImageArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,9 +60,7 @@ def bench(
     hfov_deg: float | None = None,
 ) -> BenchRow:
     """Warm up, then alternate bare ``session.run`` and ``detect()`` ``runs`` times each."""
-    blob = np.zeros((1, 3, detector.input_size, detector.input_size), np.float32)
-    lb = detector._letterboxer()
-    blob[...] = lb(frame)[0]
+    blob = _blob(detector, frame)
     for _ in range(warmup):
         detector.run(blob)
         detector.detect(frame, alt_m, hfov_deg, tiling=tiling)
@@ -117,9 +115,7 @@ def bench_interleaved(
     """Like `bench` for every case, one run of each case per round."""
     blobs = []
     for c in cases:
-        blob = np.zeros((1, 3, c.detector.input_size, c.detector.input_size), np.float32)
-        blob[...] = c.detector._letterboxer()(frame)[0]
-        blobs.append(blob)
+        blobs.append(_blob(c.detector, frame))
     for _ in range(warmup):
         for c, blob in zip(cases, blobs, strict=True):
             c.detector.run(blob)
@@ -157,3 +153,9 @@ def bench_interleaved(
             )
         )
     return rows
+
+
+def _blob(detector: Detector, frame: ImageArray) -> FloatArray:
+    """A copy of the full-frame pass's input: the shape `detect()` uses (square or rect)."""
+    shape = detector.input_shape(frame.shape[1], frame.shape[0])
+    return detector._letterboxer(shape)(frame)[0].copy()
