@@ -27,7 +27,8 @@ from sard.alerts.receiver import Receiver
 from sard.alerts.state import alerts_dir
 from sard.camera import CameraUnavailable, FrameReader, Grabbed
 from sard.config import SardConfig, parse_config
-from sard.detect.store import resolve_model
+from sard.detect.store import BUNDLED_MODELS, resolve_model
+from sard.errors import ModelError
 from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
@@ -174,6 +175,7 @@ def demo_config(
                 "fps": st.fps,
                 "hfov_deg": st.hfov_deg,
                 "vfov_deg": st.vfov_deg,
+                "kind": "thermal" if st.palette == "thermal" else "rgb",
             },
             "detect": {**data.get("detect", {}), "model": str(model)},
             "telemetry": {**data.get("telemetry", {}), "connect": f"udpin://127.0.0.1:{link_port}"},
@@ -187,6 +189,19 @@ def demo_config(
         }
     )
     return parse_config(data, "demo config")
+
+
+def default_scenario(base: SardConfig | None = None) -> str:
+    """``demo`` (RGB) when an RGB model resolves; else ``thermal`` when the checkout has the
+    project's thermal model (a fresh machine without ../shared); else ``demo``, whose model
+    error then names the file to fetch and where to put it."""
+    try:
+        resolve_model(base.detect.model if base else None, "rgb")
+    except ModelError:
+        bundled = BUNDLED_MODELS.get("thermal")
+        if bundled is not None and bundled.is_file():
+            return "thermal"
+    return DEFAULT_SCENARIO
 
 
 async def run_demo(
@@ -209,7 +224,8 @@ async def run_demo(
     t_start = time.monotonic()
     faults = faults or DemoFaults()
     spec = load_scene(scenario_path(scenario))
-    model = resolve_model(base.detect.model if base else None)
+    kind = "thermal" if spec.settings.palette == "thermal" else "rgb"
+    model = resolve_model(base.detect.model if base else None, kind)
     truth = planted(spec)
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     vehicle, link = relay or (0, free_udp_port())

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from sard.config import SardConfig, parse_config
-from sitl.demo import DemoFaults, run_demo
+from sitl.demo import DemoFaults, default_scenario, run_demo
 
 pytestmark = pytest.mark.e2e
 
@@ -71,3 +71,24 @@ async def test_camera_cut_mid_flight(model: str, tmp_path: Path) -> None:
     )
     assert summary.passed, summary.reasons
     assert summary.camera_restarts >= 1
+
+
+@pytest.fixture
+def no_rgb_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fresh machine: no ../shared model in the environment, an empty model store."""
+    monkeypatch.delenv("SARD_MODEL", raising=False)
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+
+
+@pytest.mark.usefixtures("no_rgb_model")
+async def test_thermal_demo_runs_on_the_projects_own_model(tmp_path: Path) -> None:
+    """Without any RGB model `sard demo` falls back to the thermal scene, detected by the
+    committed thermal model (models/thermal/): the main job runs with nothing from ../shared."""
+    assert default_scenario() == "thermal"
+    summary = await run_demo("thermal", workdir=tmp_path / "demo", deadline_s=60)
+    assert summary.passed, summary.reasons
+    assert summary.alerts_delivered == 1 and len(summary.persons_planted) == 2
+    assert summary.alert_error_m is not None and summary.alert_error_m < 1.5
+    assert all(t.error_m < 1.5 for t in summary.tracks)

@@ -175,6 +175,25 @@ def test_scene_tables_are_validated() -> None:
         scene_from_dict(scene(scene={"width": 1.5}))
     with pytest.raises(ScenarioError, match="flight"):  # the flight is still sitl.scenario's
         scene_from_dict({"flight": {"pattern": "zigzag"}})
+    with pytest.raises(ScenarioError, match=r"scene\.palette: rgb or thermal"):
+        scene_from_dict(scene(scene={"palette": "infrared"}))
+
+
+def test_thermal_palette_is_grey_with_a_dim_ground_and_warm_people() -> None:
+    raw = scene(scene={"palette": "thermal", "width": 320, "height": 256},
+                person=[{"north_m": 17.0, "east_m": 10.0, "shirt": "#f0f0f0",
+                         "trousers": "#e0e0e0", "skin": "#ffffff"}], distractor=[])  # fmt: skip
+    r = SceneRenderer(scene_from_dict(raw))
+    frame = r.render(5.0)
+    img = frame.image
+    assert (img[..., 0] == img[..., 1]).all() and (img[..., 1] == img[..., 2]).all()
+    box = frame.persons[0].box
+    assert box is not None
+    x0, y0, x1, y1 = (round(v) for v in box)
+    person = img[y0:y1, x0:x1, 0]
+    ground = np.concatenate([img[:y0, :, 0].ravel(), img[y1:, :, 0].ravel()])
+    assert np.percentile(ground, 99) < 110  # the ground stays cool and dim
+    assert person.max() > 200  # the body is warm
 
 
 def test_persons_may_be_placed_by_lat_lon() -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import sys
 import tempfile
 from pathlib import Path
 
@@ -21,8 +22,10 @@ from sard.errors import EXIT_OK, EXIT_RUNTIME, InputError
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser("demo", help="run the whole system against a SITL scenario",
                             description=__doc__)  # fmt: skip
-    parser.add_argument("--scenario", default="demo",
-                        help="a scenario of sitl/scenarios or a TOML path")  # fmt: skip
+    parser.add_argument("--scenario",
+                        help="a scenario of sitl/scenarios or a TOML path (default: demo; "
+                        "thermal when no RGB model is found and the project's thermal model "
+                        "is)")  # fmt: skip
     parser.add_argument("--config", help="base config (model, detector, tracker settings)")
     parser.add_argument("--deadline", type=float, default=120.0,
                         help="give up after this many seconds (default: 120)")  # fmt: skip
@@ -34,13 +37,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.demo import run_demo, scenario_path
+    from sitl.demo import default_scenario, run_demo, scenario_path
 
-    if not scenario_path(args.scenario).is_file():
+    if args.scenario is not None and not scenario_path(args.scenario).is_file():
         raise InputError(f"scenario {args.scenario}: no such scenario file")
     if not (0.1 <= args.scale <= 1.0) or not (1.0 <= args.deadline <= 3600.0):
         raise InputError("--scale must be in [0.1, 1] and --deadline in [1, 3600] s")
     base = load_config(args.config) if args.config else None
+    if args.scenario is None:
+        args.scenario = default_scenario(base)
+        if args.scenario == "thermal":
+            emit_line("sard: note: no RGB detector model found: running the thermal scenario "
+                      "with the project's thermal model (models/thermal/)",
+                      stream=sys.stderr)  # fmt: skip
     workdir = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="sard-demo-"))
     summary = asyncio.run(
         run_demo(

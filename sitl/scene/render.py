@@ -114,6 +114,9 @@ class SceneRenderer:
         self.ground: Ground = ground or make_ground(
             st.seed, extent, st.ground_res_m, st.max_texture_px
         )
+        self._thermal = st.palette == "thermal"
+        if self._thermal:
+            self.ground = cool_ground(self.ground)
         self._upright = [self._person_sprites(p) for p in spec.persons]
         self._shadow_cache: dict[float, sprites.Sprite] = {}
         sun = math.radians(st.sun_azimuth_deg)
@@ -172,6 +175,9 @@ class SceneRenderer:
                 i, p.pose, p.lat_deg, p.lon_deg, feet,
                 (b[0], b[1], b[2], b[3]) if b else None, inside,
             ))  # fmt: skip
+        if self._thermal:  # one grey channel, replicated, as a thermal camera's video
+            img = np.ascontiguousarray(cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY),
+                                                    cv2.COLOR_GRAY2BGR))  # fmt: skip
         return RenderedFrame(pose.t, img, pose, truths)
 
     def _ground(self, view: View) -> Image:
@@ -320,3 +326,14 @@ def _flat(
     a = along * s.height_m / 2
     c = across * s.width_m / 2
     return np.stack([centre + a - c, centre + a + c, centre - a + c, centre - a - c])
+
+
+def cool_ground(ground: Ground) -> Ground:
+    """The ground as a thermal camera sees it by day: grey, dim (about 35–95 of 255) and of
+    little contrast, so that warm bodies drawn bright stand out as in HIT-UAV's frames."""
+    levels = []
+    for lv in ground.levels:
+        grey = cv2.cvtColor(lv, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        dim = np.clip(grey * 0.45 + 25.0, 0, 255).astype(np.uint8)
+        levels.append(np.ascontiguousarray(cv2.cvtColor(dim, cv2.COLOR_GRAY2BGR)))
+    return Ground(tuple(levels), ground.res_m, ground.extent_m)

@@ -107,6 +107,9 @@ class SceneSettings:
     max_texture_px: int = 4096
     sun_azimuth_deg: float = 135.0
     sun_elevation_deg: float = 50.0
+    palette: str = "rgb"
+    """``rgb``, or ``thermal``: a grey frame, the ground cool and dim, what is drawn bright is
+    warm (give people bright colours); the scene for a thermal camera (`camera.kind`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,6 +141,7 @@ def scene_from_dict(raw: dict[str, Any], *, source: str = "scenario") -> SceneSp
     _check(0 < settings.hfov_deg < 180 and 0 < settings.vfov_deg < 180, f"{source}: scene: fov")
     _check(settings.fps > 0 and settings.ground_res_m > 0, f"{source}: scene: fps, ground_res_m")
     _check(settings.max_texture_px >= 64, f"{source}: scene.max_texture_px: >= 64")
+    _check(settings.palette in ("rgb", "thermal"), f"{source}: scene.palette: rgb or thermal")
     rng = random.Random(settings.seed)
     o = scenario.origin
     persons = []
