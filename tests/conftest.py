@@ -132,3 +132,12 @@ def shared_dir() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"needs the shared data folder at {SHARED}")
     return SHARED
+
+
+@pytest.fixture
+def model(shared_dir: Path) -> str:
+    """The RGB detector for the live tests: ``$SARD_MODEL`` or ../shared's YOLOX-nano."""
+    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
+    if not path.is_file():
+        pytest.skip(f"needs the detector model at {path}")
+    return str(path)

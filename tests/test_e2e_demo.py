@@ -8,7 +8,6 @@ and the receiver verifies signatures. Rendered at half resolution to stay fast i
 from __future__ import annotations
 
 import asyncio
-import os
 from pathlib import Path
 
 import pytest
@@ -17,14 +16,6 @@ from sard.config import SardConfig, parse_config
 from sitl.demo import DemoFaults, default_scenario, run_demo
 
 pytestmark = pytest.mark.e2e
-
-
-@pytest.fixture
-def model(shared_dir: Path) -> str:
-    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
-    if not path.is_file():
-        pytest.skip(f"needs the detector model at {path}")
-    return str(path)
 
 
 def base(model: str) -> SardConfig:

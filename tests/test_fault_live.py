@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import io
 import json
-import os
 import re
 import signal
 import sqlite3
@@ -31,14 +30,6 @@ from sitl.live import child_argv, live_peers, scene_service
 pytestmark = [pytest.mark.fault, pytest.mark.e2e]
 
 Record = Callable[[str, object], None]
-
-
-@pytest.fixture
-def model(shared_dir: Path) -> str:
-    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
-    if not path.is_file():
-        pytest.skip(f"needs the detector model at {path}")
-    return str(path)
 
 
 async def test_gps_loss_withholds_fixes_then_recovers(

@@ -109,14 +109,6 @@ async def test_statustext_through_mavproxy(gcs: tuple[int, int, Path]) -> None:
     assert ours[1][3] == "trk 17 sigma 3.2m"
 
 
-@pytest.fixture
-def model(shared_dir: Path) -> str:
-    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
-    if not path.is_file():
-        pytest.skip(f"needs the detector model at {path}")
-    return str(path)
-
-
 async def test_whole_demo_through_mavproxy(
     gcs: tuple[int, int, Path], model: str, tmp_path: Path
 ) -> None:
