@@ -26,7 +26,9 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 
@@ -40,6 +42,19 @@ from sard.replay.run import camera_pose, replay  # noqa: E402
 from sard.replay.telemetry import read_flight_log  # noqa: E402
 from sard.service.pipeline import FrameProcessor  # noqa: E402
 from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video  # noqa: E402
+
+
+def _read(video: Path) -> Iterator[Any]:
+    """Every frame of ``video`` with a plain ``VideoCapture`` loop on the calling thread."""
+    cap = cv2.VideoCapture(str(video))
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                return
+            yield frame
+    finally:
+        cap.release()
 
 
 def main() -> int:
@@ -68,14 +83,7 @@ def main() -> int:
     flight = read_flight_log(srt)
     cfg = parse_config({"detect": {"threads": args.threads}} if args.threads else {})
     det = Detector.from_config(cfg.detect.model_copy(update={"model": args.model}))
-    cap = cv2.VideoCapture(str(clip.video))
-    frames = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(f)
-    cap.release()
+    frames = list(_read(clip.video))
     n = len(frames)
     hfov = cfg.camera.hfov_deg
 
@@ -85,15 +93,10 @@ def main() -> int:
         return n
 
     def read_detect() -> int:
-        cap = cv2.VideoCapture(str(clip.video))
         i = 0
-        while True:
-            ok, f = cap.read()
-            if not ok:
-                break
+        for f in _read(clip.video):
             det.detect(f, alt_m=15.0, hfov_deg=hfov)
             i += 1
-        cap.release()
         return i
 
     def full_replay() -> int:
@@ -101,12 +104,8 @@ def main() -> int:
 
     def sequential() -> int:
         proc = FrameProcessor(cfg)
-        cap = cv2.VideoCapture(str(clip.video))
         i = 0
-        while True:
-            ok, f = cap.read()
-            if not ok:
-                break
+        for f in _read(clip.video):
             s = flight.at(i / fps)
             assert s is not None
             pose = camera_pose(s, cfg, -90.0)
@@ -115,7 +114,6 @@ def main() -> int:
             if found.detections:
                 proc.geolocate(found.detections, pose, f.shape[1], f.shape[0])
             i += 1
-        cap.release()
         return i
 
     poses = []
@@ -134,12 +132,7 @@ def main() -> int:
         return n
 
     def decode_alone() -> int:
-        cap = cv2.VideoCapture(str(clip.video))
-        i = 0
-        while cap.read()[0]:
-            i += 1
-        cap.release()
-        return i
+        return sum(1 for _ in _read(clip.video))
 
     modes = {"detector alone": detector_alone, "read + detect": read_detect,
              "replay": full_replay, "sequential": sequential,
