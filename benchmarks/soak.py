@@ -27,7 +27,6 @@ from typing import Any
 
 import structlog
 
-from sard.health import Metrics
 from sitl.invariants import check_outgoing
 from sitl.live import live_peers, scene_service
 
@@ -41,18 +40,6 @@ def proc_status() -> dict[str, int]:
                 out[key] = int(value.split()[0])
     out["fds"] = len(os.listdir("/proc/self/fd"))
     return out
-
-
-def lag_p99_ms(metrics: Metrics) -> float:
-    buckets = [
-        (float(s.labels["le"]), s.value)
-        for m in metrics.registry.collect()
-        if m.name == "sard_loop_lag_seconds"
-        for s in m.samples
-        if s.name.endswith("_bucket")
-    ]
-    total = buckets[-1][1]
-    return next((le * 1000 for le, c in buckets if c >= 0.99 * total), float("inf"))
 
 
 async def soak(minutes: float, every_s: float, scale: float, model: str | None) -> dict[str, Any]:
@@ -84,7 +71,7 @@ async def soak(minutes: float, every_s: float, scale: float, model: str | None) 
                 service.stop()
                 await asyncio.wait_for(task, timeout=30)
             bad_mavlink = check_outgoing(peers.fake)
-            lag = lag_p99_ms(service.metrics)
+            lag = service.metrics.loop_lag_p99()[0] * 1000
             delivered = peers.rx.delivered_ids()
     warm = max(60.0, 0.2 * minutes * 60)
     after = [s for s in samples if s["t_s"] >= warm] or samples[-1:]

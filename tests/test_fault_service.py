@@ -9,7 +9,6 @@ assertion messages and `record_property` (junit XML).
 from __future__ import annotations
 
 import asyncio
-import os
 import socket
 import threading
 import time
@@ -33,14 +32,6 @@ pytestmark = [pytest.mark.fault, pytest.mark.e2e]
 
 HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=20.0))
 FPS = 10.0
-
-
-@pytest.fixture
-def model(shared_dir: Path) -> str:
-    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
-    if not path.is_file():
-        pytest.skip(f"needs the detector model at {path}")
-    return str(path)
 
 
 class NoiseSource:
@@ -106,22 +97,6 @@ def rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     raise AssertionError("no VmRSS")
-
-
-def lag_p99_s(metrics: Metrics) -> tuple[float, int]:
-    """The loop-lag p99 as the upper edge of its histogram bucket, and the sample count."""
-    buckets = [
-        (float(s.labels["le"]), s.value)
-        for m in metrics.registry.collect()
-        if m.name == "sard_loop_lag_seconds"
-        for s in m.samples
-        if s.name.endswith("_bucket")
-    ]
-    total = buckets[-1][1]
-    for le, count in buckets:
-        if count >= 0.99 * total:
-            return le, int(total)
-    return float("inf"), int(total)
 
 
 def counter(metrics: Metrics, name: str, **labels: str) -> float:
@@ -198,7 +173,7 @@ async def test_detector_10x_slower_than_the_frames(
         processed = m.frames_processed._value.get() - processed0
         cam = run.service._camera.state() if run.service._camera else None
         growth = rss_mb() - rss0
-        lag_p99, lag_n = lag_p99_s(m)
+        lag_p99, lag_n = m.loop_lag_p99()
         frames = m.frames._value.get()
         dropped = counter(m, "sard_frames_dropped_total", stage="camera")
     assert cam is not None

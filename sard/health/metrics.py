@@ -61,6 +61,19 @@ class Metrics:
         """Export the link's stream ages and packet loss, read from ``state()`` at each scrape."""
         self.registry.register(_LinkCollector(state))
 
+    def loop_lag_p99(self) -> tuple[float, int]:
+        """The loop-lag p99 as the upper edge of its histogram bucket (s), and the count."""
+        buckets = [
+            (float(s.labels["le"]), s.value)
+            for m in self.registry.collect()
+            if m.name == "sard_loop_lag_seconds"
+            for s in m.samples
+            if s.name.endswith("_bucket")
+        ]
+        total = buckets[-1][1]
+        edge = next((le for le, count in buckets if count >= 0.99 * total), float("inf"))
+        return edge, int(total)
+
     def render(self) -> bytes:
         """This service's metrics, then the process-wide default registry: the detector's
         (`sard.detect.metrics`) and prometheus-client's process collector (RSS, open files)."""
