@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
+from structlog.testing import capture_logs
 
 from sard.config.link import TelemetryConfig
 from sard.telemetry import TelemetryHub
@@ -45,9 +46,13 @@ async def test_non_utf8_statustext_is_logged_not_printed_raw(
     capfd: pytest.CaptureFixture[str],
 ) -> None:
     """Found by the fuzzer: MAVSDK logs the autopilot's STATUSTEXT; bytes that are not UTF-8
-    made mavsdk's log wrapper print "Error in log callback" (a raw line in journald's JSON)."""
+    made mavsdk's log wrapper print "Error in log callback" (a raw line in journald's JSON).
+
+    The line is awaited in structlog's own capture: polling ``capfd`` while MAVSDK's thread
+    writes loses lines (its read and truncate race the writer: CI failed on it); the file
+    descriptors are read once, after the hub has stopped."""
     port = free_udp_port()
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as fake:
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as fake, capture_logs() as entries:
         cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
         async with TelemetryHub(cfg) as hub:
             await hub.wait_connected(timeout_s=10.0)
@@ -55,17 +60,17 @@ async def test_non_utf8_statustext_is_logged_not_printed_raw(
             frame = mav.statustext_encode(6, b"bad \xff\xfe\x98 bytes", 0, 0).pack(mav)
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
                 sock.sendto(frame, ("127.0.0.1", port))
-            out: list[str] = []
 
-            def logged() -> bool:
-                got = capfd.readouterr()
-                out.extend((got.out, got.err))
-                return any("MAVLink: info: bad \ufffd" in o for o in out)
+            def statustext() -> list[dict[str, object]]:
+                return [
+                    e for e in list(entries) if str(e["event"]).startswith("MAVLink: info: bad")
+                ]
 
-            await wait_for(logged, 5.0, "the STATUSTEXT in the structured log")
+            await wait_for(statustext, 5.0, "the STATUSTEXT in the structured log")
     await asyncio.get_running_loop().shutdown_default_executor()
-    logged()
-    text = "".join(out)
-    assert "Error in log callback" not in text
-    line = next(x for x in text.splitlines() if "MAVLink: info: bad" in x)
-    assert "source=system_impl.cpp" in line, line  # through structlog, not MAVSDK's own print
+    (entry,) = statustext()
+    assert entry["event"] == "MAVLink: info: bad \ufffd\ufffd\ufffd bytes", entry
+    assert str(entry["source"]).startswith("system_impl.cpp"), entry  # MAVSDK's, via structlog
+    printed = capfd.readouterr()
+    assert "Error in log callback" not in printed.out + printed.err
+    assert "MAVLink: info: bad" not in printed.out + printed.err  # not printed by MAVSDK itself
