@@ -3,13 +3,18 @@
     nice -n 10 .venv/bin/python benchmarks/detect_bench.py overhead --size 640 --runs 40
     nice -n 10 .venv/bin/python benchmarks/detect_bench.py memory --frames 1000 --size 320
     .venv/bin/python benchmarks/detect_bench.py rect --size 640 --runs 30 [--model M]
+    .venv/bin/python benchmarks/detect_bench.py input --size 640 --runs 40 [--square]
 
 `overhead` measures, inside the same detect() calls, the time spent outside session.run
 (letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
 `memory` runs N frames (cycling real frames, alternating untiled and 2x2 tiled) and reports RSS
 and Python-heap growth between frame 100 and frame N: per-frame growth should be ~0.
 `rect` times detect() with the square letterbox against the frame's aspect (`detect.rect`),
-interleaved on the same real frames. `--square` runs `overhead`/`memory` with the square.
+interleaved on the same real frames. `input` times detect() four ways in turn on the same
+frames: the float blob built in Python or the uint8 input converted by the graph
+(`detect.uint8_input`), each with plain bilinear resizing or the exact odd-factor shortcut
+(`preprocess.interpolation`; "bilinear" patches it out, as sard resized before it).
+`--square` runs `overhead`/`memory`/`input` with the square.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sard.detect import preprocess
 from sard.detect.detector import Detector, Settings
 from sard.logs import configure_logging
 
@@ -141,9 +147,50 @@ def rect(args: argparse.Namespace) -> None:
     }))  # fmt: skip
 
 
+def input_layouts(args: argparse.Namespace) -> None:
+    """Float blob vs uint8 input × bilinear vs the exact shortcut, interleaved."""
+    model = _model(args.model)
+    dets = {
+        u8: Detector.load(model, input_size=args.size, threads=args.threads,
+                          settings=Settings(tiling="off", rect=not args.square, uint8_input=u8))
+        for u8 in (False, True)
+    }  # fmt: skip
+    exact = preprocess.interpolation
+
+    def bilinear(*_: int) -> int:
+        return cv2.INTER_LINEAR
+
+    variants = {(u8, shortcut): dets[u8] for u8 in (False, True) for shortcut in (False, True)}
+    frames = _frames(3)
+    got: dict[tuple[bool, bool], dict[str, list[float]]] = {
+        k: {"ms": [], "run": []} for k in variants
+    }
+    for i in range(args.runs + 3):
+        for (u8, shortcut), det in variants.items():
+            preprocess.interpolation = exact if shortcut else bilinear
+            res = det.detect(frames[i % len(frames)])
+            if i >= 3:
+                got[(u8, shortcut)]["ms"].append(res.ms)
+                got[(u8, shortcut)]["run"].append(res.run_ms)
+    preprocess.interpolation = exact  # type: ignore[assignment]
+    base = float(np.median(got[(False, False)]["ms"]))
+    for (u8, shortcut), times in got.items():
+        ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
+        over = float(np.median(np.subtract(times["ms"], times["run"])))
+        print(json.dumps({
+            "model": model.name, "size": args.size,
+            "input": "x".join(map(str, dets[u8].input_shape(1920, 1080))),
+            "layout": "uint8 NHWC, graph converts" if u8 else "float NCHW, Python converts",
+            "resize": "exact shortcut" if shortcut else "bilinear",
+            "runs": args.runs, "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
+            "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
+            "detect_over_baseline": round(ms / base, 3),
+        }))  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=("overhead", "memory", "rect"))
+    ap.add_argument("what", choices=("overhead", "memory", "rect", "input"))
     ap.add_argument("--model")
     ap.add_argument("--size", type=int, default=640)
     ap.add_argument("--threads", type=int, default=2)
@@ -152,7 +199,7 @@ def main() -> None:
     ap.add_argument("--square", action="store_true", help="square letterbox (detect.rect off)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    {"overhead": overhead, "memory": memory, "rect": rect}[args.what](args)
+    {"overhead": overhead, "memory": memory, "rect": rect, "input": input_layouts}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,15 @@ class DetectConfig(Section):
         "aspect (long side = input size, short side rounded up to the stride) instead of a "
         "square: the same scale, fewer padded pixels, a faster run.",
     )
+    uint8_input: bool = Field(
+        False,
+        description="Feed the model the frame's own uint8 BGR pixels and let the graph "
+        "convert them (Cast, scale, transpose prepended in memory at load; the file is not "
+        "changed). On a 2-core CPU it moves the work into ONNX Runtime at about the same cost "
+        "(docs/detection.md); for NPU execution providers and many-core boards that take "
+        "uint8 natively or convert in parallel. Off, or for a model whose input is not float "
+        "[N, 3, H, W]: the float blob is built in Python.",
+    )
     manifest: str | None = Field(
         None,
         max_length=4096,

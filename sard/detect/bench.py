@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sard.detect.detector import Detector
-from sard.detect.preprocess import FloatArray, ImageArray
+from sard.detect.preprocess import ImageArray, InputArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,7 +155,7 @@ def bench_interleaved(
     return rows
 
 
-def _blob(detector: Detector, frame: ImageArray) -> FloatArray:
+def _blob(detector: Detector, frame: ImageArray) -> InputArray:
     """A copy of the full-frame pass's input: the shape `detect()` uses (square or rect)."""
     shape = detector.input_shape(frame.shape[1], frame.shape[0])
     return detector._letterboxer(shape)(frame)[0].copy()

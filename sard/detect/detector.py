@@ -18,11 +18,12 @@ from typing import Any
 
 import cv2
 import numpy as np
+import onnx
 import onnxruntime as ort
 import structlog
 
 from sard.config.detect import DetectConfig
-from sard.detect import metrics
+from sard.detect import graph_input, metrics
 from sard.detect.heads import (
     Candidates,
     FloatArray,
@@ -32,7 +33,7 @@ from sard.detect.heads import (
 )
 from sard.detect.manifest import Manifest, find_manifest, read_manifest_file, sha256_file
 from sard.detect.postprocess import Detection, clip, concat, nmm, nms, to_detections
-from sard.detect.preprocess import ImageArray, Letterboxer
+from sard.detect.preprocess import ImageArray, InputArray, Letterboxer
 from sard.detect.store import resolve_model
 from sard.detect.tiling import TilePlan, plan
 from sard.errors import InputError, ModelError
@@ -80,6 +81,7 @@ class Settings:
     merge: str = "nmm"
     merge_threshold: float = 0.5
     rect: bool = True
+    uint8_input: bool = False
 
     @classmethod
     def from_config(cls, cfg: DetectConfig) -> Settings:
@@ -95,10 +97,13 @@ class Settings:
             merge=cfg.tile_merge,
             merge_threshold=cfg.merge_threshold,
             rect=cfg.rect,
+            uint8_input=cfg.uint8_input,
         )
 
 
-def _input_dims(session: ort.InferenceSession, name: str | None) -> tuple[str, Any, Any]:
+def _input_dims(
+    session: ort.InferenceSession, name: str | None, nhwc: bool
+) -> tuple[str, Any, Any]:
     inputs = session.get_inputs()
     chosen = next((i for i in inputs if i.name == name), None) if name else inputs[0]
     if chosen is None:
@@ -106,7 +111,39 @@ def _input_dims(session: ort.InferenceSession, name: str | None) -> tuple[str, A
     shape = list(chosen.shape)
     if len(shape) != 4:
         raise ModelError(f"input {chosen.name} has shape {shape}; expected [1, 3, H, W]")
-    return chosen.name, shape[2], shape[3]
+    return (chosen.name, shape[1], shape[2]) if nhwc else (chosen.name, shape[2], shape[3])
+
+
+def _read_graph(path: Path) -> onnx.ModelProto | None:
+    """The model as a protobuf, or None where onnx cannot read it (ORT then says why)."""
+    try:
+        return onnx.load(str(path))
+    except Exception:  # DecodeError, OSError, ValueError…: reported by the session's load
+        return None
+
+
+def _uint8_session(
+    path: Path, opts: ort.SessionOptions, digest: str, explicit: Path | None
+) -> tuple[ort.InferenceSession, Manifest, str] | None:
+    """A session on the model with a uint8 NHWC input (`sard.detect.graph_input`), or None
+    where it cannot take one (the float blob is used; the reason is logged)."""
+    model = _read_graph(path)
+    if model is None:
+        return None
+    meta = {p.key: p.value for p in model.metadata_props}
+    man, source = find_manifest(path, meta, digest, explicit)
+    reason = graph_input.adapt(model, man, man.input_name)
+    if reason is None:
+        try:
+            session = ort.InferenceSession(
+                model.SerializeToString(), opts, providers=["CPUExecutionProvider"]
+            )
+        except Exception as err:  # an op or opset the adapted graph trips on
+            reason = str(err).strip().splitlines()[0][:200]
+        else:
+            return session, man, source
+    log.info("detector.float_input", model=str(path), reason=reason)
+    return None
 
 
 @dataclass
@@ -124,6 +161,8 @@ class Detector:
     free_aspect: bool = False
     """The session takes any height and width (both input dims symbolic): `Settings.rect`
     letterboxes to the frame's aspect instead of a square."""
+    uint8_input: bool = False
+    """The session was adapted to take uint8 NHWC BGR (`sard.detect.graph_input`)."""
     _local: threading.local = field(default_factory=threading.local, repr=False)
 
     @classmethod
@@ -150,15 +189,21 @@ class Detector:
         # No busy-waiting between runs: the detector shares the CPU with capture, tracking and
         # the link, and spinning pool threads would steal it from them (and from other sessions).
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        try:
-            session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        except Exception as err:  # onnxruntime raises its own untyped Fail/InvalidProtobuf
-            reason = str(err).strip().splitlines()[0][:200]
-            raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {reason}") from err
-        meta = dict(session.get_modelmeta().custom_metadata_map)
+        settings = settings or Settings()
         explicit = Path(manifest) if manifest is not None else None
-        man, source = find_manifest(path, meta, digest, explicit)
-        name, dim_h, dim_w = _input_dims(session, man.input_name)
+        adapted = _uint8_session(path, opts, digest, explicit) if settings.uint8_input else None
+        if adapted is not None:
+            session, man, source = adapted
+        else:
+            try:
+                session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+            except Exception as err:  # onnxruntime raises its own untyped Fail/InvalidProtobuf
+                reason = str(err).strip().splitlines()[0][:200]
+                raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {reason}") from err
+            meta = dict(session.get_modelmeta().custom_metadata_map)
+            man, source = find_manifest(path, meta, digest, explicit)
+        uint8 = adapted is not None
+        name, dim_h, dim_w = _input_dims(session, man.input_name, uint8)
         size = input_size or man.input_size
         fixed = [d for d in (dim_h, dim_w) if isinstance(d, int)]
         if fixed:
@@ -172,7 +217,7 @@ class Detector:
                 f"{path}: input size {size} refused: must be a multiple of {man.stride}"
             )
         free = man.dynamic and not fixed
-        det = cls(path, man, source, digest, session, name, size, settings or Settings(), free)
+        det = cls(path, man, source, digest, session, name, size, settings, free, uint8)
         det._warm_up()
         log.info(
             "detector.loaded",
@@ -181,6 +226,7 @@ class Detector:
             head=man.head,
             input_size=size,
             threads=threads,
+            uint8_input=uint8,
         )
         return det
 
@@ -196,8 +242,16 @@ class Detector:
             settings=Settings.from_config(cfg),
         )
 
+    def blank(self, shape: tuple[int, int] | None = None) -> InputArray:
+        """A zero input of ``shape`` = (width, height) (default: square) in this session's
+        layout."""
+        in_w, in_h = shape or (self.input_size, self.input_size)
+        if self.uint8_input:
+            return np.zeros((1, in_h, in_w, 3), np.uint8)
+        return np.zeros((1, 3, in_h, in_w), np.float32)
+
     def _warm_up(self) -> None:
-        blob = np.zeros((1, 3, self.input_size, self.input_size), np.float32)
+        blob = self.blank()
         try:
             out = self.run(blob)
         except ModelError:
@@ -237,11 +291,14 @@ class Detector:
             boxes = self._local.lbs = {}
         lb = boxes.get((in_w, in_h))
         if lb is None:
-            lb = boxes[(in_w, in_h)] = Letterboxer(self.manifest, in_w, in_h)
+            lb = boxes[(in_w, in_h)] = Letterboxer(
+                self.manifest, in_w, in_h, uint8=self.uint8_input
+            )
         return lb
 
-    def run(self, blob: FloatArray) -> FloatArray:
-        """``session.run`` alone, first output (what `sard bench` times as ``run``)."""
+    def run(self, blob: InputArray) -> FloatArray:
+        """``session.run`` alone, first output (what `sard bench` times as ``run``; with a
+        uint8 input it includes the graph's own conversion to the float blob)."""
         out = self.session.run(None, {self.input_name: blob})[0]
         return np.asarray(out, dtype=np.float32)
 

@@ -1,10 +1,12 @@
-"""Letterboxing into a reused NCHW float32 buffer.
+"""Letterboxing into a reused input buffer: NCHW float32, or the frame's own uint8 NHWC BGR.
 
 The letterbox scales the frame to fit the model input keeping its aspect ratio and pads the
 rest with the manifest's grey; ``Geometry`` maps boxes back to source pixels. Buffers are kept
 between calls (one ``Letterboxer`` per thread): when consecutive frames share a geometry only
 the image area is rewritten, so steady-state preprocessing allocates nothing but OpenCV's
-resize temporaries.
+resize temporaries. With ``uint8=True`` (a model adapted by `sard.detect.graph_input`) the
+resize writes straight into the buffer and the model converts; the float layout stays for
+models that cannot be adapted and for quantization's calibration, which feeds the file itself.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from sard.detect.manifest import Manifest
 
 FloatArray = npt.NDArray[np.float32]
 ImageArray = npt.NDArray[np.uint8]
+InputArray = FloatArray | ImageArray
+"""What a session is fed: the float NCHW blob or the uint8 NHWC one."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,37 +57,61 @@ def fit(
     return scale, w, h, 0, 0
 
 
+def interpolation(src_w: int, src_h: int, w: int, h: int) -> int:
+    """OpenCV's bilinear resize, or a cheaper call that gives the same pixels.
+
+    Shrinking by an odd integer factor k on both axes puts every bilinear sample exactly on a
+    source pixel centre (x_src = k·x + (k−1)/2), so ``INTER_NEAREST_EXACT`` returns the
+    identical image while reading only the rows it keeps: 1920×1080 → 640×360 (the default
+    camera at the default input) costs 0.15–0.24 ms instead of 0.56 (docs/detection.md)."""
+    kx, rx = divmod(src_w, w)
+    ky, ry = divmod(src_h, h)
+    if rx == 0 and ry == 0 and kx % 2 == 1 and ky % 2 == 1:
+        return cv2.INTER_NEAREST_EXACT
+    return cv2.INTER_LINEAR
+
+
 class Letterboxer:
     """Turns BGR ``uint8`` frames (or tile views of them) into the model's input tensor."""
 
-    def __init__(self, manifest: Manifest, in_w: int, in_h: int) -> None:
+    def __init__(self, manifest: Manifest, in_w: int, in_h: int, *, uint8: bool = False) -> None:
         self.in_w, self.in_h = in_w, in_h
+        self.uint8 = uint8
         self._centred = manifest.letterbox == "center"
         self._mult = np.float32(1.0 / 255.0 if manifest.scale == "div255" else 1.0)
         self._pad = np.float32(manifest.pad_value) * self._mult
+        self._pad_u8 = np.uint8(manifest.pad_value)
         # Output channel c reads source (BGR) channel _src[c].
         self._src = (2, 1, 0) if manifest.channel_order == "rgb" else (0, 1, 2)
-        self.blob: FloatArray = np.full((1, 3, in_h, in_w), self._pad, dtype=np.float32)
+        self.blob: InputArray = (
+            np.full((1, in_h, in_w, 3), self._pad_u8, dtype=np.uint8)
+            if uint8
+            else np.full((1, 3, in_h, in_w), self._pad, dtype=np.float32)
+        )
         self._resized: ImageArray | None = None
         self._last: tuple[int, int, int, int] | None = None
 
     def __call__(
         self, image: ImageArray, origin: tuple[int, int] = (0, 0)
-    ) -> tuple[FloatArray, Geometry]:
+    ) -> tuple[InputArray, Geometry]:
         """Fill the reused blob from ``image``; the blob is overwritten by the next call."""
         src_h, src_w = image.shape[:2]
         scale, w, h, pad_x, pad_y = fit(src_w, src_h, self.in_w, self.in_h, self._centred)
         key = (w, h, pad_x, pad_y)
         if key != self._last:
-            self.blob.fill(self._pad)
+            self.blob.fill(self._pad_u8 if self.uint8 else self._pad)
             self._resized = np.empty((h, w, 3), dtype=np.uint8)
             self._last = key
+        geometry = Geometry(scale, pad_x, pad_y, origin[0], origin[1])
+        if self.uint8:
+            self._fill_uint8(image, w, h, pad_x, pad_y)
+            return self.blob, geometry
         resized = self._resized
         assert resized is not None
         if (w, h) == (src_w, src_h):
             resized = image
         else:
-            cv2.resize(image, (w, h), dst=resized, interpolation=cv2.INTER_LINEAR)
+            cv2.resize(image, (w, h), dst=resized, interpolation=interpolation(src_w, src_h, w, h))
         area = self.blob[0, :, pad_y : pad_y + h, pad_x : pad_x + w]
         # cv2.split gives contiguous planes; a contiguous uint8 → float32 pass is ~2x faster
         # than reading the interleaved channels with a stride of 3.
@@ -93,4 +121,18 @@ class Letterboxer:
                 np.copyto(area[c], planes[s], casting="unsafe")
             else:
                 np.multiply(planes[s], self._mult, out=area[c], casting="unsafe")
-        return self.blob, Geometry(scale, pad_x, pad_y, origin[0], origin[1])
+        return self.blob, geometry
+
+    def _fill_uint8(self, image: ImageArray, w: int, h: int, pad_x: int, pad_y: int) -> None:
+        area = self.blob[0, pad_y : pad_y + h, pad_x : pad_x + w]
+        src_h, src_w = image.shape[:2]
+        how = interpolation(src_w, src_h, w, h)
+        if (w, h) == (src_w, src_h):
+            np.copyto(area, image)
+        elif area.flags.c_contiguous:  # padding above/below only: resize in place
+            cv2.resize(image, (w, h), dst=area, interpolation=how)
+        else:  # OpenCV would allocate a new array for a strided dst: resize, then copy
+            resized = self._resized
+            assert resized is not None
+            cv2.resize(image, (w, h), dst=resized, interpolation=how)
+            np.copyto(area, resized)
