@@ -33,7 +33,7 @@ demo: venv
 lint: venv
 	$(BIN)/ruff check sard tests sitl benchmarks
 	$(BIN)/ruff format --check sard tests sitl benchmarks
-	$(BIN)/mypy --strict sard tests sitl
+	$(BIN)/mypy --strict sard tests sitl benchmarks
 
 # The long reliability runs (docs/reliability.md): ~1 h 45 min in all. Fast cases: pytest -m fault.
 reliability: venv model-check

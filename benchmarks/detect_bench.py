@@ -157,8 +157,8 @@ def input_layouts(args: argparse.Namespace) -> None:
     }  # fmt: skip
     exact = preprocess.interpolation
 
-    def bilinear(*_: int) -> int:
-        return cv2.INTER_LINEAR
+    def bilinear(src_w: int, src_h: int, w: int, h: int) -> int:
+        return int(cv2.INTER_LINEAR)
 
     variants = {(u8, shortcut): dets[u8] for u8 in (False, True) for shortcut in (False, True)}
     frames = _frames(3)
@@ -172,7 +172,7 @@ def input_layouts(args: argparse.Namespace) -> None:
             if i >= 3:
                 got[(u8, shortcut)]["ms"].append(res.ms)
                 got[(u8, shortcut)]["run"].append(res.run_ms)
-    preprocess.interpolation = exact  # type: ignore[assignment]
+    preprocess.interpolation = exact
     base = float(np.median(got[(False, False)]["ms"]))
     for (u8, shortcut), times in got.items():
         ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))

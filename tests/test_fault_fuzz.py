@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, MutableMapping
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
@@ -61,7 +62,7 @@ async def test_non_utf8_statustext_is_logged_not_printed_raw(
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
                 sock.sendto(frame, ("127.0.0.1", port))
 
-            def statustext() -> list[dict[str, object]]:
+            def statustext() -> list[MutableMapping[str, Any]]:
                 return [
                     e for e in list(entries) if str(e["event"]).startswith("MAVLink: info: bad")
                 ]
