@@ -19,6 +19,7 @@ from sard.detect.detector import Detector, Settings
 from sard.detect.manifest import Manifest, find_manifest, sha256_file
 from sard.detect.preprocess import Letterboxer, interpolation
 from sard.detect.synthetic import constant_head_model, tiny_manifest
+from sard.errors import ModelError
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -185,3 +186,10 @@ def test_real_detector_finds_the_same_people_either_way(path: Path) -> None:
         assert d.box == pytest.approx(e.box, abs=0.05) and d.score == pytest.approx(
             e.score, abs=1e-3
         )
+
+
+def test_truncated_model_is_refused_the_same_way_with_uint8_input(tmp_path: Path) -> None:
+    path = constant_head_model(tmp_path / "v5.onnx", [[32, 32, 16, 16, 0.9, 0.8, 0.1]])
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ModelError, match="cannot load"):
+        Detector.load(path, settings=Settings(uint8_input=True))
