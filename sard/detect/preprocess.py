@@ -12,6 +12,7 @@ models that cannot be adapted and for quantization's calibration, which feeds th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -103,15 +104,17 @@ class Letterboxer:
             self._resized = np.empty((h, w, 3), dtype=np.uint8)
             self._last = key
         geometry = Geometry(scale, pad_x, pad_y, origin[0], origin[1])
+        same = (w, h) == (src_w, src_h)
         if self.uint8:
-            self._fill_uint8(image, w, h, pad_x, pad_y)
+            area_u8 = cast(ImageArray, self.blob[0, pad_y : pad_y + h, pad_x : pad_x + w])
+            if same:
+                np.copyto(area_u8, image)
+            elif area_u8.flags.c_contiguous:  # padding above/below only: resize in place
+                self._resize(image, area_u8)
+            else:  # OpenCV would allocate a new array for a strided dst: resize, then copy
+                np.copyto(area_u8, self._resize(image))
             return self.blob, geometry
-        resized = self._resized
-        assert resized is not None
-        if (w, h) == (src_w, src_h):
-            resized = image
-        else:
-            cv2.resize(image, (w, h), dst=resized, interpolation=interpolation(src_w, src_h, w, h))
+        resized = image if same else self._resize(image)
         area = self.blob[0, :, pad_y : pad_y + h, pad_x : pad_x + w]
         # cv2.split gives contiguous planes; a contiguous uint8 → float32 pass is ~2x faster
         # than reading the interleaved channels with a stride of 3.
@@ -123,16 +126,11 @@ class Letterboxer:
                 np.multiply(planes[s], self._mult, out=area[c], casting="unsafe")
         return self.blob, geometry
 
-    def _fill_uint8(self, image: ImageArray, w: int, h: int, pad_x: int, pad_y: int) -> None:
-        area = self.blob[0, pad_y : pad_y + h, pad_x : pad_x + w]
-        src_h, src_w = image.shape[:2]
-        how = interpolation(src_w, src_h, w, h)
-        if (w, h) == (src_w, src_h):
-            np.copyto(area, image)
-        elif area.flags.c_contiguous:  # padding above/below only: resize in place
-            cv2.resize(image, (w, h), dst=area, interpolation=how)
-        else:  # OpenCV would allocate a new array for a strided dst: resize, then copy
-            resized = self._resized
-            assert resized is not None
-            cv2.resize(image, (w, h), dst=resized, interpolation=how)
-            np.copyto(area, resized)
+    def _resize(self, image: ImageArray, dst: ImageArray | None = None) -> ImageArray:
+        """``image`` resized into ``dst`` (default: the reused buffer of this geometry)."""
+        out = self._resized if dst is None else dst
+        assert out is not None
+        h, w = out.shape[:2]
+        how = interpolation(image.shape[1], image.shape[0], w, h)
+        cv2.resize(image, (w, h), dst=out, interpolation=how)
+        return out
