@@ -175,7 +175,7 @@ def demo_config(
                 "fps": st.fps,
                 "hfov_deg": st.hfov_deg,
                 "vfov_deg": st.vfov_deg,
-                "kind": "thermal" if st.palette == "thermal" else "rgb",
+                "kind": st.camera_kind,
             },
             "detect": {**data.get("detect", {}), "model": str(model)},
             "telemetry": {**data.get("telemetry", {}), "connect": f"udpin://127.0.0.1:{link_port}"},
@@ -224,8 +224,7 @@ async def run_demo(
     t_start = time.monotonic()
     faults = faults or DemoFaults()
     spec = load_scene(scenario_path(scenario))
-    kind = "thermal" if spec.settings.palette == "thermal" else "rgb"
-    model = resolve_model(base.detect.model if base else None, kind)
+    model = resolve_model(base.detect.model if base else None, spec.settings.camera_kind)
     truth = planted(spec)
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     vehicle, link = relay or (0, free_udp_port())

@@ -111,6 +111,11 @@ class SceneSettings:
     """``rgb``, or ``thermal``: a grey frame, the ground cool and dim, what is drawn bright is
     warm (give people bright colours); the scene for a thermal camera (`camera.kind`)."""
 
+    @property
+    def camera_kind(self) -> str:
+        """The sard `camera.kind` that sees this scene (and picks its default model)."""
+        return "thermal" if self.palette == "thermal" else "rgb"
+
 
 @dataclass(frozen=True, slots=True)
 class SceneSpec:
