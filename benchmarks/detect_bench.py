@@ -4,6 +4,7 @@
     nice -n 10 .venv/bin/python benchmarks/detect_bench.py memory --frames 1000 --size 320
     .venv/bin/python benchmarks/detect_bench.py rect --size 640 --runs 30 [--model M]
     .venv/bin/python benchmarks/detect_bench.py input --size 640 --runs 40 [--square]
+    .venv/bin/python benchmarks/detect_bench.py resize --runs 200
 
 `overhead` measures, inside the same detect() calls, the time spent outside session.run
 (letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
@@ -14,6 +15,8 @@ interleaved on the same real frames. `input` times detect() four ways in turn on
 frames: the float blob built in Python or the uint8 input converted by the graph
 (`detect.uint8_input`), each with plain bilinear resizing or the exact odd-factor shortcut
 (`preprocess.interpolation`; "bilinear" patches it out, as sard resized before it).
+`resize` times the letterbox's parts alone on the same frames, interleaved: cv2.resize to
+640×360 bilinear and with the shortcut, and the float conversion of the resized frame.
 `--square` runs `overhead`/`memory`/`input` with the square.
 """
 
@@ -188,9 +191,39 @@ def input_layouts(args: argparse.Namespace) -> None:
         }))  # fmt: skip
 
 
+def resize_parts(args: argparse.Namespace) -> None:
+    """The letterbox's steps alone (a hot loop): bilinear vs shortcut resize, conversion."""
+    frames = [f for f in _frames(3) if f.shape[:2] == (1080, 1920)]
+    w, h = 640, 360
+    out = np.empty((h, w, 3), np.uint8)
+    blob = np.empty((3, h, w), np.float32)
+
+    shortcut = preprocess.interpolation(1920, 1080, w, h)
+
+    def bilinear(frame: np.ndarray) -> None:
+        cv2.resize(frame, (w, h), dst=out, interpolation=cv2.INTER_LINEAR)
+
+    def exact(frame: np.ndarray) -> None:
+        cv2.resize(frame, (w, h), dst=out, interpolation=shortcut)
+
+    def convert(_: np.ndarray) -> None:
+        for c, plane in enumerate(cv2.split(out)[::-1]):
+            np.multiply(plane, np.float32(1 / 255), out=blob[c], casting="unsafe")
+
+    steps = {"resize_bilinear": bilinear, "resize_shortcut": exact, "convert_float_rgb": convert}
+    ms: dict[str, list[float]] = {k: [] for k in steps}
+    for i in range(args.runs):
+        for name, step in steps.items():
+            t0 = time.perf_counter()
+            step(frames[i % len(frames)])
+            ms[name].append((time.perf_counter() - t0) * 1e3)
+    medians = {f"{k}_ms_median": round(float(np.median(v)), 3) for k, v in ms.items()}
+    print(json.dumps({"frame": "1920x1080", "to": f"{w}x{h}", "runs": args.runs, **medians}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=("overhead", "memory", "rect", "input"))
+    ap.add_argument("what", choices=("overhead", "memory", "rect", "input", "resize"))
     ap.add_argument("--model")
     ap.add_argument("--size", type=int, default=640)
     ap.add_argument("--threads", type=int, default=2)
@@ -199,7 +232,13 @@ def main() -> None:
     ap.add_argument("--square", action="store_true", help="square letterbox (detect.rect off)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    {"overhead": overhead, "memory": memory, "rect": rect, "input": input_layouts}[args.what](args)
+    {
+        "overhead": overhead,
+        "memory": memory,
+        "rect": rect,
+        "input": input_layouts,
+        "resize": resize_parts,
+    }[args.what](args)
 
 
 if __name__ == "__main__":

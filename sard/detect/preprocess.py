@@ -64,7 +64,8 @@ def interpolation(src_w: int, src_h: int, w: int, h: int) -> int:
     Shrinking by an odd integer factor k on both axes puts every bilinear sample exactly on a
     source pixel centre (x_src = k·x + (k−1)/2), so ``INTER_NEAREST_EXACT`` returns the
     identical image while reading only the rows it keeps: 1920×1080 → 640×360 (the default
-    camera at the default input) costs 0.15–0.24 ms instead of 0.56 (docs/detection.md)."""
+    camera at the default input) costs 0.29–0.49 ms instead of 0.66–1.14
+    (`benchmarks/detect_bench.py resize`, docs/detection.md)."""
     kx, rx = divmod(src_w, w)
     ky, ry = divmod(src_h, h)
     if rx == 0 and ry == 0 and kx % 2 == 1 and ky % 2 == 1:
