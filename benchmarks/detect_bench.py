@@ -5,6 +5,7 @@
     .venv/bin/python benchmarks/detect_bench.py rect --size 640 --runs 30 [--model M]
     .venv/bin/python benchmarks/detect_bench.py input --size 640 --runs 40 [--square]
     .venv/bin/python benchmarks/detect_bench.py resize --runs 200
+    .venv/bin/python benchmarks/detect_bench.py bands --size 640 --runs 60 [--square]
 
 `overhead` measures, inside the same detect() calls, the time spent outside session.run
 (letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
@@ -17,6 +18,10 @@ frames: the float blob built in Python or the uint8 input converted by the graph
 (`preprocess.interpolation`; "bilinear" patches it out, as sard resized before it).
 `resize` times the letterbox's parts alone on the same frames, interleaved: cv2.resize to
 640×360 bilinear and with the shortcut, and the float conversion of the resized frame.
+`bands` times detect() with the float conversion in one band from a resized copy (sard up to
+session 3: the module's MAX_BANDS set to 1 and the subsampled view patched out) and as it is
+now (row bands side by side, read straight from the frame when the shrink is an exact one),
+interleaved on the same frames.
 `--square` runs `overhead`/`memory`/`input` with the square.
 """
 
@@ -191,6 +196,40 @@ def input_layouts(args: argparse.Namespace) -> None:
         }))  # fmt: skip
 
 
+def bands(args: argparse.Namespace) -> None:
+    """One band from a resized copy against the default row bands, interleaved."""
+    det = Detector.load(_model(args.model), input_size=args.size, threads=args.threads,
+                        settings=Settings(tiling="off", rect=not args.square))  # fmt: skip
+    default_bands, view = preprocess.MAX_BANDS, preprocess.subsampled
+
+    def no_view(image: np.ndarray, w: int, h: int) -> None:
+        return None
+
+    variants = {"one band, resized copy": (1, no_view), "row bands": (default_bands, view)}
+    frames = _frames(3)
+    got: dict[str, dict[str, list[float]]] = {k: {"ms": [], "run": []} for k in variants}
+    for i in range(args.runs + 3):
+        for name, (n, sub) in variants.items():
+            preprocess.MAX_BANDS, preprocess.subsampled = n, sub
+            res = det.detect(frames[i % len(frames)])
+            if i >= 3:
+                got[name]["ms"].append(res.ms)
+                got[name]["run"].append(res.run_ms)
+    preprocess.MAX_BANDS, preprocess.subsampled = default_bands, view
+    base = float(np.median(got["one band, resized copy"]["ms"]))
+    for name, times in got.items():
+        ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
+        over = float(np.median(np.subtract(times["ms"], times["run"])))
+        print(json.dumps({
+            "model": det.path.name, "size": args.size,
+            "input": "x".join(map(str, det.input_shape(1920, 1080))), "conversion": name,
+            "bands": variants[name][0], "runs": args.runs,
+            "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
+            "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
+            "detect_over_baseline": round(ms / base, 3),
+        }))  # fmt: skip
+
+
 def resize_parts(args: argparse.Namespace) -> None:
     """The letterbox's steps alone (a hot loop): bilinear vs shortcut resize, conversion."""
     frames = [f for f in _frames(3) if f.shape[:2] == (1080, 1920)]
@@ -223,7 +262,7 @@ def resize_parts(args: argparse.Namespace) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=("overhead", "memory", "rect", "input", "resize"))
+    ap.add_argument("what", choices=("overhead", "memory", "rect", "input", "resize", "bands"))
     ap.add_argument("--model")
     ap.add_argument("--size", type=int, default=640)
     ap.add_argument("--threads", type=int, default=2)
@@ -238,6 +277,7 @@ def main() -> None:
         "rect": rect,
         "input": input_layouts,
         "resize": resize_parts,
+        "bands": bands,
     }[args.what](args)
 
 

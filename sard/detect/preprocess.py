@@ -7,11 +7,22 @@ the image area is rewritten, so steady-state preprocessing allocates nothing but
 resize temporaries. With ``uint8=True`` (a model adapted by `sard.detect.graph_input`) the
 resize writes straight into the buffer and the model converts; the float layout stays for
 models that cannot be adapted and for quantization's calibration, which feeds the file itself.
+
+The float conversion is split into row bands converted side by side (numpy releases the GIL),
+as ``session.run`` spreads its own work over the same cores; when the resize is an odd-integer
+shrink the bands read the sampled source pixels straight from the frame, with no resized copy.
 """
 
 from __future__ import annotations
 
+import itertools
+import os
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
+from functools import partial
 from typing import cast
 
 import cv2
@@ -24,6 +35,56 @@ FloatArray = npt.NDArray[np.float32]
 ImageArray = npt.NDArray[np.uint8]
 InputArray = FloatArray | ImageArray
 """What a session is fed: the float NCHW blob or the uint8 NHWC one."""
+
+MAX_BANDS = max(1, min(4, os.cpu_count() or 1))
+"""Row bands of the float conversion by default: one per core, at most four."""
+MIN_BAND_PIXELS = 50_000
+"""A band smaller than this costs more to hand to a thread than it saves."""
+HELPER_IDLE_S = 1.0
+"""A band helper thread exits after this long without work: an idle process keeps none."""
+
+
+class _BandHelpers:
+    """Threads that convert row bands beside the caller; started on demand, each leaves after
+    `HELPER_IDLE_S` idle (a pool that lived as long as the process would outlive the
+    detector that used it)."""
+
+    def __init__(self, size: int) -> None:
+        self._size = size
+        self._tasks: queue.SimpleQueue[tuple[Callable[[], None], Future[None]]] = (
+            queue.SimpleQueue()
+        )
+        self._lock = threading.Lock()
+        self._alive = 0
+
+    def submit(self, fn: Callable[[], None]) -> Future[None]:
+        done: Future[None] = Future()
+        with self._lock:
+            self._tasks.put((fn, done))
+            if self._alive < self._size:
+                self._alive += 1
+                threading.Thread(target=self._work, name="sard-letterbox", daemon=True).start()
+        return done
+
+    def _work(self) -> None:
+        while True:
+            try:
+                fn, done = self._tasks.get(timeout=HELPER_IDLE_S)
+            except queue.Empty:
+                with self._lock:  # submit() puts under the lock: empty here means no work
+                    if self._tasks.empty():
+                        self._alive -= 1
+                        return
+                continue
+            try:
+                fn()
+            except BaseException as err:  # handed to the caller through result()
+                done.set_exception(err)
+            else:
+                done.set_result(None)
+
+
+_helpers = _BandHelpers(max(1, MAX_BANDS - 1))
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,12 +134,33 @@ def interpolation(src_w: int, src_h: int, w: int, h: int) -> int:
     return cv2.INTER_LINEAR
 
 
+def subsampled(image: ImageArray, w: int, h: int) -> ImageArray | None:
+    """The pixels an exact odd-integer shrink to ``w``×``h`` keeps, as a strided view of
+    ``image`` (sample of output x: ``k·x + (k−1)/2``), or None when the shrink is not one."""
+    src_h, src_w = image.shape[:2]
+    if interpolation(src_w, src_h, w, h) != cv2.INTER_NEAREST_EXACT:
+        return None
+    kx, ky = src_w // w, src_h // h
+    return image[ky // 2 :: ky, kx // 2 :: kx]
+
+
 class Letterboxer:
     """Turns BGR ``uint8`` frames (or tile views of them) into the model's input tensor."""
 
-    def __init__(self, manifest: Manifest, in_w: int, in_h: int, *, uint8: bool = False) -> None:
+    def __init__(
+        self,
+        manifest: Manifest,
+        in_w: int,
+        in_h: int,
+        *,
+        uint8: bool = False,
+        bands: int | None = None,
+    ) -> None:
+        """``bands``: row bands of the float conversion (default: one per core, each at
+        least `MIN_BAND_PIXELS`)."""
         self.in_w, self.in_h = in_w, in_h
         self.uint8 = uint8
+        self._bands = bands
         self._centred = manifest.letterbox == "center"
         self._mult = np.float32(1.0 / 255.0 if manifest.scale == "div255" else 1.0)
         self._pad = np.float32(manifest.pad_value) * self._mult
@@ -115,17 +197,44 @@ class Letterboxer:
             else:  # OpenCV would allocate a new array for a strided dst: resize, then copy
                 np.copyto(area_u8, self._resize(image))
             return self.blob, geometry
-        resized = image if same else self._resize(image)
-        area = self.blob[0, :, pad_y : pad_y + h, pad_x : pad_x + w]
-        # cv2.split gives contiguous planes; a contiguous uint8 → float32 pass is ~2x faster
-        # than reading the interleaved channels with a stride of 3.
-        planes = cv2.split(resized)
+        source = image if same else subsampled(image, w, h)
+        if source is None:
+            source = self._resize(image)
+        blob = cast(FloatArray, self.blob)
+        self._convert(source, blob[0, :, pad_y : pad_y + h, pad_x : pad_x + w])
+        return self.blob, geometry
+
+    def _convert(self, source: ImageArray, area: FloatArray) -> None:
+        """``source`` (H×W×3 BGR, any strides) into the float planes of ``area`` [3, H, W],
+        in row bands side by side."""
+        h, w = source.shape[:2]
+        n = self._bands if self._bands is not None else min(MAX_BANDS, h * w // MIN_BAND_PIXELS)
+        n = max(1, min(n, h))
+        if n == 1:
+            self._convert_rows(source, area, 0, h)
+            return
+        edges = [h * i // n for i in range(n + 1)]
+        first, *others = itertools.pairwise(edges)
+        rest = [_helpers.submit(partial(self._convert_rows, source, area, a, b)) for a, b in others]
+        try:
+            self._convert_rows(source, area, *first)
+        finally:
+            for band in rest:
+                band.result()
+
+    def _convert_rows(self, source: ImageArray, area: FloatArray, r0: int, r1: int) -> None:
+        band = source[r0:r1]
+        if band.strides[1:] == (3, 1):
+            # cv2.split gives contiguous planes; a contiguous uint8 → float32 pass is ~2x
+            # faster than reading the interleaved channels with a stride of 3.
+            planes = cast(tuple[ImageArray, ...], tuple(cv2.split(band)))
+        else:  # a subsampled view: one strided pass beats copying it first
+            planes = tuple(band[..., c] for c in range(3))
         for c, s in enumerate(self._src):
             if self._mult == 1.0:
-                np.copyto(area[c], planes[s], casting="unsafe")
+                np.copyto(area[c, r0:r1], planes[s], casting="unsafe")
             else:
-                np.multiply(planes[s], self._mult, out=area[c], casting="unsafe")
-        return self.blob, geometry
+                np.multiply(planes[s], self._mult, out=area[c, r0:r1], casting="unsafe")
 
     def _resize(self, image: ImageArray, dst: ImageArray | None = None) -> ImageArray:
         """``image`` resized into ``dst`` (default: the reused buffer of this geometry)."""
