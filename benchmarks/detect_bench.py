@@ -6,6 +6,7 @@
     .venv/bin/python benchmarks/detect_bench.py input --size 640 --runs 40 [--square]
     .venv/bin/python benchmarks/detect_bench.py resize --runs 200
     .venv/bin/python benchmarks/detect_bench.py bands --size 640 --runs 60 [--square]
+    .venv/bin/python benchmarks/detect_bench.py output --size 640 --runs 60 [--square]
 
 `overhead` measures, inside the same detect() calls, the time spent outside session.run
 (letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
@@ -22,6 +23,8 @@ frames: the float blob built in Python or the uint8 input converted by the graph
 session 3: the module's MAX_BANDS set to 1 and the subsampled view patched out) and as it is
 now (row bands side by side, read straight from the frame when the shrink is an exact one),
 interleaved on the same frames.
+`output` times detect() with the model's final transpose kept (sard up to session 3) and
+dropped (`sard.detect.graph_output`, the default), interleaved on the same frames.
 `--square` runs `overhead`/`memory`/`input` with the square.
 """
 
@@ -39,7 +42,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sard.detect import preprocess
+from sard.detect import graph_output, preprocess
 from sard.detect.detector import Detector, Settings
 from sard.logs import configure_logging
 
@@ -230,6 +233,42 @@ def bands(args: argparse.Namespace) -> None:
         }))  # fmt: skip
 
 
+def output_layout(args: argparse.Namespace) -> None:
+    """The graph's final transpose kept against dropped, interleaved."""
+    model = _model(args.model)
+    settings = Settings(tiling="off", rect=not args.square)
+    adapted = Detector.load(model, input_size=args.size, threads=args.threads, settings=settings)
+    drop = graph_output.drop_final_transpose
+
+    def keep(model: object) -> str | None:
+        return "kept by the benchmark"
+
+    graph_output.drop_final_transpose = keep
+    kept = Detector.load(model, input_size=args.size, threads=args.threads, settings=settings)
+    graph_output.drop_final_transpose = drop
+    variants = {"transpose kept": kept, "transpose dropped": adapted}
+    frames = _frames(3)
+    got: dict[str, dict[str, list[float]]] = {k: {"ms": [], "run": []} for k in variants}
+    for i in range(args.runs + 3):
+        for name, det in variants.items():
+            res = det.detect(frames[i % len(frames)])
+            if i >= 3:
+                got[name]["ms"].append(res.ms)
+                got[name]["run"].append(res.run_ms)
+    base = float(np.median(got["transpose kept"]["ms"]))
+    for name, times in got.items():
+        ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
+        over = float(np.median(np.subtract(times["ms"], times["run"])))
+        print(json.dumps({
+            "model": model.name, "size": args.size,
+            "input": "x".join(map(str, adapted.input_shape(1920, 1080))), "output": name,
+            "output_transposed": variants[name].output_transposed, "runs": args.runs,
+            "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
+            "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
+            "detect_over_baseline": round(ms / base, 3),
+        }))  # fmt: skip
+
+
 def resize_parts(args: argparse.Namespace) -> None:
     """The letterbox's steps alone (a hot loop): bilinear vs shortcut resize, conversion."""
     frames = [f for f in _frames(3) if f.shape[:2] == (1080, 1920)]
@@ -262,7 +301,9 @@ def resize_parts(args: argparse.Namespace) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=("overhead", "memory", "rect", "input", "resize", "bands"))
+    ap.add_argument(
+        "what", choices=("overhead", "memory", "rect", "input", "resize", "bands", "output")
+    )
     ap.add_argument("--model")
     ap.add_argument("--size", type=int, default=640)
     ap.add_argument("--threads", type=int, default=2)
@@ -278,6 +319,7 @@ def main() -> None:
         "input": input_layouts,
         "resize": resize_parts,
         "bands": bands,
+        "output": output_layout,
     }[args.what](args)
 
 

@@ -23,7 +23,7 @@ import onnxruntime as ort
 import structlog
 
 from sard.config.detect import DetectConfig
-from sard.detect import graph_input, metrics
+from sard.detect import graph_input, graph_output, metrics
 from sard.detect.heads import (
     Candidates,
     FloatArray,
@@ -122,28 +122,59 @@ def _read_graph(path: Path) -> onnx.ModelProto | None:
         return None
 
 
-def _uint8_session(
-    path: Path, opts: ort.SessionOptions, digest: str, explicit: Path | None
-) -> tuple[ort.InferenceSession, Manifest, str] | None:
-    """A session on the model with a uint8 NHWC input (`sard.detect.graph_input`), or None
-    where it cannot take one (the float blob is used; the reason is logged)."""
+def _plain_session(path: Path, opts: ort.SessionOptions) -> ort.InferenceSession:
+    try:
+        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime raises its own untyped Fail/InvalidProtobuf
+        reason = str(err).strip().splitlines()[0][:200]
+        raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {reason}") from err
+
+
+@dataclass(frozen=True, slots=True)
+class _Opened:
+    session: ort.InferenceSession
+    manifest: Manifest
+    source: str
+    uint8_input: bool
+    output_transposed: bool
+
+
+def _open(
+    path: Path, opts: ort.SessionOptions, digest: str, explicit: Path | None, uint8: bool
+) -> _Opened:
+    """The session, read once: with the final transpose of a ``[1, N, 5+nc]`` head dropped
+    (`sard.detect.graph_output`) and, if asked, a uint8 NHWC input (`sard.detect.graph_input`),
+    both in memory; the plain file where a graph cannot be adapted (the reason is logged)."""
     model = _read_graph(path)
-    if model is None:
-        return None
+    if model is None:  # onnx cannot parse it: ONNX Runtime's own load says why
+        session = _plain_session(path, opts)
+        meta = dict(session.get_modelmeta().custom_metadata_map)
+        man, source = find_manifest(path, meta, digest, explicit)
+        return _Opened(session, man, source, False, False)
     meta = {p.key: p.value for p in model.metadata_props}
     man, source = find_manifest(path, meta, digest, explicit)
-    reason = graph_input.adapt(model, man, man.input_name)
-    if reason is None:
-        try:
-            session = ort.InferenceSession(
-                model.SerializeToString(), opts, providers=["CPUExecutionProvider"]
-            )
-        except Exception as err:  # an op or opset the adapted graph trips on
-            reason = str(err).strip().splitlines()[0][:200]
-        else:
-            return session, man, source
-    log.info("detector.float_input", model=str(path), reason=reason)
-    return None
+    transposed = False
+    if man.head in ("yolox", "yolov5"):
+        reason = graph_output.drop_final_transpose(model)
+        transposed = reason is None
+        if reason is not None:
+            log.debug("detector.output_kept", model=str(path), reason=reason)
+    nhwc = False
+    if uint8:
+        reason = graph_input.adapt(model, man, man.input_name)
+        nhwc = reason is None
+        if reason is not None:
+            log.info("detector.float_input", model=str(path), reason=reason)
+    if not (transposed or nhwc):
+        return _Opened(_plain_session(path, opts), man, source, False, False)
+    try:
+        session = ort.InferenceSession(
+            model.SerializeToString(), opts, providers=["CPUExecutionProvider"]
+        )
+    except Exception as err:  # an op or opset the adapted graph trips on: the file as it is
+        log.info("detector.graph_kept", model=str(path), reason=str(err).splitlines()[0][:200])
+        return _Opened(_plain_session(path, opts), man, source, False, False)
+    return _Opened(session, man, source, nhwc, transposed)
 
 
 @dataclass
@@ -163,6 +194,9 @@ class Detector:
     letterboxes to the frame's aspect instead of a square."""
     uint8_input: bool = False
     """The session was adapted to take uint8 NHWC BGR (`sard.detect.graph_input`)."""
+    output_transposed: bool = False
+    """The graph's final transpose was dropped (`sard.detect.graph_output`): `run` returns
+    the channel-first output as a transposed view, the layout the head decoder expects."""
     _local: threading.local = field(default_factory=threading.local, repr=False)
 
     @classmethod
@@ -191,18 +225,13 @@ class Detector:
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         settings = settings or Settings()
         explicit = Path(manifest) if manifest is not None else None
-        adapted = _uint8_session(path, opts, digest, explicit) if settings.uint8_input else None
-        if adapted is not None:
-            session, man, source = adapted
-        else:
-            try:
-                session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-            except Exception as err:  # onnxruntime raises its own untyped Fail/InvalidProtobuf
-                reason = str(err).strip().splitlines()[0][:200]
-                raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {reason}") from err
-            meta = dict(session.get_modelmeta().custom_metadata_map)
-            man, source = find_manifest(path, meta, digest, explicit)
-        uint8 = adapted is not None
+        opened = _open(path, opts, digest, explicit, settings.uint8_input)
+        session, man, source, uint8 = (
+            opened.session,
+            opened.manifest,
+            opened.source,
+            opened.uint8_input,
+        )
         name, dim_h, dim_w = _input_dims(session, man.input_name, uint8)
         size = input_size or man.input_size
         fixed = [d for d in (dim_h, dim_w) if isinstance(d, int)]
@@ -217,7 +246,8 @@ class Detector:
                 f"{path}: input size {size} refused: must be a multiple of {man.stride}"
             )
         free = man.dynamic and not fixed
-        det = cls(path, man, source, digest, session, name, size, settings, free, uint8)
+        det = cls(path, man, source, digest, session, name, size, settings, free, uint8,
+                  opened.output_transposed)  # fmt: skip
         det._warm_up()
         log.info(
             "detector.loaded",
@@ -227,6 +257,7 @@ class Detector:
             input_size=size,
             threads=threads,
             uint8_input=uint8,
+            output_transposed=opened.output_transposed,
         )
         return det
 
@@ -299,8 +330,8 @@ class Detector:
     def run(self, blob: InputArray) -> FloatArray:
         """``session.run`` alone, first output (what `sard bench` times as ``run``; with a
         uint8 input it includes the graph's own conversion to the float blob)."""
-        out = self.session.run(None, {self.input_name: blob})[0]
-        return np.asarray(out, dtype=np.float32)
+        out = np.asarray(self.session.run(None, {self.input_name: blob})[0], dtype=np.float32)
+        return out.transpose(0, 2, 1) if self.output_transposed else out
 
     def decode(
         self, out: FloatArray, conf: float, shape: tuple[int, int] | None = None

@@ -32,16 +32,20 @@ def constant_head_model(
     opset: int = 17,
     manifest: dict[str, Any] | None = None,
     embed_manifest: bool = False,
+    transpose_tail: bool = False,
 ) -> Path:
     """Write the model to ``path``; ``rows`` is [N, D] (D = 5+nc for yolov5/yolox, 4+nc for
     ultralytics, which is emitted transposed as [1, D, N]). With ``manifest`` a sidecar
-    ``<stem>.json`` is written too (or embedded as ONNX metadata with ``embed_manifest``)."""
+    ``<stem>.json`` is written too (or embedded as ONNX metadata with ``embed_manifest``).
+    ``transpose_tail`` (yolov5/yolox): the rows are held as [1, D, N] and the graph ends with
+    ``Transpose(perm=[0, 2, 1])``, as YOLOX exports do."""
     data = np.asarray(rows, dtype=np.float32)
     n, d = data.shape
-    const = data[None] if head != "ultralytics" else data.T[None]
+    tail = transpose_tail and head != "ultralytics"
+    const = data.T[None] if head == "ultralytics" or tail else data[None]
     side: Any = "size" if dynamic else input_size
     images = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, side, side])
-    out_shape = list(const.shape)
+    out_shape = [1, n, d] if tail else list(const.shape)
     output = helper.make_tensor_value_info("output", TensorProto.FLOAT, out_shape)
     weight = numpy_helper.from_array(np.full((4, 3, 1, 1), 0.01, dtype=np.float32), "conv_w")
     inits = [
@@ -59,8 +63,11 @@ def constant_head_model(
                          name="pool"),
         helper.make_node("ReduceSum", ["pooled"], ["scalar"], keepdims=1, name="sum"),
         helper.make_node("Mul", ["scalar", "zero"], ["nil"], name="mul0"),
-        helper.make_node("Add", ["rows", "nil"], ["output"], name="add_rows"),
+        helper.make_node("Add", ["rows", "nil"], ["channels" if tail else "output"],
+                         name="add_rows"),
     ]  # fmt: skip
+    if tail:
+        nodes.append(helper.make_node("Transpose", ["channels"], ["output"], perm=[0, 2, 1]))
     if opset < 18:
         inits = [i for i in inits if i.name != "axes"]
     graph = helper.make_graph(nodes, "sard_constant_head", [images], [output], inits)
