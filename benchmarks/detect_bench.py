@@ -20,9 +20,10 @@ frames: the float blob built in Python or the uint8 input converted by the graph
 `resize` times the letterbox's parts alone on the same frames, interleaved: cv2.resize to
 640×360 bilinear and with the shortcut, and the float conversion of the resized frame.
 `bands` times detect() with the float conversion in one band from a resized copy (sard up to
-session 3: the module's MAX_BANDS set to 1 and the subsampled view patched out) and as it is
-now (row bands side by side, read straight from the frame when the shrink is an exact one),
-interleaved on the same frames.
+session 3: the module's MAX_BANDS set to 1 and the subsampled view patched out), in equal row
+bands side by side (read straight from the frame when the shrink is an exact one), and with
+the calling thread's band larger (`preprocess.CALLER_SHARE`, the default), interleaved on the
+same frames.
 `output` times detect() with the model's final transpose kept (sard up to session 3) and
 dropped (`sard.detect.graph_output`, the default), interleaved on the same frames.
 `--square` runs `overhead`/`memory`/`input` with the square.
@@ -120,6 +121,9 @@ def memory(args: argparse.Namespace) -> None:
     print(json.dumps({
         "model": det.path.name, "size": args.size, "frames": args.frames, "samples": samples,
         "rss_growth_kb_per_frame": round((last["rss_mb"] - first["rss_mb"]) * 1024 / n, 3),
+        "rss_growth_kb_per_frame_second_half": round(
+            (last["rss_mb"] - samples[args.frames // 2]["rss_mb"]) * 1024
+            / (args.frames - args.frames // 2), 3),
         "py_heap_growth_bytes_per_frame": round(
             (last["py_heap_kb"] * 1024 - base_heap) / n, 1),
     }))  # fmt: skip
@@ -200,25 +204,29 @@ def input_layouts(args: argparse.Namespace) -> None:
 
 
 def bands(args: argparse.Namespace) -> None:
-    """One band from a resized copy against the default row bands, interleaved."""
+    """One band from a resized copy, equal row bands, and the default shares, interleaved."""
     det = Detector.load(_model(args.model), input_size=args.size, threads=args.threads,
                         settings=Settings(tiling="off", rect=not args.square))  # fmt: skip
-    default_bands, view = preprocess.MAX_BANDS, preprocess.subsampled
+    default = (preprocess.MAX_BANDS, preprocess.subsampled, preprocess.CALLER_SHARE)
 
     def no_view(image: np.ndarray, w: int, h: int) -> None:
         return None
 
-    variants = {"one band, resized copy": (1, no_view), "row bands": (default_bands, view)}
+    variants = {
+        "one band, resized copy": (1, no_view, 1.0),
+        "row bands, equal shares": (default[0], default[1], 1.0),
+        "row bands, caller's share larger": default,
+    }
     frames = _frames(3)
     got: dict[str, dict[str, list[float]]] = {k: {"ms": [], "run": []} for k in variants}
     for i in range(args.runs + 3):
-        for name, (n, sub) in variants.items():
-            preprocess.MAX_BANDS, preprocess.subsampled = n, sub
+        for name, (n, sub, share) in variants.items():
+            preprocess.MAX_BANDS, preprocess.subsampled, preprocess.CALLER_SHARE = n, sub, share
             res = det.detect(frames[i % len(frames)])
             if i >= 3:
                 got[name]["ms"].append(res.ms)
                 got[name]["run"].append(res.run_ms)
-    preprocess.MAX_BANDS, preprocess.subsampled = default_bands, view
+    preprocess.MAX_BANDS, preprocess.subsampled, preprocess.CALLER_SHARE = default
     base = float(np.median(got["one band, resized copy"]["ms"]))
     for name, times in got.items():
         ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
@@ -226,7 +234,7 @@ def bands(args: argparse.Namespace) -> None:
         print(json.dumps({
             "model": det.path.name, "size": args.size,
             "input": "x".join(map(str, det.input_shape(1920, 1080))), "conversion": name,
-            "bands": variants[name][0], "runs": args.runs,
+            "bands": variants[name][0], "caller_share": variants[name][2], "runs": args.runs,
             "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
             "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
             "detect_over_baseline": round(ms / base, 3),

@@ -40,6 +40,10 @@ MAX_BANDS = max(1, min(4, os.cpu_count() or 1))
 """Row bands of the float conversion by default: one per core, at most four."""
 MIN_BAND_PIXELS = 50_000
 """A band smaller than this costs more to hand to a thread than it saves."""
+CALLER_SHARE = 1.5
+"""Rows the calling thread converts, relative to one helper's: it starts at once, a helper
+only when woken (about 0.1 ms later here): 60/40 for two bands beat 50/50 by 0.09 ms per frame
+(`benchmarks/detect_bench.py bands`, docs/detection.md)."""
 HELPER_IDLE_S = 1.0
 """A band helper thread exits after this long without work: an idle process keeps none."""
 
@@ -213,8 +217,9 @@ class Letterboxer:
         if n == 1:
             self._convert_rows(source, area, 0, h)
             return
-        edges = [h * i // n for i in range(n + 1)]
-        first, *others = itertools.pairwise(edges)
+        weights = CALLER_SHARE + n - 1
+        edges = [0] + [round(h * (CALLER_SHARE + i) / weights) for i in range(n - 1)] + [h]
+        first, *others = [(a, b) for a, b in itertools.pairwise(edges) if b > a]
         rest = [_helpers.submit(partial(self._convert_rows, source, area, a, b)) for a, b in others]
         try:
             self._convert_rows(source, area, *first)
