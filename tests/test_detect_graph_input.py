@@ -8,11 +8,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import onnx
-import onnxruntime as ort
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from onnx import TensorProto, helper
+from onnx_support import session
 
 from sard.detect import graph_input
 from sard.detect.detector import Detector, Settings
@@ -24,14 +24,6 @@ from sard.errors import ModelError
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 THERMAL = REPO / "models" / "thermal" / "yolo11n-hituav-thermal.onnx"
-
-
-def _session(model: onnx.ModelProto | str) -> ort.InferenceSession:
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.log_severity_level = 3
-    data = model if isinstance(model, str) else model.SerializeToString()
-    return ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
 
 
 def _real_models() -> list[Path]:
@@ -51,7 +43,7 @@ def test_adapted_graph_gives_the_float_graphs_output(path: Path) -> None:
     as_float = Letterboxer(man, 320, 192)(frame)[0]
     as_uint8 = Letterboxer(man, 320, 192, uint8=True)(frame)[0]
     assert as_uint8.shape == (1, 192, 320, 3) and as_uint8.dtype == np.uint8
-    plain, adapted = _session(str(path)), _session(model)
+    plain, adapted = session(str(path)), session(model)
     name = plain.get_inputs()[0].name
     assert adapted.get_inputs()[0].name == name  # the input keeps its name
     want = plain.run(None, {name: as_float})[0]

@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import onnx
-import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper
+from onnx_support import session
 
 from sard.detect import graph_output
 from sard.detect.detector import Detector, Settings
@@ -22,21 +22,13 @@ YOLOX = SHARED / "models" / "yolox_nano_coco_dyn.onnx"
 needs_yolox = pytest.mark.skipif(not YOLOX.is_file(), reason=f"{YOLOX} absent")
 
 
-def _session(model: onnx.ModelProto | str) -> ort.InferenceSession:
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.log_severity_level = 3
-    data = model if isinstance(model, str) else model.SerializeToString()
-    return ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
-
-
 @needs_yolox
 def test_yolox_without_its_last_transpose_gives_the_same_tensor_channel_first() -> None:
     model = onnx.load(str(YOLOX))
     assert graph_output.drop_final_transpose(model) is None
     blob = np.random.default_rng(0).uniform(0, 255, (1, 3, 384, 640)).astype(np.float32)
-    want = _session(str(YOLOX)).run(None, {"images": blob})[0]
-    got = _session(model).run(None, {"images": blob})[0]
+    want = session(str(YOLOX)).run(None, {"images": blob})[0]
+    got = session(model).run(None, {"images": blob})[0]
     assert want.shape == (1, 5040, 85) and got.shape == (1, 85, 5040)
     np.testing.assert_array_equal(got.transpose(0, 2, 1), want)
 
@@ -120,4 +112,4 @@ def test_a_graph_that_ends_in_the_transpose_loses_it() -> None:
     assert [n.op_type for n in model.graph.node] == ["Identity"]
     assert [o.name for o in model.graph.output] == ["s"]
     x = np.arange(24, dtype=np.float32).reshape(1, 4, 6)
-    np.testing.assert_array_equal(_session(model).run(None, {"x": x})[0], x)
+    np.testing.assert_array_equal(session(model).run(None, {"x": x})[0], x)
