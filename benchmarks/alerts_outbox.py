@@ -31,7 +31,7 @@ from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder, OfflineGeocoder
 from sard.alerts.receiver import Receiver
-from sard.alerts.service import AlertService
+from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import new_id
 from sard.config.alerts import AlertsConfig
 
@@ -58,11 +58,19 @@ async def one_mode(mode: pl.ImageMode, runs: int, secret: str) -> tuple[float, f
                 for i in range(runs):
                     t0 = time.perf_counter()
                     await svc.raise_alert(
-                        session, track_id=i, fix=pl.Fix(46.5, 6.6, 2.0), confidence=0.9,
-                        detected_at=time.time(), drone=pl.DronePose(46.5, 6.6, 400.0, 30.0, 0.0),
-                        detections=[Box(900, 500, 960, 640, 0.9, i)], frame=img,
-                        model="bench", gsd_m=0.01,
-                    )  # fmt: skip
+                        session,
+                        Sighting(
+                            track_id=i,
+                            fix=pl.Fix(46.5, 6.6, 2.0),
+                            confidence=0.9,
+                            detected_at=time.time(),
+                            drone=pl.DronePose(46.5, 6.6, 400.0, 30.0, 0.0),
+                            detections=[Box(900, 500, 960, 640, 0.9, i)],
+                            frame=img,
+                            model="bench",
+                            gsd_m=0.01,
+                        ),
+                    )
                     t1 = time.perf_counter()
                     await rx.wait_for(i + 1)
                     t2 = time.perf_counter()

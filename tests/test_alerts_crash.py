@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
-from sard.alerts.service import AlertService
+from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import new_id
 from sard.config.alerts import AlertsConfig
 from sard.logs import configure_logging
@@ -41,12 +41,12 @@ async def main():
     configure_logging(stream=sys.stderr)  # stdout is the line protocol to the test
     cfg = AlertsConfig(webhook_url=sys.argv[2], retry_initial_s=0.05, retry_max_s=0.1)
     async with AlertService(cfg, Path(sys.argv[1]), geocoder=NoPlace()) as svc:
-        alert_id = await svc.raise_alert(
-            new_id("ses", time.time()), track_id=1, fix=pl.Fix(46.5, 6.6, 3.0),
+        alert_id = await svc.raise_alert(new_id("ses", time.time()), Sighting(
+            track_id=1, fix=pl.Fix(46.5, 6.6, 3.0),
             confidence=0.8, detected_at=time.time(), drone=pl.DronePose(46.5, 6.6, 400.0),
             detections=[Box(10, 10, 50, 90, 0.8, 1)], frame=np.zeros((120, 160, 3), np.uint8),
             model="yolox_nano",
-        )
+        ))
         sys.stdout.write(f"QUEUED {alert_id}\n")
         sys.stdout.flush()
         await svc.run()

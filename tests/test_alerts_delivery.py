@@ -30,7 +30,7 @@ from sard.alerts.geocode import Place
 from sard.alerts.outbox import OutboxStore
 from sard.alerts.receiver import Receiver
 from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after
-from sard.alerts.service import AlertService, redact_url
+from sard.alerts.service import AlertService, Sighting, redact_url
 from sard.alerts.session import SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
@@ -92,15 +92,17 @@ def service(cfg: AlertsConfig, state: Path, secret: str, **kw: Any) -> AlertServ
 async def raise_one(svc: AlertService, session: str, track: int = 1) -> str | None:
     return await svc.raise_alert(
         session,
-        track_id=track,
-        fix=pl.Fix(46.5197, 6.6323, 2.5),
-        confidence=0.9,
-        detected_at=time.time(),
-        drone=pl.DronePose(46.5196, 6.6320, 420.0, 30.0, 90.0),
-        detections=[Box(100, 100, 140, 200, 0.9, track), Box(300, 120, 330, 190, 0.7, 99)],
-        frame=FRAME,
-        model="yolox_nano",
-        gsd_m=0.02,
+        Sighting(
+            track_id=track,
+            fix=pl.Fix(46.5197, 6.6323, 2.5),
+            confidence=0.9,
+            detected_at=time.time(),
+            drone=pl.DronePose(46.5196, 6.6320, 420.0, 30.0, 90.0),
+            detections=[Box(100, 100, 140, 200, 0.9, track), Box(300, 120, 330, 190, 0.7, 99)],
+            frame=FRAME,
+            model="yolox_nano",
+            gsd_m=0.02,
+        ),
     )
 
 
@@ -587,10 +589,18 @@ async def test_caller_cancelled_mid_commit_does_not_strand_the_alert(
 async def test_an_invalid_fix_is_refused_without_crashing(secret: str, tmp_path: Path) -> None:
     async with service(config(None), tmp_path, secret) as svc:
         refused = await svc.raise_alert(
-            session_id(), track_id=1, fix=pl.Fix(math.nan, 6.6, 2.0), confidence=0.9,
-            detected_at=time.time(), drone=pl.DronePose(math.nan, math.nan), detections=[],
-            frame=None, model="m",
-        )  # fmt: skip
+            session_id(),
+            Sighting(
+                track_id=1,
+                fix=pl.Fix(math.nan, 6.6, 2.0),
+                confidence=0.9,
+                detected_at=time.time(),
+                drone=pl.DronePose(math.nan, math.nan),
+                detections=[],
+                frame=None,
+                model="m",
+            ),
+        )
         assert refused is None
         assert await raise_one(svc, session_id()) is not None  # the service goes on
 
@@ -610,10 +620,18 @@ async def test_a_bad_frame_still_alerts_without_the_image(
 ) -> None:
     async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
         alert_id = await svc.raise_alert(
-            session_id(), track_id=1, fix=pl.Fix(46.5, 6.6, 2.0), confidence=0.9,
-            detected_at=time.time(), drone=pl.DronePose(46.5, 6.6), detections=[],
-            frame=np.zeros((4, 4, 4), np.uint8), model="m",
-        )  # fmt: skip
+            session_id(),
+            Sighting(
+                track_id=1,
+                fix=pl.Fix(46.5, 6.6, 2.0),
+                confidence=0.9,
+                detected_at=time.time(),
+                drone=pl.DronePose(46.5, 6.6),
+                detections=[],
+                frame=np.zeros((4, 4, 4), np.uint8),
+                model="m",
+            ),
+        )
         await rx.wait_for(1)
     [delivery] = rx.deliveries
     assert delivery.id == alert_id and delivery.image is None

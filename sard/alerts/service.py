@@ -57,6 +57,24 @@ MAX_UNWRITTEN = 64
 
 
 @dataclass(frozen=True, slots=True)
+class Sighting:
+    """One confirmed person, as its alert reports it."""
+
+    track_id: int | None
+    fix: pl.Fix
+    confidence: float
+    detected_at: float
+    """The frame's capture time (Unix s)."""
+    drone: pl.DronePose
+    detections: Sequence[Box]
+    """Every person box in that frame, with track ids."""
+    frame: npt.NDArray[np.uint8] | None
+    model: str
+    gsd_m: float | None = None
+    """Metres per pixel at the person (the 1-σ circle and the scale bar)."""
+
+
+@dataclass(frozen=True, slots=True)
 class AlertsState:
     """For health and metrics. ``degraded`` is None when the outbox is fully durable."""
 
@@ -302,26 +320,17 @@ class AlertService:
     async def raise_alert(
         self,
         session_id: str,
+        seen: Sighting,
         *,
-        track_id: int | None,
-        fix: pl.Fix,
-        confidence: float,
-        detected_at: float,
-        drone: pl.DronePose,
-        detections: Sequence[Box],
-        frame: npt.NDArray[np.uint8] | None,
-        model: str,
-        gsd_m: float | None = None,
         session_kind: SessionKind = "armed",
         session_started_at: float | None = None,
     ) -> str | None:
         """Alert for a newly confirmed person; its id, or None when the session already alerted.
 
-        ``detected_at`` is the frame's capture time (Unix s); ``detections`` are every person
-        box in that frame (with track ids); ``gsd_m`` is metres per pixel at the person (for
-        the 1-σ circle and the scale bar). The alert is durable when this returns, unless
-        `state().degraded` says the disk failed (then it is held in memory and still sent).
+        The alert is durable when this returns, unless `state().degraded` says the disk
+        failed (then it is held in memory and still sent).
         """
+        fix, track_id = seen.fix, seen.track_id
         if not pl.valid_position(fix.lat, fix.lon):
             log.error("alert.invalid_fix", session=session_id, track=track_id, lat=fix.lat,
                       lon=fix.lon)  # fmt: skip
@@ -334,32 +343,13 @@ class AlertService:
                     lambda s: s.suppressed(session_id, track_id, policy), write=False
                 )
         if suppressed:
-            await self._log_person(
-                session_id=session_id,
-                t=detected_at,
-                track_id=track_id,
-                fix=fix,
-                confidence=confidence,
-                alert_id=None,
-            )
+            await self._log_person(session_id, seen, None)
             return None
 
         alert_id = new_id("alert", self._wall())
         payload, jpeg = await self._run(
             self._build_pool,
-            lambda: self._build(
-                alert_id=alert_id,
-                session_id=session_id,
-                track_id=track_id,
-                fix=fix,
-                confidence=confidence,
-                detected_at=detected_at,
-                drone=drone,
-                detections=detections,
-                frame=frame,
-                model=model,
-                gsd_m=gsd_m,
-            ),
+            lambda: self._build(alert_id, session_id, seen),
         )
         # The exact bytes signed and sent on every attempt (base64/multipart per config).
         body, content_type = await self._run(
@@ -367,17 +357,10 @@ class AlertService:
         )
         state: AlertState = "queued" if self._url is not None else "local"
         row = AlertRow(alert_id, session_id, track_id, self._wall(), content_type, body, state)
-        started = session_started_at if session_started_at is not None else detected_at
+        started = session_started_at if session_started_at is not None else seen.detected_at
         durable, inserted = await self._commit(row, session_kind, started)
         if not inserted:  # lost a race with a concurrent raise for the same session
-            await self._log_person(
-                session_id=session_id,
-                t=detected_at,
-                track_id=track_id,
-                fix=fix,
-                confidence=confidence,
-                alert_id=None,
-            )
+            await self._log_person(session_id, seen, None)
             return None
         place = payload["nearest_place"]
         log.warning(
@@ -394,14 +377,7 @@ class AlertService:
             durable=durable,
             webhook=self._url is not None,
         )
-        await self._log_person(
-            session_id=session_id,
-            t=detected_at,
-            track_id=track_id,
-            fix=fix,
-            confidence=confidence,
-            alert_id=alert_id,
-        )
+        await self._log_person(session_id, seen, alert_id)
         await self._write_files(alert_id, payload, jpeg)
         return alert_id
 
@@ -454,31 +430,20 @@ class AlertService:
             self._counts.local += 1
 
     def _build(
-        self,
-        *,
-        alert_id: str,
-        session_id: str,
-        track_id: int | None,
-        fix: pl.Fix,
-        confidence: float,
-        detected_at: float,
-        drone: pl.DronePose,
-        detections: Sequence[Box],
-        frame: npt.NDArray[np.uint8] | None,
-        model: str,
-        gsd_m: float | None,
+        self, alert_id: str, session_id: str, seen: Sighting
     ) -> tuple[dict[str, Any], bytes | None]:
+        fix, frame = seen.fix, seen.frame
         place: Place | None = self._geocoder.nearest(fix.lat, fix.lon)
         payload = pl.build_payload(
             alert_id=alert_id,
             session_id=session_id,
-            track_id=track_id,
+            track_id=seen.track_id,
             fix=fix,
-            confidence=confidence,
-            detected_at=detected_at,
-            drone=drone,
-            persons_in_view=len(detections),
-            model=model,
+            confidence=seen.confidence,
+            detected_at=seen.detected_at,
+            drone=seen.drone,
+            persons_in_view=len(seen.detections),
+            model=seen.model,
             place=place,
         )
         jpeg: bytes | None = None
@@ -487,11 +452,11 @@ class AlertService:
             try:
                 img = annotate(
                     frame,
-                    detections,
-                    target_track_id=track_id,
+                    seen.detections,
+                    target_track_id=seen.track_id,
                     fix_text=fix_text,
                     sigma_m=fix.sigma_m,
-                    gsd_m=gsd_m,
+                    gsd_m=seen.gsd_m,
                     max_width=self.config.image_max_px,
                 )
                 jpeg = encode_jpeg(img, self.config.jpeg_quality)
@@ -501,21 +466,13 @@ class AlertService:
                           shape=getattr(frame, "shape", None))  # fmt: skip
         return payload, jpeg
 
-    async def _log_person(
-        self,
-        *,
-        session_id: str,
-        t: float,
-        track_id: int | None,
-        fix: pl.Fix,
-        confidence: float,
-        alert_id: str | None,
-    ) -> None:
+    async def _log_person(self, session_id: str, seen: Sighting, alert_id: str | None) -> None:
+        fix = seen.fix
         if alert_id is None:
             log.info(
                 "person.logged",
                 session=session_id,
-                track=track_id,
+                track=seen.track_id,
                 lat=round(fix.lat, 7),
                 lon=round(fix.lon, 7),
                 sigma_m=round(fix.sigma_m, 2),
@@ -524,12 +481,12 @@ class AlertService:
             await self._db(
                 lambda s: s.log_person(
                     session_id=session_id,
-                    t=t,
-                    track_id=track_id,
+                    t=seen.detected_at,
+                    track_id=seen.track_id,
                     lat=fix.lat,
                     lon=fix.lon,
                     sigma_m=fix.sigma_m,
-                    confidence=confidence,
+                    confidence=seen.confidence,
                     alert_id=alert_id,
                 )
             )

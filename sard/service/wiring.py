@@ -20,7 +20,7 @@ from pydantic import SecretStr
 
 from sard.alerts.annotate import Box
 from sard.alerts.payload import DronePose, Fix
-from sard.alerts.service import AlertService
+from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import SessionTracker
 from sard.alerts.state import resolve_state_dir
 from sard.camera import FrameReader
@@ -134,15 +134,17 @@ class SessionAlerts:
         wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
         alert_id = await self.service.raise_alert(
             session.id,
-            track_id=track_id,
-            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
-            confidence=person.confidence,
-            detected_at=wall_at_capture,
-            drone=drone,
-            detections=boxes,
-            frame=person.frame.image,
-            model=self._model,
-            gsd_m=self._gsd_m(person),
+            Sighting(
+                track_id=track_id,
+                fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+                confidence=person.confidence,
+                detected_at=wall_at_capture,
+                drone=drone,
+                detections=boxes,
+                frame=person.frame.image,
+                model=self._model,
+                gsd_m=self._gsd_m(person),
+            ),
             session_kind=session.kind,
             session_started_at=session.started_at,
         )
