@@ -47,10 +47,10 @@ class DetectConfig(Section):
         False,
         description="Feed the model the frame's own uint8 BGR pixels and let the graph "
         "convert them (Cast, scale, transpose prepended in memory at load; the file is not "
-        "changed). On a 2-core CPU it moves the work into ONNX Runtime at about the same cost "
-        "(docs/detection.md); for NPU execution providers and many-core boards that take "
-        "uint8 natively or convert in parallel. Off, or for a model whose input is not float "
-        "[N, 3, H, W]: the float blob is built in Python.",
+        "changed). On a 2-core CPU it moves the work into ONNX Runtime and a frame takes "
+        "1.11x the time of the default (docs/detection.md); for NPU execution providers "
+        "that take uint8 natively. Off, or for a model whose input is not float "
+        "[N, 3, H, W]: the float blob is built in Python, in row bands on all cores.",
     )
     manifest: str | None = Field(
         None,

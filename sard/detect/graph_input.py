@@ -1,15 +1,16 @@
 """A uint8 NHWC input in front of the model, so that OpenCV's frame layout goes straight in.
 
 A detector wants a float NCHW blob (RGB or BGR, /255 or raw). Building it in Python is one more
-single-threaded pass over the resized frame (split into planes, convert, scale: 0.44–0.67 ms
-at 640×360 on this CPU, `benchmarks/detect_bench.py resize`). Prepending ``Cast → Mul(1/255) →
-Transpose → Gather(RGB)`` to the graph hands that work to ONNX Runtime instead. Measured on
-this 2-core CPU (`detect_bench.py input`, docs/detection.md) it moves the cost rather than
-removing it: ``session.run`` grows by about what Python saved, and a whole frame takes
-0.97–1.05× the time, so `detect.uint8_input` is off by default; it is for execution providers
-that take uint8 natively and boards with more cores. The adapted graph is built in memory
-when the detector loads; the model file and its hash are untouched, and the new input keeps
-the old input's name. Models whose input is not float ``[N, 3, H, W]`` keep the float blob.
+pass over the resized frame (split into planes, convert, scale), done in row bands on all cores
+since session 4 (`sard.detect.preprocess`). Prepending ``Cast → Mul(1/255) → Transpose →
+Gather(RGB)`` to the graph hands that work to ONNX Runtime instead. Measured on this 2-core CPU
+(`detect_bench.py input`, docs/detection.md) it moves the cost rather than removing it:
+``session.run`` grows by about what Python saved; against the banded Python conversion a
+whole frame takes 1.11× the time (session 3, against the single-threaded one: 0.97–1.05×), so
+`detect.uint8_input` is off by default; it is for execution providers that take uint8
+natively. The adapted graph is built in memory when the detector loads; the model file and its
+hash are untouched, and the new input keeps the old input's name. Models whose input is not
+float ``[N, 3, H, W]`` keep the float blob.
 """
 
 from __future__ import annotations
