@@ -57,20 +57,12 @@ async def one_mode(mode: pl.ImageMode, runs: int, secret: str) -> tuple[float, f
                 session = new_id("ses", time.time())
                 for i in range(runs):
                     t0 = time.perf_counter()
-                    await svc.raise_alert(
-                        session,
-                        Sighting(
-                            track_id=i,
-                            fix=pl.Fix(46.5, 6.6, 2.0),
-                            confidence=0.9,
-                            detected_at=time.time(),
-                            drone=pl.DronePose(46.5, 6.6, 400.0, 30.0, 0.0),
-                            detections=[Box(900, 500, 960, 640, 0.9, i)],
-                            frame=img,
-                            model="bench",
-                            gsd_m=0.01,
-                        ),
-                    )
+                    await svc.raise_alert(session, Sighting(
+                        track_id=i, fix=pl.Fix(46.5, 6.6, 2.0), confidence=0.9,
+                        detected_at=time.time(), drone=pl.DronePose(46.5, 6.6, 400.0, 30.0, 0.0),
+                        detections=[Box(900, 500, 960, 640, 0.9, i)], frame=img,
+                        model="bench", gsd_m=0.01,
+                    ))  # fmt: skip
                     t1 = time.perf_counter()
                     await rx.wait_for(i + 1)
                     t2 = time.perf_counter()
