@@ -38,13 +38,15 @@ import os
 import sys
 import time
 import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from sard.detect import graph_output, preprocess
-from sard.detect.detector import Detector, Settings
+from sard.detect.detector import Detector, DetectResult, Settings
 from sard.logs import configure_logging
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -162,6 +164,33 @@ def rect(args: argparse.Namespace) -> None:
     }))  # fmt: skip
 
 
+def _interleaved(
+    variants: dict[str, Callable[[np.ndarray], DetectResult]], runs: int
+) -> dict[str, tuple[list[float], list[float]]]:
+    """One detect() of each variant in turn on three real frames, 3 warm-up rounds:
+    per variant the (whole-call ms, session.run ms) lists."""
+    frames = _frames(3)
+    got: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in variants}
+    for i in range(runs + 3):
+        for name, detect in variants.items():
+            res = detect(frames[i % len(frames)])
+            if i >= 3:
+                got[name][0].append(res.ms)
+                got[name][1].append(res.run_ms)
+    return got
+
+
+def _timings(ms: list[float], run: list[float], base_ms: float) -> dict[str, float]:
+    """Medians of one variant and its overhead, as the rows of `input`/`bands`/`output` print."""
+    detect, run_ms = float(np.median(ms)), float(np.median(run))
+    over = float(np.median(np.subtract(ms, run)))
+    return {
+        "detect_ms_median": round(detect, 2), "run_ms_median": round(run_ms, 2),
+        "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run_ms, 2),
+        "detect_over_baseline": round(detect / base_ms, 3),
+    }  # fmt: skip
+
+
 def input_layouts(args: argparse.Namespace) -> None:
     """Float blob vs uint8 input × bilinear vs the exact shortcut, interleaved."""
     model = _model(args.model)
@@ -175,31 +204,24 @@ def input_layouts(args: argparse.Namespace) -> None:
     def bilinear(src_w: int, src_h: int, w: int, h: int) -> int:
         return int(cv2.INTER_LINEAR)
 
-    variants = {(u8, shortcut): dets[u8] for u8 in (False, True) for shortcut in (False, True)}
-    frames = _frames(3)
-    got: dict[tuple[bool, bool], dict[str, list[float]]] = {
-        k: {"ms": [], "run": []} for k in variants
-    }
-    for i in range(args.runs + 3):
-        for (u8, shortcut), det in variants.items():
+    def variant(u8: bool, shortcut: bool) -> Callable[[np.ndarray], DetectResult]:
+        def detect(frame: np.ndarray) -> DetectResult:
             preprocess.interpolation = exact if shortcut else bilinear
-            res = det.detect(frames[i % len(frames)])
-            if i >= 3:
-                got[(u8, shortcut)]["ms"].append(res.ms)
-                got[(u8, shortcut)]["run"].append(res.run_ms)
+            return dets[u8].detect(frame)
+
+        return detect
+
+    keys = [(u8, shortcut) for u8 in (False, True) for shortcut in (False, True)]
+    got = _interleaved({str(k): variant(*k) for k in keys}, args.runs)
     preprocess.interpolation = exact
-    base = float(np.median(got[(False, False)]["ms"]))
-    for (u8, shortcut), times in got.items():
-        ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
-        over = float(np.median(np.subtract(times["ms"], times["run"])))
+    base = float(np.median(got[str((False, False))][0]))
+    for u8, shortcut in keys:
         print(json.dumps({
             "model": model.name, "size": args.size,
             "input": "x".join(map(str, dets[u8].input_shape(1920, 1080))),
             "layout": "uint8 NHWC, graph converts" if u8 else "float NCHW, Python converts",
-            "resize": "exact shortcut" if shortcut else "bilinear",
-            "runs": args.runs, "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
-            "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
-            "detect_over_baseline": round(ms / base, 3),
+            "resize": "exact shortcut" if shortcut else "bilinear", "runs": args.runs,
+            **_timings(*got[str((u8, shortcut))], base),
         }))  # fmt: skip
 
 
@@ -217,27 +239,22 @@ def bands(args: argparse.Namespace) -> None:
         "row bands, equal shares": (default[0], default[1], 1.0),
         "row bands, caller's share larger": default,
     }
-    frames = _frames(3)
-    got: dict[str, dict[str, list[float]]] = {k: {"ms": [], "run": []} for k in variants}
-    for i in range(args.runs + 3):
-        for name, (n, sub, share) in variants.items():
+
+    def variant(n: int, sub: Any, share: float) -> Callable[[np.ndarray], DetectResult]:
+        def detect(frame: np.ndarray) -> DetectResult:
             preprocess.MAX_BANDS, preprocess.subsampled, preprocess.CALLER_SHARE = n, sub, share
-            res = det.detect(frames[i % len(frames)])
-            if i >= 3:
-                got[name]["ms"].append(res.ms)
-                got[name]["run"].append(res.run_ms)
+            return det.detect(frame)
+
+        return detect
+
+    got = _interleaved({k: variant(*v) for k, v in variants.items()}, args.runs)
     preprocess.MAX_BANDS, preprocess.subsampled, preprocess.CALLER_SHARE = default
-    base = float(np.median(got["one band, resized copy"]["ms"]))
-    for name, times in got.items():
-        ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
-        over = float(np.median(np.subtract(times["ms"], times["run"])))
+    base = float(np.median(got["one band, resized copy"][0]))
+    for name, (n, _, share) in variants.items():
         print(json.dumps({
             "model": det.path.name, "size": args.size,
             "input": "x".join(map(str, det.input_shape(1920, 1080))), "conversion": name,
-            "bands": variants[name][0], "caller_share": variants[name][2], "runs": args.runs,
-            "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
-            "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
-            "detect_over_baseline": round(ms / base, 3),
+            "bands": n, "caller_share": share, "runs": args.runs, **_timings(*got[name], base),
         }))  # fmt: skip
 
 
@@ -255,25 +272,14 @@ def output_layout(args: argparse.Namespace) -> None:
     kept = Detector.load(model, input_size=args.size, threads=args.threads, settings=settings)
     graph_output.drop_final_transpose = drop
     variants = {"transpose kept": kept, "transpose dropped": adapted}
-    frames = _frames(3)
-    got: dict[str, dict[str, list[float]]] = {k: {"ms": [], "run": []} for k in variants}
-    for i in range(args.runs + 3):
-        for name, det in variants.items():
-            res = det.detect(frames[i % len(frames)])
-            if i >= 3:
-                got[name]["ms"].append(res.ms)
-                got[name]["run"].append(res.run_ms)
-    base = float(np.median(got["transpose kept"]["ms"]))
-    for name, times in got.items():
-        ms, run = float(np.median(times["ms"])), float(np.median(times["run"]))
-        over = float(np.median(np.subtract(times["ms"], times["run"])))
+    got = _interleaved({k: d.detect for k, d in variants.items()}, args.runs)
+    base = float(np.median(got["transpose kept"][0]))
+    for name, det in variants.items():
         print(json.dumps({
             "model": model.name, "size": args.size,
             "input": "x".join(map(str, adapted.input_shape(1920, 1080))), "output": name,
-            "output_transposed": variants[name].output_transposed, "runs": args.runs,
-            "detect_ms_median": round(ms, 2), "run_ms_median": round(run, 2),
-            "overhead_ms_median": round(over, 3), "overhead_pct": round(100 * over / run, 2),
-            "detect_over_baseline": round(ms / base, 3),
+            "output_transposed": det.output_transposed, "runs": args.runs,
+            **_timings(*got[name], base),
         }))  # fmt: skip
 
 
