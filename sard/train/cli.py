@@ -68,6 +68,14 @@ def register_train(model_sub: argparse._SubParsersAction[argparse.ArgumentParser
         default=None,
         help="torch threads (runs the yolo CLI through a launcher that sets them)",
     )
+    p.add_argument(
+        "--wise",
+        type=float,
+        default=None,
+        metavar="ALPHA",
+        help="WiSE-FT: export (1 - ALPHA) x the --from weights + ALPHA x the fine-tune, which "
+        "keeps what the base knew (docs/models.md: 0.3 for the RGB model)",
+    )
     p.add_argument("--yolo", default=None, help="path of the yolo executable")
     p.add_argument("--dry-run", action="store_true", help="print the plan, run nothing")
     p.add_argument("--json", action="store_true", help="print the plan/result as JSON")
@@ -96,6 +104,7 @@ def run_train(args: argparse.Namespace) -> int:
         overrides=overrides,
         yolo=args.yolo,
         threads=args.threads,
+        wise=args.wise,
         check_inputs=not args.dry_run or not args.data.is_dir(),
     )
     if args.dry_run:

@@ -27,6 +27,7 @@ from typing import Any
 
 from sard.detect.manifest import parse_manifest, sha256_file
 from sard.errors import InputError, UsageError
+from sard.train.wise import check_alpha
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,13 +167,21 @@ def parse_overrides(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
+def _yolo_exe(yolo: str | None) -> str:
+    return yolo or shutil.which("yolo") or str(Path(sys.executable).with_name("yolo"))
+
+
+def train_python(yolo: str | None) -> str:
+    """The Python beside the ``yolo`` executable: the one that has Ultralytics and torch."""
+    python = Path(_yolo_exe(yolo)).with_name("python")
+    return str(python) if python.exists() else sys.executable
+
+
 def yolo_prefix(yolo: str | None, threads: int | None) -> list[str]:
     """The argv prefix running the Ultralytics CLI (``yolo`` or the thread-setting launcher)."""
-    exe = yolo or shutil.which("yolo") or str(Path(sys.executable).with_name("yolo"))
-    if threads is not None:  # the python beside the yolo executable has Ultralytics
-        python = Path(exe).with_name("python")
-        return [str(python) if python.exists() else sys.executable, "-c", LAUNCHER, str(threads)]
-    return [exe]
+    if threads is not None:
+        return [train_python(yolo), "-c", LAUNCHER, str(threads)]
+    return [_yolo_exe(yolo)]
 
 
 def _kv(args: Mapping[str, Any]) -> list[str]:
@@ -191,9 +200,13 @@ def build_plan(
     overrides: Mapping[str, str] | None = None,
     yolo: str | None = None,
     threads: int | None = None,
+    wise: float | None = None,
     check_inputs: bool = True,
 ) -> Plan:
-    """The steps of a stage-1 (and optional stage-2) fine-tune, export, manifest and card."""
+    """The steps of a stage-1 (and optional stage-2) fine-tune, an optional WiSE-FT mix with
+    the starting weights (`sard.train.wise`), export, manifest and card."""
+    if wise is not None:
+        check_alpha(wise)
     if profile not in PROFILES:
         raise UsageError(f"--profile must be one of {', '.join(PROFILES)}, got {profile!r}")
     prof = PROFILES[profile]
@@ -227,6 +240,12 @@ def build_plan(
         last = project / run / "weights" / "last.pt"
         steps.append(Step(f"train-stage{i}", tuple(argv), outputs=(str(last),)))
         start = last
+    if wise is not None:
+        mixed = start.with_name(f"wise-{wise:g}.pt")
+        argv = [train_python(yolo), "-m", "sard.train.wise", "--base", str(weights),
+                "--tuned", str(start), "--alpha", f"{wise:g}", "--out", str(mixed)]  # fmt: skip
+        steps.append(Step("wise-ft", tuple(argv), outputs=(str(mixed),)))
+        start = mixed
     imgsz = int(args.get("imgsz", 640))
     onnx = start.with_suffix(".onnx")
     steps.append(
@@ -269,6 +288,7 @@ def build_plan(
         tuple(y for y, _ in stages),
         weights,
         imgsz,
+        {"wise_alpha": wise} if wise is not None else {},
     )
 
 
@@ -389,6 +409,10 @@ def model_card(
     notes: str = "",
 ) -> str:
     """A markdown model card: what the model is, what it was trained on, how, and how well."""
+    alpha = plan.extra.get("wise_alpha")
+    wise = [] if alpha is None else [
+        f"- WiSE-FT: weights = {1 - alpha:g} × base + {alpha:g} × fine-tune (`sard.train.wise`)"
+    ]  # fmt: skip
     lines = [
         f"# {name}",
         "",
@@ -401,6 +425,7 @@ def model_card(
         f"- input: {plan.imgsz} px square letterbox (centre, pad 114), RGB, /255; dynamic sizes "
         "(multiples of 32)",
         f"- profile: `{plan.profile.name}` — {plan.profile.description}",
+        *wise,
         f"- sha256 of the ONNX file: `{sha256}`",
         "",
         "## Commands",
