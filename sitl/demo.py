@@ -2,9 +2,9 @@
 
 It starts the fake autopilot flying the scenario, a scene camera rendering exactly what that
 autopilot's camera sees on the same clock, a webhook receiver verifying Standard Webhooks
-signatures, and the real sard service (model from config → `$SARD_MODEL` → model store). It
-stops after the first alert (plus a short grace to catch a duplicate) or at a deadline, and
-reports what happened against the truth.
+signatures, and the real sard service (model from config → `$SARD_MODEL` → the project's model
+for the camera kind → model store). It stops after the first alert (plus a short grace to catch
+a duplicate) or at a deadline, and reports what happened against the truth.
 """
 
 from __future__ import annotations
@@ -192,8 +192,8 @@ def demo_config(
 
 
 def default_scenario(base: SardConfig | None = None) -> str:
-    """``demo`` (RGB) when an RGB model resolves; else ``thermal`` when the checkout has the
-    project's thermal model (a fresh machine without ../shared); else ``demo``, whose model
+    """``demo`` (RGB) when an RGB model resolves (in a checkout: the project's own); else
+    ``thermal`` when the checkout has the project's thermal model; else ``demo``, whose model
     error then names the file to fetch and where to put it."""
     try:
         resolve_model(base.detect.model if base else None, "rgb")

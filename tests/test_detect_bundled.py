@@ -1,18 +1,23 @@
-"""The project's thermal model is the default for a thermal camera when nothing names a model."""
+"""The project's own models are the default for their camera kind when nothing names a model."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from sard.config import parse_config
 from sard.detect.detector import Detector
-from sard.detect.store import BUNDLED_MODELS, resolve_model
-from sard.errors import ModelError
+from sard.detect.store import BUNDLED_MODELS, DEFAULT_MODEL, resolve_model, store_dir
 
-THERMAL = BUNDLED_MODELS["thermal"]
+
+def _bundled(kind: str) -> Path:
+    path = BUNDLED_MODELS[kind]
+    if not path.is_file():
+        pytest.skip(f"the project's {kind} model is not in this checkout ({path})")
+    return path
 
 
 @pytest.fixture
@@ -22,21 +27,68 @@ def no_model_configured(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
 
 
 @pytest.mark.usefixtures("no_model_configured")
-def test_thermal_falls_back_to_the_project_model_rgb_does_not() -> None:
-    if not THERMAL.is_file():
-        pytest.skip(f"the project's thermal model is not in this checkout ({THERMAL})")
-    assert resolve_model(None, "thermal") == THERMAL
-    with pytest.raises(ModelError, match="no detector model"):
-        resolve_model(None, "rgb")
+@pytest.mark.parametrize("kind", ["rgb", "thermal"])
+def test_each_kind_falls_back_to_the_projects_model_before_the_store(
+    kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    own = _bundled(kind)
+    assert resolve_model(None, kind) == own
+    store_dir().mkdir(parents=True)
+    (store_dir() / DEFAULT_MODEL).write_bytes(b"x")  # an installed store model comes after it
+    assert resolve_model(None, kind) == own
+    named = tmp_path / "mine.onnx"
+    named.write_bytes(b"x")
+    assert resolve_model(str(named), kind) == named  # the config and the environment win
+    monkeypatch.setenv("SARD_MODEL", str(named))
+    assert resolve_model(None, kind) == named
 
 
 @pytest.mark.usefixtures("no_model_configured")
 def test_the_thermal_model_loads_and_runs_from_its_manifest() -> None:
-    if not THERMAL.is_file():
-        pytest.skip(f"the project's thermal model is not in this checkout ({THERMAL})")
+    thermal = _bundled("thermal")
     cfg = parse_config({"camera": {"kind": "thermal"}, "detect": {"tiling": "off"}})
     det = Detector.from_config(cfg.detect, kind=cfg.camera.kind)
-    assert det.path == THERMAL
+    assert det.path == thermal
     assert det.manifest.head == "ultralytics"
     frame = np.full((512, 640, 3), 40, np.uint8)  # a cold, empty thermal frame
     assert len(det.detect(frame)) == 0
+
+
+def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+@pytest.mark.usefixtures("no_model_configured")
+@pytest.mark.parametrize(
+    "frame",
+    [
+        "uav-sar-mountains-beaches/images/mountains_031.jpg",  # a hiker on a slope (land)
+        "seadronessee-200/images/652.jpg",  # two swimmers (sea): 0.45 at conf 0.25
+    ],
+)
+def test_the_rgb_default_finds_the_labelled_people_on_land_and_sea(
+    frame: str, shared_dir: Path
+) -> None:
+    """The RGB default on real eval frames: every labelled person found, no false alarm."""
+    rgb = _bundled("rgb")
+    image = shared_dir / "data/aerial" / frame
+    if not image.is_file():
+        pytest.skip(f"needs {image}")
+    det = Detector.from_config(parse_config({"detect": {"tiling": "off"}}).detect)
+    assert det.path == rgb and det.input_size == 960
+    img = np.asarray(cv2.imread(str(image)), dtype=np.uint8)
+    h, w = img.shape[:2]
+    label = image.parents[1] / "labels" / image.with_suffix(".txt").name
+    truth = []
+    for line in label.read_text().split("\n"):
+        if line.strip():
+            cx, cy, bw, bh = (float(v) for v in line.split()[1:5])
+            truth.append(
+                ((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h)
+            )
+    found = det.detect(img)
+    assert truth and len(found) == len(truth)
+    assert all(max(_iou(d.box, t) for d in found) > 0.5 for t in truth)

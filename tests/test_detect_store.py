@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from aiohttp import web
 
+import sard.detect.store as store_module
 from sard.cli.main import main
 from sard.detect.store import DEFAULT_MODEL, download, install_file, resolve_model, store_dir
 from sard.errors import ModelError
@@ -23,6 +24,9 @@ def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     for var in ("SARD_MODEL", "STATE_DIRECTORY"):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    # an installed wheel: no models/ folder beside the package (tests/test_detect_bundled.py
+    # covers a checkout, whose own models come before the store)
+    monkeypatch.setattr(store_module, "BUNDLED_MODELS", {})
     return tmp_path
 
 

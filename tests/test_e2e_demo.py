@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from sard.config import SardConfig, parse_config
+from sard.detect.store import BUNDLED_MODELS
 from sitl.demo import DemoFaults, default_scenario, run_demo
 
 pytestmark = pytest.mark.e2e
@@ -65,7 +66,7 @@ async def test_camera_cut_mid_flight(model: str, tmp_path: Path) -> None:
 
 
 @pytest.fixture
-def no_rgb_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def fresh_machine(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A fresh machine: no ../shared model in the environment, an empty model store."""
     monkeypatch.delenv("SARD_MODEL", raising=False)
     monkeypatch.delenv("STATE_DIRECTORY", raising=False)
@@ -73,10 +74,33 @@ def no_rgb_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
 
 
-@pytest.mark.usefixtures("no_rgb_model")
-async def test_thermal_demo_runs_on_the_projects_own_model(tmp_path: Path) -> None:
-    """Without any RGB model `sard demo` falls back to the thermal scene, detected by the
-    committed thermal model (models/thermal/): the main job runs with nothing from ../shared."""
+def _bundled(kind: str) -> Path:
+    path = BUNDLED_MODELS[kind]
+    if not path.is_file():
+        pytest.skip(f"the project's {kind} model is not in this checkout ({path})")
+    return path
+
+
+@pytest.mark.usefixtures("fresh_machine")
+async def test_rgb_demo_runs_on_the_projects_own_model(tmp_path: Path) -> None:
+    """With nothing configured and nothing from ../shared, `sard demo` runs the RGB scene on
+    the committed RGB model (models/rgb/, WiSE-FT YOLO11n): the default detects the person."""
+    _bundled("rgb")
+    assert default_scenario() == "demo"
+    summary = await run_demo(workdir=tmp_path / "demo", scale=0.5, deadline_s=60)
+    assert summary.passed, summary.reasons
+    assert summary.alerts_delivered == 1
+    assert summary.alert_error_m is not None and summary.alert_error_m < 3.0
+
+
+@pytest.mark.usefixtures("fresh_machine")
+async def test_thermal_demo_runs_on_the_projects_own_model(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without any RGB model (an RGB-less install) `sard demo` falls back to the thermal scene,
+    detected by the committed thermal model (models/thermal/)."""
+    monkeypatch.setitem(BUNDLED_MODELS, "rgb", tmp_path / "no-rgb-model.onnx")
+    _bundled("thermal")
     assert default_scenario() == "thermal"
     summary = await run_demo("thermal", workdir=tmp_path / "demo", deadline_s=60)
     assert summary.passed, summary.reasons

@@ -1,7 +1,8 @@
 """The model store and how a model path is resolved.
 
 Order: the configured value (a path, or a bare file name looked up in the store), then
-``$SARD_MODEL``, then the store itself: ``$STATE_DIRECTORY/models`` under systemd, else
+``$SARD_MODEL``, then the project's own model for the camera kind (`BUNDLED_MODELS`, in a
+source checkout), then the store itself: ``$STATE_DIRECTORY/models`` under systemd, else
 ``$XDG_DATA_HOME/sard/models`` (default ``~/.local/share/sard/models``). ``install_model`` copies
 a local file or downloads a URL (aiohttp, resumable with ``Range``, tqdm progress on stderr)
 into the store and verifies its sha256 before it becomes visible under its final name.
@@ -46,16 +47,18 @@ def _missing(what: str) -> ModelError:
     )
 
 
+_MODELS = Path(__file__).resolve().parents[2] / "models"
 BUNDLED_MODELS = {
-    "thermal": Path(__file__).resolve().parents[2] / "models/thermal/yolo11n-hituav-thermal.onnx",
+    "rgb": _MODELS / "rgb/yolo11n-wise-rgb.onnx",
+    "thermal": _MODELS / "thermal/yolo11n-hituav-thermal.onnx",
 }
 """Models trained by this project and committed with it (a source checkout; see docs/models.md),
 the default for their `camera.kind` when nothing else names a model."""
 
 
 def resolve_model(configured: str | None, kind: str = "rgb") -> Path:
-    """The model file to load: config value, then ``$SARD_MODEL``, then the store, then the
-    project's own model for this camera ``kind`` (thermal) when the checkout has one."""
+    """The model file to load: config value, then ``$SARD_MODEL``, then the project's own model
+    for this camera ``kind`` when the checkout has one, then the store."""
     if configured:
         path = Path(configured).expanduser()
         if path.is_file():
@@ -71,7 +74,7 @@ def resolve_model(configured: str | None, kind: str = "rgb") -> Path:
         raise _missing(f"SARD_MODEL={env} not found")
     store = store_dir()
     bundled = BUNDLED_MODELS.get(kind)
-    if kind != "rgb" and bundled is not None and bundled.is_file():
+    if bundled is not None and bundled.is_file():
         return bundled
     if (store / DEFAULT_MODEL).is_file():
         return store / DEFAULT_MODEL
