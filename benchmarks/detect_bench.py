@@ -7,6 +7,7 @@
     .venv/bin/python benchmarks/detect_bench.py resize --runs 200
     .venv/bin/python benchmarks/detect_bench.py bands --size 640 --runs 60 [--square]
     .venv/bin/python benchmarks/detect_bench.py output --size 640 --runs 60 [--square]
+    .venv/bin/python benchmarks/detect_bench.py models --size 960 --runs 30 [--models A,B,...]
 
 `overhead` measures, inside the same detect() calls, the time spent outside session.run
 (letterbox + decode + NMS + mapping) as a share of session.run, on a real 1920x1080 frame.
@@ -26,6 +27,8 @@ the calling thread's band larger (`preprocess.CALLER_SHARE`, the default), inter
 same frames.
 `output` times detect() with the model's final transpose kept (sard up to session 3) and
 dropped (`sard.detect.graph_output`, the default), interleaved on the same frames.
+`models` times detect() of several models in turn on the same frames (default: the project's
+RGB model against YOLOX-nano, the permissive COCO alternative), each at the same input size.
 `--square` runs `overhead`/`memory`/`input` with the square.
 """
 
@@ -313,10 +316,26 @@ def resize_parts(args: argparse.Namespace) -> None:
     print(json.dumps({"frame": "1920x1080", "to": f"{w}x{h}", "runs": args.runs, **medians}))
 
 
+def models(args: argparse.Namespace) -> None:
+    """Several models at one input size, interleaved: medians and ratio to the first."""
+    paths = [Path(p) for p in args.models.split(",")]
+    dets = {
+        p.name: Detector.load(p, input_size=args.size, threads=args.threads,
+                              settings=Settings(tiling="off", rect=not args.square))
+        for p in paths
+    }  # fmt: skip
+    got = _interleaved({k: d.detect for k, d in dets.items()}, args.runs)
+    first = float(np.median(got[paths[0].name][0]))
+    for name, (ms, run) in got.items():
+        print(json.dumps({"model": name, "size": args.size, "rect": not args.square,
+                          "runs": args.runs, **_timings(ms, run, first)}))  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument(
-        "what", choices=("overhead", "memory", "rect", "input", "resize", "bands", "output")
+        "what",
+        choices=("overhead", "memory", "rect", "input", "resize", "bands", "output", "models"),
     )
     ap.add_argument("--model")
     ap.add_argument("--size", type=int, default=640)
@@ -324,6 +343,12 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--square", action="store_true", help="square letterbox (detect.rect off)")
+    ap.add_argument(
+        "--models",
+        default=f"{Path(__file__).resolve().parents[1] / 'models/rgb/yolo11n-wise-rgb.onnx'},"
+        f"{SHARED / 'models' / 'yolox_nano_coco_dyn.onnx'}",
+        help="comma-separated ONNX files for `models` (ratios are to the first)",
+    )
     args = ap.parse_args()
     cv2.setNumThreads(1)
     {
@@ -334,6 +359,7 @@ def main() -> None:
         "resize": resize_parts,
         "bands": bands,
         "output": output_layout,
+        "models": models,
     }[args.what](args)
 
 
