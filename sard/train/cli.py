@@ -77,6 +77,11 @@ def register_train(model_sub: argparse._SubParsersAction[argparse.ArgumentParser
         "keeps what the base knew (docs/models.md: 0.3 for the RGB model)",
     )
     p.add_argument("--yolo", default=None, help="path of the yolo executable")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip stages that finished; continue an interrupted one from its last.pt",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the plan, run nothing")
     p.add_argument("--json", action="store_true", help="print the plan/result as JSON")
     p.set_defaults(handler=run_train)
@@ -109,22 +114,33 @@ def run_train(args: argparse.Namespace) -> int:
     )
     if args.dry_run:
         if args.json:
-            emit_json({"dry_run": True, **plan.as_dict()})
+            emit_json({"dry_run": True, "resume": args.resume, **plan.as_dict()})
         else:
             for step in plan.steps:
-                emit_line(" ".join(step.argv) if step.argv else f"# {step.action}")
+                argv = step.command(args.resume) if step.argv else ()
+                if argv is None:
+                    emit_line(f"# {step.name}: finished earlier, skipped")
+                else:
+                    emit_line(" ".join(argv) if argv else f"# {step.action}")
         return EXIT_OK
     for step in plan.steps:
-        if not step.argv:
+        argv = step.command(args.resume) if step.argv else ()
+        if argv is None:
+            emit_line(f"{step.name}: finished earlier, skipped (--resume)")
+            continue
+        if not argv:
             continue
         try:
-            proc = subprocess.run(step.argv, env=dict(plan.env), check=False)
+            proc = subprocess.run(argv, env=dict(plan.env), check=False)
         except FileNotFoundError as err:
             raise RuntimeFailure(
-                f"{step.argv[0]}: not found; install the training extra: pip install 'sard[train]'"
+                f"{argv[0]}: not found; install the training extra: pip install 'sard[train]'"
             ) from err
         if proc.returncode != 0:
             raise RuntimeFailure(f"{step.name} failed with exit code {proc.returncode}")
+        if step.done:
+            Path(step.done).parent.mkdir(parents=True, exist_ok=True)
+            Path(step.done).touch()
     result = finish(plan)
     if args.json:
         emit_json(result)

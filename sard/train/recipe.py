@@ -1,9 +1,10 @@
 """The fine-tuning recipe: profiles, offline settings and the ``yolo`` command lines it runs.
 
 A *plan* is the list of steps `sard model train` runs (or prints with ``--dry-run``): stage 1
-training, optional stage 2 from stage 1's ``last.pt``, ONNX export, the sard manifest and the
-model card. ``last.pt`` is used, not ``best.pt``, because the val split may be an eval split
-(``best.pt`` would be picked on it).
+training, optional stage 2 from stage 1's ``last.pt``, an optional WiSE-FT mix, ONNX export, the
+sard manifest and the model card. With ``--resume`` a stage that finished is skipped and one that
+was interrupted continues from its ``last.pt``. ``last.pt`` is used, not ``best.pt``, because
+the val split may be an eval split (``best.pt`` would be picked on it).
 
 Ultralytics pitfalls the recipe handles (measured on the 2-core development machine, see
 ``../shared/models/MODELS.md``): it downloads fonts and weights unless ``YOLO_OFFLINE=1`` and
@@ -89,6 +90,9 @@ CPU_QUICK = Profile(
 )
 PROFILES: dict[str, Profile] = {p.name: p for p in (PAPER, CPU_QUICK)}
 
+DONE_MARKER = ".sard-stage-done"
+"""Written into a stage's run folder when its training command exits 0 (``--resume`` skips it)."""
+
 COMMON_ARGS: Mapping[str, str | int | float | bool] = {"exist_ok": True, "plots": False}
 """Always set: re-runs reuse the run folder; plots need a font download."""
 
@@ -113,6 +117,10 @@ class Step:
     argv: tuple[str, ...] = ()
     action: str = ""
     outputs: tuple[str, ...] = ()
+    resume_argv: tuple[str, ...] = ()
+    """A training stage: the command that continues it from its ``last.pt`` (``--resume``)."""
+    done: str = ""
+    """A training stage: the marker sard writes when the stage has finished."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -120,7 +128,19 @@ class Step:
             "argv": list(self.argv),
             "action": self.action,
             "outputs": list(self.outputs),
+            "resume_argv": list(self.resume_argv),
+            "done": self.done,
         }
+
+    def command(self, resume: bool) -> tuple[str, ...] | None:
+        """What to run now: the plain command; with ``resume`` a finished stage is skipped
+        (None) and a started one continues from its ``last.pt`` (Ultralytics resumes at the
+        epoch after the checkpoint's)."""
+        if not (resume and self.done):
+            return self.argv
+        if Path(self.done).exists():
+            return None
+        return self.resume_argv if Path(self.outputs[0]).is_file() else self.argv
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,7 +258,10 @@ def build_plan(
             f"name={run}",
         ]
         last = project / run / "weights" / "last.pt"
-        steps.append(Step(f"train-stage{i}", tuple(argv), outputs=(str(last),)))
+        resume = (*prefix, "detect", "train", "resume", f"model={last}")
+        done = project / run / DONE_MARKER
+        steps.append(Step(f"train-stage{i}", tuple(argv), outputs=(str(last),),
+                          resume_argv=resume, done=str(done)))  # fmt: skip
         start = last
     if wise is not None:
         mixed = start.with_name(f"wise-{wise:g}.pt")
