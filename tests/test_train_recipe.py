@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
+from train_support import run_train_cli, train_inputs
 
-from sard.cli.main import _Parser
 from sard.detect.manifest import parse_manifest
 from sard.errors import InputError, UsageError
-from sard.train.cli import register_train
 from sard.train.recipe import (
     LAUNCHER,
     build_plan,
@@ -24,35 +22,13 @@ from sard.train.recipe import (
 )
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="sard")
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    model = sub.add_parser("model")
-    register_train(model.add_subparsers(dest="model_command", parser_class=_Parser))
-    return parser
-
-
-def _run(argv: list[str]) -> int:
-    args = _parser().parse_args(argv)
-    code: int = args.handler(args)
-    return code
-
-
-def _inputs(tmp_path: Path) -> tuple[Path, Path]:
-    data = tmp_path / "d.yaml"
-    data.write_text("path: /x\ntrain: train.txt\nval: eval.txt\nnames:\n  0: person\n")
-    weights = tmp_path / "w.pt"
-    weights.write_bytes(b"not really a checkpoint")
-    return data, weights
-
-
 def _args(argv: Sequence[str]) -> dict[str, str]:
     return dict(a.split("=", 1) for a in argv if "=" in a and not a.startswith("-"))
 
 
 def test_paper_profile_is_table_v(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    data, weights = _inputs(tmp_path)
-    code = _run(
+    data, weights = train_inputs(tmp_path)
+    code = run_train_cli(
         [
             "model",
             "train",
@@ -98,7 +74,7 @@ def test_paper_profile_is_table_v(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def test_stage2_starts_from_stage1_last(tmp_path: Path) -> None:
-    data, weights = _inputs(tmp_path)
+    data, weights = train_inputs(tmp_path)
     d2 = tmp_path / "d2.yaml"
     d2.write_text("names: [person]\n")
     plan = build_plan(
@@ -125,7 +101,7 @@ def test_stage2_starts_from_stage1_last(tmp_path: Path) -> None:
 
 
 def test_bad_inputs_are_usage_errors(tmp_path: Path) -> None:
-    data, weights = _inputs(tmp_path)
+    data, weights = train_inputs(tmp_path)
     with pytest.raises(InputError, match=r"nope\.yaml: no such file"):
         build_plan(tmp_path / "nope.yaml", weights)
     with pytest.raises(UsageError, match="--profile"):
@@ -135,7 +111,9 @@ def test_bad_inputs_are_usage_errors(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="KEY=VALUE"):
         parse_overrides(["epochs"])
     with pytest.raises(SystemExit) as exc:
-        _run(["model", "train", "--data", str(data), "--from", str(weights), "--profile", "x"])
+        run_train_cli(
+            ["model", "train", "--data", str(data), "--from", str(weights), "--profile", "x"]
+        )
     assert exc.value.code == 2
 
 
@@ -170,7 +148,7 @@ def test_read_names_layouts(tmp_path: Path) -> None:
 
 
 def test_finish_writes_a_manifest_the_runtime_accepts(tmp_path: Path) -> None:
-    data, weights = _inputs(tmp_path)
+    data, weights = train_inputs(tmp_path)
     plan = build_plan(data, weights, project=tmp_path / "runs", name="thermal", yolo="yolo")
     exported = Path(plan.steps[-3].outputs[0])
     exported.parent.mkdir(parents=True)

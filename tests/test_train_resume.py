@@ -13,10 +13,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from train_support import run_train_cli, train_inputs
 
-from sard.cli.main import _Parser
 from sard.errors import RuntimeFailure
-from sard.train.cli import register_train
 from sard.train.recipe import DONE_MARKER
 
 FAKE_YOLO = f"""#!{sys.executable}
@@ -39,26 +38,13 @@ elif args[0] == "export":
 """
 
 
-def _run(argv: list[str]) -> int:
-    parser = _Parser(prog="sard")
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    model = sub.add_parser("model")
-    register_train(model.add_subparsers(dest="model_command", parser_class=_Parser))
-    args = parser.parse_args(argv)
-    code: int = args.handler(args)
-    return code
-
-
 @pytest.fixture
 def setup(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[list[str], Path, Path]:
     yolo = tmp_path / "bin" / "yolo"
     yolo.parent.mkdir()
     yolo.write_text(FAKE_YOLO)
     yolo.chmod(0o755)
-    data = tmp_path / "d.yaml"
-    data.write_text("path: /x\ntrain: train.txt\nval: eval.txt\nnames:\n  0: person\n")
-    weights = tmp_path / "coco.pt"
-    weights.write_bytes(b"base")
+    data, weights = train_inputs(tmp_path)
     log = tmp_path / "calls.jsonl"
     monkeypatch.setenv("FAKE_YOLO_LOG", str(log))
     runs = tmp_path / "runs"
@@ -79,18 +65,18 @@ def test_an_interrupted_stage_resumes_and_a_finished_one_is_skipped(
     argv, runs, log = setup
     monkeypatch.setenv("FAKE_YOLO_DIE_IN", "rgb-stage2")
     with pytest.raises(RuntimeFailure, match="train-stage2 failed with exit code 3"):
-        _run(argv)
+        run_train_cli(argv)
     assert (runs / "rgb-stage1" / DONE_MARKER).is_file()
     assert not (runs / "rgb-stage2" / DONE_MARKER).exists()
     assert len(_calls(log)) == 2
 
-    assert _run([*argv, "--resume", "--dry-run"]) == 0
+    assert run_train_cli([*argv, "--resume", "--dry-run"]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[0] == "# train-stage1: finished earlier, skipped"
     assert printed[1].endswith(f"detect train resume model={runs}/rgb-stage2/weights/last.pt")
     assert len(_calls(log)) == 2  # a dry run runs nothing
 
-    assert _run([*argv, "--resume"]) == 0
+    assert run_train_cli([*argv, "--resume"]) == 0
     resumed = _calls(log)[2:]
     assert resumed[0] == ["detect", "train", "resume", f"model={runs}/rgb-stage2/weights/last.pt"]
     assert resumed[1][0] == "export"
@@ -98,14 +84,16 @@ def test_an_interrupted_stage_resumes_and_a_finished_one_is_skipped(
     assert (runs / "rgb-stage2" / DONE_MARKER).is_file()
     assert (runs / "rgb" / "export" / "rgb.json").is_file()
 
-    assert _run([*argv, "--resume"]) == 0  # everything finished: only the export runs again
+    assert (
+        run_train_cli([*argv, "--resume"]) == 0
+    )  # everything finished: only the export runs again
     assert [c[0] for c in _calls(log)[4:]] == ["export"]
 
 
 def test_without_resume_every_stage_starts_over(setup: tuple[list[str], Path, Path]) -> None:
     argv, _, log = setup
-    assert _run(argv) == 0
-    assert _run(argv) == 0
+    assert run_train_cli(argv) == 0
+    assert run_train_cli(argv) == 0
     trains = [c for c in _calls(log) if c[:2] == ["detect", "train"]]
     assert len(trains) == 4 and not any("resume" in c for c in trains)
 
@@ -114,7 +102,7 @@ def test_resume_of_a_stage_never_started_runs_it_from_the_beginning(
     setup: tuple[list[str], Path, Path],
 ) -> None:
     argv, runs, log = setup
-    assert _run([*argv, "--resume"]) == 0
+    assert run_train_cli([*argv, "--resume"]) == 0
     trains = [c for c in _calls(log) if c[:2] == ["detect", "train"]]
     assert len(trains) == 2 and not any("resume" in c for c in trains)
     assert f"model={runs}/rgb-stage1/weights/last.pt" in trains[1]

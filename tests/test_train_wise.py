@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from train_support import train_inputs
 
 from sard.errors import InputError, UsageError
 from sard.train.recipe import build_plan, model_card
@@ -104,16 +105,8 @@ def test_alpha_outside_zero_one_is_a_usage_error(alpha: float) -> None:
         check_alpha(alpha)
 
 
-def _inputs(tmp_path: Path) -> tuple[Path, Path]:
-    data = tmp_path / "d.yaml"
-    data.write_text("path: /x\ntrain: train.txt\nval: eval.txt\nnames:\n  0: person\n")
-    weights = tmp_path / "coco.pt"
-    weights.write_bytes(b"not really a checkpoint")
-    return data, weights
-
-
 def test_the_plan_mixes_after_the_last_stage_and_exports_the_mix(tmp_path: Path) -> None:
-    data, weights = _inputs(tmp_path)
+    data, weights = train_inputs(tmp_path)
     plan = build_plan(data, weights, stage2=data, project=tmp_path / "r", name="rgb", wise=0.3)
     names = [s.name for s in plan.steps]
     assert names == ["train-stage1", "train-stage2", "wise-ft", "export-onnx", "manifest",
@@ -133,14 +126,14 @@ def test_the_plan_mixes_after_the_last_stage_and_exports_the_mix(tmp_path: Path)
 
 
 def test_without_wise_there_is_no_mix_step(tmp_path: Path) -> None:
-    data, weights = _inputs(tmp_path)
+    data, weights = train_inputs(tmp_path)
     plan = build_plan(data, weights, project=tmp_path / "r")
     assert "wise-ft" not in [s.name for s in plan.steps]
     assert "WiSE" not in model_card(name="m", plan=plan, classes=["person"], sha256="0" * 64)
 
 
 def test_a_bad_alpha_is_refused_before_any_step(tmp_path: Path) -> None:
-    data, weights = _inputs(tmp_path)
+    data, weights = train_inputs(tmp_path)
     with pytest.raises(UsageError, match="WiSE-FT alpha"):
         build_plan(data, weights, project=tmp_path / "r", wise=1.5)
 
