@@ -98,6 +98,23 @@ def test_without_resume_every_stage_starts_over(setup: tuple[list[str], Path, Pa
     assert len(trains) == 4 and not any("resume" in c for c in trains)
 
 
+def test_a_stage_killed_on_a_rerun_is_not_taken_for_finished(
+    setup: tuple[list[str], Path, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    argv, runs, log = setup
+    assert run_train_cli(argv) == 0  # a whole run: both stages marked finished
+    monkeypatch.setenv("FAKE_YOLO_DIE_IN", "rgb-stage1")
+    with pytest.raises(RuntimeFailure, match="train-stage1 failed"):
+        run_train_cli(argv)  # trained again from scratch, killed in stage 1
+    monkeypatch.delenv("FAKE_YOLO_DIE_IN")
+    assert run_train_cli([*argv, "--resume"]) == 0
+    resumed = _calls(log)[4:]
+    assert resumed[0] == ["detect", "train", "resume", f"model={runs}/rgb-stage1/weights/last.pt"]
+    # stage 2 trained on the old stage 1: its marker and last.pt are stale, so it starts over
+    assert resumed[1][:2] == ["detect", "train"] and "resume" not in resumed[1]
+    assert f"model={runs}/rgb-stage1/weights/last.pt" in resumed[1]
+
+
 def test_resume_of_a_stage_never_started_runs_it_from_the_beginning(
     setup: tuple[list[str], Path, Path],
 ) -> None:

@@ -12,7 +12,14 @@ from pathlib import Path
 
 from sard.cli.output import emit_json, emit_line
 from sard.errors import EXIT_OK, RuntimeFailure
-from sard.train.recipe import PROFILES, build_plan, finish, parse_overrides, prepare_dataset
+from sard.train.recipe import (
+    PROFILES,
+    build_plan,
+    commands,
+    finish,
+    parse_overrides,
+    prepare_dataset,
+)
 
 
 def register_train(model_sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -116,20 +123,20 @@ def run_train(args: argparse.Namespace) -> int:
         if args.json:
             emit_json({"dry_run": True, "resume": args.resume, **plan.as_dict()})
         else:
+            chosen = dict((s.name, a) for s, a in commands(plan, args.resume))
             for step in plan.steps:
-                argv = step.command(args.resume) if step.argv else ()
+                argv = chosen.get(step.name, ())
                 if argv is None:
                     emit_line(f"# {step.name}: finished earlier, skipped")
                 else:
                     emit_line(" ".join(argv) if argv else f"# {step.action}")
         return EXIT_OK
-    for step in plan.steps:
-        argv = step.command(args.resume) if step.argv else ()
+    for step, argv in commands(plan, args.resume):
         if argv is None:
             emit_line(f"{step.name}: finished earlier, skipped (--resume)")
             continue
-        if not argv:
-            continue
+        if step.done:  # a stage run again is unfinished until it exits 0 (a stale marker lies)
+            Path(step.done).unlink(missing_ok=True)
         try:
             proc = subprocess.run(argv, env=dict(plan.env), check=False)
         except FileNotFoundError as err:

@@ -143,6 +143,20 @@ class Step:
         return self.resume_argv if Path(self.outputs[0]).is_file() else self.argv
 
 
+def commands(plan: Plan, resume: bool) -> list[tuple[Step, tuple[str, ...] | None]]:
+    """Each subprocess step with what to run now (None: skipped). Once a training stage runs,
+    every later stage runs from the beginning: its input is new, its old state is stale."""
+    out: list[tuple[Step, tuple[str, ...] | None]] = []
+    fresh = False
+    for step in plan.steps:
+        if not step.argv:
+            continue
+        argv = step.argv if fresh else step.command(resume)
+        fresh = fresh or (bool(step.done) and argv is not None)
+        out.append((step, argv))
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class Plan:
     steps: tuple[Step, ...]
