@@ -19,14 +19,13 @@ torch is imported only there, never by the runtime.
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
-from sard.cli.output import emit_error, emit_line
-from sard.errors import EXIT_OK, EXIT_RUNTIME, InputError, SardError, UsageError
+from sard.errors import InputError, UsageError
+from sard.train.checkpoint import is_float, load_net, run_tool, save_net
 
 A = TypeVar("A")
 
@@ -98,23 +97,8 @@ def _names(net: Any) -> list[str]:
 
 def merge_checkpoints(base_path: str, tuned_path: str, alpha: float, out_path: str) -> str:
     """Write an Ultralytics checkpoint with the mixed weights (needs torch); returns a summary."""
-    torch: Any = importlib.import_module("torch")
-
-    def net(path: str) -> tuple[dict[str, Any], Any]:
-        try:
-            ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        except FileNotFoundError as err:
-            raise InputError(f"{path}: no such checkpoint") from err
-        except Exception as err:  # pickle, zip and torch errors alike: not a checkpoint
-            reason = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err)
-            raise InputError(f"{path}: not a readable checkpoint: {reason}") from err
-        model = ckpt.get("ema") or ckpt.get("model") if isinstance(ckpt, dict) else None
-        if model is None:
-            raise InputError(f"{path}: not an Ultralytics checkpoint (no model or ema)")
-        return ckpt, model.float()
-
-    _, base = net(base_path)
-    ckpt, tuned = net(tuned_path)
+    _, base = load_net(base_path)
+    ckpt, tuned = load_net(tuned_path)
     base_names, tuned_names = _names(base), _names(tuned)
     rows = class_rows(base_names, tuned_names)
     mixed = mix_state(
@@ -123,13 +107,12 @@ def merge_checkpoints(base_path: str, tuned_path: str, alpha: float, out_path: s
         alpha,
         rows=rows,
         n_base_classes=len(base_names),
-        is_float=lambda t: bool(t.dtype.is_floating_point),
+        is_float=is_float,
         take_rows=lambda t, r: t[list(r)],
     )
     tuned.load_state_dict(mixed)
-    ckpt.update(ema=tuned.half(), model=None, optimizer=None, updates=None)
-    ckpt["wise_ft"] = {"base": base_path, "tuned": tuned_path, "alpha": alpha}
-    torch.save(ckpt, out_path)
+    save_net(ckpt, tuned, out_path, {"wise_ft": {"base": base_path, "tuned": tuned_path,
+                                                 "alpha": alpha}})  # fmt: skip
     return f"{out_path}: {1 - alpha:g} × {base_path} + {alpha:g} × {tuned_path} (rows {rows})"
 
 
@@ -140,16 +123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--alpha", type=float, required=True, help="the tuned model's share")
     parser.add_argument("--out", required=True, help="mixed checkpoint to write")
     args = parser.parse_args(argv)
-    try:
-        summary = merge_checkpoints(args.base, args.tuned, check_alpha(args.alpha), args.out)
-    except SardError as err:
-        emit_error(str(err))
-        return err.exit_code
-    except OSError as err:  # unreadable or unwritable checkpoint
-        emit_error(f"{err.filename or 'checkpoint'}: {err.strerror or err}")
-        return EXIT_RUNTIME
-    emit_line(summary)
-    return EXIT_OK
+    return run_tool(
+        lambda: merge_checkpoints(args.base, args.tuned, check_alpha(args.alpha), args.out)
+    )
 
 
 if __name__ == "__main__":
