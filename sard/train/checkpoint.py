@@ -28,7 +28,9 @@ def load_net(path: str) -> tuple[dict[str, Any], Any]:
     except Exception as err:  # pickle, zip and torch errors alike: not a checkpoint
         reason = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err)
         raise InputError(f"{path}: not a readable checkpoint: {reason}") from err
-    model = ckpt.get("ema") or ckpt.get("model") if isinstance(ckpt, dict) else None
+    model = None
+    if isinstance(ckpt, dict):  # an empty Sequential is falsy: test for None, not truth
+        model = ckpt.get("ema") if ckpt.get("ema") is not None else ckpt.get("model")
     if model is None:
         raise InputError(f"{path}: not an Ultralytics checkpoint (no model or ema)")
     return ckpt, model.float()

@@ -132,26 +132,23 @@ class Step:
             "done": self.done,
         }
 
-    def command(self, resume: bool) -> tuple[str, ...] | None:
-        """What to run now: the plain command; with ``resume`` a finished stage is skipped
-        (None) and a started one continues from its ``last.pt`` (Ultralytics resumes at the
-        epoch after the checkpoint's)."""
-        if not (resume and self.done):
-            return self.argv
-        if Path(self.done).exists():
-            return None
-        return self.resume_argv if Path(self.outputs[0]).is_file() else self.argv
-
 
 def commands(plan: Plan, resume: bool) -> list[tuple[Step, tuple[str, ...] | None]]:
-    """Each subprocess step with what to run now (None: skipped). Once a training stage runs,
-    every later stage runs from the beginning: its input is new, its old state is stale."""
+    """Each subprocess step with what to run now (None: skipped). With ``resume`` a finished
+    stage is skipped and a started one continues from its ``last.pt`` (Ultralytics resumes at
+    the epoch after the checkpoint's); once a training stage runs, every later stage runs from
+    the beginning: its input is new, its old state is stale."""
     out: list[tuple[Step, tuple[str, ...] | None]] = []
     fresh = False
     for step in plan.steps:
         if not step.argv:
             continue
-        argv = step.argv if fresh else step.command(resume)
+        argv: tuple[str, ...] | None = step.argv
+        if resume and step.done and not fresh:
+            if Path(step.done).exists():
+                argv = None
+            elif Path(step.outputs[0]).is_file():
+                argv = step.resume_argv
         fresh = fresh or (bool(step.done) and argv is not None)
         out.append((step, argv))
     return out
