@@ -100,3 +100,70 @@ def test_eval_json_on_a_tiny_aerial_subset(capsys: pytest.CaptureFixture[str]) -
     assert result["images"] == 3 and result["instances"] > 0
     for key in ("precision", "recall", "f1", "map50", "map50_95"):
         assert 0.0 <= result[key] <= 1.0
+
+
+def test_eval_against_a_second_model_with_paired_intervals(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    model = _real_model()
+    other = SHARED / "models" / "yolo11n_coco_dyn.onnx"
+    dataset = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches"
+    if not dataset.is_dir() or not other.is_file():
+        pytest.skip(f"{dataset} or {other} absent")
+    common = ["--split", "eval", "--limit", "6", "--size", "416", "--tiling", "off",
+              "--no-progress", "--bootstrap", "200", "--seed", "3"]  # fmt: skip
+    code = main(["eval", str(dataset), "--model", str(model), "--against", str(other), *common,
+                 "--json"])  # fmt: skip
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    a, b, d = doc, doc["against"], doc["difference"]
+    assert (a["model"], b["model"]) == (model.name, other.name)
+    assert a["images"] == b["images"] == 6
+    for r in (a, b):
+        for key in ("map50", "precision", "recall"):
+            low, high = r[f"{key}_ci"]
+            assert low <= r[key] <= high
+    assert d["map50"] == pytest.approx(a["map50"] - b["map50"])
+    assert d["map50_ci"][0] <= d["map50"] <= d["map50_ci"][1] and 0 <= d["a_better"] <= 1
+    code = main(["eval", str(dataset), "--model", str(model), "--against", str(other), *common])
+    table = capsys.readouterr().out
+    assert code == 0 and f"{model.name} − {other.name}" in table and "resamples" in table
+
+
+def test_eval_bad_bootstrap_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["eval", str(SHARED), "--bootstrap", "0"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sard: error: --bootstrap must be at least 1") and err.count("\n") == 1
+
+
+def test_eval_against_a_saved_run_with_other_options(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The baseline may use other options (here another size): save its matches, pair later."""
+    model = _real_model()
+    dataset = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches"
+    if not dataset.is_dir():
+        pytest.skip(f"{dataset} absent")
+    saved = tmp_path / "at416.json"
+    common = ["--split", "eval", "--limit", "5", "--model", str(model), "--tiling", "off",
+              "--no-progress", "--json"]  # fmt: skip
+    assert main(["eval", str(dataset), *common, "--size", "416", "--save-matches", str(saved)]) == 0
+    first = json.loads(capsys.readouterr().out)
+    code = main(["eval", str(dataset), *common, "--size", "640", "--against", str(saved),
+                 "--bootstrap", "100"])  # fmt: skip
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert (doc["size"], doc["against"]["size"]) == (640, 416)
+    assert doc["against"]["map50"] == pytest.approx(first["map50"])
+    assert doc["difference"]["map50"] == pytest.approx(doc["map50"] - first["map50"])
+
+    other_images = ["eval", str(dataset), *common, "--limit", "4", "--against", str(saved)]
+    assert main(other_images) == 2
+    assert "scored on other images" in capsys.readouterr().err
+    corrupt = tmp_path / "corrupt.json"
+    corrupt.write_text('{"format": "sard-eval-matches/1", "record": {}, "images": [{}]}')
+    for bad, reason in ((corrupt, "corrupt matches file"), (tmp_path / "none.json", "not found")):
+        assert main(["eval", str(dataset), *common, "--against", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert reason in err and err.count("\n") == 1

@@ -82,3 +82,17 @@ def test_shared_aerial_split_loads() -> None:
     samples = load_dataset(root, "eval")
     assert len(samples) == 76 and all(s.image.is_file() for s in samples)
     assert sum(len(s.boxes) for s in samples) > 0
+
+
+def test_a_detection_that_loses_its_person_at_iou_half_is_false(tmp_path: Path) -> None:
+    """Two equal-score boxes on one person: the first (IoU 0.6) takes it at 0.5, the exact one
+    is a duplicate there — though it alone would match at 0.75 (faster-coco-eval's matches of a
+    full run pool the thresholds; counting from them made both true)."""
+    image = tmp_path / "0.png"
+    cv2.imwrite(str(image), np.zeros((120, 160, 3), np.uint8))
+    samples = [Sample(image, [(0.5, 0.5, 0.25, 0.25)])]
+    person = (60.0, 45.0, 100.0, 75.0)
+    beside = (70.0, 45.0, 110.0, 75.0)
+    r = evaluate(lambda frame: [(beside, 0.9), (person, 0.9)], samples, 0.5, progress=False)
+    assert (r.detections, r.precision, r.recall) == (2, 0.5, 1.0)
+    assert [m.tp.tolist() for m in r.matches] == [[True, False]]

@@ -2,7 +2,11 @@
 
 DATASET is a YOLO folder (``images/``, ``labels/``), a ``data.yaml``, or with ``--split`` a
 folder plus a text file of image paths relative to it (``--split eval`` also finds
-``DATASET/splits/eval.txt``). Scored with faster-coco-eval.
+``DATASET/splits/eval.txt``). Scored with faster-coco-eval. ``--bootstrap N`` adds 95 %
+intervals from N resamples of the images. ``--against MODEL`` scores a second model on the
+same images with the same options, ``--against FILE.json`` takes a run saved with
+``--save-matches`` (any model and options, the same images), and adds the paired difference in
+mAP@0.5 (this run − the other) with its interval and the share of resamples this run won.
 """
 
 from __future__ import annotations
@@ -13,10 +17,16 @@ from pathlib import Path
 from typing import Any
 
 from sard.cli.detect import add_model_args, detect_config, load_detector
-from sard.cli.output import emit_json, emit_table
+from sard.cli.output import emit_json, emit_line, emit_table
+from sard.config.detect import DetectConfig
+from sard.detect.bootstrap import Bootstrap, ImageMatches, Interval, bootstrap, paired
 from sard.detect.detector import Settings
-from sard.detect.eval import EVAL_CONF, evaluate, load_dataset
-from sard.errors import EXIT_OK
+from sard.detect.eval import EVAL_CONF, Sample, evaluate, load_dataset
+from sard.detect.matches import load_matches, save_matches
+from sard.errors import EXIT_OK, UsageError
+
+AGAINST_RESAMPLES = 1000
+"""Resamples for ``--against`` when ``--bootstrap`` is not given."""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -27,16 +37,33 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.add_argument("--split", help="text file of image paths (or a name in DATASET/splits)")
     parser.add_argument("--limit", type=int, help="evaluate an evenly spread subset of N images")
     add_model_args(parser)
+    parser.add_argument(
+        "--against",
+        metavar="MODEL|FILE",
+        help="a second model, or a --save-matches file, to compare with (paired bootstrap)",
+    )
+    parser.add_argument(
+        "--save-matches", metavar="FILE", help="write the per-image matches (JSON) for --against"
+    )
+    parser.add_argument(
+        "--bootstrap",
+        type=int,
+        metavar="N",
+        help=f"95%% intervals from N image resamples (default: off; {AGAINST_RESAMPLES} "
+        "with --against)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="resampling seed (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(handler=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    cfg = detect_config(args)
+Scored = tuple[dict[str, Any], tuple[ImageMatches, ...]]
+
+
+def _score(cfg: DetectConfig, samples: list[Sample], args: argparse.Namespace) -> Scored:
     settings = dataclasses.replace(Settings.from_config(cfg), conf=EVAL_CONF, max_det=300)
     detector = load_detector(cfg, settings=settings)
-    samples = load_dataset(Path(args.dataset), args.split, limit=args.limit)
 
     def detect(frame: Any) -> list[tuple[tuple[float, float, float, float], float]]:
         return [(d.box, d.score) for d in detector.detect(frame, args.alt, args.hfov)]
@@ -50,8 +77,76 @@ def run(args: argparse.Namespace) -> int:
         "tiling": cfg.tiling,
         **result.as_dict(),
     }
+    return record, result.matches
+
+
+def _bounds(iv: Interval) -> list[float]:
+    return [iv.low, iv.high]
+
+
+def _range(value: Any) -> Any:
+    """A table cell: an interval as ``low–high``."""
+    if isinstance(value, list):
+        return "–".join(f"{v:.3f}" for v in value)
+    return value
+
+
+def _with_intervals(record: dict[str, Any], b: Bootstrap) -> dict[str, Any]:
+    return {
+        **record,
+        "bootstrap": b.resamples,
+        "map50_ci": _bounds(b.map50),
+        "precision_ci": _bounds(b.precision),
+        "recall_ci": _bounds(b.recall),
+    }
+
+
+def _is_saved(against: str | None) -> bool:
+    return against is not None and against.endswith(".json")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.bootstrap is not None and args.bootstrap < 1:
+        raise UsageError(f"--bootstrap must be at least 1, got {args.bootstrap}")
+    resamples = args.bootstrap or (AGAINST_RESAMPLES if args.against else 0)
+    saved = load_matches(Path(args.against)) if _is_saved(args.against) else None  # fail early
+    samples = load_dataset(Path(args.dataset), args.split, limit=args.limit)
+    runs = [_score(detect_config(args), samples, args)]
+    if args.save_matches:
+        save_matches(Path(args.save_matches), *runs[0])
+    if args.against:
+        if saved is None:
+            cfg = detect_config(argparse.Namespace(**{**vars(args), "model": args.against,
+                                                     "manifest": None}))  # fmt: skip
+            saved = _score(cfg, samples, args)
+        runs.append(saved)
+        if [m.image for m in runs[0][1]] != [m.image for m in runs[1][1]]:
+            raise UsageError(f"{args.against}: scored on other images than this run")
+    records = [record for record, _ in runs]
+    if resamples:
+        for i, (record, matches) in enumerate(runs):
+            b = bootstrap(matches, float(record["conf"]), resamples=resamples, seed=args.seed)
+            records[i] = _with_intervals(record, b)
+    difference: dict[str, Any] | None = None
+    if len(runs) == 2:
+        d = paired(runs[0][1], runs[1][1], resamples=resamples, seed=args.seed)
+        difference = {
+            "map50": d.map50.value,
+            "map50_ci": _bounds(d.map50),
+            "a_better": d.a_better,
+            "bootstrap": d.resamples,
+        }
     if args.json:
-        emit_json(record)
-    else:
-        emit_table([{k: v for k, v in record.items() if k not in ("dataset", "split")}])
+        emit_json({**records[0], "against": records[1], "difference": difference}
+                  if difference else records[0])  # fmt: skip
+        return EXIT_OK
+    emit_table([{k: _range(v) for k, v in r.items() if k not in ("dataset", "split")}
+                for r in records])  # fmt: skip
+    if difference is not None:
+        lo, hi = difference["map50_ci"]
+        emit_line(
+            f"mAP@0.5 {records[0]['model']} − {records[1]['model']}: {difference['map50']:+.3f} "
+            f"(95% {lo:+.3f} … {hi:+.3f}; ahead in {difference['a_better']:.0%} of "
+            f"{resamples} resamples)"
+        )
     return EXIT_OK

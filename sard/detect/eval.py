@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ import numpy as np
 from faster_coco_eval import COCO, COCOeval_faster
 from tqdm import tqdm
 
+from sard.detect.bootstrap import ImageMatches
 from sard.detect.quantize import IMAGE_EXT
 from sard.errors import InputError
 
@@ -54,9 +55,11 @@ class EvalResult:
     recall_medium: float
     unreadable: int
     seconds: float
+    matches: tuple[ImageMatches, ...] = field(default=(), repr=False, compare=False)
+    """Per readable image, in order: what `sard.detect.bootstrap` resamples."""
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {k: v for k, v in asdict(self).items() if k != "matches"}
 
 
 def _label_path(image: Path) -> Path:
@@ -158,6 +161,7 @@ def evaluate(
     gts: list[dict[str, Any]] = []
     dts: list[dict[str, Any]] = []
     unreadable = 0
+    spans: list[tuple[int, int, Sample]] = []  # per image: first detection, end, sample
     bar = tqdm(samples, desc="eval", unit="img", file=sys.stderr, disable=not progress)
     for image_id, sample in enumerate(bar, 1):
         frame = cv2.imread(str(sample.image), cv2.IMREAD_COLOR)
@@ -178,7 +182,9 @@ def evaluate(
                     "iscrowd": 0,
                 }
             )
-        for (x1, y1, x2, y2), score in detect(np.asarray(frame, dtype=np.uint8)):
+        first = len(dts)
+        found = sorted(detect(np.asarray(frame, dtype=np.uint8)), key=lambda d: -d[1])
+        for (x1, y1, x2, y2), score in found:
             if score >= EVAL_CONF:
                 dts.append(
                     {
@@ -188,6 +194,7 @@ def evaluate(
                         "bbox": [x1, y1, x2 - x1, y2 - y1],
                     }
                 )
+        spans.append((first, len(dts), sample))
     bar.close()
     if not images:
         raise InputError("no readable images in the dataset")
@@ -197,6 +204,15 @@ def evaluate(
     precision = tp / len(above) if above else 0.0
     recall = tp / len(gts) if gts else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    matches = tuple(
+        ImageMatches(
+            np.array([d["score"] for d in dts[lo:hi]], dtype=np.float64),
+            np.array([i in tp_ids for i in range(lo + 1, hi + 1)], dtype=bool),
+            len(sample.boxes),
+            str(sample.image),
+        )
+        for lo, hi, sample in spans
+    )
     return EvalResult(
         images=len(images),
         instances=len(gts),
@@ -213,6 +229,7 @@ def evaluate(
         recall_medium=stats["AR_medium"],
         unreadable=unreadable,
         seconds=time.perf_counter() - t0,
+        matches=matches,
     )
 
 
@@ -233,5 +250,12 @@ def _coco(
     ev.accumulate()
     ev.summarize()
     stats = {k: float(v) for k, v in ev.stats_as_dict.items()}
-    tp_ids = {int(k.split("_", 1)[0]) for k, iou in ev.eval["matched"].items() if iou >= 0.5}
+    # The matches of the full run pool all ten IoU thresholds (a detection that lost a person at
+    # 0.5 may win it at 0.75), so the verdicts at 0.5 come from a run at that threshold alone.
+    at50 = COCOeval_faster(gt, dt, "bbox", extra_calc=True, print_function=lambda *_: None)
+    at50.params.iouThrs = np.array([0.5])
+    at50.params.maxDets = [300]
+    at50.evaluate()
+    at50.accumulate()
+    tp_ids = {int(k.split("_", 1)[0]) for k in at50.eval["matched"]}
     return stats, tp_ids

@@ -1,0 +1,167 @@
+"""How sure an eval number is: bootstrap intervals for mAP@0.5, precision and recall.
+
+The eval splits sard is measured on are small (76 SeaDronesSee frames, 682 HIT-UAV frames), and
+two models a couple of points apart may differ by the luck of the split alone. Resampling the
+*images* with replacement (the unit the split was drawn in; boxes in one frame are not
+independent) and re-scoring gives a percentile interval; resampling both models with the same
+draws gives a paired interval for their difference, which is much tighter than two separate
+intervals because both models face the same hard frames.
+
+Re-scoring is cheap because COCO's matching is per image: a detection's true/false verdict at
+IoU 0.5 does not depend on the other images, so faster-coco-eval's matches are taken once and
+each resample only pools, sorts and integrates (COCO's 101-point interpolated AP, the same
+``AP_50`` faster-coco-eval reports; tests check the two agree).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+RECALL_POINTS = np.linspace(0.0, 1.0, 101)
+"""COCO's recall thresholds for interpolated AP."""
+
+LEVEL = 0.95
+"""Coverage of the reported percentile intervals."""
+
+
+@dataclass(frozen=True, slots=True)
+class ImageMatches:
+    """One image's detections (any order) with COCO's IoU-0.5 verdicts, and its person count."""
+
+    scores: NDArray[np.float64]
+    tp: NDArray[np.bool_]
+    instances: int
+    image: str = ""
+    """Which image (its path), so two models' matches can be checked to pair up."""
+
+
+@dataclass(frozen=True, slots=True)
+class Interval:
+    """A statistic on the whole split and its bootstrap percentile interval."""
+
+    value: float
+    low: float
+    high: float
+
+
+@dataclass(frozen=True, slots=True)
+class Bootstrap:
+    """Intervals for one model: mAP@0.5, and precision / recall at the operating threshold."""
+
+    resamples: int
+    map50: Interval
+    precision: Interval
+    recall: Interval
+
+
+@dataclass(frozen=True, slots=True)
+class Paired:
+    """model A − model B on the same resamples; ``a_better`` is the share of resamples A won."""
+
+    resamples: int
+    map50: Interval
+    a_better: float
+
+
+def average_precision(scores: NDArray[np.float64], tp: NDArray[np.bool_], instances: int) -> float:
+    """COCO's AP at one IoU threshold: the precision envelope read at 101 recall points."""
+    if instances == 0:
+        return float("nan")
+    if scores.size == 0:
+        return 0.0
+    order = np.argsort(-scores, kind="mergesort")
+    hits = tp[order]
+    tps = np.cumsum(hits, dtype=np.float64)
+    fps = np.cumsum(~hits, dtype=np.float64)
+    recall = tps / instances
+    precision = tps / (tps + fps + np.spacing(1))
+    envelope = np.maximum.accumulate(precision[::-1])[::-1]
+    at = np.searchsorted(recall, RECALL_POINTS, side="left")
+    reached = at < envelope.size
+    return float(envelope[at[reached]].sum() / RECALL_POINTS.size)
+
+
+class _Pool:
+    """The images' matches as flat arrays, so a resample is one fancy index."""
+
+    def __init__(self, images: Sequence[ImageMatches]) -> None:
+        if not images:
+            raise ValueError("no images to resample")
+        self.size = len(images)
+        self.counts = np.array([m.scores.size for m in images], dtype=np.int64)
+        self.starts = np.concatenate(([0], np.cumsum(self.counts)[:-1]))
+        self.scores = np.concatenate([m.scores for m in images]).astype(np.float64)
+        self.tp = np.concatenate([m.tp for m in images]).astype(bool)
+        self.instances = np.array([m.instances for m in images], dtype=np.int64)
+
+    def take(self, draw: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], int]:
+        counts = self.counts[draw]
+        total = int(counts.sum())
+        offsets = np.repeat(self.starts[draw] - np.cumsum(counts) + counts, counts)
+        index = offsets + np.arange(total)
+        return self.scores[index], self.tp[index], int(self.instances[draw].sum())
+
+    def stats(self, draw: NDArray[np.int64], conf: float) -> tuple[float, float, float]:
+        scores, tp, instances = self.take(draw)
+        above = scores >= conf
+        hits = int(np.count_nonzero(tp & above))
+        shown = int(np.count_nonzero(above))
+        precision = hits / shown if shown else 0.0
+        recall = hits / instances if instances else 0.0
+        return average_precision(scores, tp, instances), precision, recall
+
+
+def _draws(size: int, resamples: int, seed: int) -> NDArray[np.int64]:
+    if resamples < 1:
+        raise ValueError(f"resamples must be at least 1, got {resamples}")
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, size, size=(resamples, size), dtype=np.int64)
+
+
+def _interval(value: float, samples: NDArray[np.float64]) -> Interval:
+    tail = (1.0 - LEVEL) / 2 * 100
+    finite = samples[np.isfinite(samples)]
+    if finite.size == 0:
+        return Interval(value, float("nan"), float("nan"))
+    low, high = np.percentile(finite, [tail, 100 - tail])
+    return Interval(value, float(low), float(high))
+
+
+def bootstrap(
+    images: Sequence[ImageMatches], conf: float, *, resamples: int = 1000, seed: int = 0
+) -> Bootstrap:
+    """Percentile intervals over ``resamples`` draws of the images with replacement."""
+    pool = _Pool(images)
+    whole = pool.stats(np.arange(pool.size, dtype=np.int64), conf)
+    runs = np.array([pool.stats(d, conf) for d in _draws(pool.size, resamples, seed)])
+    return Bootstrap(
+        resamples,
+        *(_interval(whole[i], runs[:, i]) for i in range(3)),
+    )
+
+
+def paired(
+    a: Sequence[ImageMatches],
+    b: Sequence[ImageMatches],
+    *,
+    resamples: int = 1000,
+    seed: int = 0,
+) -> Paired:
+    """mAP@0.5 of A minus B, both scored on the same draws of the same images."""
+    if len(a) != len(b):
+        raise ValueError(f"the two models were scored on {len(a)} and {len(b)} images")
+    if [m.image for m in a] != [m.image for m in b]:
+        raise ValueError("the two models were scored on different images")
+    pa, pb = _Pool(a), _Pool(b)
+    every = np.arange(pa.size, dtype=np.int64)
+    whole = pa.stats(every, 0.0)[0] - pb.stats(every, 0.0)[0]
+    deltas = np.array(
+        [pa.stats(d, 0.0)[0] - pb.stats(d, 0.0)[0] for d in _draws(pa.size, resamples, seed)]
+    )
+    finite = deltas[np.isfinite(deltas)]
+    better = float(np.count_nonzero(finite > 0) / finite.size) if finite.size else float("nan")
+    return Paired(resamples, _interval(whole, deltas), better)
