@@ -7,17 +7,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from model_support import bundled_model
 
 from sard.config import parse_config
 from sard.detect.detector import Detector
-from sard.detect.store import BUNDLED_MODELS, DEFAULT_MODEL, resolve_model, store_dir
-
-
-def _bundled(kind: str) -> Path:
-    path = BUNDLED_MODELS[kind]
-    if not path.is_file():
-        pytest.skip(f"the project's {kind} model is not in this checkout ({path})")
-    return path
+from sard.detect.store import DEFAULT_MODEL, resolve_model, store_dir
 
 
 @pytest.fixture
@@ -31,7 +25,7 @@ def no_model_configured(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
 def test_each_kind_falls_back_to_the_projects_model_before_the_store(
     kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    own = _bundled(kind)
+    own = bundled_model(kind)
     assert resolve_model(None, kind) == own
     store_dir().mkdir(parents=True)
     (store_dir() / DEFAULT_MODEL).write_bytes(b"x")  # an installed store model comes after it
@@ -45,7 +39,7 @@ def test_each_kind_falls_back_to_the_projects_model_before_the_store(
 
 @pytest.mark.usefixtures("no_model_configured")
 def test_the_thermal_model_loads_and_runs_from_its_manifest() -> None:
-    thermal = _bundled("thermal")
+    thermal = bundled_model("thermal")
     cfg = parse_config({"camera": {"kind": "thermal"}, "detect": {"tiling": "off"}})
     det = Detector.from_config(cfg.detect, kind=cfg.camera.kind)
     assert det.path == thermal
@@ -73,7 +67,7 @@ def test_the_rgb_default_finds_the_labelled_people_on_land_and_sea(
     frame: str, shared_dir: Path
 ) -> None:
     """The RGB default on real eval frames: every labelled person found, no false alarm."""
-    rgb = _bundled("rgb")
+    rgb = bundled_model("rgb")
     image = shared_dir / "data/aerial" / frame
     if not image.is_file():
         pytest.skip(f"needs {image}")

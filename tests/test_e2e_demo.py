@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from model_support import bundled_model
 
 from sard.config import SardConfig, parse_config
 from sard.detect.store import BUNDLED_MODELS
@@ -80,18 +81,11 @@ def fresh_machine(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
 
 
-def _bundled(kind: str) -> Path:
-    path = BUNDLED_MODELS[kind]
-    if not path.is_file():
-        pytest.skip(f"the project's {kind} model is not in this checkout ({path})")
-    return path
-
-
 @pytest.mark.usefixtures("fresh_machine")
 async def test_rgb_demo_runs_on_the_projects_own_model(tmp_path: Path) -> None:
     """With nothing configured and nothing from ../shared, `sard demo` runs the RGB scene on
     the committed RGB model (models/rgb/, WiSE-FT YOLO11n): the default detects the person."""
-    _bundled("rgb")
+    bundled_model("rgb")
     assert default_scenario() == "demo"
     summary = await run_demo(workdir=tmp_path / "demo", scale=0.5, deadline_s=60)
     assert summary.passed, summary.reasons
@@ -112,7 +106,7 @@ async def test_thermal_demo_runs_on_the_projects_own_model(
     one CI run). So the alert is held to the demo's own bound, and the accuracy claim is made on
     the fused tracks: each person has one within a metre."""
     monkeypatch.setitem(BUNDLED_MODELS, "rgb", tmp_path / "no-rgb-model.onnx")
-    _bundled("thermal")
+    bundled_model("thermal")
     assert default_scenario() == "thermal"
     summary = await run_demo("thermal", workdir=tmp_path / "demo", deadline_s=60)
     assert summary.passed, summary.reasons
