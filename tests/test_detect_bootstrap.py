@@ -59,7 +59,7 @@ def _evaluate(blank: Path, scene: list[tuple[list[Box], Found]], conf: float) ->
 
 def _pooled(matches: tuple[ImageMatches, ...]) -> float:
     scores = np.concatenate([m.scores for m in matches])
-    tp = np.concatenate([m.tp for m in matches])
+    tp = np.concatenate([m.tp[0] for m in matches])
     return average_precision(scores, tp, sum(m.instances for m in matches))
 
 
@@ -68,7 +68,7 @@ def _pooled(matches: tuple[ImageMatches, ...]) -> float:
 def test_rescoring_reproduces_faster_coco_eval(
     blank: Path, scene: list[tuple[list[Box], Found]], conf: float
 ) -> None:
-    """AP@0.5 and P/R re-computed from the kept matches equal what faster-coco-eval reported."""
+    """mAP@0.5, mAP@0.5:0.95 and P/R re-computed from the kept matches equal faster-coco-eval's."""
     r = _evaluate(blank, scene, conf)
     assert len(r.matches) == len(scene)
     if r.instances == 0:
@@ -76,6 +76,7 @@ def test_rescoring_reproduces_faster_coco_eval(
     assert _pooled(r.matches) == pytest.approx(r.map50, abs=1e-9)
     whole = bootstrap(r.matches, conf, resamples=1)
     assert whole.map50.value == pytest.approx(r.map50, abs=1e-9)
+    assert whole.map50_95.value == pytest.approx(r.map50_95, abs=1e-9)
     assert whole.precision.value == pytest.approx(r.precision)
     assert whole.recall.value == pytest.approx(r.recall)
 
@@ -108,8 +109,10 @@ def test_interval_brackets_the_value_and_narrows_with_more_images() -> None:
 def test_same_seed_same_interval_other_seed_other_draws() -> None:
     matches = _matches(np.random.default_rng(3), 30, 0.6)
     a = bootstrap(matches, 0.25, resamples=200, seed=7)
-    assert a == bootstrap(matches, 0.25, resamples=200, seed=7)
+    again = bootstrap(matches, 0.25, resamples=200, seed=7)
+    assert (a.map50, a.precision, a.recall) == (again.map50, again.precision, again.recall)
     assert a.map50 != bootstrap(matches, 0.25, resamples=200, seed=8).map50
+    assert np.isnan(a.map50_95.value)  # only the 0.5 verdicts were given
 
 
 def test_paired_difference() -> None:
@@ -122,12 +125,15 @@ def test_paired_difference() -> None:
         for n in truth:
             hits = r.random(n) < skill
             scores = np.concatenate([r.uniform(0.5, 1.0, int(hits.sum())), r.uniform(0, 0.7, 2)])
-            out.append(ImageMatches(scores, np.arange(scores.size) < hits.sum(), n))
+            tp = np.arange(scores.size) < hits.sum()
+            out.append(ImageMatches(scores, np.tile(tp, (10, 1)), n))  # same at every IoU
         return out
 
     strong, weak = model(0.9, 5), model(0.4, 6)
     d = paired(strong, weak, resamples=300)
     assert d.map50.value > 0 and d.map50.low > 0 and d.a_better == 1.0
+    strict = (d.map50_95.value, d.map50_95.low, d.map50_95.high)
+    assert strict == pytest.approx((d.map50.value, d.map50.low, d.map50.high))  # all IoUs agreed
     same = paired(strong, strong, resamples=50)
     assert (same.map50.value, same.map50.low, same.map50.high, same.a_better) == (0, 0, 0, 0)
     with pytest.raises(ValueError, match="60 and 59 images"):

@@ -95,4 +95,4 @@ def test_a_detection_that_loses_its_person_at_iou_half_is_false(tmp_path: Path) 
     beside = (70.0, 45.0, 110.0, 75.0)
     r = evaluate(lambda frame: [(beside, 0.9), (person, 0.9)], samples, 0.5, progress=False)
     assert (r.detections, r.precision, r.recall) == (2, 0.5, 1.0)
-    assert [m.tp.tolist() for m in r.matches] == [[True, False]]
+    assert [m.tp[0].tolist() for m in r.matches] == [[True, False]]

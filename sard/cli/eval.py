@@ -6,7 +6,8 @@ folder plus a text file of image paths relative to it (``--split eval`` also fin
 intervals from N resamples of the images. ``--against MODEL`` scores a second model on the
 same images with the same options, ``--against FILE.json`` takes a run saved with
 ``--save-matches`` (any model and options, the same images), and adds the paired difference in
-mAP@0.5 (this run − the other) with its interval and the share of resamples this run won.
+mAP@0.5 and mAP@0.5:0.95 (this run − the other) with intervals, and the share of resamples
+in which this run's mAP@0.5 was higher.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def _with_intervals(record: dict[str, Any], b: Bootstrap) -> dict[str, Any]:
         **record,
         "bootstrap": b.resamples,
         "map50_ci": _bounds(b.map50),
+        "map50_95_ci": _bounds(b.map50_95),
         "precision_ci": _bounds(b.precision),
         "recall_ci": _bounds(b.recall),
     }
@@ -133,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
         difference = {
             "map50": d.map50.value,
             "map50_ci": _bounds(d.map50),
+            "map50_95": d.map50_95.value,
+            "map50_95_ci": _bounds(d.map50_95),
             "a_better": d.a_better,
             "bootstrap": d.resamples,
         }
@@ -143,10 +147,9 @@ def run(args: argparse.Namespace) -> int:
     emit_table([{k: _range(v) for k, v in r.items() if k not in ("dataset", "split")}
                 for r in records])  # fmt: skip
     if difference is not None:
-        lo, hi = difference["map50_ci"]
-        emit_line(
-            f"mAP@0.5 {records[0]['model']} − {records[1]['model']}: {difference['map50']:+.3f} "
-            f"(95% {lo:+.3f} … {hi:+.3f}; ahead in {difference['a_better']:.0%} of "
-            f"{resamples} resamples)"
-        )
+        names = f"{records[0]['model']} − {records[1]['model']}"
+        for label, key in (("mAP@0.5", "map50"), ("mAP@0.5:0.95", "map50_95")):
+            lo, hi = difference[f"{key}_ci"]
+            emit_line(f"{label} {names}: {difference[key]:+.3f} (95% {lo:+.3f} … {hi:+.3f})")
+        emit_line(f"ahead on mAP@0.5 in {difference['a_better']:.0%} of {resamples} resamples")
     return EXIT_OK

@@ -8,9 +8,9 @@ draws gives a paired interval for their difference, which is much tighter than t
 intervals because both models face the same hard frames.
 
 Re-scoring is cheap because COCO's matching is per image: a detection's true/false verdict at
-IoU 0.5 does not depend on the other images, so faster-coco-eval's matches are taken once and
-each resample only pools, sorts and integrates (COCO's 101-point interpolated AP, the same
-``AP_50`` faster-coco-eval reports; tests check the two agree).
+an IoU threshold does not depend on the other images, so faster-coco-eval's matches are taken
+once per threshold and each resample only pools, sorts and integrates (COCO's 101-point
+interpolated AP: the same ``AP_50`` and ``AP_all`` faster-coco-eval reports; tests check it).
 """
 
 from __future__ import annotations
@@ -24,16 +24,20 @@ from numpy.typing import NDArray
 RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 """COCO's recall thresholds for interpolated AP."""
 
+IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
+"""COCO's IoU thresholds; row 0 (0.5) is the one mAP@0.5, precision and recall use."""
+
 LEVEL = 0.95
 """Coverage of the reported percentile intervals."""
 
 
 @dataclass(frozen=True, slots=True)
 class ImageMatches:
-    """One image's detections (any order) with COCO's IoU-0.5 verdicts, and its person count."""
+    """One image's detections (any order), COCO's verdicts on them, and its person count."""
 
     scores: NDArray[np.float64]
     tp: NDArray[np.bool_]
+    """Shape (thresholds, detections): true at each of `IOU_THRESHOLDS` (or just row 0.5)."""
     instances: int
     image: str = ""
     """Which image (its path), so two models' matches can be checked to pair up."""
@@ -50,10 +54,11 @@ class Interval:
 
 @dataclass(frozen=True, slots=True)
 class Bootstrap:
-    """Intervals for one model: mAP@0.5, and precision / recall at the operating threshold."""
+    """Intervals for one model: mAP@0.5, mAP@0.5:0.95, precision / recall at the threshold."""
 
     resamples: int
     map50: Interval
+    map50_95: Interval
     precision: Interval
     recall: Interval
 
@@ -64,7 +69,9 @@ class Paired:
 
     resamples: int
     map50: Interval
+    map50_95: Interval
     a_better: float
+    """Share of resamples in which A's mAP@0.5 was higher."""
 
 
 def average_precision(scores: NDArray[np.float64], tp: NDArray[np.bool_], instances: int) -> float:
@@ -95,7 +102,7 @@ class _Pool:
         self.counts = np.array([m.scores.size for m in images], dtype=np.int64)
         self.starts = np.concatenate(([0], np.cumsum(self.counts)[:-1]))
         self.scores = np.concatenate([m.scores for m in images]).astype(np.float64)
-        self.tp = np.concatenate([m.tp for m in images]).astype(bool)
+        self.tp = np.concatenate([np.atleast_2d(m.tp) for m in images], axis=1).astype(bool)
         self.instances = np.array([m.instances for m in images], dtype=np.int64)
 
     def take(self, draw: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], int]:
@@ -103,16 +110,19 @@ class _Pool:
         total = int(counts.sum())
         offsets = np.repeat(self.starts[draw] - np.cumsum(counts) + counts, counts)
         index = offsets + np.arange(total)
-        return self.scores[index], self.tp[index], int(self.instances[draw].sum())
+        return self.scores[index], self.tp[:, index], int(self.instances[draw].sum())
 
-    def stats(self, draw: NDArray[np.int64], conf: float) -> tuple[float, float, float]:
+    def stats(self, draw: NDArray[np.int64], conf: float) -> tuple[float, float, float, float]:
+        """mAP@0.5, mAP@0.5:0.95 (NaN without every threshold's verdicts), precision, recall."""
         scores, tp, instances = self.take(draw)
         above = scores >= conf
-        hits = int(np.count_nonzero(tp & above))
+        hits = int(np.count_nonzero(tp[0] & above))
         shown = int(np.count_nonzero(above))
         precision = hits / shown if shown else 0.0
         recall = hits / instances if instances else 0.0
-        return average_precision(scores, tp, instances), precision, recall
+        aps = [average_precision(scores, row, instances) for row in tp]
+        strict = float(np.mean(aps)) if len(aps) == IOU_THRESHOLDS.size else float("nan")
+        return aps[0], strict, precision, recall
 
 
 def _draws(size: int, resamples: int, seed: int) -> NDArray[np.int64]:
@@ -138,10 +148,7 @@ def bootstrap(
     pool = _Pool(images)
     whole = pool.stats(np.arange(pool.size, dtype=np.int64), conf)
     runs = np.array([pool.stats(d, conf) for d in _draws(pool.size, resamples, seed)])
-    return Bootstrap(
-        resamples,
-        *(_interval(whole[i], runs[:, i]) for i in range(3)),
-    )
+    return Bootstrap(resamples, *(_interval(whole[i], runs[:, i]) for i in range(4)))
 
 
 def paired(
@@ -151,17 +158,22 @@ def paired(
     resamples: int = 1000,
     seed: int = 0,
 ) -> Paired:
-    """mAP@0.5 of A minus B, both scored on the same draws of the same images."""
+    """mAP@0.5 and mAP@0.5:0.95 of A minus B, both scored on the same draws of the images."""
     if len(a) != len(b):
         raise ValueError(f"the two models were scored on {len(a)} and {len(b)} images")
     if [m.image for m in a] != [m.image for m in b]:
         raise ValueError("the two models were scored on different images")
     pa, pb = _Pool(a), _Pool(b)
     every = np.arange(pa.size, dtype=np.int64)
-    whole = pa.stats(every, 0.0)[0] - pb.stats(every, 0.0)[0]
-    deltas = np.array(
-        [pa.stats(d, 0.0)[0] - pb.stats(d, 0.0)[0] for d in _draws(pa.size, resamples, seed)]
-    )
-    finite = deltas[np.isfinite(deltas)]
+
+    def delta(draw: NDArray[np.int64]) -> tuple[float, float]:
+        a_stats, b_stats = pa.stats(draw, 0.0), pb.stats(draw, 0.0)
+        return a_stats[0] - b_stats[0], a_stats[1] - b_stats[1]
+
+    whole = delta(every)
+    deltas = np.array([delta(d) for d in _draws(pa.size, resamples, seed)])
+    finite = deltas[np.isfinite(deltas[:, 0]), 0]
     better = float(np.count_nonzero(finite > 0) / finite.size) if finite.size else float("nan")
-    return Paired(resamples, _interval(whole, deltas), better)
+    return Paired(
+        resamples, _interval(whole[0], deltas[:, 0]), _interval(whole[1], deltas[:, 1]), better
+    )

@@ -21,7 +21,7 @@ import numpy as np
 from faster_coco_eval import COCO, COCOeval_faster
 from tqdm import tqdm
 
-from sard.detect.bootstrap import ImageMatches
+from sard.detect.bootstrap import IOU_THRESHOLDS, ImageMatches
 from sard.detect.quantize import IMAGE_EXT
 from sard.errors import InputError
 
@@ -198,16 +198,18 @@ def evaluate(
     bar.close()
     if not images:
         raise InputError("no readable images in the dataset")
-    stats, tp_ids = _coco(images, gts, dts)
+    stats, verdicts = _coco(images, gts, dts)
     above = [i for i, d in enumerate(dts, 1) if d["score"] >= conf]
-    tp = sum(1 for i in above if i in tp_ids)
+    tp = sum(1 for i in above if i in verdicts[0])
     precision = tp / len(above) if above else 0.0
     recall = tp / len(gts) if gts else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     matches = tuple(
         ImageMatches(
             np.array([d["score"] for d in dts[lo:hi]], dtype=np.float64),
-            np.array([i in tp_ids for i in range(lo + 1, hi + 1)], dtype=bool),
+            np.array(
+                [[i in v for i in range(lo + 1, hi + 1)] for v in verdicts], dtype=bool
+            ).reshape(len(verdicts), hi - lo),
             len(sample.boxes),
             str(sample.image),
         )
@@ -235,14 +237,14 @@ def evaluate(
 
 def _coco(
     images: list[dict[str, Any]], gts: list[dict[str, Any]], dts: list[dict[str, Any]]
-) -> tuple[dict[str, float], set[int]]:
-    """COCO stats and the ids (1-based, in ``dts`` order) of detections matched at IoU ≥ 0.5."""
+) -> tuple[dict[str, float], list[set[int]]]:
+    """COCO stats, and per IoU threshold the ids (1-based, ``dts`` order) of true detections."""
     gt = COCO({"images": images, "annotations": gts, "categories": [{"id": 1, "name": "person"}]})
     if not dts:
         zero = {
             k: 0.0 for k in ("AP_all", "AP_50", "AP_small", "AP_medium", "AR_small", "AR_medium")
         }
-        return zero, set()
+        return zero, [set() for _ in IOU_THRESHOLDS]
     dt = gt.loadRes([dict(d) for d in dts])
     ev = COCOeval_faster(gt, dt, "bbox", extra_calc=True, print_function=lambda *_: None)
     ev.params.maxDets = [1, 10, 300]
@@ -251,11 +253,13 @@ def _coco(
     ev.summarize()
     stats = {k: float(v) for k, v in ev.stats_as_dict.items()}
     # The matches of the full run pool all ten IoU thresholds (a detection that lost a person at
-    # 0.5 may win it at 0.75), so the verdicts at 0.5 come from a run at that threshold alone.
-    at50 = COCOeval_faster(gt, dt, "bbox", extra_calc=True, print_function=lambda *_: None)
-    at50.params.iouThrs = np.array([0.5])
-    at50.params.maxDets = [300]
-    at50.evaluate()
-    at50.accumulate()
-    tp_ids = {int(k.split("_", 1)[0]) for k in at50.eval["matched"]}
-    return stats, tp_ids
+    # 0.5 may win it at 0.75), so each threshold's verdicts come from a run at it alone.
+    verdicts = []
+    for threshold in IOU_THRESHOLDS:
+        one = COCOeval_faster(gt, dt, "bbox", extra_calc=True, print_function=lambda *_: None)
+        one.params.iouThrs = np.array([threshold])
+        one.params.maxDets = [300]
+        one.evaluate()
+        one.accumulate()
+        verdicts.append({int(k.split("_", 1)[0]) for k in one.eval["matched"]})
+    return stats, verdicts

@@ -3,7 +3,8 @@
 `sard eval --save-matches FILE` writes one; `sard eval --against FILE` reads it back and
 compares the current run with it image by image (`sard.detect.bootstrap.paired`). The file is
 JSON: the run's summary record (model, size, tiling, threshold, metrics) and, per readable
-image, its path, person count, and each detection's score and IoU-0.5 verdict.
+image, its path, person count, each detection's score, and its verdict at each of COCO's ten
+IoU thresholds (rows 0.5 … 0.95).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from sard.detect.bootstrap import ImageMatches
+from sard.detect.bootstrap import IOU_THRESHOLDS, ImageMatches
 from sard.errors import InputError
 
 FORMAT = "sard-eval-matches/1"
@@ -31,7 +32,7 @@ def save_matches(path: Path, record: dict[str, Any], matches: Sequence[ImageMatc
                 "image": m.image,
                 "instances": m.instances,
                 "scores": [round(float(s), 6) for s in m.scores],
-                "tp": [bool(t) for t in m.tp],
+                "tp": np.atleast_2d(m.tp).astype(bool).tolist(),
             }
             for m in matches
         ],
@@ -57,10 +58,10 @@ def load_matches(path: Path) -> tuple[dict[str, Any], tuple[ImageMatches, ...]]:
         out = []
         for entry in doc["images"]:
             scores = np.array(entry["scores"], dtype=np.float64)
-            tp = np.array(entry["tp"], dtype=bool)
+            tp = np.array(entry["tp"], dtype=bool).reshape(len(entry["tp"]), scores.size)
             instances = int(entry["instances"])
-            if scores.shape != tp.shape or scores.ndim != 1 or instances < 0:
-                raise ValueError("scores and tp differ in length, or a negative count")
+            if scores.ndim != 1 or tp.shape[0] not in (1, IOU_THRESHOLDS.size) or instances < 0:
+                raise ValueError("scores and tp do not agree, or a negative count")
             if not all(math.isfinite(s) for s in scores):
                 raise ValueError("a score is not finite")
             out.append(ImageMatches(scores, tp, instances, str(entry["image"])))
