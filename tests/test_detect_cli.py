@@ -130,11 +130,16 @@ def test_eval_against_a_second_model_with_paired_intervals(
     assert code == 0 and f"{model.name} − {other.name}" in table and "resamples" in table
 
 
-def test_eval_bad_bootstrap_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(["eval", str(SHARED), "--bootstrap", "0"])
-    assert code == 2
+@pytest.mark.parametrize(
+    ("option", "value", "least"),
+    [("--bootstrap", "0", 1), ("--limit", "-3", 1), ("--seed", "-1", 0)],
+)
+def test_eval_bad_numbers_exit_2(
+    option: str, value: str, least: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["eval", str(SHARED), option, value]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("sard: error: --bootstrap must be at least 1") and err.count("\n") == 1
+    assert err == f"sard: error: {option} must be at least {least}, got {value}\n"
 
 
 def test_eval_against_a_saved_run_with_other_options(

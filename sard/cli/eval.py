@@ -108,8 +108,10 @@ def _is_saved(against: str | None) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.bootstrap is not None and args.bootstrap < 1:
-        raise UsageError(f"--bootstrap must be at least 1, got {args.bootstrap}")
+    for option, value, least in (("--bootstrap", args.bootstrap, 1), ("--limit", args.limit, 1),
+                                 ("--seed", args.seed, 0)):  # fmt: skip
+        if value is not None and value < least:
+            raise UsageError(f"{option} must be at least {least}, got {value}")
     resamples = args.bootstrap or (AGAINST_RESAMPLES if args.against else 0)
     saved = load_matches(Path(args.against)) if _is_saved(args.against) else None  # fail early
     samples = load_dataset(Path(args.dataset), args.split, limit=args.limit)

@@ -1,4 +1,4 @@
-"""How sure an eval number is: bootstrap intervals for mAP@0.5, precision and recall.
+"""How sure an eval number is: bootstrap intervals for mAP, precision and recall.
 
 The eval splits sard is measured on are small (76 SeaDronesSee frames, 682 HIT-UAV frames), and
 two models a couple of points apart may differ by the luck of the split alone. Resampling the

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +59,7 @@ class EvalResult:
     """Per readable image, in order: what `sard.detect.bootstrap` resamples."""
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items() if k != "matches"}
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "matches"}
 
 
 def _label_path(image: Path) -> Path:
