@@ -86,6 +86,8 @@ class DemoSummary:
     scenario: str
     persons_planted: list[dict[str, float]]
     tracks: list[TrackResult]
+    persons_found_m: list[float | None]
+    """Per planted person: distance to the nearest confirmed track (None: no track at all)."""
     statustext_received: list[str]
     alerts_delivered: int
     alert_ids: list[str]
@@ -116,6 +118,7 @@ class DemoSummary:
             "scenario": self.scenario,
             "persons_planted": self.persons_planted,
             "tracks": [t.__dict__ for t in self.tracks],
+            "persons_found_m": [None if d is None else round(d, 3) for d in self.persons_found_m],
             "statustext_received": self.statustext_received,
             "alerts_delivered": self.alerts_delivered,
             "alert_ids": self.alert_ids,
@@ -317,6 +320,10 @@ async def run_demo(
         scenario=spec.scenario.name,
         persons_planted=[{"lat": p.lat_deg, "lon": p.lon_deg} for p in truth],
         tracks=tracks,
+        persons_found_m=[
+            min((ground_distance_m(p, _point(t.lat, t.lon)) for t in tracks), default=None)
+            for p in truth
+        ],
         statustext_received=texts,
         alerts_delivered=len(deliveries),
         alert_ids=ids,

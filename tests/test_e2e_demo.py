@@ -10,13 +10,11 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-import numpy as np
 import pytest
 from model_support import bundled_model
 
 from sard.config import SardConfig, parse_config
 from sard.detect.store import BUNDLED_MODELS
-from sard.track import GroundPoint, ground_distance_m
 from sitl.demo import MAX_FIX_ERROR_M, DemoFaults, default_scenario, run_demo
 
 pytestmark = pytest.mark.e2e
@@ -36,6 +34,7 @@ async def test_demo_passes_with_one_alert_near_the_person(model: str, tmp_path: 
     assert doc["tracks"] and all(
         {"lat", "lon", "sigma_m", "error_m"} <= t.keys() for t in doc["tracks"]
     )
+    assert len(doc["persons_found_m"]) == 1 and doc["persons_found_m"][0] < MAX_FIX_ERROR_M
     assert doc["annotated_frame"]
     assert await asyncio.to_thread(Path(doc["annotated_frame"]).is_file)
 
@@ -66,10 +65,6 @@ async def test_camera_cut_mid_flight(model: str, tmp_path: Path) -> None:
     )
     assert summary.passed, summary.reasons
     assert summary.camera_restarts >= 1
-
-
-def _point(lat: float, lon: float) -> GroundPoint:
-    return GroundPoint(lat, lon, np.zeros((2, 2)), 0.0)
 
 
 @pytest.fixture
@@ -113,7 +108,5 @@ async def test_thermal_demo_runs_on_the_projects_own_model(
     assert summary.alerts_delivered == 1 and len(summary.persons_planted) == 2
     assert summary.alert_error_m is not None and summary.alert_error_m <= MAX_FIX_ERROR_M
     assert all(t.error_m <= MAX_FIX_ERROR_M for t in summary.tracks)
-    for person in summary.persons_planted:
-        at = _point(person["lat"], person["lon"])
-        nearest = min(ground_distance_m(at, _point(t.lat, t.lon)) for t in summary.tracks)
-        assert nearest < 1.0, (person, summary.tracks)
+    found = summary.persons_found_m
+    assert len(found) == 2 and all(d is not None and d < 1.0 for d in found), summary.tracks

@@ -66,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
             {**t.__dict__, "lat": f"{t.lat:.7f}", "lon": f"{t.lon:.7f}"} for t in summary.tracks
         ]
         emit_table(rows, ["track_id", "lat", "lon", "sigma_m", "error_m", "hits"])
+        for n, found in enumerate(summary.persons_found_m, 1):
+            where = "no confirmed track" if found is None else f"nearest track {found:.2f} m"
+            emit_line(f"planted person {n}: {where}")
         for text in summary.statustext_received:
             emit_line(f"STATUSTEXT at the autopilot: {text}")
         emit_line(f"webhook deliveries: {summary.alerts_delivered} {summary.alert_ids}")
