@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,8 @@ from hypothesis import strategies as st
 
 from sard.detect.bootstrap import ImageMatches, average_precision, bootstrap, paired
 from sard.detect.eval import EvalResult, Sample, evaluate
+from sard.detect.matches import load_matches, save_matches
+from sard.errors import InputError
 
 W, H = 160, 120
 Box = tuple[float, float, float, float]
@@ -150,3 +153,20 @@ def test_edges() -> None:
         bootstrap([one], 0.25, resamples=0)
     with pytest.raises(ValueError, match="no images"):
         bootstrap([], 0.25)
+
+
+def test_saved_matches_round_trip_and_shape_checks(tmp_path: Path) -> None:
+    ten = np.tile(np.array([True, False]), (10, 1))
+    matches = [ImageMatches(np.array([0.9, 0.3]), ten, 1, "a.jpg"),
+               ImageMatches(np.zeros(0), np.zeros((10, 0), bool), 2, "b.jpg")]  # fmt: skip
+    path = tmp_path / "m.json"
+    save_matches(path, {"conf": 0.25, "model": "m.onnx"}, matches)
+    record, back = load_matches(path)
+    assert record["model"] == "m.onnx" and [m.image for m in back] == ["a.jpg", "b.jpg"]
+    assert all(np.array_equal(m.tp, n.tp) and np.array_equal(m.scores, n.scores)
+               for m, n in zip(matches, back, strict=True))  # fmt: skip
+    doc = json.loads(path.read_text())
+    doc["images"][0]["tp"] = [[True]] * 10  # one verdict per row for two scores
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="corrupt matches file"):
+        load_matches(path)

@@ -207,9 +207,7 @@ def evaluate(
     matches = tuple(
         ImageMatches(
             np.array([d["score"] for d in dts[lo:hi]], dtype=np.float64),
-            np.array(
-                [[i in v for i in range(lo + 1, hi + 1)] for v in verdicts], dtype=bool
-            ).reshape(len(verdicts), hi - lo),
+            np.array([[i in v for i in range(lo + 1, hi + 1)] for v in verdicts], dtype=bool),
             len(sample.boxes),
             str(sample.image),
         )

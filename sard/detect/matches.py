@@ -58,9 +58,10 @@ def load_matches(path: Path) -> tuple[dict[str, Any], tuple[ImageMatches, ...]]:
         out = []
         for entry in doc["images"]:
             scores = np.array(entry["scores"], dtype=np.float64)
-            tp = np.array(entry["tp"], dtype=bool).reshape(len(entry["tp"]), scores.size)
+            tp = np.array(entry["tp"], dtype=bool)
             instances = int(entry["instances"])
-            if scores.ndim != 1 or tp.shape[0] not in (1, IOU_THRESHOLDS.size) or instances < 0:
+            rows_ok = tp.ndim == 2 and tp.shape[0] in (1, IOU_THRESHOLDS.size)
+            if scores.ndim != 1 or not rows_ok or tp.shape[1] != scores.size or instances < 0:
                 raise ValueError("scores and tp do not agree, or a negative count")
             if not all(math.isfinite(s) for s in scores):
                 raise ValueError("a score is not finite")
