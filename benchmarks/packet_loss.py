@@ -57,6 +57,7 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
         async with TelemetryHub(cfg) as hub:
             await hub.wait_connected(timeout_s=15.0)
             await wait_for(lambda: hub.state().healthy, 15.0, "a healthy link")
+            await wait_for(lambda: hub.state().loss is not None, 15.0, "the loss count")
             n0, t0 = hub.state().streams["position"].count, time.monotonic()
             await asyncio.sleep(baseline_s)
             base_rate = (hub.state().streams["position"].count - n0) / (time.monotonic() - t0)

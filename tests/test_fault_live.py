@@ -142,10 +142,16 @@ async def test_secret_never_leaks_and_health_binds_loopback(
             await wait_for(lambda: len(list(copies.glob("*.json"))) == 1, 10.0, "operator copy")
             port = service.health_port
             async with aiohttp.ClientSession() as http:
+                # the alert may come before the loss count starts (WARM_UP_S after connecting)
+                for _ in range(50):
+                    async with http.get(f"http://127.0.0.1:{port}/metrics") as r:
+                        metrics = await r.text()
+                    counted = re.search(r"^sard_link_packets_received_total (\S+)$", metrics, re.M)
+                    if counted is not None and float(counted.group(1)) > 10:
+                        break
+                    await asyncio.sleep(0.1)
                 async with http.get(f"http://127.0.0.1:{port}/healthz") as r:
                     health = await r.text()
-                async with http.get(f"http://127.0.0.1:{port}/metrics") as r:
-                    metrics = await r.text()
             tcp = await asyncio.to_thread(Path("/proc/net/tcp").read_text, "ascii")
         finally:
             service.stop()
@@ -174,4 +180,5 @@ async def test_secret_never_leaks_and_health_binds_loopback(
     assert received is not None and float(received.group(1)) > 10, metrics
     assert re.search(r"^sard_link_packets_lost_total 0\.0$", metrics, re.M), metrics  # no loss
     assert re.search(r'^sard_link_stream_age_seconds\{stream="attitude"\} ', metrics, re.M)
+    assert re.search(r"^sard_link_up 1\.0$", metrics, re.M), metrics  # read at the scrape
     assert "packet loss 0.0 % over the last 60 s" in health, health

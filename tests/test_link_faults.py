@@ -90,7 +90,8 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     out = MavlinkOut(
         hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0, command_timeout_s=3.0)
     )
-    await asyncio.sleep(WARM_UP_S)  # the hub counts loss from then on
+    # the hub counts loss from WARM_UP_S after connecting
+    await wait_for(lambda: hub.state().loss is not None, WARM_UP_S + 5.0, "the loss count")
     before, sent0, dropped0 = hub.state().loss, fake.sent, fake.dropped
     fake.drop_fraction = 0.2
     t_end = time.monotonic() + seconds

@@ -49,16 +49,14 @@ class Metrics:
         )
         self.alerts = Counter("sard_alerts", "Alerts by outcome.", ["state"], registry=r)
         self.statustext = Counter("sard_statustext", "STATUSTEXT messages sent.", registry=r)
-        self.link_up = Gauge(
-            "sard_link_up", "1 while the autopilot heartbeat is fresh.", registry=r
-        )
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r
         )
 
     def watch_link(self, state: Callable[[], LinkState]) -> None:
-        """Export the link's stream ages and packet loss, read from ``state()`` at each scrape."""
+        """Export the link's state, stream ages and packet loss, read from ``state()`` at each
+        scrape (a gauge set by a periodic task would lag the link by its period)."""
         self.registry.register(_LinkCollector(state))
 
     def loop_lag_p99(self) -> tuple[float, int]:
@@ -89,6 +87,9 @@ class _LinkCollector(Collector):
 
     def collect(self) -> Iterator[CounterMetricFamily | GaugeMetricFamily]:
         s = self._state()
+        yield GaugeMetricFamily(
+            "sard_link_up", "1 while the autopilot heartbeat is fresh.", value=int(s.connected)
+        )
         age = GaugeMetricFamily(
             "sard_link_stream_age_seconds",
             "Age of the newest sample per stream.",

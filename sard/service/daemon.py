@@ -401,7 +401,6 @@ class Service:
                 log.info("service_ready")
             elif ready:
                 self.notifier.status(self._status_line())
-            self.metrics.link_up.set(1 if link else 0)
             await asyncio.sleep(1.0 if not ready else 5.0)
 
     async def _watchdog(self) -> None:

@@ -94,7 +94,9 @@ class LinkState:
     """Home lat, lon (deg), AMSL altitude (m)."""
     heading_deg: float | None
     loss: LossStats | None = None
-    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off."""
+    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off and
+    for the first `WARM_UP_S` after the autopilot appears (MAVSDK's own start-up exchange,
+    which it keeps from the loss counter, would read as loss)."""
 
     @property
     def healthy(self) -> bool:
@@ -137,6 +139,8 @@ class TelemetryHub:
         self._task: asyncio.Task[None] | None = None
         self._done = False
         self.loss = SequenceLoss(clock=clock) if config.measure_loss else None
+        self._loss_counting = False
+        """Set `WARM_UP_S` after the first connection; until then `state().loss` is None."""
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -205,7 +209,7 @@ class TelemetryHub:
             satellites=None if gps is None else gps[1].satellites,
             home=None if home is None else home[1],
             heading_deg=None if heading is None else float(heading[1]),
-            loss=None if self.loss is None else self.loss.stats(),
+            loss=self.loss.stats() if self.loss is not None and self._loss_counting else None,
         )
 
     def euler_deg(self) -> tuple[float, float, float] | None:
@@ -368,6 +372,7 @@ class TelemetryHub:
         await asyncio.sleep(WARM_UP_S)
         if self.loss is not None:
             self.loss.restart()
+            self._loss_counting = True
 
     async def _watch_connection(self, system: System) -> None:
         async with contextlib.aclosing(system.is_connected_state()) as states:

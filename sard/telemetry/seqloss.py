@@ -16,7 +16,8 @@ MAVSDK does not forward a message addressed only to itself (a COMMAND_ACK, a MIS
 for sard's upload): those leave a gap on the side socket although they arrived. The hub counts
 them through MAVSDK's MavlinkDirect subscription (`SequenceLoss.add_kept`), and each one
 cancels one gap. MAVSDK's own requests when an autopilot appears are answered before that
-subscription can exist, so the hub starts counting `WARM_UP_S` after the first connection.
+subscription can exist, so the hub starts counting `WARM_UP_S` after the first connection and
+reports no loss figures before then.
 """
 
 from __future__ import annotations
