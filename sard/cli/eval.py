@@ -124,16 +124,12 @@ def run(args: argparse.Namespace) -> int:
                                                      "manifest": None}))  # fmt: skip
             saved = _score(cfg, samples, args)
         runs.append(saved)
-        if [m.image for m in runs[0][1]] != [m.image for m in runs[1][1]]:
-            raise UsageError(f"{args.against}: scored on other images than this run")
-    records = [record for record, _ in runs]
-    if resamples:
-        for i, (record, matches) in enumerate(runs):
-            b = bootstrap(matches, float(record["conf"]), resamples=resamples, seed=args.seed)
-            records[i] = _with_intervals(record, b)
     difference: dict[str, Any] | None = None
-    if len(runs) == 2:
-        d = paired(runs[0][1], runs[1][1], resamples=resamples, seed=args.seed)
+    if len(runs) == 2:  # first: the check that both runs saw the same images is paired()'s
+        try:
+            d = paired(runs[0][1], runs[1][1], resamples=resamples, seed=args.seed)
+        except ValueError as err:
+            raise UsageError(f"{args.against}: {err}") from err
         difference = {
             "map50": d.map50.value,
             "map50_ci": _bounds(d.map50),
@@ -142,6 +138,11 @@ def run(args: argparse.Namespace) -> int:
             "a_better": d.a_better,
             "bootstrap": d.resamples,
         }
+    records = [record for record, _ in runs]
+    if resamples:
+        for i, (record, matches) in enumerate(runs):
+            b = bootstrap(matches, float(record["conf"]), resamples=resamples, seed=args.seed)
+            records[i] = _with_intervals(record, b)
     if args.json:
         emit_json({**records[0], "against": records[1], "difference": difference}
                   if difference else records[0])  # fmt: skip

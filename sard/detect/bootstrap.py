@@ -160,9 +160,9 @@ def paired(
 ) -> Paired:
     """mAP@0.5 and mAP@0.5:0.95 of A minus B, both scored on the same draws of the images."""
     if len(a) != len(b):
-        raise ValueError(f"the two models were scored on {len(a)} and {len(b)} images")
+        raise ValueError(f"the two runs were scored on other images: {len(a)} and {len(b)} images")
     if [m.image for m in a] != [m.image for m in b]:
-        raise ValueError("the two models were scored on different images")
+        raise ValueError("the two runs were scored on other images")
     pa, pb = _Pool(a), _Pool(b)
     every = np.arange(pa.size, dtype=np.int64)
 
