@@ -176,8 +176,7 @@ async def test_secret_never_leaks_and_health_binds_loopback(
     assert leaks == [], leaks
     assert listening == [f"0100007F:{port:04X}"], listening  # 127.0.0.1 only
     # the link's packet loss and stream ages are exported, read from the hub at the scrape
-    received = re.search(r"^sard_link_packets_received_total (\S+)$", metrics, re.M)
-    assert received is not None and float(received.group(1)) > 10, metrics
+    assert counted is not None and float(counted.group(1)) > 10, metrics  # the last scrape's
     assert re.search(r"^sard_link_packets_lost_total 0\.0$", metrics, re.M), metrics  # no loss
     assert re.search(r'^sard_link_stream_age_seconds\{stream="attitude"\} ', metrics, re.M)
     assert re.search(r"^sard_link_up 1\.0$", metrics, re.M), metrics  # read at the scrape
