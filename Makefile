@@ -1,15 +1,13 @@
 # sard — the two commands of the README's quick start are `make demo` and `make test`.
+# Both run on what the checkout carries: the project's own models (models/), its test data
+# (tests/data/). `$SARD_MODEL`, when a user sets it, points the demo and the live tests at
+# another model; ../shared, when it is beside the checkout, adds evaluations on external data.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-SHARED ?= ../shared
-STORE := $(or $(STATE_DIRECTORY),$(or $(XDG_DATA_HOME),$(HOME)/.local/share)/sard)/models
-DEFAULT_MODEL := yolox_nano_coco_dyn.onnx
-# The model for the demo and tests: $SARD_MODEL, else ../shared/models, else the model store.
-SARD_MODEL ?= $(firstword $(wildcard $(SHARED)/models/$(DEFAULT_MODEL) $(STORE)/$(DEFAULT_MODEL)))
-export SARD_MODEL
+MAVPROXY := .venv-mavproxy/bin/mavproxy.py
 
-.PHONY: venv test demo lint reliability clean model-check
+.PHONY: venv test demo lint reliability clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -19,12 +17,13 @@ $(BIN)/.installed: pyproject.toml
 
 venv: $(BIN)/.installed
 
-model-check:
-	@test -n "$(SARD_MODEL)" && test -f "$(SARD_MODEL)" || { \
-	  echo "sard: no detector model: download $(DEFAULT_MODEL) (YOLOX-nano COCO, Apache-2.0; see docs/detection.md) and put it in $(STORE)/ or set SARD_MODEL=/path/to/model.onnx" >&2; \
-	  exit 2; }
+# MAVProxy, a real ground station for the GCS end-to-end test, in its own venv: its GUI
+# dependencies clash with opencv-python-headless, so only what its headless core needs.
+$(MAVPROXY):
+	$(PY) -m venv .venv-mavproxy
+	.venv-mavproxy/bin/pip install -q --no-deps mavproxy pymavlink pyserial numpy defusedxml pynmeagps
 
-test: venv model-check
+test: venv $(MAVPROXY)
 	$(BIN)/pytest
 
 demo: venv
@@ -36,7 +35,7 @@ lint: venv
 	$(BIN)/mypy --strict sard tests sitl benchmarks
 
 # The long reliability runs (docs/reliability.md): ~1 h 45 min in all. Fast cases: pytest -m fault.
-reliability: venv model-check
+reliability: venv
 	nice -n 10 $(BIN)/python benchmarks/soak.py --minutes 30
 	nice -n 10 $(BIN)/python benchmarks/crashloop.py --kills 100
 	nice -n 10 $(BIN)/python benchmarks/packet_loss.py --minutes 10 --loss 0.05 0.20
@@ -44,4 +43,4 @@ reliability: venv model-check
 	nice -n 10 $(BIN)/python benchmarks/fuzz_mavlink.py --frames 1000000
 
 clean:
-	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache
+	rm -rf $(VENV) .venv-mavproxy .mypy_cache .ruff_cache .pytest_cache

@@ -35,15 +35,6 @@ from sitl.demo import DEFAULT_SCENARIO, demo_config, scenario_path
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 
-SHARED_MODEL = Path(__file__).resolve().parents[1].parent / "shared/models/yolox_nano_coco_dyn.onnx"
-
-
-def default_model() -> str | None:
-    """``$SARD_MODEL``, else the shared checkout's YOLOX-nano, else None (the model store)."""
-    env = os.environ.get("SARD_MODEL")
-    if env:
-        return env
-    return str(SHARED_MODEL) if SHARED_MODEL.is_file() else None
 
 
 @dataclass
@@ -82,7 +73,7 @@ async def live_peers(
 ) -> AsyncIterator[Peers]:
     """The fake autopilot and the receiver, up; yields them with the daemon's config."""
     spec = load_scene(scenario_path(scenario))
-    model_path = resolve_model(model or default_model())
+    model_path = resolve_model(model)  # None: $SARD_MODEL, then the project's model, then the store
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     link = free_udp_port()
     await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)

@@ -21,9 +21,8 @@ from typing import Any
 
 import pytest
 import structlog
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
+from data_support import SHARED
+from model_support import bundled_model
 
 THREAD_GRACE_S = 2.0
 ALLOWED_THREAD_PREFIXES: tuple[str, ...] = ()
@@ -135,9 +134,13 @@ def shared_dir() -> Path:
 
 
 @pytest.fixture
-def model(shared_dir: Path) -> str:
-    """The RGB detector for the live tests: ``$SARD_MODEL`` or ../shared's YOLOX-nano."""
-    path = Path(os.environ.get("SARD_MODEL") or shared_dir / "models/yolox_nano_coco_dyn.onnx")
-    if not path.is_file():
-        pytest.skip(f"needs the detector model at {path}")
-    return str(path)
+def model() -> str:
+    """The RGB detector for the service, demo, fault and health tests: ``$SARD_MODEL`` where the
+    user points elsewhere, else the project's own RGB model (``models/rgb/``). Never ../shared:
+    what these tests check is sard's behaviour, not one third-party model's."""
+    env = os.environ.get("SARD_MODEL")
+    if env:
+        if not Path(env).is_file():
+            pytest.fail(f"SARD_MODEL={env} is not a file", pytrace=False)
+        return env
+    return str(bundled_model("rgb"))

@@ -3,24 +3,24 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pytest
+from data_support import TEST_DATA, rendered_dataset
+from model_support import bundled_model
 
 from sard.cli.main import main
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-PANELS = SHARED / "data" / "images"
-
 
 def _real_model() -> Path:
-    env = os.environ.get("SARD_MODEL")
-    path = Path(env) if env else SHARED / "models" / "yolox_nano_coco_dyn.onnx"
-    if not path.is_file() or not PANELS.is_dir():
-        pytest.skip(f"needs a model at {path} and {PANELS} (set SARD_MODEL / mount ../shared)")
-    return path
+    return bundled_model("rgb")  # sard's own detector CLI, on the project's own model
+
+
+@pytest.fixture(scope="module")
+def labelled(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Rendered frames with exact person labels (`rendered_dataset`)."""
+    return rendered_dataset(tmp_path_factory.mktemp("labelled") / "orbit")
 
 
 def _lines(text: str) -> list[dict[str, object]]:
@@ -28,12 +28,16 @@ def _lines(text: str) -> list[dict[str, object]]:
 
 
 def test_detect_json_lines_and_bad_image(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    labelled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     model = _real_model()
     broken = tmp_path / "broken.png"
     broken.write_bytes(b"\x89PNG not really")
-    images = [str(PANELS / "panel1.png"), str(broken), str(PANELS / "panel2.png")]
+    images = [
+        str(labelled / "images/orbit_00.png"),
+        str(broken),
+        str(labelled / "images/orbit_01.png"),
+    ]
     code = main(["detect", *images, "--model", str(model), "--json", "--save",
                  str(tmp_path / "out")])  # fmt: skip
     out = _lines(capsys.readouterr().out)
@@ -41,11 +45,11 @@ def test_detect_json_lines_and_bad_image(
     assert [o["image"] for o in out] == images
     assert out[1] == {"image": str(broken), "error": "unreadable image"}
     first = out[0]
-    assert (first["width"], first["height"]) == (328, 259)
+    assert (first["width"], first["height"]) == (640, 360)
     dets = first["detections"]
     assert isinstance(dets, list) and dets and dets[0]["class"] == "person"
     assert set(dets[0]) == {"box", "score", "class"}
-    assert (tmp_path / "out" / "panel1.jpg").is_file()
+    assert (tmp_path / "out" / "orbit_00.jpg").is_file()
 
 
 def test_detect_missing_model_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -88,11 +92,10 @@ def test_bench_json_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
         assert {"model", "mode", "run_ms_median"} <= set(r)
 
 
-def test_eval_json_on_a_tiny_aerial_subset(capsys: pytest.CaptureFixture[str]) -> None:
-    model = _real_model()
-    dataset = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches"
-    if not dataset.is_dir():
-        pytest.skip(f"{dataset} absent")
+def test_eval_json_on_a_tiny_labelled_set(
+    labelled: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    model, dataset = _real_model(), labelled
     code = main(["eval", str(dataset), "--split", "eval", "--limit", "3", "--model", str(model),
                  "--size", "416", "--tiling", "off", "--no-progress", "--json"])  # fmt: skip
     assert code == 0
@@ -103,13 +106,9 @@ def test_eval_json_on_a_tiny_aerial_subset(capsys: pytest.CaptureFixture[str]) -
 
 
 def test_eval_against_a_second_model_with_paired_intervals(
-    capsys: pytest.CaptureFixture[str],
+    labelled: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    model = _real_model()
-    other = SHARED / "models" / "yolo11n_coco_dyn.onnx"
-    dataset = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches"
-    if not dataset.is_dir() or not other.is_file():
-        pytest.skip(f"{dataset} or {other} absent")
+    model, other, dataset = _real_model(), bundled_model("thermal"), labelled
     common = ["--split", "eval", "--limit", "6", "--size", "416", "--tiling", "off",
               "--no-progress", "--bootstrap", "200", "--seed", "3"]  # fmt: skip
     code = main(["eval", str(dataset), "--model", str(model), "--against", str(other), *common,
@@ -137,19 +136,16 @@ def test_eval_against_a_second_model_with_paired_intervals(
 def test_eval_bad_numbers_exit_2(
     option: str, value: str, least: int, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main(["eval", str(SHARED), option, value]) == 2
+    assert main(["eval", str(TEST_DATA), option, value]) == 2
     err = capsys.readouterr().err
     assert err == f"sard: error: {option} must be at least {least}, got {value}\n"
 
 
 def test_eval_against_a_saved_run_with_other_options(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    labelled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The baseline may use other options (here another size): save its matches, pair later."""
-    model = _real_model()
-    dataset = SHARED / "data" / "aerial" / "uav-sar-mountains-beaches"
-    if not dataset.is_dir():
-        pytest.skip(f"{dataset} absent")
+    model, dataset = _real_model(), labelled
     saved = tmp_path / "at416.json"
     common = ["--split", "eval", "--limit", "5", "--model", str(model), "--tiling", "off",
               "--no-progress", "--json"]  # fmt: skip

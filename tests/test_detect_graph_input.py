@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
+from data_support import SHARED
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from onnx import TensorProto, helper
@@ -18,22 +19,22 @@ from sard.detect import graph_input
 from sard.detect.detector import Detector, Settings
 from sard.detect.manifest import Manifest, find_manifest, sha256_file
 from sard.detect.preprocess import Letterboxer, interpolation
+from sard.detect.store import BUNDLED_MODELS
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.errors import ModelError
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-THERMAL = REPO / "models" / "thermal" / "yolo11n-hituav-thermal.onnx"
+from sitl.demo import scenario_path
+from sitl.scene import SceneRenderer, load_scene
 
 
 def _real_models() -> list[Path]:
-    paths = [SHARED / "models" / n for n in ("yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx")]
-    return [p for p in (*paths, THERMAL) if p.is_file()]
+    """The project's two models, and ../shared's COCO ones where that folder is beside us."""
+    coco = [SHARED / "models" / n for n in ("yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx")]
+    return [p for p in (*BUNDLED_MODELS.values(), *coco) if p.is_file()]
 
 
 @pytest.mark.parametrize("path", _real_models(), ids=lambda p: p.name)
 def test_adapted_graph_gives_the_float_graphs_output(path: Path) -> None:
-    """Each real model (YOLOX: BGR raw; YOLO11n COCO and the thermal model: RGB /255): the same
+    """Each real model (YOLOX: BGR raw; the YOLO11n ones: RGB /255): the same
     frame as the Python float blob into the file, and as uint8 into the adapted graph."""
     model = onnx.load(str(path))
     man, _ = find_manifest(path, {p.key: p.value for p in model.metadata_props},
@@ -164,15 +165,15 @@ def test_detector_adapts_and_falls_back_with_the_same_detections(tmp_path: Path)
 
 @pytest.mark.parametrize("path", _real_models(), ids=lambda p: p.name)
 def test_real_detector_finds_the_same_people_either_way(path: Path) -> None:
-    image = SHARED / "data" / "images" / "panel1.png"
-    if not image.is_file():
-        pytest.skip(f"{image} absent")
-    frame = np.asarray(cv2.imread(str(image), cv2.IMREAD_COLOR), np.uint8)
+    """The demo scene at 15 m, tiled, at a low threshold so that there is plenty to compare."""
+    frame = SceneRenderer(load_scene(scenario_path("demo")), width=640, height=360).render(10.0)
+    frame = frame.image
     adapted = Detector.load(path, settings=Settings(tiling="2x2", conf=0.05, uint8_input=True))
     assert adapted.uint8_input
     a = adapted.detect(frame)
     b = Detector.load(path, settings=Settings(tiling="2x2", conf=0.05, uint8_input=False))
     want = b.detect(frame).detections
+    assert want  # the person at least
     assert len(a.detections) == len(want)
     for d, e in zip(a.detections, want, strict=True):
         assert d.box == pytest.approx(e.box, abs=0.05) and d.score == pytest.approx(

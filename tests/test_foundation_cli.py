@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import structlog
+from data_support import PAPER_MEASUREMENTS
 
 from sard.cli import check as check_cmd
 from sard.cli.docs import cli_markdown
@@ -114,9 +115,9 @@ def test_logs_are_json_lines_with_bound_context(tmp_path: Path) -> None:
     )
 
 
-def test_closed_stdout_pipe_is_quiet_exit_141(shared_dir: Path, tmp_path: Path) -> None:
+def test_closed_stdout_pipe_is_quiet_exit_141(tmp_path: Path) -> None:
     """Output far larger than a pipe buffer, and a reader that leaves after 10 bytes."""
-    rows = (shared_dir / "data" / "paper-geolocation" / "measurements.csv").read_text("utf-8")
+    rows = PAPER_MEASUREMENTS.read_text("utf-8")
     header, *body = rows.splitlines()
     big = tmp_path / "big.csv"
     big.write_text("\n".join([header, *(body * 400)]) + "\n", encoding="utf-8")

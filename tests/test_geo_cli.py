@@ -13,13 +13,12 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 import pytest
+from data_support import PAPER_MEASUREMENTS
 
 from sard.cli.main import main
 from sard.config import load_config
 from sard.geo import Intrinsics, orientation_from_angles, project
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-MEASUREMENTS = SHARED / "data" / "paper-geolocation" / "measurements.csv"
 TARGET = (50.294249, 18.673323)
 
 HEADER = ["id", "lat", "lon", "alt_m", "yaw_deg", "gimbal_pitch_deg", "u", "v", "width",
@@ -150,9 +149,8 @@ def test_stdin_to_stdout_in_a_subprocess(tmp_path: Path) -> None:
     assert [r["status"] for r in out] == ["ok", "invalid: pixel outside the image"]
 
 
-@pytest.mark.skipif(not MEASUREMENTS.is_file(), reason=f"no shared data at {MEASUREMENTS}")
 def test_make_demo_command(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["geolocate", "--input", str(MEASUREMENTS), "--fuse"]) == 0
+    assert main(["geolocate", "--input", str(PAPER_MEASUREMENTS), "--fuse"]) == 0
     out = _read(capsys.readouterr().out)
     assert [r["n"] for r in out] == ["15"] * 4
     for r in out:

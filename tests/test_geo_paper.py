@@ -1,28 +1,21 @@
-"""The paper's 60 measurements (../shared/data/paper-geolocation/measurements.csv)."""
+"""The paper's 60 measurements (its Table IX; carried in tests/data/paper/, see its README)."""
 
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import numpy as np
 import pymap3d
 import pytest
+from data_support import PAPER_MEASUREMENTS
 
 from sard.geo import Observations, fuse_fixes
 from sard.geo.observations import rows_to_columns
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-MEASUREMENTS = SHARED / "data" / "paper-geolocation" / "measurements.csv"
-
-pytestmark = pytest.mark.skipif(
-    not MEASUREMENTS.is_file(), reason=f"the paper's measurements are not at {MEASUREMENTS}"
-)
-
 
 @pytest.fixture(scope="module")
 def table() -> tuple[Observations, dict[str, list[str]]]:
-    with MEASUREMENTS.open(encoding="utf-8") as fh:
+    with PAPER_MEASUREMENTS.open(encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
     columns = rows_to_columns(rows[0], rows[1:])
     return Observations.from_columns(columns, len(rows) - 1), columns

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import socket
 from pathlib import Path
 
@@ -59,8 +58,7 @@ def test_running_daemon_answers(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert out.strip().endswith("status: degraded")
 
 
-async def test_standalone_all_checks_against_real_peers(shared_dir: Path, tmp_path: Path) -> None:
-    model = os.environ.get("SARD_MODEL") or str(shared_dir / "models/yolox_nano_coco_dyn.onnx")
+async def test_standalone_all_checks_against_real_peers(model: str, tmp_path: Path) -> None:
     frames = tmp_path / "frames"
     frames.mkdir()
     cv2.imwrite(str(frames / "0.png"), np.full((120, 160, 3), 90, np.uint8))

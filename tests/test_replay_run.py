@@ -11,11 +11,11 @@ from typing import Any
 import pytest
 
 from sard.cli.main import main
+from sard.detect.store import BUNDLED_MODELS
 from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-MODEL = SHARED / "models" / "yolox_nano_coco_dyn.onnx"
-needs_model = pytest.mark.skipif(not MODEL.is_file(), reason="../shared/models/ is not present")
+MODEL = BUNDLED_MODELS["rgb"]
+"""The project's own RGB model: what the replay of a rendered clip is about is sard, not a model."""
 
 SCENE = {
     "name": "replay-test",
@@ -52,7 +52,6 @@ def run_replay(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, Any
     return code, json.loads(out) if code == 0 else None, err
 
 
-@needs_model
 def test_replay_finds_the_person_within_a_metre(
     clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
@@ -82,7 +81,6 @@ def test_replay_finds_the_person_within_a_metre(
     assert Path(shot).is_file()
 
 
-@needs_model
 def test_replay_from_a_csv_log_agrees(
     clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
@@ -97,7 +95,6 @@ def test_replay_from_a_csv_log_agrees(
     assert track["error_m"] < 1.0
 
 
-@needs_model
 def test_bad_inputs_exit_2_with_one_line(
     clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
@@ -143,7 +140,6 @@ def zoomed_clip(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     }
 
 
-@needs_model
 def test_replay_applies_the_srt_digital_zoom(
     zoomed_clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:

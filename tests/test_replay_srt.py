@@ -1,4 +1,4 @@
-"""DJI .SRT and CSV/JSONL telemetry: the real shared file, other models' variants, bad lines."""
+"""DJI .SRT and CSV/JSONL telemetry: a real Air 3S file (tests/data/dji/), other models' variants, bad lines."""
 
 # ruff: noqa: E501  (the SRT fixtures keep DJI's own long lines verbatim)
 
@@ -9,18 +9,15 @@ import math
 from pathlib import Path
 
 import pytest
+from data_support import DJI_SRT
 
 from sard.errors import InputError
 from sard.replay.srt import parse_srt_text, read_srt
 from sard.replay.telemetry import read_flight_log
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-DEMO_SRT = SHARED / "data" / "dji" / "Demo_15m90d_Data.srt"
 
-
-@pytest.mark.skipif(not DEMO_SRT.is_file(), reason="../shared/data/dji/ is not present")
 def test_the_real_air3s_file() -> None:
-    log = read_srt(DEMO_SRT)
+    log = read_srt(DJI_SRT)
     assert log.warnings == []
     assert len(log.samples) == 450
     first, last = log.samples[0], log.samples[-1]
@@ -32,7 +29,7 @@ def test_the_real_air3s_file() -> None:
     assert math.isnan(first.gimbal_pitch_deg)  # this model writes no gimbal angles
     assert first.timestamp is not None and first.timestamp.isoformat() == "2025-05-24T14:30:44"
     assert last.t_end == pytest.approx(14.99)
-    flight = read_flight_log(DEMO_SRT)
+    flight = read_flight_log(DJI_SRT)
     assert flight.kind == "srt" and flight.t_end == pytest.approx(14.99)
     mid = flight.at(7.5)
     assert mid is not None and 50.29 < mid.lat_deg < 50.30

@@ -1,21 +1,23 @@
-"""The whole daemon on loopback: a real aerial frame with a person, the fake autopilot, a real
-webhook receiver verifying signatures. One alert per session, STATUSTEXT at the autopilot."""
+"""The whole daemon on loopback: a rendered frame with a person (the demo scene at 15 m), the
+fake autopilot, a real webhook receiver verifying signatures. One alert per session, STATUSTEXT
+at the autopilot."""
 
 from __future__ import annotations
 
 import asyncio
-import os
 import re
-import shutil
 from pathlib import Path
 
+import cv2
 import pytest
 
 from sard.alerts.receiver import Receiver
 from sard.config import parse_config
 from sard.service.wiring import build_service
+from sitl.demo import scenario_path
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 from sitl.scenario import Flight, Scenario
+from sitl.scene import SceneRenderer, load_scene
 
 pytestmark = pytest.mark.e2e
 
@@ -33,21 +35,21 @@ async def until(pred: object, within_s: float, what: str) -> None:
 
 
 async def test_one_alert_per_session_and_statustext(
-    shared_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    model: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    model = os.environ.get("SARD_MODEL") or str(shared_dir / "models/yolox_nano_coco_dyn.onnx")
     frames = tmp_path / "frames"
     frames.mkdir()
-    shutil.copy(shared_dir / "data/images/panel1.png", frames / "0.png")  # a person at 0.42
+    scene = SceneRenderer(load_scene(scenario_path("demo")), width=640, height=360)
+    assert cv2.imwrite(str(frames / "0.png"), scene.render(10.0).image)  # one person, 0.7
     monkeypatch.setenv("SARD_WEBHOOK_SECRET", SECRET)
     link = free_udp_port()
     async with Receiver(SECRET) as rx:
         cfg = parse_config(
             {
                 "service": {"state_dir": str(tmp_path / "state")},
-                "camera": {"source": str(frames), "fps": 5.0, "loop": True, "width": 328,
-                           "height": 259},
-                "detect": {"model": model, "tiling": "off", "input_size": 320},
+                "camera": {"source": str(frames), "fps": 5.0, "loop": True, "width": 640,
+                           "height": 360},
+                "detect": {"model": model, "tiling": "off", "input_size": 640},
                 "telemetry": {"connect": f"udpin://127.0.0.1:{link}"},
                 "mavlink": {"statustext_interval_s": 1.0},
                 "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.2, "geocode": False},

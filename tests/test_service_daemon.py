@@ -4,7 +4,6 @@ folder), the real ONNX model, a fake NOTIFY_SOCKET and the health endpoint over 
 from __future__ import annotations
 
 import asyncio
-import os
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,14 +23,6 @@ from sitl.scenario import Flight, Scenario
 pytestmark = pytest.mark.e2e
 
 HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=20.0))
-
-
-def model_path(shared: Path) -> str:
-    env = os.environ.get("SARD_MODEL")
-    path = Path(env) if env else shared / "models" / "yolox_nano_coco_dyn.onnx"
-    if not path.is_file():
-        pytest.skip(f"needs the detector model at {path}")
-    return str(path)
 
 
 @pytest.fixture
@@ -79,10 +70,10 @@ async def next_message(sock: socket.socket, within_s: float) -> str:
 
 
 async def test_ready_health_watchdog_and_graceful_stop(
-    shared_dir: Path, frames_dir: Path, notify_socket: socket.socket, tmp_path: Path
+    model: str, frames_dir: Path, notify_socket: socket.socket, tmp_path: Path
 ) -> None:
     port = free_udp_port()
-    cfg = daemon_config(port, frames_dir, model_path(shared_dir), tmp_path / "state")
+    cfg = daemon_config(port, frames_dir, model, tmp_path / "state")
     notifier = Notifier(notify_socket.getsockname(), watchdog_usec=1_000_000)
     service = Service(cfg, notifier=notifier)
     with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER):
@@ -127,10 +118,10 @@ class _BrokenSender:
 
 
 async def test_a_programming_error_stops_the_service_naming_the_task(
-    shared_dir: Path, frames_dir: Path, tmp_path: Path
+    model: str, frames_dir: Path, tmp_path: Path
 ) -> None:
     port = free_udp_port()
-    cfg = daemon_config(port, frames_dir, model_path(shared_dir), tmp_path / "state")
+    cfg = daemon_config(port, frames_dir, model, tmp_path / "state")
     service = Service(cfg, alerts_factory=lambda _hub, _metrics: _BrokenSender())
     with (
         FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER),

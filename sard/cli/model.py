@@ -42,7 +42,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = msub.add_parser("install", help="copy or download a model into the store")
     p.add_argument("source", help="a local path or an http(s) URL")
     p.add_argument("--sha256", required=True, help="expected sha256 (hex)")
-    p.add_argument("--dest", help=f"store folder (default: {store_dir()})")
+    p.add_argument(
+        "--dest",
+        help="store folder (default: the model store, $STATE_DIRECTORY/models, else "
+        "$XDG_DATA_HOME/sard/models, else ~/.local/share/sard/models)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_install)
