@@ -39,8 +39,10 @@ def test_clean_sync():
 
 
 def test_guards_catch_each_leak(pytester: pytest.Pytester) -> None:
-    conftest = Path(__file__).with_name("conftest.py").read_text(encoding="utf-8")
-    pytester.makeconftest(conftest)
+    here = Path(__file__).parent
+    pytester.makeconftest((here / "conftest.py").read_text(encoding="utf-8"))
+    for helper in ("data_support", "model_support"):  # what conftest imports
+        pytester.makepyfile(**{helper: (here / f"{helper}.py").read_text(encoding="utf-8")})
     pytester.makeini(
         "[pytest]\nasyncio_mode = auto\nasyncio_default_fixture_loop_scope = function\n"
     )
