@@ -142,7 +142,7 @@ async def test_secret_never_leaks_and_health_binds_loopback(
             await wait_for(lambda: len(list(copies.glob("*.json"))) == 1, 10.0, "operator copy")
             port = service.health_port
             async with aiohttp.ClientSession() as http:
-                # the alert may come before the loss count starts (WARM_UP_S after connecting)
+                # the alert may come before ten messages are counted
                 for _ in range(50):
                     async with http.get(f"http://127.0.0.1:{port}/metrics") as r:
                         metrics = await r.text()

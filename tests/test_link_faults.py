@@ -14,7 +14,6 @@ import pytest
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import PoseUnavailable, TelemetryHub
-from sard.telemetry.seqloss import WARM_UP_S
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
@@ -90,8 +89,7 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     out = MavlinkOut(
         hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0, command_timeout_s=3.0)
     )
-    # the hub counts loss from WARM_UP_S after connecting
-    await wait_for(lambda: hub.state().loss is not None, WARM_UP_S + 5.0, "the loss count")
+    await wait_for(lambda: hub.state().loss is not None, 5.0, "the loss count")
     before, sent0, dropped0 = hub.state().loss, fake.sent, fake.dropped
     fake.drop_fraction = 0.2
     t_end = time.monotonic() + seconds

@@ -12,7 +12,6 @@ import pytest
 from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
-from sard.telemetry.seqloss import WARM_UP_S
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
@@ -83,16 +82,17 @@ async def test_values_arrive_and_match_the_flown_pose(
     assert euler is not None and _angle_diff(euler[2] % 360, euler_deg(pose.q)[0]) < 10
 
 
-async def test_loss_is_reported_only_after_the_start_up_exchange(hub: TelemetryHub) -> None:
-    # MAVSDK answers its own start-up requests before sard can see them: counted then, those
-    # replies read as lost messages on a perfect link (the CI failure of stop 13's successor)
-    assert hub.state().loss is None
-    waited = await wait_for(lambda: hub.state().loss is not None, WARM_UP_S + 3.0, "loss count")
-    assert waited > WARM_UP_S - 0.5
-    await asyncio.sleep(1.0)
+async def test_loss_counts_the_start_up_exchange_and_loses_nothing(hub: TelemetryHub) -> None:
+    """sard owns the link's socket, so every frame is counted from the first one on, the
+    replies to MAVSDK's own start-up requests included (through the old forwarding side socket
+    those went missing and read as loss on a perfect link: the CI failure of stop 13)."""
+    assert hub.state().loss is not None
+    await asyncio.sleep(1.5)
     loss = hub.state().loss
     assert loss is not None and loss.received > 20, loss
-    assert loss.lost == 0 and loss.window_loss == 0.0, loss  # loopback loses nothing
+    assert loss.lost == 0 and loss.window_loss == 0.0 and loss.duplicates == 0, loss
+    sock = hub.state().socket
+    assert sock is not None and sock.foreign == 0 and sock.peer is not None
 
 
 async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot) -> None:

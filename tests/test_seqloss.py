@@ -8,8 +8,16 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav2
 
-from sard.service.daemon import _link_loss_check
-from sard.telemetry.seqloss import OWN_SOURCE, LossStats, SequenceLoss, frame_headers
+from sard.service.daemon import _link_check
+from sard.telemetry.hub import LinkState
+from sard.telemetry.seqloss import (
+    LATE_WINDOW,
+    OWN_SOURCE,
+    LossStats,
+    SequenceLoss,
+    frame_headers,
+)
+from sard.telemetry.udplink import LinkCounters
 
 
 class Clock:
@@ -54,9 +62,10 @@ def test_junk_yields_nothing() -> None:
 
 @given(st.lists(st.booleans(), min_size=1, max_size=2000), st.integers(0, 255))
 def test_gaps_count_exactly_what_was_lost(kept: list[bool], start: int) -> None:
-    """Any loss pattern, across 8-bit wrap-arounds, as long as < 256 go missing in a row."""
-    if not kept[0] or "F" * 255 in "".join("T" if k else "F" for k in kept):
-        kept = [True, *kept[:254]]
+    """Any loss pattern, across 8-bit wrap-arounds, as long as fewer than 256 - LATE_WINDOW
+    go missing in a row (more would read as a late datagram)."""
+    if not kept[0] or "F" * (255 - LATE_WINDOW) in "".join("T" if k else "F" for k in kept):
+        kept = [True, *kept[: 254 - LATE_WINDOW]]
     clock, loss = Clock(), SequenceLoss(clock=Clock())
     loss._clock = clock
     last_kept = max(i for i, k in enumerate(kept) if k)
@@ -76,7 +85,7 @@ def test_components_are_counted_apart_and_own_messages_ignored() -> None:
         loss.add(1, 1, seq)
     for seq in (100, 101):  # gimbal, own counter: none lost
         loss.add(1, 154, seq)
-    for seq in (0, 50, 200):  # sard's own heartbeats come back on the side socket
+    for seq in (0, 50, 200):  # sard's own heartbeats, echoed back by a router
         loss.add(*OWN_SOURCE, seq)
     s = loss.stats()
     assert (s.received, s.lost) == (5, 1)
@@ -116,31 +125,50 @@ def test_bad_settings_are_refused(kw: dict[str, float]) -> None:
         SequenceLoss(**kw)  # type: ignore[arg-type]
 
 
-def test_messages_kept_by_mavsdk_fill_their_gaps() -> None:
+def test_duplicated_and_late_datagrams_are_not_loss() -> None:
+    """A relay that duplicates 2 % of datagrams read as 84 % loss (each repeat = 255 lost)."""
     clock = Clock()
     loss = SequenceLoss(clock=clock)
-    for seq in (0, 4):  # 3 missing on the side socket ...
+    for seq in (0, 1, 1, 2, 3, 2, 4, 4, 4, 5):  # repeats, and a late 2
+        clock.t += 0.01
         loss.add(1, 1, seq)
-    loss.add_kept()  # ... of which 2 were COMMAND_ACKs addressed to sard
-    loss.add_kept()
     s = loss.stats()
-    assert (s.received, s.lost, s.window_received, s.window_lost) == (4, 1, 4, 1)
+    assert (s.received, s.lost, s.duplicates) == (6, 0, 4)
+    loss.add(1, 1, 10)  # a real gap after them still counts
+    assert loss.stats().lost == 4
+
+
+def test_a_corrupted_frame_is_not_counted() -> None:
+    good = _v2(5)
+    for i in (3, 12, len(good) - 1):  # sequence byte, payload, CRC
+        bad = bytearray(good)
+        bad[i] ^= 0x40
+        assert list(frame_headers(bytes(bad))) == []
+    unknown = bytearray(_v1(1))
+    unknown[5] = 255  # no such message id
+    assert list(frame_headers(bytes(unknown))) == []
+
+
+def _link(loss: LossStats | None, socket: LinkCounters | None = None) -> LinkState:
+    return LinkState("udpin://127.0.0.1:14540", True, True, 1, 0.0, {}, None, None, None, None,
+                     None, None, None, loss, socket)  # fmt: skip
 
 
 def test_link_health_reports_the_loss_and_degrades_when_most_is_lost() -> None:
-    assert _link_loss_check(None).level == "ok"
-    low = _link_loss_check(LossStats(100, 5, 95, 5))
+    assert _link_check(_link(None)).level == "ok"
+    low = _link_check(_link(LossStats(100, 5, 95, 5)))
     assert (low.level, low.reason) == ("ok", "packet loss 5.0 % over the last 60 s")
-    high = _link_loss_check(LossStats(100, 500, 40, 60))
+    high = _link_check(_link(LossStats(100, 500, 40, 60)))
     assert (high.level, high.reason) == ("degraded", "packet loss 60.0 % over the last 60 s")
 
 
-def test_restart_forgets_counts_but_not_the_last_sequence_numbers() -> None:
-    clock = Clock()
-    loss = SequenceLoss(clock=clock)
-    for seq in (0, 3):
-        loss.add(1, 1, seq)
-    loss.restart()
-    assert (loss.stats().received, loss.stats().lost) == (0, 0)
-    loss.add(1, 1, 5)  # one lost after the restart, measured against seq 3
-    assert (loss.stats().received, loss.stats().lost) == (1, 1)
+def test_link_health_degrades_while_a_second_source_is_refused() -> None:
+    quiet = LinkCounters("127.0.0.1:5000", 0, 3, "127.0.0.1:6000", 61.0, 0)
+    assert _link_check(_link(LossStats(100, 0, 50, 0), quiet)).level == "ok"
+    busy = LinkCounters("127.0.0.1:5000", 0, 40, "127.0.0.1:6000", 0.5, 0)
+    check = _link_check(_link(LossStats(100, 0, 50, 0), busy))
+    assert check.level == "degraded"
+    assert check.reason == (
+        "refusing datagrams from a second source (127.0.0.1:6000; 40 so far): "
+        "only 127.0.0.1:5000 is accepted"
+    )

@@ -21,7 +21,7 @@ import onnxruntime as ort
 from sard.cli.output import emit_json, emit_line
 from sard.detect.manifest import find_manifest, sha256_file
 from sard.detect.quantize import QuantOptions, quantize
-from sard.detect.store import download, install_file, store_dir
+from sard.detect.store import download, install_file
 from sard.errors import EXIT_OK, ModelError, UsageError
 
 

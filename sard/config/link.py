@@ -55,8 +55,9 @@ class TelemetryConfig(Section):
     )
     measure_loss: bool = Field(
         True,
-        description="Count MAVLink packet loss from sequence gaps: MAVSDK forwards what it "
-        "receives to a socket on 127.0.0.1 that sard reads (health and `/metrics`).",
+        description="Count MAVLink packet loss and duplicates from sequence numbers (health "
+        "and `/metrics`). On `udpin`/`udpout` links sard owns the socket and reads every frame "
+        "before MAVSDK does; TCP and serial links are not measured.",
     )
 
 

@@ -99,8 +99,19 @@ class _LinkCollector(Collector):
             if stream.age_s is not None:
                 age.add_metric([name], stream.age_s)
         yield age
+        if s.socket is not None:
+            yield CounterMetricFamily(
+                "sard_link_foreign_datagrams",
+                "Datagrams refused because they came from another address than the autopilot's.",
+                value=s.socket.foreign,
+            )
         if s.loss is None:
             return
+        yield CounterMetricFamily(
+            "sard_link_packets_duplicated",
+            "MAVLink messages that repeated a recent sequence number (duplicated or late).",
+            value=s.loss.duplicates,
+        )
         yield CounterMetricFamily(
             "sard_link_packets_received",
             "MAVLink messages received from the autopilot (counted by sequence number).",

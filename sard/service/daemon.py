@@ -40,8 +40,7 @@ from sard.service.lock import StateLock
 from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
-from sard.telemetry.hub import TelemetryHub
-from sard.telemetry.seqloss import LossStats
+from sard.telemetry.hub import LinkState, TelemetryHub
 from sard.track import GroundPoint, Track
 
 log = structlog.get_logger("sard.service")
@@ -54,6 +53,8 @@ STUCK_INFERENCE_S = 10.0
 
 HIGH_LOSS = 0.5
 """Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
+FOREIGN_S = 60.0
+"""Link health is degraded this long after a datagram from a second source was refused."""
 
 
 class _StopRequested(Exception):
@@ -437,15 +438,24 @@ class Service:
                 ]
                 checks.append(Check.degraded("link", f"stale streams: {', '.join(stale)}"))
             else:
-                checks.append(_link_loss_check(link.loss))
+                checks.append(_link_check(link))
         if self._alerts is not None:
             checks.extend(self._alerts.checks())
         return HealthReport(tuple(checks))
 
 
-def _link_loss_check(loss: LossStats | None) -> Check:
-    """A fresh link: ok with its packet loss, degraded when most messages are lost."""
-    ratio = None if loss is None else loss.window_loss
+def _link_check(link: LinkState) -> Check:
+    """A fresh link: ok with its packet loss; degraded when most messages are lost or while a
+    second source sends to the link's port (refused, but someone is there: a spoofer or a
+    second ground station configured onto the autopilot's port)."""
+    sock = link.socket
+    if sock is not None and sock.foreign_age_s is not None and sock.foreign_age_s <= FOREIGN_S:
+        return Check.degraded(
+            "link",
+            f"refusing datagrams from a second source ({sock.foreign_from}; {sock.foreign} "
+            f"so far): only {sock.peer} is accepted",
+        )
+    ratio = None if link.loss is None else link.loss.window_loss
     if ratio is None:
         return Check.ok("link")
     text = f"packet loss {100 * ratio:.1f} % over the last 60 s"

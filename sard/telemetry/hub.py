@@ -32,23 +32,15 @@ from mavsdk.asyncio import (
     MavsdkError,
     System,
 )
-from mavsdk.asyncio.enums import ForwardingOption
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
-from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
 from sard.config.link import TelemetryConfig
 from sard.errors import RuntimeFailure, UsageError
 from sard.telemetry.buffer import GpsSample, Pose, PoseBuffer, PositionSample, Series
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
-from sard.telemetry.seqloss import (
-    OWN_SOURCE,
-    WARM_UP_S,
-    LossListener,
-    LossStats,
-    SequenceLoss,
-    open_listener,
-)
+from sard.telemetry.seqloss import LossStats, SequenceLoss
+from sard.telemetry.udplink import UDP_SCHEMES, LinkCounters, UdpLink, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
@@ -94,9 +86,10 @@ class LinkState:
     """Home lat, lon (deg), AMSL altitude (m)."""
     heading_deg: float | None
     loss: LossStats | None = None
-    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off and
-    for the first `WARM_UP_S` after the autopilot appears (MAVSDK's own start-up exchange,
-    which it keeps from the loss counter, would read as loss)."""
+    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off or
+    on a link sard does not own the socket of (TCP, serial)."""
+    socket: LinkCounters | None = None
+    """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
 
     @property
     def healthy(self) -> bool:
@@ -138,9 +131,9 @@ class TelemetryHub:
         self._rates_at = -math.inf
         self._task: asyncio.Task[None] | None = None
         self._done = False
-        self.loss = SequenceLoss(clock=clock) if config.measure_loss else None
-        self._loss_counting = False
-        """Set `WARM_UP_S` after the first connection; until then `state().loss` is None."""
+        udp = config.connect.startswith(tuple(f"{s}://" for s in UDP_SCHEMES))
+        self.loss = SequenceLoss(clock=clock) if config.measure_loss and udp else None
+        self._link: UdpLink | None = None
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -209,7 +202,8 @@ class TelemetryHub:
             satellites=None if gps is None else gps[1].satellites,
             home=None if home is None else home[1],
             heading_deg=None if heading is None else float(heading[1]),
-            loss=self.loss.stats() if self.loss is not None and self._loss_counting else None,
+            loss=None if self.loss is None else self.loss.stats(),
+            socket=None if self._link is None else self._link.counters(),
         )
 
     def euler_deg(self) -> tuple[float, float, float] | None:
@@ -286,20 +280,9 @@ class TelemetryHub:
         route_mavsdk_logs()
         url = self.config.connect
         mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
-        listener: LossListener | None = None
         try:
-            if self.loss is not None:
-                # MAVSDK re-sends what it accepts, sequence numbers intact, to the loss
-                # counter; added first, so that the autopilot's first message is forwarded too
-                listener = await open_listener(self.loss)
-                side = f"udpout://127.0.0.1:{listener.port}"
-                await mavsdk.add_any_connection(side, ForwardingOption.ON)
-            forwarding = ForwardingOption.OFF if listener is None else ForwardingOption.ON
-            try:
-                await mavsdk.add_any_connection(url, forwarding)
-            except MavsdkConnectionError as err:
-                raise UsageError(f"cannot open {url}: {err}") from err
-            log.info("link_listening", url=url, loss_counter=listener is not None)
+            await self._connect(mavsdk, url)
+            log.info("link_listening", url=url, loss_counter=self.loss is not None)
             system: System | None = None
             while system is None:
                 system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
@@ -314,9 +297,24 @@ class TelemetryHub:
             try:
                 await self._drain_inflight()
             finally:
+                if self._link is not None:
+                    self._link.close()  # no more bytes into MAVSDK once it is gone
                 mavsdk.destroy()
-                if listener is not None:
-                    listener.close()
+
+    async def _connect(self, mavsdk: Mavsdk, url: str) -> None:
+        """One MAVLink connection, forwarding off. On UDP sard owns the socket and MAVSDK gets
+        a ``raw://`` connection: the frames are counted on the way in and nothing but MAVSDK's
+        own bytes goes out, to the autopilot only (`sard.telemetry.udplink`)."""
+        if not url.startswith(tuple(f"{s}://" for s in UDP_SCHEMES)):
+            try:
+                await mavsdk.add_any_connection(url)
+            except MavsdkConnectionError as err:
+                raise UsageError(f"cannot open {url}: {err}") from err
+            return
+        await mavsdk.add_any_connection("raw://")
+        raw = mavsdk._mavsdk  # the wrapper's synchronous binding: the raw-bytes calls live there
+        self._link = await open_udp_link(url, raw.pass_received_raw_bytes, self.loss)
+        raw.subscribe_raw_bytes_to_be_sent(self._link.send)
 
     async def _drain_inflight(self) -> None:
         pending = [t for t in self._inflight if not t.done()]
@@ -326,15 +324,8 @@ class TelemetryHub:
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
         gimbal = GimbalAsync(system)
-        direct = MavlinkDirectAsync(system) if self.loss is not None else None
         try:
             async with asyncio.TaskGroup() as tg:
-                if direct is not None:  # first: it must see the replies to the rate requests
-                    tg.create_task(
-                        self._consume("kept", direct.subscribe_message(""), self._on_direct),
-                        name="telemetry.kept",
-                    )
-                    tg.create_task(self._start_loss_count(), name="telemetry.loss")
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
                 tg.create_task(self._keep_rates(tel), name="telemetry.rates")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
@@ -358,8 +349,6 @@ class TelemetryHub:
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
                 gimbal.destroy()
-                if direct is not None:
-                    direct.destroy()
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
@@ -367,12 +356,6 @@ class TelemetryHub:
         async with contextlib.aclosing(gen) as samples:
             async for sample in samples:
                 handle(self._clock(), sample)
-
-    async def _start_loss_count(self) -> None:
-        await asyncio.sleep(WARM_UP_S)
-        if self.loss is not None:
-            self.loss.restart()
-            self._loss_counting = True
 
     async def _watch_connection(self, system: System) -> None:
         async with contextlib.aclosing(system.is_connected_state()) as states:
@@ -490,11 +473,6 @@ class TelemetryHub:
             self._aux["euler"].append(t, value)
         else:
             self._aux["euler"].reject()
-
-    def _on_direct(self, t: float, m: Any) -> None:
-        # what MAVSDK kept for itself never reaches the loss counter's socket (seqloss doc)
-        if self.loss is not None and (m.target_system_id, m.target_component_id) == OWN_SOURCE:
-            self.loss.add_kept()
 
     def _aux_setter(self, name: str, cast: Callable[[Any], Any]) -> Callable[[float, Any], None]:
         def handle(t: float, value: Any) -> None:

@@ -1,53 +1,50 @@
 """MAVLink packet loss from sequence-number gaps, as a ground station counts it.
 
-MAVSDK 4 parses the link but does not hand its sequence numbers to Python. With forwarding
-switched on, it re-sends every message it accepted, byte for byte (sequence number included),
-to a second connection: a UDP socket on 127.0.0.1 that `LossListener` reads. Only messages
-that passed MAVSDK's CRC check arrive there, so reading the header fields is enough.
+MAVSDK 4 parses the link but does not hand its sequence numbers to Python, so sard owns the
+link's socket (`sard.telemetry.udplink`) and reads every datagram's frame headers before it
+passes the bytes to MAVSDK's ``raw://`` connection. Only frames whose CRC checks (MAVLink's
+X.25 with the message's CRC_EXTRA, as MAVSDK checks them) are counted, so junk and fuzz on the
+port cannot move the figures.
 
 Each sending component (system id, component id) has its own 8-bit counter (QGroundControl and
 mavlink-router count the same way). A gap of ``g`` between consecutive messages means ``g``
-were lost. After a silence longer than ``resync_s`` (link down, reboot: the counter restarts)
-the next message starts a new run instead of counting the gap: outages are reported as link
-down, not as packet loss. Messages from sard's own MAVSDK identity (its heartbeats and
-commands, which come back on the side socket too) are ignored.
-
-MAVSDK does not forward a message addressed only to itself (a COMMAND_ACK, a MISSION_REQUEST
-for sard's upload): those leave a gap on the side socket although they arrived. The hub counts
-them through MAVSDK's MavlinkDirect subscription (`SequenceLoss.add_kept`), and each one
-cancels one gap. MAVSDK's own requests when an autopilot appears are answered before that
-subscription can exist, so the hub starts counting `WARM_UP_S` after the first connection and
-reports no loss figures before then.
+were lost. A sequence number equal to the last one, or up to `LATE_WINDOW` behind it, is a
+duplicate or a late datagram (a relay that duplicates or reorders), counted as such and never
+as 255 lost. After a silence longer than ``resync_s`` (link down, reboot: the counter
+restarts) the next message starts a new run instead of counting the gap: outages are reported
+as link down, not as packet loss. Messages from sard's own MAVSDK identity (a router that
+echoes them back) are ignored.
 """
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, cast
 
 import structlog
+from pymavlink.dialects.v20.ardupilotmega import mavlink_map
+from pymavlink.generator.mavcrc import x25crc
 
 log = structlog.get_logger("sard.telemetry")
 
 OWN_SOURCE = (1, 195)
 """(system, component) MAVSDK uses for a companion computer: sard's own messages."""
 
-WARM_UP_S = 2.0
-"""Counting starts this long after the autopilot first appears (see the module doc)."""
+LATE_WINDOW = 64
+"""A sequence number this far behind the last one is a duplicate or late, not 190+ lost."""
 
 _V1, _V2 = 0xFE, 0xFD
 _SIGNED = 0x01
 
 
 def frame_headers(data: bytes) -> Iterator[tuple[int, int, int]]:
-    """``(system, component, seq)`` of every MAVLink v1/v2 frame in one datagram, in order.
+    """``(system, component, seq)`` of every CRC-valid MAVLink v1/v2 frame in one datagram.
 
-    Stops at the first byte that does not start a frame or at a truncated frame.
+    Stops at the first byte that does not start a frame, at a truncated frame, and at a frame
+    whose CRC (or message id) is not a known MAVLink message's.
     """
     i, n = 0, len(data)
     while i < n:
@@ -55,17 +52,28 @@ def frame_headers(data: bytes) -> Iterator[tuple[int, int, int]]:
         if magic == _V2 and i + 10 <= n:
             length, flags = data[i + 1], data[i + 2]
             seq, sysid, compid = data[i + 4], data[i + 5], data[i + 6]
-            size = 10 + length + 2 + (13 if flags & _SIGNED else 0)
+            msgid = int.from_bytes(data[i + 7 : i + 10], "little")
+            header, tail = 10, 2 + (13 if flags & _SIGNED else 0)
         elif magic == _V1 and i + 6 <= n:
             length = data[i + 1]
-            seq, sysid, compid = data[i + 2], data[i + 3], data[i + 4]
-            size = 6 + length + 2
+            seq, sysid, compid, msgid = data[i + 2], data[i + 3], data[i + 4], data[i + 5]
+            header, tail = 6, 2
         else:
             return
-        if i + size > n:
+        end = i + header + length
+        if end + tail > n or not _crc_ok(data[i + 1 : end], msgid, data[end : end + 2]):
             return
         yield sysid, compid, seq
-        i += size
+        i = end + tail
+
+
+def _crc_ok(covered: bytes, msgid: int, crc: bytes) -> bool:
+    spec = mavlink_map.get(msgid)
+    if spec is None:
+        return False
+    check = x25crc(covered)
+    check.accumulate(bytes((spec.crc_extra,)))
+    return bool(check.crc == int.from_bytes(crc, "little"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +82,8 @@ class LossStats:
     lost: int
     window_received: int
     window_lost: int
+    duplicates: int = 0
+    """Frames that repeated a recent sequence number (duplicated or late), since the start."""
 
     @property
     def loss(self) -> float | None:
@@ -89,7 +99,7 @@ class LossStats:
 
 
 class SequenceLoss:
-    """Counts received and lost messages per sending component; see the module doc."""
+    """Counts received, lost and duplicated messages per sending component; see the module doc."""
 
     def __init__(
         self,
@@ -107,10 +117,10 @@ class SequenceLoss:
         self._clock = clock
         self._last: dict[tuple[int, int], tuple[int, float]] = {}
         self.received = 0
-        self.gaps = 0
-        self.kept = 0
+        self.lost = 0
+        self.duplicates = 0
         self._buckets: deque[list[int]] = deque()
-        """[second, forwarded, gaps, kept] per second of the window, oldest first."""
+        """[second, received, lost] per second of the window, oldest first."""
 
     def add(self, system: int, component: int, seq: int) -> None:
         key = (system, component)
@@ -120,32 +130,23 @@ class SequenceLoss:
         last = self._last.get(key)
         gap = 0
         if last is not None and now - last[1] <= self.resync_s:
-            gap = (seq - last[0] - 1) % 256
+            step = (seq - last[0]) % 256
+            if step == 0 or step > 256 - LATE_WINDOW:
+                self.duplicates += 1  # neither received anew nor lost; the run goes on
+                self._last[key] = (last[0], now)
+                return
+            gap = step - 1
         self._last[key] = (seq, now)
         self.received += 1
-        self.gaps += gap
+        self.lost += gap
         bucket = self._bucket(now)
         bucket[1] += 1
         bucket[2] += gap
 
-    def restart(self) -> None:
-        """Forget the counts (not the last sequence numbers): counting starts now."""
-        self.received = self.gaps = self.kept = 0
-        self._buckets.clear()
-
-    def add_kept(self) -> None:
-        """One message MAVSDK received but kept (addressed to sard): it fills one gap."""
-        self.kept += 1
-        self._bucket(self._clock())[3] += 1
-
-    @property
-    def lost(self) -> int:
-        return max(0, self.gaps - self.kept)
-
     def _bucket(self, now: float) -> list[int]:
         second = int(now)
         if not self._buckets or self._buckets[-1][0] != second:
-            self._buckets.append([second, 0, 0, 0])
+            self._buckets.append([second, 0, 0])
             self._expire(second)
         return self._buckets[-1]
 
@@ -155,47 +156,10 @@ class SequenceLoss:
 
     def stats(self) -> LossStats:
         self._expire(int(self._clock()))
-        kept = sum(b[3] for b in self._buckets)
         return LossStats(
-            self.received + self.kept,
+            self.received,
             self.lost,
-            sum(b[1] for b in self._buckets) + kept,
-            max(0, sum(b[2] for b in self._buckets) - kept),
+            sum(b[1] for b in self._buckets),
+            sum(b[2] for b in self._buckets),
+            self.duplicates,
         )
-
-
-class LossListener(asyncio.DatagramProtocol):
-    """Feeds `SequenceLoss` from the datagrams MAVSDK forwards to the side socket."""
-
-    def __init__(self, counter: SequenceLoss) -> None:
-        self.counter = counter
-        self.transport: asyncio.DatagramTransport | None = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        # the selector loop's datagram transport does not subclass DatagramTransport (3.11)
-        self.transport = cast(asyncio.DatagramTransport, transport)
-
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        for system, component, seq in frame_headers(data):
-            self.counter.add(system, component, seq)
-
-    def error_received(self, exc: Exception) -> None:
-        log.debug("link_loss_socket_error", error=str(exc))
-
-    @property
-    def port(self) -> int:
-        assert self.transport is not None
-        return int(self.transport.get_extra_info("sockname")[1])
-
-    def close(self) -> None:
-        if self.transport is not None:
-            self.transport.close()
-
-
-async def open_listener(counter: SequenceLoss) -> LossListener:
-    """Bind the side socket on 127.0.0.1 (an ephemeral port: `LossListener.port`)."""
-    loop = asyncio.get_running_loop()
-    _, protocol = await loop.create_datagram_endpoint(
-        lambda: LossListener(counter), local_addr=("127.0.0.1", 0)
-    )
-    return protocol
