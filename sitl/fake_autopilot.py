@@ -375,6 +375,18 @@ class FakeAutopilot:
             return True
         return self.drop_fraction > 0 and self._rng.random() < self.drop_fraction
 
+    def send_raw(self, data: bytes) -> bool:
+        """Send ``data`` as is from the fake's socket to its peer (fuzzing: a garbled radio
+        link). False when the socket's buffer is full or there is no peer yet."""
+        sock, peer = self._sock, self._peer
+        if sock is None or peer is None:
+            return False
+        try:
+            sock.sendto(data, peer)
+        except OSError:  # BlockingIOError included
+            return False
+        return True
+
     def _send(self, msg: Any, src_comp: int = 1) -> None:
         now = time.monotonic()
         sock, peer = self._sock, self._peer

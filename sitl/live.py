@@ -36,7 +36,6 @@ from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 
 
-
 @dataclass
 class Peers:
     """The peers of one live session and the daemon's config for them."""

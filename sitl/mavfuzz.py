@@ -9,7 +9,7 @@ field values — NaN, ±inf, extreme integers, random bytes — reach the messag
 dying at the CRC check; the rest attack the framing (bit flips, truncation, bad length, garbage,
 MAVLink 1, signed frames, several frames in one datagram).
 
-`fuzz_udp(...)` sends them to a UDP port on 127.0.0.1 at a bounded rate. Loopback only.
+`fuzz_udp(...)` sends them from the fake autopilot's socket at a bounded rate. Loopback only.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import asyncio
 import math
 import random
 import re
-import socket
 import struct
 import time
 from collections import Counter
@@ -176,29 +175,24 @@ class Mutator:
 
 
 async def fuzz_udp(
-    port: int, count: int, *, seed: int = 0, rate_hz: float = 5000.0, host: str = "127.0.0.1"
+    send: Callable[[bytes], bool], count: int, *, seed: int = 0, rate_hz: float = 5000.0
 ) -> Mutator:
-    """Send ``count`` mutated datagrams to ``host:port`` at about ``rate_hz``; the mutator
-    (with its per-kind counts) is returned."""
-    if host not in ("127.0.0.1", "::1", "localhost"):
-        raise ValueError("the fuzzer sends to loopback only")
+    """Send ``count`` mutated datagrams through ``send`` (False: the socket is full, retry
+    later) at about ``rate_hz``; the mutator (with its per-kind counts) is returned.
+
+    ``send`` is the fake autopilot's own socket (`FakeAutopilot.send_raw`): sard's link accepts
+    datagrams only from its peer (`sard.telemetry.udplink`), and a corrupt radio link garbles
+    what comes from the autopilot's address. Loopback only, as the fake is."""
     mutator = Mutator(seed)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setblocking(False)
     batch = max(1, int(rate_hz / 100))
     t0 = time.monotonic()
-    try:
-        frames = mutator.frames()
-        for sent in range(0, count, batch):
-            for _ in range(min(batch, count - sent)):
-                try:
-                    sock.sendto(next(frames), (host, port))
-                except BlockingIOError:
-                    await asyncio.sleep(0.001)
-            ahead = (sent + batch) / rate_hz - (time.monotonic() - t0)
-            await asyncio.sleep(max(0.0, ahead))
-    finally:
-        sock.close()
+    frames = mutator.frames()
+    for sent in range(0, count, batch):
+        for _ in range(min(batch, count - sent)):
+            if not send(next(frames)):
+                await asyncio.sleep(0.001)
+        ahead = (sent + batch) / rate_hz - (time.monotonic() - t0)
+        await asyncio.sleep(max(0.0, ahead))
     return mutator
 
 
@@ -246,7 +240,7 @@ async def fuzz_hub(
                 watcher = asyncio.create_task(watch(), name="pose watcher")
                 t0 = time.monotonic()
                 try:
-                    mutator = await fuzz_udp(port, count, seed=seed, rate_hz=rate_hz)
+                    mutator = await fuzz_udp(fake.send_raw, count, seed=seed, rate_hz=rate_hz)
                 finally:
                     figures["seconds"] = time.monotonic() - t0
                     done.set()

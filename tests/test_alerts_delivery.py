@@ -29,8 +29,8 @@ from sard.alerts.annotate import Box
 from sard.alerts.geocode import Place
 from sard.alerts.outbox import OutboxStore
 from sard.alerts.receiver import Receiver
-from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after
-from sard.alerts.service import AlertService, Sighting, redact_url
+from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after, redact_url
+from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
@@ -169,15 +169,16 @@ async def test_multipart_body_is_signed_and_parsed(
     jsonschema.validate(delivery.payload, SCHEMA)
 
 
-async def test_wrong_secret_is_rejected_by_the_receiver_and_not_retried(
+async def test_wrong_secret_is_rejected_by_the_receiver_and_kept_queued(
     rx: Receiver, tmp_path: Path
 ) -> None:
     async with service(config(rx.url), tmp_path, make_secret()) as svc, sending(svc):
         await raise_one(svc, session_id())
-        await until(lambda: svc.state().failed == 1)
-        await asyncio.sleep(0.1)
-    assert [(a.status, a.signature_ok) for a in rx.attempts] == [(401, False)]
+        await until(lambda: len(rx.attempts) >= 3)
+        state = svc.state()
+    assert {(a.status, a.signature_ok) for a in rx.attempts} == {(401, False)}
     assert rx.deliveries == []
+    assert state.queued == 1 and state.rejecting is not None and "HTTP 401" in state.rejecting
 
 
 async def test_503_for_a_while_then_exactly_one_delivery_per_alert(
@@ -270,14 +271,14 @@ def test_retry_after_parsing() -> None:
     [
         (200, "delivered"),
         (204, "delivered"),
-        (301, "failed"),
-        (400, "failed"),
-        (401, "failed"),
-        (404, "failed"),
+        (301, "rejected"),
+        (400, "rejected"),
+        (401, "rejected"),
+        (404, "rejected"),
         (408, "retry"),
         (410, "disabled"),
-        (413, "failed"),
-        (422, "failed"),
+        (413, "rejected"),
+        (422, "rejected"),
         (429, "retry"),
         (500, "retry"),
         (503, "retry"),
@@ -309,24 +310,31 @@ async def test_410_disables_the_endpoint_and_keeps_the_alerts(
     assert sorted(rx.delivered_ids()) == sorted([first, second])
 
 
-async def test_other_4xx_gives_up_loudly(rx: Receiver, secret: str, tmp_path: Path) -> None:
-    rx.fail_next(422)
+async def test_other_4xx_keeps_the_alert_queued_and_retries_loudly(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    """A flight has one alert: a 422 is reported (error log, health) but never loses it."""
+    rx.fail_next(422, times=3)
     with capture_logs() as logs:
         async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
             alert_id = await raise_one(svc, session_id())
-            await until(lambda: svc.state().failed == 1)
-            await asyncio.sleep(0.1)
-    assert [a.status for a in rx.attempts] == [422]
-    failed = [e for e in logs if e["event"] == "alert.failed"]
-    assert failed and failed[0]["log_level"] == "error" and failed[0]["alert"] == alert_id
-    assert "422" in (svc.state().last_error or "")
-    assert alert_id is not None
+            await until(lambda: svc.state().rejecting is not None)
+            rejecting = svc.state().rejecting
+            assert svc.state().queued == 1
+            await rx.wait_for(1)
+            await until(lambda: svc.state().rejecting is None)
+    assert [a.status for a in rx.attempts] == [422, 422, 422, 204]
+    assert rx.delivered_ids() == [alert_id]
+    rejected = [e for e in logs if e["event"] == "alert.rejected"]
+    assert len(rejected) == 3 and rejected[0]["log_level"] == "error"
+    assert rejected[0]["alert"] == alert_id
+    assert rejecting is not None and "422" in rejecting and alert_id is not None
     row = OutboxStore(outbox_path(tmp_path))
     try:
         stored = row.get_alert(alert_id)
     finally:
         row.close()
-    assert stored is not None and (stored.state, stored.last_status) == ("failed", 422)
+    assert stored is not None and (stored.state, stored.last_status) == ("delivered", 204)
 
 
 async def test_connection_refused_retries_until_the_receiver_is_up(

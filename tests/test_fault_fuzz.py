@@ -12,7 +12,6 @@ also property-tested at the buffer (tests/test_link_buffer.py) and injected by t
 from __future__ import annotations
 
 import asyncio
-import socket
 from collections.abc import Callable, MutableMapping
 from typing import Any
 
@@ -59,8 +58,7 @@ async def test_non_utf8_statustext_is_logged_not_printed_raw(
             await hub.wait_connected(timeout_s=10.0)
             mav = mav2.MAVLink(None, srcSystem=fake.system_id, srcComponent=1)
             frame = mav.statustext_encode(6, b"bad \xff\xfe\x98 bytes", 0, 0).pack(mav)
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                sock.sendto(frame, ("127.0.0.1", port))
+            assert fake.send_raw(frame)  # from the autopilot's address: the link's only peer
 
             def statustext() -> list[MutableMapping[str, Any]]:
                 return [

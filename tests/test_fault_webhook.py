@@ -10,21 +10,27 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import secrets
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from aiohttp import web
 from pydantic import SecretStr
+from structlog.testing import capture_logs
 
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder
+from sard.alerts.outbox import OutboxStore
 from sard.alerts.receiver import Receiver
 from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import new_id
+from sard.alerts.state import outbox_path
 from sard.config.alerts import AlertsConfig
 
 pytestmark = pytest.mark.fault
@@ -68,3 +74,192 @@ async def test_backed_off_alerts_follow_the_first_delivery(
     record_property("second_delivery_after_first_s", gap)
     # without following the first delivery, the old alert would wait for its 6.3 s slot (≥ 1.6 s)
     assert set(times) == {old, new} and gap < 0.8, times
+
+
+# -- issue 17: what a receiver (or whatever answers at its address) can do to the sender --------
+
+
+def _svc(url: str, tmp_path: Path, secret: str, **kw: Any) -> AlertService:
+    cfg = AlertsConfig(webhook_url=url, retry_initial_s=0.05, retry_max_s=0.2, timeout_s=5.0)
+    return AlertService(cfg, tmp_path, secret=SecretStr(secret), geocoder=NoGeocoder(), **kw)
+
+
+@contextlib.asynccontextmanager
+async def _app(routes: list[web.RouteDef]) -> AsyncIterator[tuple[str, list[str]]]:
+    """A real aiohttp server on 127.0.0.1 with ``routes``; yields its base URL and the paths hit."""
+    hits: list[str] = []
+
+    @web.middleware
+    async def record(request: web.Request, handler: Any) -> web.StreamResponse:
+        hits.append(request.path_qs)
+        response: web.StreamResponse = await handler(request)
+        return response
+
+    app = web.Application(middlewares=[record])
+    app.add_routes(routes)
+    runner = web.AppRunner(app)
+    await runner.setup()
+    site = web.TCPSite(runner, "127.0.0.1", 0)
+    await site.start()
+    try:
+        yield f"http://127.0.0.1:{runner.addresses[0][1]}", hits
+    finally:
+        await runner.cleanup()
+
+
+def _secret() -> str:
+    return "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
+
+
+async def test_a_1_gb_answer_is_read_4_kib_deep(
+    tmp_path: Path, record_property: Callable[[str, object], None]
+) -> None:
+    """Item 3: a 200 with a 1 GB body took RSS 425 MB → 2.1 GB (the body was read whole)."""
+    sent = [0]
+
+    async def huge(request: web.Request) -> web.StreamResponse:
+        await request.read()
+        response = web.StreamResponse(status=200, headers={"Content-Length": str(2**30)})
+        await response.prepare(request)
+        chunk = b"x" * 65536
+        with contextlib.suppress(ConnectionError):
+            while sent[0] < 2**30:
+                await response.write(chunk)
+                sent[0] += len(chunk)
+        return response
+
+    async with _app([web.post("/hook", huge)]) as (base, _):
+        svc = _svc(f"{base}/hook", tmp_path, _secret())
+        async with svc:
+            sender = asyncio.create_task(svc.run(), name="alert sender")
+            try:
+                t0 = time.monotonic()
+                await _raise(svc)
+                async with asyncio.timeout(20):
+                    while svc.state().delivered == 0:  # noqa: ASYNC110
+                        await asyncio.sleep(0.01)
+                took = time.monotonic() - t0
+            finally:
+                sender.cancel()
+                await asyncio.gather(sender, return_exceptions=True)
+    record_property("bytes_served_before_the_close", sent[0])
+    record_property("seconds", round(took, 3))
+    assert took < 5.0 and sent[0] < 64 * 2**20, (took, sent[0])  # socket buffers, not 1 GiB
+
+
+async def test_a_receiver_with_a_skewed_clock_delays_the_alert_but_never_loses_it(
+    tmp_path: Path,
+) -> None:
+    """Item 5: a clock 400 s off got a 401 from the project's own receiver, and the session's
+    one alert was marked failed after one attempt. Now it stays queued, health says why, and
+    it goes out once the clock is right (NTP reached a server)."""
+    secret, skew = _secret(), [400.0]
+    async with Receiver(secret) as rx:
+        svc = _svc(rx.url, tmp_path, secret, wall_clock=lambda: time.time() + skew[0])
+        async with svc:
+            sender = asyncio.create_task(svc.run(), name="alert sender")
+            try:
+                alert_id = await _raise(svc)
+                async with asyncio.timeout(10):
+                    while len(rx.attempts) < 3:  # noqa: ASYNC110
+                        await asyncio.sleep(0.01)
+                during = svc.state()
+                skew[0] = 0.0
+                async with asyncio.timeout(10):
+                    while svc.state().delivered == 0:  # noqa: ASYNC110
+                        await asyncio.sleep(0.01)
+                after = svc.state()
+            finally:
+                sender.cancel()
+                await asyncio.gather(sender, return_exceptions=True)
+    assert {a.status for a in rx.attempts[:3]} == {401}
+    assert during.queued == 1 and during.rejecting is not None and "HTTP 401" in during.rejecting
+    assert rx.delivered_ids() == [alert_id]
+    assert after.rejecting is None and after.delivered == 1 and after.queued == 0
+
+
+async def test_redirects_are_followed_only_307_308_to_the_same_origin(tmp_path: Path) -> None:
+    """Item 5: a 307 gave `failed`. Same-origin 307/308 are followed; a 302, or a 307 to
+    another origin, is a rejection (kept queued) and the other origin never sees the alert."""
+    async with _app([web.post("/{tail:.*}", _accept)]) as (elsewhere, elsewhere_hits):
+
+        async def moved(request: web.Request) -> web.Response:
+            await request.read()
+            to = {"/same": "/hook?k=1", "/found": "/hook", "/away": f"{elsewhere}/steal"}
+            code = 302 if request.path == "/found" else 307
+            return web.Response(status=code, headers={"Location": to[request.path]})
+
+        routes = [web.post(p, moved) for p in ("/same", "/found", "/away")]
+        async with _app([*routes, web.post("/hook", _accept)]) as (base, hits):
+            outcomes = {}
+            for path in ("/same", "/found", "/away"):
+                svc = _svc(f"{base}{path}", tmp_path / path.strip("/"), _secret())
+                async with svc:
+                    sender = asyncio.create_task(svc.run(), name="alert sender")
+                    try:
+                        await _raise(svc)
+                        async with asyncio.timeout(10):
+                            while not (svc.state().delivered or svc.state().rejecting):  # noqa: ASYNC110
+                                await asyncio.sleep(0.01)
+                        outcomes[path] = svc.state()
+                    finally:
+                        sender.cancel()
+                        await asyncio.gather(sender, return_exceptions=True)
+    assert outcomes["/same"].delivered == 1 and hits[:2] == ["/same", "/hook?k=1"]
+    for path in ("/found", "/away"):
+        state = outcomes[path]
+        assert state.delivered == 0 and state.queued == 1, path
+        assert state.rejecting is not None and "not followed" in state.rejecting, path
+    assert "steal" not in (outcomes["/away"].rejecting or "")  # the other origin's path, redacted
+    assert elsewhere_hits == []
+
+
+async def _accept(request: web.Request) -> web.Response:
+    await request.read()
+    return web.Response(status=204)
+
+
+async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) -> None:
+    """Item 9: a garbage status line put the full URL (path and query: credentials) into the
+    `alert.retry` log and the outbox's `last_error`."""
+
+    async def garbage(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        with contextlib.suppress(ConnectionError):
+            await reader.read(65536)
+            writer.write(b"HTTP/1.1 twohundred OK\r\n\r\n")
+            await writer.drain()
+        writer.close()
+        with contextlib.suppress(ConnectionError):
+            await writer.wait_closed()
+
+    server = await asyncio.start_server(garbage, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    url = f"http://127.0.0.1:{port}/services/T0SECRET/B0SECRET?token=s3cr3t"
+    try:
+        with capture_logs() as logs:
+            svc = _svc(url, tmp_path, _secret())
+            async with svc:
+                sender = asyncio.create_task(svc.run(), name="alert sender")
+                try:
+                    alert_id = await _raise(svc)
+                    async with asyncio.timeout(10):
+                        while (svc.state().last_error or "") == "":  # noqa: ASYNC110
+                            await asyncio.sleep(0.01)
+                    await asyncio.sleep(0.3)  # a few more attempts
+                    last = svc.state().last_error
+                finally:
+                    sender.cancel()
+                    await asyncio.gather(sender, return_exceptions=True)
+    finally:
+        server.close()
+        await server.wait_closed()
+    store = OutboxStore(outbox_path(tmp_path))
+    try:
+        row = store.get_alert(alert_id)
+    finally:
+        store.close()
+    assert row is not None and row.last_error
+    texts = [repr(logs), last or "", row.last_error]
+    for secret_part in ("T0SECRET", "B0SECRET", "s3cr3t"):
+        assert not [t for t in texts if secret_part in t], secret_part
+    assert "127.0.0.1" in row.last_error  # the reason is still useful: it names the host

@@ -5,10 +5,18 @@ after restarts, so receivers deduplicate on it), ``webhook-timestamp`` is the Un
 attempt, ``webhook-signature`` is ``v1,<base64 HMAC-SHA256 of "id.timestamp.body">``.
 
 Outcomes: 2xx delivered; 410 Gone disables the endpoint; 408, 425, 429 and 5xx (and connection
-errors and timeouts) retry; any other status (other 4xx, and 3xx: redirects are not followed)
-gives up on that alert, loudly. Retries wait ``Retry-After`` when the server sends it (seconds
-or an HTTP-date), else an exponential backoff with jitter between ``retry_initial_s`` and
-``retry_max_s``.
+errors and timeouts) retry; any other status (other 4xx, a redirect that is not followed) is a
+*rejection*: the alert stays queued and is retried with backoff while health says why — a flight
+has one alert, and a receiver's 401 for a clock that NTP has not set yet, or a moved endpoint,
+must not lose it for good. Redirects are followed only with 307/308 (they keep the method and
+body) and only to the same origin (scheme, host, port), at most `MAX_REDIRECTS` hops, so the
+signed alert never goes to a host the operator did not configure. Retries wait ``Retry-After``
+when the server sends it (seconds or an HTTP-date), else an exponential backoff with jitter
+between ``retry_initial_s`` and ``retry_max_s``.
+
+What a receiver answers is read up to `MAX_RESPONSE_BYTES` and the rest discarded with the
+connection (a 1 GB body took RSS to 2.1 GB). Reasons never carry the URL's path or query (they
+are often credentials): `scrub` replaces them.
 """
 
 from __future__ import annotations
@@ -20,16 +28,20 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from email.utils import parsedate_to_datetime
 from typing import Literal
+from urllib.parse import urlsplit
 
 import aiohttp
 from pydantic import SecretStr
 from standardwebhooks.webhooks import Webhook
+from yarl import URL
 
 from sard.errors import ConfigError
 
 RETRY_STATUSES = frozenset({408, 425, 429})
 MAX_RETRY_AFTER_S = 86400.0
-OutcomeKind = Literal["delivered", "retry", "disabled", "failed"]
+MAX_RESPONSE_BYTES = 4096
+MAX_REDIRECTS = 3
+OutcomeKind = Literal["delivered", "retry", "rejected", "disabled"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +130,31 @@ def classify(status: int, retry_after_s: float | None) -> Outcome:
         return Outcome("disabled", status, "HTTP 410 Gone: the receiver retired this endpoint")
     if status >= 500 or status in RETRY_STATUSES:
         return Outcome("retry", status, f"HTTP {status}", retry_after_s)
-    return Outcome("failed", status, f"HTTP {status}: rejected by the receiver")
+    return Outcome("rejected", status, f"HTTP {status}: rejected by the receiver", retry_after_s)
+
+
+def same_origin(a: URL, b: URL) -> bool:
+    return (a.scheme, a.host, a.port) == (b.scheme, b.host, b.port)
+
+
+def scrub(text: str, url: str) -> str:
+    """``text`` with the webhook URL's path and query replaced (see the module doc)."""
+    parsed = URL(url)
+    for full in {url, str(parsed), parsed.human_repr()}:
+        text = text.replace(full, redact_url(url))
+    for part in {parsed.raw_path_qs, parsed.path_qs, parsed.raw_query_string, parsed.query_string}:
+        if len(part.strip("/?")) > 0:
+            text = text.replace(part, "/…")
+    return text
+
+
+def redact_url(url: str) -> str:
+    """``scheme://host[:port]/…``: webhook paths and queries often are credentials (Slack…)."""
+    parts = urlsplit(url)
+    host = parts.hostname or "?"
+    port = f":{parts.port}" if parts.port else ""
+    rest = "/…" if parts.path.strip("/") or parts.query else "/"
+    return f"{parts.scheme}://{host}{port}{rest}"
 
 
 async def attempt(
@@ -131,16 +167,43 @@ async def attempt(
     content_type: str,
     now_s: float,
 ) -> Outcome:
-    """POST once; translate every network failure into a retry outcome (never raises them)."""
+    """POST once (following same-origin 307/308); every network failure becomes a retry outcome
+    (never raised), and no reason carries the URL's path or query."""
     headers = signer.headers(msg_id, body, now_s)
     headers["Content-Type"] = content_type
     headers["User-Agent"] = "sard-alerts/1"
     try:
-        async with http.post(url, data=body, headers=headers, allow_redirects=False) as resp:
-            await resp.read()
-            retry_after = parse_retry_after(resp.headers.get("Retry-After"), now_s)
-            return classify(resp.status, retry_after)
+        return await _post(http, URL(url), headers, body, now_s)
     except TimeoutError:
         return Outcome("retry", None, "timeout")
-    except (aiohttp.ClientError, OSError) as err:
-        return Outcome("retry", None, f"{type(err).__name__}: {err}")
+    except (aiohttp.ClientError, OSError, ValueError) as err:
+        return Outcome("retry", None, scrub(f"{type(err).__name__}: {err}", url))
+
+
+async def _post(
+    http: aiohttp.ClientSession, url: URL, headers: dict[str, str], body: bytes, now_s: float
+) -> Outcome:
+    origin = url
+    for _ in range(MAX_REDIRECTS + 1):
+        async with http.post(url, data=body, headers=headers, allow_redirects=False) as resp:
+            await resp.content.read(MAX_RESPONSE_BYTES)
+            if not resp.content.at_eof():
+                resp.close()  # the rest is discarded with the connection, never read
+            location = resp.headers.get("Location")
+            retry_after = parse_retry_after(resp.headers.get("Retry-After"), now_s)
+            if not 300 <= resp.status < 400:
+                return classify(resp.status, retry_after)
+        target = url.join(URL(location)) if location else None
+        if resp.status not in (307, 308) or target is None or not same_origin(target, origin):
+            where = "nowhere" if target is None else redact_url(str(target))
+            return Outcome(
+                "rejected",
+                resp.status,
+                f"HTTP {resp.status}: redirect to {where} not followed (only 307/308 to the "
+                "same origin are)",
+                retry_after,
+            )
+        url = target
+    return Outcome(
+        "rejected", resp.status, f"HTTP {resp.status}: more than {MAX_REDIRECTS} redirects"
+    )

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self, TypeVar
-from urllib.parse import urlsplit
 
 import aiohttp
 import cv2
@@ -41,9 +40,10 @@ from pydantic import SecretStr
 
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box, annotate, encode_jpeg
+from sard.alerts.clock import clock_hint, warn_if_unset
 from sard.alerts.geocode import Geocoder, NoGeocoder, OfflineGeocoder, Place
 from sard.alerts.outbox import AlertRow, AlertState, OutboxStore, storage_problem
-from sard.alerts.sender import Outcome, Signer, attempt, backoff_s
+from sard.alerts.sender import Outcome, Signer, attempt, backoff_s, redact_url
 from sard.alerts.session import Session, SessionKind, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
@@ -87,6 +87,9 @@ class AlertsState:
     volatile: int
     """Alerts held in memory only (not yet written because the disk failed)."""
     last_error: str | None
+    rejecting: str | None = None
+    """The receiver's last refusal (alert id: reason) since the last delivery; the alert is
+    still queued and retried."""
 
 
 @dataclass(slots=True)
@@ -169,6 +172,7 @@ class AlertService:
         self._disabled: str | None = None
         self._not_before = 0.0
         self._last_error: str | None = None
+        self._rejecting: str | None = None
         self._wakeup = asyncio.Event()
         self._opened = False
         self._closed = False
@@ -182,6 +186,8 @@ class AlertService:
     async def open(self) -> Self:
         """Open (or create) the outbox and load undelivered alerts; never fails on the disk."""
         self._opened = True
+        if self._url is not None:
+            warn_if_unset()
         await self._open_store()
         if self._store is not None and isinstance(self._geocoder, OfflineGeocoder):
             # Warm the GeoNames index (~1 s) in the background, off the loop.
@@ -293,6 +299,7 @@ class AlertService:
             degraded=degraded,
             volatile=volatile,
             last_error=self._last_error,
+            rejecting=self._rejecting,
         )
 
     # -- sessions ----------------------------------------------------------------------------
@@ -604,6 +611,7 @@ class AlertService:
             now = self._wall()
             row.state, row.delivered_at, row.last_error = "delivered", now, None
             self._counts.delivered += 1
+            self._rejecting = None
             bound.info("alert.delivered", latency_s=round(now - row.created_at, 3))
             # A 2xx speaks for the endpoint (as Retry-After does): the alerts that were backing
             # off while it was down go now, not minutes later when their own backoff ends.
@@ -611,14 +619,15 @@ class AlertService:
             for other in self._items.values():
                 if other.row.state == "queued" and other.due > mono:
                     other.due = mono
-        elif outcome.kind == "failed":
-            row.state, row.last_error = "failed", outcome.reason
-            self._counts.failed += 1
-            self._last_error = f"{row.id}: {outcome.reason}"
+        elif outcome.kind == "rejected":
+            # Never given up (the flight's one alert): kept queued with backoff, health says why.
+            self._retry_later(item, outcome)
+            self._rejecting = f"{row.id}: {outcome.reason}{clock_hint(outcome.status)}"
             bound.error(
-                "alert.failed",
+                "alert.rejected",
                 reason=outcome.reason,
-                hint="the receiver rejected the alert; it will not be retried",
+                in_s=round(max(item.due, self._not_before) - self._mono(), 3),
+                hint="kept queued and retried with backoff; fix the receiver or webhook_url",
             )
         elif outcome.kind == "disabled":
             row.last_error = outcome.reason
@@ -681,15 +690,6 @@ class AlertService:
                 del self._items[item.row.id]
         if wrote and all(it.durable for it in self._items.values()):
             self._clear_degraded("db")
-
-
-def redact_url(url: str) -> str:
-    """``scheme://host[:port]/…``: webhook paths and queries often are credentials (Slack…)."""
-    parts = urlsplit(url)
-    host = parts.hostname or "?"
-    port = f":{parts.port}" if parts.port else ""
-    rest = "/…" if parts.path.strip("/") or parts.query else "/"
-    return f"{parts.scheme}://{host}{port}{rest}"
 
 
 def _persister(item: _Item) -> Callable[[OutboxStore], None]:

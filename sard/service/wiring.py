@@ -175,6 +175,14 @@ class SessionAlerts:
             out.append(Check.ok("outbox", f"{state.queued} queued, {state.delivered} delivered"))
         if state.endpoint_disabled:
             out.append(Check.degraded("webhook", f"endpoint disabled: {state.endpoint_disabled}"))
+        elif state.rejecting:
+            out.append(
+                Check.degraded(
+                    "webhook",
+                    f"receiver rejecting {state.rejecting}; {state.queued} alert(s) kept "
+                    "queued, retried with backoff",
+                )
+            )
         elif state.failed:
             out.append(
                 Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
