@@ -166,8 +166,8 @@ def test_detector_adapts_and_falls_back_with_the_same_detections(tmp_path: Path)
 @pytest.mark.parametrize("path", _real_models(), ids=lambda p: p.name)
 def test_real_detector_finds_the_same_people_either_way(path: Path) -> None:
     """The demo scene at 15 m, tiled, at a low threshold so that there is plenty to compare."""
-    frame = SceneRenderer(load_scene(scenario_path("demo")), width=640, height=360).render(10.0)
-    frame = frame.image
+    renderer = SceneRenderer(load_scene(scenario_path("demo")), width=640, height=360)
+    frame = renderer.render(10.0).image
     adapted = Detector.load(path, settings=Settings(tiling="2x2", conf=0.05, uint8_input=True))
     assert adapted.uint8_input
     a = adapted.detect(frame)
