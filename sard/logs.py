@@ -4,12 +4,20 @@ Context such as ``session``, ``frame``, ``track`` and ``alert`` is bound with
 `structlog.contextvars.bind_contextvars` and appears on every line logged inside that context.
 Standard-library loggers (aiohttp, asyncio, mavsdk's bridge) are routed through the same
 renderer so the journal holds one format.
+
+Logging never stops the service: a write that fails (the journal's pipe closed, EIO) drops
+the line and counts it (`SafeStream`), and a stdlib message repeated more than `BURST` times
+within `BURST_WINDOW_S` is held back until the window ends, then summarised in one line
+(`RepeatFilter`: under fd exhaustion asyncio logged "accept() out of system resource" 297,644
+times in 46 s, like journald's own ``RateLimitBurst``).
 """
 
 from __future__ import annotations
 
 import logging
 import sys
+import time
+from collections.abc import Callable
 from typing import Any, TextIO
 
 import structlog
@@ -22,11 +30,71 @@ LEVELS = {
 }
 
 
+BURST = 10
+BURST_WINDOW_S = 10.0
+
+
+class SafeStream:
+    """A text stream whose failed writes are dropped and counted, never raised."""
+
+    def __init__(self, inner: TextIO) -> None:
+        self.inner = inner
+        self.dropped = 0
+
+    def write(self, text: str) -> int:
+        try:
+            return self.inner.write(text)
+        except (OSError, ValueError):  # a closed pipe or file: the line is lost, not the service
+            self.dropped += 1
+            return 0
+
+    def flush(self) -> None:
+        try:
+            self.inner.flush()
+        except (OSError, ValueError):
+            self.dropped += 1
+
+    def isatty(self) -> bool:
+        try:
+            return self.inner.isatty()
+        except (OSError, ValueError):
+            return False
+
+
+class RepeatFilter(logging.Filter):
+    """Holds back a stdlib message (logger + format string) repeated more than `BURST` times
+    in `BURST_WINDOW_S`; the first line after the window says how many were held back."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
+        self._clock = clock
+        self._seen: dict[tuple[str, str], list[float]] = {}
+        """(logger, msg) → [window start, count in window, held back]."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        now = self._clock()
+        key = (record.name, str(record.msg))
+        entry = self._seen.get(key)
+        if entry is None or now - entry[0] >= BURST_WINDOW_S:
+            held = 0 if entry is None else int(entry[2])
+            if len(self._seen) > 1000:  # bounded: forget old keys
+                self._seen.clear()
+            self._seen[key] = [now, 1.0, 0.0]
+            if held:
+                record.msg = f"{record.msg} [{held} like it held back in {BURST_WINDOW_S:g} s]"
+            return True
+        entry[1] += 1
+        if entry[1] > BURST:
+            entry[2] += 1
+            return False
+        return True
+
+
 def configure_logging(
     level: str = "info", *, json: bool | None = None, stream: TextIO | None = None
 ) -> None:
     """Configure structlog and the stdlib root logger once per process."""
-    out = stream if stream is not None else sys.stdout
+    out = SafeStream(stream if stream is not None else sys.stdout)
     as_json = json if json is not None else not out.isatty()
     shared: list[Any] = [
         structlog.contextvars.merge_contextvars,
@@ -47,10 +115,11 @@ def configure_logging(
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(numeric),
-        logger_factory=structlog.WriteLoggerFactory(file=out),
+        logger_factory=structlog.WriteLoggerFactory(file=out),  # type: ignore[arg-type]
         cache_logger_on_first_use=False,
     )
     handler = logging.StreamHandler(out)
+    handler.addFilter(RepeatFilter())
     handler.setFormatter(
         structlog.stdlib.ProcessorFormatter(
             processor=renderer,

@@ -87,9 +87,12 @@ def _integrity(db: Path) -> tuple[str, dict[str, int]]:
     return ok, counts
 
 
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
 async def test_sigterm_mid_delivery_exits_0_and_keeps_the_outbox(
-    model: str, tmp_path: Path, record_property: Record
+    stop: signal.Signals, model: str, tmp_path: Path, record_property: Record
 ) -> None:
+    """SIGHUP too (issue 17 item 6): it was exit 129 with no graceful stop, the alert still
+    queued, and systemd counts 129 from SIGHUP as clean: `Restart=on-failure` did not restart."""
     async with live_peers(tmp_path, model=model) as peers:
         argv, env = child_argv(peers)
         peers.rx.hang_next()  # the first delivery hangs: SIGTERM arrives mid-request
@@ -99,7 +102,7 @@ async def test_sigterm_mid_delivery_exits_0_and_keeps_the_outbox(
             try:
                 await peers.rx.wait_for(0, attempts=1, within_s=90)
                 t_term = time.monotonic()
-                child.send_signal(signal.SIGTERM)
+                child.send_signal(stop)
                 rc = await asyncio.wait_for(child.wait(), 30)
                 stop_s = time.monotonic() - t_term
             finally:
@@ -181,3 +184,27 @@ async def test_secret_never_leaks_and_health_binds_loopback(
     assert re.search(r'^sard_link_stream_age_seconds\{stream="attitude"\} ', metrics, re.M)
     assert re.search(r"^sard_link_up 1\.0$", metrics, re.M), metrics  # read at the scrape
     assert "packet loss 0.0 % over the last 60 s" in health, health
+
+
+async def test_a_closed_log_pipe_never_stops_the_service(model: str, tmp_path: Path) -> None:
+    """Issue 17 item 6: with the journal's end of stdout gone, a BrokenPipeError inside a log
+    call ended the service (exit 1). Now the lines are dropped and the alert still goes out."""
+    async with live_peers(tmp_path, model=model) as peers:
+        argv, env = child_argv(peers)
+        child = await asyncio.create_subprocess_exec(
+            *argv, env=env, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.DEVNULL
+        )
+        try:
+            assert child.stdout is not None
+            await asyncio.wait_for(child.stdout.readline(), 60)  # it has started logging
+            transport = child._transport  # type: ignore[attr-defined]
+            transport.get_pipe_transport(1).close()  # the reader goes away
+            await peers.rx.wait_for(1, within_s=90)
+            assert child.returncode is None  # still running, logging into the void
+            child.send_signal(signal.SIGTERM)
+            rc = await asyncio.wait_for(child.wait(), 30)
+        finally:
+            if child.returncode is None:
+                child.kill()
+                await child.wait()
+    assert rc == 0 and len(peers.rx.delivered_ids()) == 1

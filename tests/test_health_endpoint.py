@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,6 +13,7 @@ import pytest
 
 from sard.detect import metrics as detect_metrics
 from sard.health import Check, HealthReport, Metrics, Notifier, serve_health, watchdog_on_progress
+from sard.health.server import ConnectionGate
 
 
 @pytest.fixture
@@ -116,3 +118,43 @@ async def test_health_refuses_non_loopback() -> None:
     with pytest.raises(ValueError, match="loopback"):
         async with serve_health(lambda: HealthReport(()), Metrics(), "0.0.0.0", 0):
             pass
+
+
+def _established_to(port: int) -> int:
+    """Server-side ESTABLISHED TCP sockets on 127.0.0.1:``port`` (from /proc/net/tcp)."""
+    with open("/proc/net/tcp", encoding="ascii") as fh:
+        rows = [r.split() for r in fh.readlines()[1:]]
+    return sum(1 for r in rows if r[3] == "01" and int(r[1].split(":")[1], 16) == port)
+
+
+@pytest.mark.fault
+async def test_a_connection_flood_holds_the_endpoint_to_its_limit() -> None:
+    """Issue 17 item 4: 1,100 idle connections under a 1,024-fd limit starved the camera.
+    Now the endpoint holds at most its limit (the oldest goes first), a scrape still gets in,
+    and silent connections are closed after the idle time."""
+    gate = ConnectionGate(limit=16, idle_s=0.5)
+    report = HealthReport((Check.ok("model"),))
+    socks: list[socket.socket] = []
+    async with serve_health(lambda: report, Metrics(), "127.0.0.1", 0, gate=gate) as port:
+        try:
+            for _ in range(200):
+                s = socket.socket()
+                s.setblocking(False)
+                with contextlib.suppress(BlockingIOError):
+                    s.connect(("127.0.0.1", port))
+                socks.append(s)
+                await asyncio.sleep(0)
+            await asyncio.sleep(0.2)
+            held = _established_to(port)
+            async with (
+                aiohttp.ClientSession() as http,
+                http.get(f"http://127.0.0.1:{port}/healthz") as r,
+            ):
+                status = r.status
+            await asyncio.sleep(0.8)  # past the idle time: the silent ones are closed
+            after_idle = _established_to(port)
+        finally:
+            for s in socks:
+                s.close()
+    assert held <= 16 and status == 200, (held, status)
+    assert gate.evicted >= 200 - 16 and after_idle == 0 and gate.timed_out > 0

@@ -20,14 +20,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _stop_before_start(signum: int, _frame: object) -> None:
-    """SIGTERM/SIGINT while still importing or loading: nothing is running yet, exit clean."""
+    """SIGTERM/SIGHUP while still importing or loading: nothing is running yet, exit clean."""
     raise SystemExit(EXIT_OK)
 
 
 def run(args: argparse.Namespace) -> int:
     # Until the event loop installs its own handlers (graceful stop), a stop request during
     # start-up (imports, model load) ends the process with 0 instead of dying on the signal.
-    signal.signal(signal.SIGTERM, _stop_before_start)
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _stop_before_start)
     try:
         config = load_config(args.config)
     except ConfigError as err:

@@ -9,7 +9,7 @@ Stages hand work on through small bounded queues; when a stage falls behind, the
 is dropped and counted, never queued without bound. I/O components restart themselves (the
 camera reader reconnects with backoff, MAVSDK resumes its subscriptions, the alert sender
 retries); a programming error ends the group, and `run` reports every task's exception with
-the task's name. SIGTERM/SIGINT call `stop`, and the service is down within
+the task's name. SIGTERM/SIGINT/SIGHUP call `stop`, and the service is down within
 ``service.stop_timeout_s``.
 """
 
@@ -50,6 +50,11 @@ QUEUE_DEPTH = 4
 
 STUCK_INFERENCE_S = 10.0
 """One detect() call longer than this is stuck: the executor is replaced (see `_Inference`)."""
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+"""Each a graceful stop. SIGHUP too: its default (exit 129, nothing flushed) reads as a clean
+exit to systemd, so `Restart=on-failure` would not restart it; sard has no reload, and a
+terminal that hangs up on a foreground `sard run` should stop it cleanly."""
 
 HIGH_LOSS = 0.5
 """Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
@@ -476,13 +481,13 @@ def _where(track: Track) -> dict[str, float]:
 
 
 async def run_until_signalled(service: Service) -> None:
-    """Run ``service`` with SIGTERM/SIGINT wired to a graceful stop.
+    """Run ``service`` with `STOP_SIGNALS` wired to a graceful stop.
 
     After the signal the service has ``service.stop_timeout_s`` to wind down; past that the
     stop is reported as a `RuntimeFailure` (exit 1) rather than hanging until SIGKILL.
     """
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
+    for sig in STOP_SIGNALS:
         loop.add_signal_handler(sig, service.stop)
     task = asyncio.create_task(service.run(), name="service")
     stopping = asyncio.create_task(service.stopped(), name="stop signal")
@@ -498,6 +503,6 @@ async def run_until_signalled(service: Service) -> None:
         await task
     finally:
         stopping.cancel()
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        for sig in STOP_SIGNALS:
             with contextlib.suppress(Exception):
                 loop.remove_signal_handler(sig)
