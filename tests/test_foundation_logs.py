@@ -35,7 +35,7 @@ def test_a_repeated_message_is_held_back_then_summarised() -> None:
 
 def test_a_closed_stream_drops_lines_instead_of_raising() -> None:
     inner = io.StringIO()
-    stream = SafeStream(inner)  # type: ignore[arg-type]
+    stream = SafeStream(inner)
     assert stream.write("one\n") == 4
     inner.close()
     assert stream.write("two\n") == 0
