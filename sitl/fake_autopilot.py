@@ -225,6 +225,9 @@ class FakeAutopilot:
         self.drop_fraction = 0.0
         """Fraction of datagrams dropped, in both directions."""
         self.fail_mission_download = False
+        self.mission_item_delay_s = 0.0
+        """Answer each MISSION_REQUEST_INT this late (a slow radio or a busy autopilot)."""
+        self._later: list[tuple[float, Any]] = []
         """Answer a mission download with MISSION_ACK(DENIED) instead of the items."""
         self.command_results: dict[int, int] = {}
         """Force a MAV_RESULT for a command id (e.g. DENIED for an ROI)."""
@@ -455,6 +458,10 @@ class FakeAutopilot:
         with self._lock:
             self._flush_statustexts(now)
             self._upload_retry(now)
+            ripe = [m for t, m in self._later if t <= now]
+            self._later = [(t, m) for t, m in self._later if t > now]
+            for msg in ripe:
+                self._send(msg)
             pose = pose_at_time(self.scenario, now - self.t0)
             for msg_id, period in self._period.items():
                 if period <= 0:
@@ -784,25 +791,27 @@ class FakeAutopilot:
             self._mission_ack(src, mav2.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type)
             return
         it = self._mission[msg.seq]
-        self._send(
-            self._mav.mission_item_int_encode(
-                src[0],
-                src[1],
-                it["seq"],
-                it["frame"],
-                it["command"],
-                it["current"],
-                it["autocontinue"],
-                it["param1"],
-                it["param2"],
-                it["param3"],
-                it["param4"],
-                int(it["x"]),
-                int(it["y"]),
-                it["z"],
-                0,
-            )
+        answer = self._mav.mission_item_int_encode(
+            src[0],
+            src[1],
+            it["seq"],
+            it["frame"],
+            it["command"],
+            it["current"],
+            it["autocontinue"],
+            it["param1"],
+            it["param2"],
+            it["param3"],
+            it["param4"],
+            int(it["x"]),
+            int(it["y"]),
+            it["z"],
+            0,
         )
+        if self.mission_item_delay_s > 0:
+            self._later.append((now + self.mission_item_delay_s, answer))
+        else:
+            self._send(answer)
 
     _on_mission_request = _on_mission_request_int
 

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import re
+import time
 from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
@@ -165,3 +168,35 @@ async def test_roi_command_int_with_degE7_and_ack_checked(  # noqa: N802
     denied = await out.report_person(*FIX, 0.9, track_id=9)
     assert denied.mark is not None and not denied.mark.ok and "DENIED" in denied.mark.detail
     assert math.isfinite(cmd.t)
+
+
+@pytest.mark.e2e
+@pytest.mark.fault
+async def test_a_slow_mission_transfer_never_holds_up_the_statustext(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    """Issue 17 item 8: with `mark = "waypoint"` and a slow transfer (80 items, 0.5 s each) no
+    STATUSTEXT went out for 40 s. The daemon defers marking to `run_marks`, its own task."""
+    fake.set_mission(EXISTING + [EXISTING[1]] * 15)  # 18 items at 0.5 s: a 9 s download
+    fake.mission_item_delay_s = 0.5
+    out = MavlinkOut(hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0))
+    marks = asyncio.create_task(out.run_marks(), name="mavlink marks")
+    try:
+        t0 = time.monotonic()
+        first = await out.report_person(*FIX, 0.9, track_id=21, mark_now=False)
+        await asyncio.sleep(0.5)  # the download is under way
+        second = await out.report_person(FIX[0] + 1e-4, FIX[1], 0.8, track_id=22, mark_now=False)
+        took = time.monotonic() - t0
+
+        def both_texts() -> bool:
+            texts = [t.text for t in fake.statustexts]
+            return all(any(re.search(rf"\btrk {k}\b", t) for t in texts) for k in (21, 22))
+
+        await wait_for(both_texts, 3.0, "both STATUSTEXTs at the autopilot")
+        assert not fake.uploads  # the first mark is still downloading the mission
+        await wait_for(lambda: len(fake.uploads) == 1, 30.0, "the first waypoint")
+    finally:
+        marks.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await marks
+    assert first.sent and second.sent and first.mark is None and took < 2.0, took

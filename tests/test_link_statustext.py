@@ -8,6 +8,7 @@ from collections.abc import AsyncIterator, Iterator
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from structlog.testing import capture_logs
 
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.errors import InputError
@@ -126,3 +127,21 @@ async def test_send_text_severities(hub: TelemetryHub, fake: FakeAutopilot) -> N
     assert all(t.id == 0 for t in texts)  # a text of one chunk goes without a chunk id
     with pytest.raises(InputError):
         await out.send_text("x", "loud")
+
+
+@pytest.mark.e2e
+@pytest.mark.fault
+async def test_a_report_while_the_link_is_down_is_not_sent(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    """Issue 17 item 12: `person_reported` said `sent: true` for 17 s after `link_down` (MAVSDK
+    takes the text and sends it into the void); the docs promise ``sent=False``."""
+    out = MavlinkOut(hub, MavlinkConfig(statustext_interval_s=0.0))
+    fake.pause_heartbeats(8.0)
+    await wait_for(lambda: not hub.connected, 5.0, "link down")
+    with capture_logs() as logs:
+        outcome = await out.report_person(50.2943, 18.6734, 0.8, track_id=31)
+    assert not outcome.sent and outcome.skipped is not None
+    assert "no autopilot heartbeat" in outcome.skipped
+    (line,) = [e for e in logs if e["event"] == "person_reported"]
+    assert line["sent"] is False and out.stats.failed == 1

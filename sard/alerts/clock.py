@@ -10,6 +10,7 @@ import ctypes
 import ctypes.util
 import time
 from datetime import UTC, datetime
+from pathlib import Path
 
 import structlog
 
@@ -21,8 +22,15 @@ _TIME_ERROR = 5
 """adjtimex(2)'s clock state for "not synchronised" (the kernel's STA_UNSYNC)."""
 
 
+TIMESYNC_FLAG = Path("/run/systemd/timesync/synchronized")
+"""systemd-timesyncd's mark; the unit's ``ProtectClock=yes`` refuses even a read-only adjtimex."""
+
+
 def synchronised() -> bool | None:
-    """The kernel's view (``adjtimex`` read-only, no privileges); ``None`` where unknown."""
+    """timesyncd's mark, else the kernel's view (``adjtimex`` read-only, no privileges);
+    ``None`` where neither can tell."""
+    if TIMESYNC_FLAG.exists():
+        return True
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         buf = ctypes.create_string_buffer(512)  # struct timex with modes = 0: only a read

@@ -2,8 +2,11 @@
 
 Every report sends a STATUSTEXT (rate-limited per target, `statustext`); the first report of a
 track also does the configured marking (`marking`: ROI or waypoint) and reports its outcome by a
-second STATUSTEXT. Nothing here raises on link loss: each call returns what happened, and the
-counters in `stats` feed health and metrics.
+second STATUSTEXT. The daemon defers the marking (``mark_now=False``) to `run_marks`, its own
+task: a mission transfer can take a minute on a slow link, and the text to the ground station
+must never wait on it. Nothing here raises on link loss: each call returns what happened, and
+the counters in `stats` feed health and metrics; a text is not "sent" while the hub says the
+link is down.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from sard.mavlink.statustext import RateLimiter, clean, person_text, severity
 from sard.telemetry.hub import LinkDown, TelemetryHub
 
 log = structlog.get_logger("sard.mavlink")
+
+MAX_PENDING_MARKS = 16
+"""Targets waiting for their ROI or waypoint; beyond that a report waits for the next one."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +78,10 @@ class MavlinkOut:
         self._plugins: _Plugins | None = None
         self._marked: set[Hashable] = set()
         self._mark_lock = asyncio.Lock()
+        self._marks: asyncio.Queue[tuple[Hashable, float, float, float]] = asyncio.Queue(
+            maxsize=MAX_PENDING_MARKS
+        )
+        self._pending: set[Hashable] = set()
 
     def _get_plugins(self) -> _Plugins:
         # Plugins live as long as the hub's System: MAVSDK destroys them with it, after the
@@ -92,6 +102,8 @@ class MavlinkOut:
         kind = severity(level)
         text = clean(text)
         try:
+            if not self.hub.connected:  # MAVSDK would accept the text and send it nowhere
+                raise LinkDown("no autopilot heartbeat")
             plugins = self._get_plugins()
             await self.hub.call(
                 lambda: plugins.utility.send_status_text(kind, text),
@@ -114,11 +126,13 @@ class MavlinkOut:
         track_id: int | str | None = None,
         *,
         alt_m: float = 0.0,
+        mark_now: bool = True,
     ) -> ReportOutcome:
         """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track) and mark it once.
 
         ``alt_m`` is the target's altitude above home (0 for a person on flat ground), used by
-        the ROI. Invalid coordinates raise `InputError`; link problems never raise.
+        the ROI. With ``mark_now=False`` the marking is queued for `run_marks` and the outcome's
+        ``mark`` is None. Invalid coordinates raise `InputError`; link problems never raise.
         """
         text = person_text(lat_deg, lon_deg, confidence, sigma_m=sigma_m, track_id=track_id)
         key: Hashable = (
@@ -139,8 +153,21 @@ class MavlinkOut:
         )
         mark = None
         if self.config.mark != "none" and key not in self._marked:
-            mark = await self._mark(key, lat_deg, lon_deg, alt_m)
+            if mark_now:
+                mark = await self._mark(key, lat_deg, lon_deg, alt_m)
+            elif key not in self._pending and not self._marks.full():
+                self._pending.add(key)
+                self._marks.put_nowait((key, lat_deg, lon_deg, alt_m))
         return ReportOutcome(sent, text, None if sent else self.stats.last_error, mark)
+
+    async def run_marks(self) -> None:
+        """Mark the queued targets one at a time, for as long as the service runs."""
+        while True:
+            key, lat, lon, alt_m = await self._marks.get()
+            try:
+                await self._mark(key, lat, lon, alt_m)
+            finally:
+                self._pending.discard(key)
 
     async def _mark(self, key: Hashable, lat: float, lon: float, alt_m: float) -> MarkOutcome:
         async with self._mark_lock:  # mission transfers must never overlap

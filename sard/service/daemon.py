@@ -114,6 +114,10 @@ class Reporter(Protocol):
 
     async def report(self, person: PersonReport) -> None: ...
 
+    async def run(self) -> None:
+        """Work that must not hold up `report` (the marking), for as long as the service runs."""
+        ...
+
 
 class AlertSink(Protocol):
     """Raises the webhook alert (once per session) and runs its durable sender.
@@ -275,6 +279,7 @@ class Service:
                 "detect": self._detect(camera, hub, processor.geolocator, executor, detected),
                 "track+geolocate": self._track(processor, detected, confirmed, alerts),
                 "mavlink out": self._mavlink_out(confirmed, reporter),
+                **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
                 "systemd notifier": self._notify(),
                 "systemd watchdog": self._watchdog(),

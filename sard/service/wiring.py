@@ -50,10 +50,15 @@ class MavlinkReporter:
     async def report(self, person: PersonReport) -> None:
         where = person.where
         outcome = await self._out.report_person(
-            where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id
-        )
+            where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
+            mark_now=False,
+        )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
+
+    async def run(self) -> None:
+        """The ROI/waypoint marking, apart from the STATUSTEXTs (a mission upload is slow)."""
+        await self._out.run_marks()
 
 
 class SessionAlerts:
