@@ -11,7 +11,9 @@ import asyncio
 import contextlib
 import io
 import json
+import os
 import re
+import shutil
 import signal
 import sqlite3
 import time
@@ -21,7 +23,9 @@ from pathlib import Path
 import aiohttp
 import pytest
 
+from sard.errors import UsageError
 from sard.logs import configure_logging
+from sard.service.lock import StateLock
 from sard.service.pipeline import FrameOutcome
 from sitl.fake_autopilot import wait_for
 from sitl.invariants import assert_outgoing_ok
@@ -208,3 +212,45 @@ async def test_a_closed_log_pipe_never_stops_the_service(model: str, tmp_path: P
                 child.kill()
                 await child.wait()
     assert rc == 0 and len(peers.rx.delivered_ids()) == 1
+
+
+async def test_a_state_directory_deleted_under_the_daemon_is_noticed_and_rebuilt(
+    model: str, tmp_path: Path
+) -> None:
+    """Issue 17 item 11: with the state directory deleted while running, the daemon wrote into
+    the unlinked outbox, `/healthz` said `outbox ok`, and with the lock gone a second daemon
+    started on the same directory. Now the lock is re-taken (a second daemon is refused), the
+    queued alert is re-saved in a new outbox and delivered, and health says what happened."""
+    async with live_peers(tmp_path, model=model) as peers:
+        peers.rx.fail_for(503, 8.0)  # the alert is still queued when the directory goes
+        service = scene_service(peers)
+        task = asyncio.create_task(service.run(), name="service under test")
+        try:
+            await peers.rx.wait_for(0, attempts=1, within_s=60)
+            await asyncio.to_thread(shutil.rmtree, peers.state_dir)
+            lock = peers.state_dir / "sard.lock"
+            mine = f"{os.getpid()}\n"  # written once the daemon holds the new lock
+
+            def retaken() -> bool:
+                return lock.is_file() and lock.read_text() == mine
+
+            await wait_for(retaken, 5.0, "the lock taken again")
+            with pytest.raises(UsageError, match="another sard"):
+                StateLock(peers.state_dir).acquire()
+            outbox = peers.state_dir / "outbox.sqlite3"
+            await wait_for(outbox.is_file, 5.0, "a new outbox")
+            report = service.health()
+            await peers.rx.wait_for(1, within_s=30)
+            for _ in range(50):  # the sender commits "delivered" just after the receiver's 2xx
+                _, counts = await asyncio.to_thread(_integrity, outbox)
+                if counts.get("delivered"):
+                    break
+                await asyncio.sleep(0.1)
+        finally:
+            service.stop()
+            await asyncio.wait_for(task, timeout=15)
+    checks = {c.name: c for c in report.checks}
+    assert checks["outbox"].level == "degraded", checks
+    assert "deleted or replaced while running" in (checks["outbox"].reason or "")
+    assert len(peers.rx.delivered_ids()) == 1
+    assert counts.get("delivered") == 1, counts

@@ -12,6 +12,7 @@ import asyncio
 import base64
 import contextlib
 import secrets
+import sqlite3
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -263,3 +264,43 @@ async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) 
     for secret_part in ("T0SECRET", "B0SECRET", "s3cr3t"):
         assert not [t for t in texts if secret_part in t], secret_part
     assert "127.0.0.1" in row.last_error  # the reason is still useful: it names the host
+
+
+async def test_an_outbox_of_another_schema_is_moved_aside_not_crash_looped(
+    tmp_path: Path,
+) -> None:
+    """Item 10: an `alerts` table without `delivered_at` made every start fail ("task 'alert
+    sender' failed: OperationalError", exit 1). Now the file is moved aside, said so, and a
+    fresh outbox takes the flight's alert."""
+    path = outbox_path(tmp_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    old = sqlite3.connect(path)
+    old.executescript(
+        "CREATE TABLE alerts (id TEXT PRIMARY KEY, body BLOB, state TEXT);"
+        "INSERT INTO alerts VALUES ('alert_old', x'00', 'queued');"
+    )
+    old.commit()
+    old.close()
+    secret = _secret()
+    async with Receiver(secret) as rx:
+        with capture_logs() as logs:
+            svc = _svc(rx.url, tmp_path, secret)
+            async with svc:
+                sender = asyncio.create_task(svc.run(), name="alert sender")
+                try:
+                    alert_id = await _raise(svc)
+                    await rx.wait_for(1, within_s=10)
+                    state = svc.state()
+                finally:
+                    sender.cancel()
+                    await asyncio.gather(sender, return_exceptions=True)
+    (aside,) = await asyncio.to_thread(lambda: list(tmp_path.glob("outbox.sqlite3.incompat*[0-9]")))
+    kept = sqlite3.connect(aside)
+    try:
+        assert kept.execute("SELECT id FROM alerts").fetchall() == [("alert_old",)]
+    finally:
+        kept.close()
+    assert rx.delivered_ids() == [alert_id]
+    assert state.degraded is not None and "moved to outbox.sqlite3.incompatible-" in state.degraded
+    assert "delivered_at" in state.degraded
+    assert [e for e in logs if e["event"] == "outbox.moved_aside"]

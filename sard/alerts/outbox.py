@@ -100,6 +100,39 @@ def storage_problem(err: BaseException) -> str | None:
     return None
 
 
+class IncompatibleOutbox(Exception):
+    """The file is an SQLite database, but not one this version can use (another schema)."""
+
+
+def _columns(db: sqlite3.Connection) -> dict[str, set[str]]:
+    tables = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+    return {t: {r[1] for r in db.execute(f"PRAGMA table_info({t})")} for t in tables}
+
+
+def _expected_columns() -> dict[str, set[str]]:
+    db = sqlite3.connect(":memory:")
+    try:
+        db.executescript(SCHEMA)
+        return _columns(db)
+    finally:
+        db.close()
+
+
+EXPECTED_COLUMNS = _expected_columns()
+"""What `SCHEMA` creates, read back from SQLite: the one description of the schema."""
+
+
+def move_aside(path: Path, stamp: str) -> Path:
+    """Rename the database and its WAL/SHM files out of the way; the new name of the main file."""
+    aside = path.with_name(f"{path.name}.incompatible-{stamp}")
+    for suffix in ("-wal", "-shm"):
+        side = path.with_name(path.name + suffix)
+        if side.exists():
+            side.replace(aside.with_name(aside.name + suffix))
+    path.replace(aside)
+    return aside
+
+
 @dataclass(slots=True)
 class AlertRow:
     """One alert as stored; ``body`` is the exact bytes that are signed and sent.
@@ -132,6 +165,10 @@ class OutboxStore:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.execute("PRAGMA foreign_keys=ON")
+            found = _columns(self._db)  # before SCHEMA: its indexes fail on another schema
+            for table, columns in EXPECTED_COLUMNS.items():
+                if table in found and (missing := sorted(columns - found[table])):
+                    raise IncompatibleOutbox(f"table {table} lacks {', '.join(missing)}")
             self._db.executescript(SCHEMA)
             if max_page_count is not None:
                 self.set_max_page_count(max_page_count)

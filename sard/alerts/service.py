@@ -42,7 +42,14 @@ from sard.alerts import payload as pl
 from sard.alerts.annotate import Box, annotate, encode_jpeg
 from sard.alerts.clock import clock_hint, warn_if_unset
 from sard.alerts.geocode import Geocoder, NoGeocoder, OfflineGeocoder, Place
-from sard.alerts.outbox import AlertRow, AlertState, OutboxStore, storage_problem
+from sard.alerts.outbox import (
+    AlertRow,
+    AlertState,
+    IncompatibleOutbox,
+    OutboxStore,
+    move_aside,
+    storage_problem,
+)
 from sard.alerts.sender import Outcome, Signer, attempt, backoff_s, redact_url
 from sard.alerts.session import Session, SessionKind, new_id
 from sard.alerts.state import alerts_dir, outbox_path
@@ -109,6 +116,10 @@ class _Counters:
     extra: dict[str, int] = field(default_factory=dict)
 
 
+STORAGE_CHECK_S = 2.0
+"""How often the sender checks that its outbox file is still in place."""
+
+
 class _StoreDown(Exception):
     """The outbox database could not be opened (the reason is in the degraded state)."""
 
@@ -173,6 +184,10 @@ class AlertService:
         self._not_before = 0.0
         self._last_error: str | None = None
         self._rejecting: str | None = None
+        self._storage_note: str | None = None
+        """A storage event the operator must hear of (a file moved aside, a deleted outbox)."""
+        self._store_id: tuple[int, int] | None = None
+        """(st_dev, st_ino) of the outbox file the store has open."""
         self._wakeup = asyncio.Event()
         self._opened = False
         self._closed = False
@@ -218,8 +233,24 @@ class AlertService:
 
     async def _open_store(self) -> None:
         def opener() -> tuple[OutboxStore, list[AlertRow], dict[str, int], str | None]:
-            store = OutboxStore(outbox_path(self.state_dir), max_page_count=self._max_page_count)
+            path = outbox_path(self.state_dir)
+            self._store_id = None
             try:
+                store = OutboxStore(path, max_page_count=self._max_page_count)
+            except IncompatibleOutbox as err:
+                # Another version's file: never crash-loop on it; keep it for the operator.
+                aside = move_aside(path, time.strftime("%Y%m%dT%H%M%S", time.gmtime()))
+                self._storage_note = f"an incompatible outbox ({err}) was moved to {aside.name}"
+                log.error(
+                    "outbox.moved_aside",
+                    reason=str(err),
+                    to=str(aside),
+                    hint="alerts queued in it were not sent; inspect it with sqlite3",
+                )
+                store = OutboxStore(path, max_page_count=self._max_page_count)
+            try:
+                st = os.stat(path)
+                self._store_id = (st.st_dev, st.st_ino)
                 disabled = store.endpoint_disabled(self._url) if self._url else None
                 return store, store.pending(), store.counts(), disabled
             except BaseException:
@@ -289,7 +320,10 @@ class AlertService:
         """Counts and conditions for `/healthz` and `/metrics`."""
         volatile = sum(1 for it in self._items.values() if not it.durable)
         queued = sum(1 for it in self._items.values() if it.row.state == "queued")
-        degraded = "; ".join(f"{k}: {v}" for k, v in sorted(self._degraded.items())) or None
+        notes = dict(self._degraded)
+        if self._storage_note is not None:
+            notes["file"] = self._storage_note
+        degraded = "; ".join(f"{k}: {v}" for k, v in sorted(notes.items())) or None
         return AlertsState(
             queued=queued,
             delivered=self._counts.delivered,
@@ -543,6 +577,7 @@ class AlertService:
         async with aiohttp.ClientSession(timeout=timeout) as http:
             while True:
                 self._wakeup.clear()
+                await self._verify_storage()
                 await self._persist_pending()
                 item, wait = self._next_due()
                 if item is not None and wait is not None and wait <= 0:
@@ -551,6 +586,42 @@ class AlertService:
                 if self._needs_store_retry():
                     wait = self._store_retry_s if wait is None else min(wait, self._store_retry_s)
                 await self._wait(wait)
+
+    async def _verify_storage(self) -> None:
+        """The outbox file the store writes to is still the one at its path. A state
+        directory deleted under a running daemon left it writing into an unlinked file (and
+        health said ok): the queued alerts are read back from it and written to a new one."""
+        store, opened = self._store, self._store_id
+        if store is None or opened is None:
+            return
+        path = outbox_path(self.state_dir)
+
+        def identity() -> tuple[int, int] | None:
+            try:
+                st = os.stat(path)
+            except OSError:
+                return None
+            return st.st_dev, st.st_ino
+
+        if await self._run(self._db_pool, identity) == opened:
+            return
+        queued = [it for it in self._items.values() if it.row.state == "queued"]
+
+        def rescue() -> None:  # the open connection still reads the unlinked file
+            for item in queued:
+                if item.row.body is None:
+                    item.row.body = store.body_of(item.row.id)
+                item.durable = False
+
+        await self._run(self._db_pool, rescue)
+        self._store = None
+        await self._run(self._db_pool, store.close)
+        self._storage_note = (
+            f"the outbox file was deleted or replaced while running (state directory "
+            f"{self.state_dir} removed?): recreated, {len(queued)} queued alert(s) re-saved"
+        )
+        log.error("outbox.lost", path=str(path), requeued=len(queued))
+        await self._open_store()
 
     def _needs_store_retry(self) -> bool:
         return bool(self._degraded) or any(
@@ -569,7 +640,11 @@ class AlertService:
 
     async def _wait(self, delay: float | None) -> None:
         waiter = asyncio.ensure_future(self._wakeup.wait())
-        tasks: set[asyncio.Future[Any]] = {waiter}
+        # a real-time tick too: the loop checks its outbox file (`_verify_storage`) that often
+        tasks: set[asyncio.Future[Any]] = {
+            waiter,
+            asyncio.ensure_future(asyncio.sleep(STORAGE_CHECK_S)),
+        }
         if delay is not None:
             tasks.add(asyncio.ensure_future(self._sleep(delay)))
         try:

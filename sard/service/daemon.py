@@ -32,7 +32,7 @@ from sard.config import SardConfig
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.detect.executor import DetectorExecutor
-from sard.errors import RuntimeFailure, SardError
+from sard.errors import RuntimeFailure, SardError, UsageError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
@@ -58,6 +58,8 @@ terminal that hangs up on a foreground `sard run` should stop it cleanly."""
 
 HIGH_LOSS = 0.5
 """Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
+LOCK_CHECK_S = 2.0
+"""How often the daemon checks that its state lock file is still in place."""
 FOREIGN_S = 60.0
 """Link health is degraded this long after a datagram from a second source was refused."""
 
@@ -259,7 +261,7 @@ class Service:
         self._hub = hub
         self.metrics.watch_link(hub.state)
         async with (
-            _locked(resolve_state_dir(cfg.service.state_dir)),
+            _locked(resolve_state_dir(cfg.service.state_dir)) as lock,
             self._camera_factory() as camera,
             _Inference(
                 detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
@@ -284,6 +286,7 @@ class Service:
                 "systemd notifier": self._notify(),
                 "systemd watchdog": self._watchdog(),
                 "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
+                "state lock": _keep_lock(lock),
                 "stop": self._until_stopped(),
             }
             try:
@@ -473,9 +476,24 @@ def _link_check(link: LinkState) -> Check:
 
 
 @contextlib.asynccontextmanager
-async def _locked(state_dir: Path) -> AsyncIterator[None]:
-    with StateLock(state_dir):
-        yield
+async def _locked(state_dir: Path) -> AsyncIterator[StateLock]:
+    with StateLock(state_dir) as lock:
+        yield lock
+
+
+async def _keep_lock(lock: StateLock, every_s: float = LOCK_CHECK_S) -> None:
+    """Re-take the state lock when its file goes (the state directory deleted under us), so
+    that a second daemon is refused; if one got there first, stop rather than share."""
+    while True:
+        await asyncio.sleep(every_s)
+        if lock.intact():
+            continue
+        log.error("state_lock_lost", path=str(lock.path), hint="state directory deleted?")
+        try:
+            await asyncio.to_thread(lock.retake)
+        except UsageError as err:
+            raise RuntimeFailure(f"state lock lost and taken by another: {err}") from None
+        log.warning("state_lock_retaken", path=str(lock.path))
 
 
 def _where(track: Track) -> dict[str, float]:

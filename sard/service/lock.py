@@ -39,6 +39,23 @@ class StateLock:
         self._fd = fd
         return self
 
+    def intact(self) -> bool:
+        """The lock file at `path` is still the one this lock holds (not deleted or replaced:
+        a state directory removed under a running daemon let a second one start on it)."""
+        if self._fd is None:
+            return False
+        try:
+            held, there = os.fstat(self._fd), os.stat(self.path)
+        except OSError:
+            return False
+        return (held.st_dev, held.st_ino) == (there.st_dev, there.st_ino)
+
+    def retake(self) -> None:
+        """Lock a new lock file at `path` (the directory is created again); `UsageError` if
+        another sard got there first."""
+        self.release()
+        self.acquire()
+
     def release(self) -> None:
         if self._fd is not None:
             os.close(self._fd)
