@@ -6,8 +6,11 @@ import itertools
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from camera_support import FakeClock, level_of, write_folder, write_video
+from structlog.testing import capture_logs
 
 from sard.camera import (
     CameraUnavailable,
@@ -183,3 +186,45 @@ def test_factory_picks_the_source_kind(tmp_path: Path) -> None:
         for src in (str(video), str(folder), "/dev/video7", "rtsp://127.0.0.1:8554/cam")
     }
     assert list(kinds.values()) == ["file", "folder", "v4l2", "rtsp"]
+
+
+@pytest.mark.fault
+def test_frames_far_larger_than_configured_are_refused_and_said(tmp_path: Path) -> None:
+    """Issue 17 item 14: 16384² frames into a 1920×1080 config: 2.8 GB RSS, health ok. Frames
+    more than twice the configured size on a side are refused, counted, and the camera is
+    offline with the reason; frames of about the configured size pass."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    assert cv2.imwrite(str(folder / "0000.png"), np.full((240, 320, 3), 60, np.uint8))
+    assert cv2.imwrite(str(folder / "0001.png"), np.full((1000, 1400, 3), 90, np.uint8))
+    cfg = CameraConfig(source=str(folder), fps=20, width=320, height=240, loop=True)
+    with capture_logs() as logs, open_source(cfg) as reader:
+        first = reader.wait_frame(0, 10)
+        deadline = time.monotonic() + 10
+        while reader.state().frames_refused < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        state = reader.state()
+        frame = reader.wait_frame(first.seq if first else 0, 10)
+    assert first is not None and first.width == 320
+    assert frame is not None and frame.width == 320  # only the small image ever came out
+    assert state.frames_refused >= 3
+    refused = [e for e in logs if e["event"] == "camera_frame_refused"]
+    assert (
+        len(refused) == 1
+        and refused[0]["reason"] == "refusing 1400x1000 frames (configured 320x240)"
+    )
+
+
+@pytest.mark.fault
+def test_an_oversized_only_camera_is_offline_naming_the_size(tmp_path: Path) -> None:
+    folder = tmp_path / "big"
+    folder.mkdir()
+    assert cv2.imwrite(str(folder / "0000.png"), np.full((1000, 1400, 3), 90, np.uint8))
+    cfg = CameraConfig(source=str(folder), fps=20, width=320, height=240, loop=True)
+    with open_source(cfg) as reader:
+        deadline = time.monotonic() + 10
+        while reader.state().frames_refused < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        state = reader.state()
+    assert not state.online and state.frames_in == 0
+    assert state.reason == "refusing 1400x1000 frames (configured 320x240)"

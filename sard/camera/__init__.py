@@ -96,5 +96,6 @@ def open_source(cfg: CameraConfig, *, clock: Clock = SYSTEM_CLOCK) -> FrameReade
         retry_interval_s=cfg.retry_interval_s,
         retry_max_s=cfg.retry_max_s,
         clock=clock,
+        expected_size=(cfg.width, cfg.height),
     )
     return reader.start()

@@ -112,6 +112,10 @@ class Frame:
         return int(self.image.shape[0])
 
 
+MAX_SIZE_FACTOR = 2
+"""A frame wider or taller than this many times the configured size is refused."""
+
+
 @dataclass(frozen=True, slots=True)
 class CameraState:
     """A snapshot for health and metrics."""
@@ -129,6 +133,8 @@ class CameraState:
     last_frame_age_s: float | None
     retry_in_s: float | None
     ended: bool
+    frames_refused: int = 0
+    """Frames far larger than the configured size (`MAX_SIZE_FACTOR`), dropped unseen."""
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -150,8 +156,15 @@ class FrameReader:
         retry_interval_s: float = 2.0,
         retry_max_s: float = 30.0,
         clock: Clock = SYSTEM_CLOCK,
+        expected_size: tuple[int, int] | None = None,
     ) -> None:
         self.source = source
+        self.expected_size = expected_size
+        """(width, height) from the config: frames more than `MAX_SIZE_FACTOR` times larger on
+        either side are refused (a 16384² stream took RSS to 2.8 GB while health said ok)."""
+        self._refused = 0
+        self._refused_why = ""
+        self._refused_at: float | None = None
         self.offline_after_s = offline_after_s(fps)
         self._clock = clock
         self._policy = RestartPolicy(retry_interval_s, retry_max_s)
@@ -314,6 +327,8 @@ class FrameReader:
                 reason = ""
             elif self._closed:
                 reason = "closed"
+            elif self._refused_at is not None and now - self._refused_at <= self.offline_after_s:
+                reason = self._refused_why
             elif self._connected and age is not None:
                 reason = f"no frame for {age:.1f} s"
             else:
@@ -336,6 +351,7 @@ class FrameReader:
                 last_frame_age_s=age,
                 retry_in_s=retry_in,
                 ended=self._ended,
+                frames_refused=self._refused,
             )
 
     # --- internals (the lock is held in *_locked) ------------------------------------------
@@ -371,6 +387,22 @@ class FrameReader:
             )
             self._times.append(grabbed.t_capture)
             self._notify_locked()
+
+    def _oversized(self, grabbed: Grabbed) -> bool:
+        if self.expected_size is None:
+            return False
+        (want_w, want_h), (h, w) = self.expected_size, grabbed.image.shape[:2]
+        if w <= MAX_SIZE_FACTOR * want_w and h <= MAX_SIZE_FACTOR * want_h:
+            return False
+        why = f"refusing {w}x{h} frames (configured {want_w}x{want_h})"
+        with self._cond:
+            self._refused += 1
+            self._refused_at = self._clock.monotonic()
+            first = why != self._refused_why
+            self._refused_why = why
+        if first:
+            log.warning("camera_frame_refused", source=self.source.description, reason=why)
+        return True
 
     def _set(self, *, connected: bool, reason: str) -> None:
         with self._cond:
@@ -441,6 +473,8 @@ class FrameReader:
             grabbed = self.source.read()
             if grabbed is None:
                 return True
+            if self._oversized(grabbed):
+                continue
             self._publish(grabbed)
             if pace is None:
                 continue

@@ -303,9 +303,15 @@ class Service:
     async def _watch_camera(self, camera: FrameReader) -> None:
         """Camera state into metrics, and one log line per online/offline change."""
         online: bool | None = None
+        refused = 0
         while True:
             state = camera.state()
             self.metrics.camera_online.set(1 if state.online else 0)
+            if state.frames_refused > refused:  # far larger than configured (reader doc)
+                self.metrics.frames_dropped.labels(stage="camera_size").inc(
+                    state.frames_refused - refused
+                )
+                refused = state.frames_refused
             if state.online != online:
                 online = state.online
                 log.info("camera_online" if online else "camera_offline", reason=state.reason,
