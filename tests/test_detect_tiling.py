@@ -15,7 +15,7 @@ from sard.detect.detector import Detector, Settings
 from sard.detect.heads import Candidates
 from sard.detect.postprocess import clip, nmm, nms
 from sard.detect.synthetic import constant_head_model, tiny_manifest
-from sard.detect.tiling import PERSON_HEIGHT_M, TilePlan, gsd_m_per_px, plan
+from sard.detect.tiling import PERSON_HEIGHT_M, TilePlan, cap_passes, grid_plan, gsd_m_per_px, plan
 
 
 def _covers(p: TilePlan, width: int, height: int) -> bool:
@@ -142,3 +142,36 @@ def test_rect_input_shapes_keep_the_square_scale(tmp_path: Path) -> None:
     assert det.input_shape(777, 777) == (640, 640)
     det.free_aspect = False
     assert det.input_shape(1920, 1080) == (640, 640)
+
+
+@given(
+    rows=st.integers(1, 12), cols=st.integers(1, 12), full=st.booleans(),
+    cap=st.integers(1, 200), w=st.integers(64, 4000), h=st.integers(64, 3000),
+)  # fmt: skip
+def test_a_capped_plan_never_exceeds_its_passes_and_still_covers_the_frame(  # noqa: PLR0917
+    rows: int, cols: int, full: bool, cap: int, w: int, h: int
+) -> None:
+    """Issue 17 item 2: the daemon's time budget caps a tile plan (`cap_passes`)."""
+    tp = grid_plan(w, h, rows, cols, overlap=0.2, full_frame=full)
+    out = cap_passes(tp, cap, w, h, overlap=0.2)
+    if tp.passes <= cap:
+        assert out == tp
+        return
+    assert out.passes <= max(cap, 1) and out.reason == "budget-capped"
+    if out.tiles:  # a coarser grid over the whole frame, not a corner of it
+        assert min(t[0] for t in out.tiles) == 0 and min(t[1] for t in out.tiles) == 0
+        assert max(t[2] for t in out.tiles) == w and max(t[3] for t in out.tiles) == h
+
+
+def test_no_pass_starts_after_the_budget(tmp_path: Path) -> None:
+    """Past ``budget_s`` the frame is cut short: the full-frame pass ran, the rest did not."""
+    model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.9, 0.0]],
+                                manifest=tiny_manifest())  # fmt: skip
+    det = Detector.load(model, threads=1, settings=Settings(tiling="3x3", rect=False))
+    frame = np.zeros((240, 320, 3), np.uint8)
+    whole = det.detect(frame)
+    cut = det.detect(frame, budget_s=0.0)
+    capped = det.detect(frame, max_passes=5)
+    assert (whole.tiles, whole.plan.reason) == (10, "grid")
+    assert (cut.tiles, cut.plan.reason, cut.plan.tiles) == (1, "budget-cut", ())
+    assert capped.tiles <= 5 and capped.plan.reason == "budget-capped"

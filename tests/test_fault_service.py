@@ -268,3 +268,52 @@ async def test_watchdog_pings_stop_when_frames_stop(
     assert pings[0] >= 3 and pings[1] == 0 and pings[2] >= 2, (figures, stalled)
     assert offline_s <= 2.0 + 0.5, figures  # max(2/fps, 2 s), polled every 20 ms on a busy box
     assert health["camera"] == "failed", health
+
+
+async def test_a_detector_too_slow_for_its_tile_plan_degrades_instead_of_running_away(
+    model: str, tmp_path: Path, record_property: Callable[[str, object], None]
+) -> None:
+    """Issue 17 item 2: `tiling = "10x10"` at ~16 s a frame restarted the executor every 10 s,
+    threads 15 → 23, RSS +250 MB, 0 frames processed, and the stop overran its deadline. Now
+    the tile plan is capped by a time budget, detection goes on, at most two detector threads
+    exist, health says why, and the stop is on time."""
+    port = free_udp_port()
+    cfg = config(port, model, tmp_path / "state")
+    cfg = cfg.model_copy(update={"detect": cfg.detect.model_copy(update={"tiling": "10x10"})})
+    source = NoiseSource()
+
+    def slow_passes(dcfg: DetectConfig) -> Detector:
+        det = Detector.from_config(dcfg)
+        run = det.run
+
+        def slow_run(blob: Any) -> Any:
+            time.sleep(0.3)  # 101 passes: 30 s a frame
+            return run(blob)
+
+        det.run = slow_run  # type: ignore[method-assign]
+        return det
+
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER):
+        service = Service(cfg, camera_factory=lambda: FrameReader(source, fps=FPS).start(),
+                          detector_factory=slow_passes, stuck_inference_s=1.5)  # fmt: skip
+        task = asyncio.create_task(service.run(), name="service under test")
+        most_threads, t0 = 0, time.monotonic()
+        try:
+            while time.monotonic() - t0 < 12.0 and not task.done():
+                threads = [t for t in threading.enumerate() if t.name.startswith("sard-detect")]
+                most_threads = max(most_threads, len(threads))
+                await asyncio.sleep(0.1)
+            processed = service.metrics.frames_processed._value.get()
+            report = service.health()
+        finally:
+            t_stop = time.monotonic()
+            service.stop()
+            await asyncio.wait_for(task, timeout=15)
+            stop_s = time.monotonic() - t_stop
+    await asyncio.get_running_loop().shutdown_default_executor()
+    model_check = next(c for c in report.checks if c.name == "model")
+    figures = f"{processed} frames in 12 s, ≤ {most_threads} detector threads, stop {stop_s:.1f} s"
+    record_property("frames_processed", processed)
+    record_property("stop_s", stop_s)
+    assert processed >= 3 and most_threads <= 2 and stop_s < 10.0, figures
+    assert model_check.level == "degraded" and "tiling capped" in (model_check.reason or "")

@@ -35,7 +35,7 @@ from sard.detect.manifest import Manifest, find_manifest, read_manifest_file, sh
 from sard.detect.postprocess import Detection, clip, concat, nmm, nms, to_detections
 from sard.detect.preprocess import ImageArray, InputArray, Letterboxer
 from sard.detect.store import resolve_model
-from sard.detect.tiling import TilePlan, plan
+from sard.detect.tiling import TilePlan, cap_passes, plan
 from sard.errors import InputError, ModelError
 
 log = structlog.get_logger("sard.detect")
@@ -362,8 +362,14 @@ class Detector:
         *,
         conf: float | None = None,
         tiling: str | None = None,
+        max_passes: int | None = None,
+        budget_s: float | None = None,
     ) -> DetectResult:
-        """People in a BGR ``uint8`` frame; ``alt_m``/``hfov_deg`` feed ``auto`` tiling."""
+        """People in a BGR ``uint8`` frame; ``alt_m``/``hfov_deg`` feed ``auto`` tiling.
+
+        The daemon's time budget: ``max_passes`` caps the plan (`tiling.cap_passes`), and past
+        ``budget_s`` no further pass starts (the plan in the result is then what ran, reason
+        ``budget-cut``; the full-frame pass, when there is one, always runs first)."""
         t0 = time.perf_counter()
         frame = _as_bgr(frame_bgr)
         s = self.settings
@@ -381,12 +387,19 @@ class Detector:
             overlap=s.overlap,
             full_frame=s.full_frame,
         )
+        if max_passes is not None:
+            tp = cap_passes(tp, max_passes, width, height, overlap=s.overlap)
         windows = list(tp.tiles)
         if tp.full_frame or not windows:
             windows.insert(0, (0, 0, width, height))
         parts: list[Candidates] = []
         run_s = 0.0
-        for x0, y0, x1, y1 in windows:
+        for done, (x0, y0, x1, y1) in enumerate(windows):
+            if budget_s is not None and done and time.perf_counter() - t0 > budget_s:
+                ran = windows[1:done] if tp.full_frame or not tp.tiles else windows[:done]
+                tp = TilePlan(tuple(ran), tp.full_frame, tp.rows, tp.cols, "budget-cut",
+                              tp.person_px)  # fmt: skip
+                break
             shape = self.input_shape(x1 - x0, y1 - y0)
             blob, geom = self._letterboxer(shape)(frame[y0:y1, x0:x1], (x0, y0))
             r0 = time.perf_counter()

@@ -27,8 +27,9 @@ class TilePlan:
 
     ``tiles`` are source-pixel windows (x0, y0, x1, y1); an empty tuple means one full-frame
     pass. ``reason`` is the decision (``off``, ``grid``, ``auto-one-pass``, ``auto-tiled``,
-    ``auto-capped``, ``auto-no-gsd``); ``person_px`` the estimated person height at model
-    input scale in the finest pass (None without altitude and FOV).
+    ``auto-capped``, ``auto-no-gsd``, ``budget-capped``: `cap_passes`); ``person_px`` the
+    estimated person height at model input scale in the finest pass (None without altitude
+    and FOV).
     """
 
     tiles: tuple[Box, ...]
@@ -118,6 +119,30 @@ def auto_plan(
     person = person_src * input_size / max(tw, th)
     tiles = _windows(width, height, tw, th, rows=rows, cols=cols)
     return TilePlan(tiles, full_frame, rows, cols, reason, person)
+
+
+def cap_passes(
+    tp: TilePlan, max_passes: int, width: int, height: int, *, overlap: float
+) -> TilePlan:
+    """``tp`` with at most ``max_passes`` passes: the grid scaled down evenly (a time budget
+    for a detector too slow for the configured plan; `sard.service.daemon`)."""
+    if tp.passes <= max_passes:
+        return tp
+    full = 1 if tp.full_frame else 0
+    room = max_passes - full
+    if room < 2:
+        return TilePlan((), True, 1, 1, "budget-capped")
+    k = math.sqrt(room / (tp.rows * tp.cols))
+    rows, cols = max(1, math.floor(tp.rows * k)), max(1, math.floor(tp.cols * k))
+    while rows * cols > room:  # a side clamped up to 1 leaves the other too large
+        if cols >= rows:
+            cols -= 1
+        else:
+            rows -= 1
+    if rows * cols == 1:
+        return TilePlan((), True, 1, 1, "budget-capped")
+    capped = grid_plan(width, height, rows, cols, overlap=overlap, full_frame=tp.full_frame)
+    return TilePlan(capped.tiles, capped.full_frame, rows, cols, "budget-capped", tp.person_px)
 
 
 def plan(

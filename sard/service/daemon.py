@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import signal
 import time
 from collections.abc import AsyncIterator, Callable, Coroutine
@@ -152,13 +153,23 @@ def _put_latest(queue: asyncio.Queue[Any], item: Any, on_drop: Callable[[], None
 
 
 class _Inference:
-    """The detector executor, replaced when one inference is stuck.
+    """The detector executor: a time budget for slow frames, replaced when one is stuck.
 
     The daemon submits one frame at a time, so a call that has not returned after ``stuck_s``
-    is an inference that hangs (a wedged driver, a pathological input), not a queue. A Python
-    thread cannot be killed: the stuck executor is abandoned (it is closed at shutdown, within
-    the stop deadline) and a fresh one takes the next frame, so detection goes on.
+    is either a hang (a wedged driver, a pathological input) or a detector far too slow for its
+    tile plan. A Python thread cannot be killed: the stuck executor is abandoned (it is closed
+    at shutdown, within the stop deadline) and a fresh one takes the next frame — but only
+    while no earlier abandoned call is still running, so there are never more than two
+    detector threads (a 16 s tile plan once multiplied them, 15 → 23, with no frame done).
+
+    The time budget, ``BUDGET_FRACTION × stuck_s`` a frame: no pass starts after it (the
+    detector cuts the frame short), and the next frames' plans are capped (`tiling.cap_passes`)
+    to what fits, from the time per pass of the last frame, so the whole image is still covered
+    by a coarser grid; a call that times out halves the cap. While the budget bites or a call
+    is stuck, `slow` says why (health degrades the model check).
     """
+
+    BUDGET_FRACTION = 0.5
 
     def __init__(self, detector: Detector, stuck_s: float, on_restart: Callable[[], None]) -> None:
         self._detector = detector
@@ -167,20 +178,59 @@ class _Inference:
         self.current: DetectorExecutor = DetectorExecutor(detector, workers=1)
         self._abandoned: list[DetectorExecutor] = []
         self.restarts = 0
+        self.max_passes: int | None = None
+        """The budget's cap on passes per frame; None until a frame needs one."""
+        self.slow: str | None = None
 
     async def submit_latest(self, image: Any, **kwargs: Any) -> DetectResult | None:
         executor = self.current
+        t0 = time.monotonic()
         try:
             async with asyncio.timeout(self._stuck_s):
-                return await executor.submit_latest(image, **kwargs)
+                result = await executor.submit_latest(
+                    image, max_passes=self.max_passes, budget_s=self.budget_s, **kwargs
+                )
         except TimeoutError:
-            if executor is self.current:
-                self.restarts += 1
-                log.error("detector_stuck", after_s=self._stuck_s, restarts=self.restarts)
-                self._abandoned.append(executor)
-                self.current = DetectorExecutor(self._detector, workers=1)
-                self._on_restart()
+            self._timed_out(executor)
             return None
+        if result is not None:
+            self._budget(result, time.monotonic() - t0)
+        return result
+
+    @property
+    def budget_s(self) -> float:
+        return self.BUDGET_FRACTION * self._stuck_s
+
+    def _budget(self, result: DetectResult, took_s: float) -> None:
+        per_pass = took_s / max(1, result.tiles)
+        budget = self.budget_s
+        cap = max(1, math.floor(budget / per_pass)) if per_pass > 0 else None
+        capped = result.plan.reason in ("budget-capped", "budget-cut")
+        if cap is not None and (took_s > budget or capped):
+            self.max_passes = cap
+        elif self.max_passes is not None and not capped:
+            self.max_passes = None  # the plan fits again
+        self.slow = (
+            f"detector slow: {took_s:.1f} s a frame, tiling capped at {self.max_passes} "
+            f"pass(es) ({per_pass * 1e3:.0f} ms each)"
+            if self.max_passes is not None
+            else None
+        )
+
+    def _timed_out(self, executor: DetectorExecutor) -> None:
+        self.max_passes = max(1, (self.max_passes or 2) // 2)
+        if executor is not self.current:
+            return
+        busy = [old for old in self._abandoned if old.stats().running]
+        self.slow = f"detector stuck: a frame took over {self._stuck_s:g} s"
+        if busy:  # an earlier call still runs: no third thread, wait for one of them
+            log.warning("detector_still_stuck", after_s=self._stuck_s, threads=1 + len(busy))
+            return
+        self.restarts += 1
+        log.error("detector_stuck", after_s=self._stuck_s, restarts=self.restarts)
+        self._abandoned = [*(old for old in self._abandoned if old.stats().running), executor]
+        self.current = DetectorExecutor(self._detector, workers=1)
+        self._on_restart()
 
     async def __aenter__(self) -> _Inference:
         return self
@@ -224,6 +274,7 @@ class Service:
         self._progress = _Progress()
         self._hub: TelemetryHub | None = None
         self._camera: FrameReader | None = None
+        self._inference: _Inference | None = None
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
         self.reporter: Reporter | None = None
@@ -268,7 +319,7 @@ class Service:
             ) as executor,
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
         ):
-            self._camera, self.health_port = camera, port
+            self._camera, self.health_port, self._inference = camera, port, executor
             reporter = self._reporter_factory(hub) if self._reporter_factory else None
             self.reporter = reporter
             alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
@@ -439,8 +490,13 @@ class Service:
         return f"{self._progress.frames_processed} frames, {problems}"
 
     def health(self) -> HealthReport:
-        checks = [Check.ok("model", self._progress.model) if self._detector else
-                  Check.failed("model", "not loaded")]  # fmt: skip
+        slow = self._inference.slow if self._inference is not None else None
+        if self._detector is None:
+            checks = [Check.failed("model", "not loaded")]
+        elif slow is not None:
+            checks = [Check.degraded("model", f"{self._progress.model}: {slow}")]
+        else:
+            checks = [Check.ok("model", self._progress.model)]
         if self._camera is not None:
             cam = self._camera.state()
             checks.append(Check.ok("camera") if cam.online else Check.failed("camera", cam.reason))
