@@ -150,3 +150,17 @@ async def test_download_with_wrong_hash_is_refused(server: Server, tmp_path: Pat
 async def test_download_http_error(server: Server, tmp_path: Path) -> None:
     with pytest.raises(ModelError, match="HTTP 404"):
         await download(f"{server.url}/missing.onnx", SHA, tmp_path, progress=False)
+
+
+@pytest.mark.parametrize("tail", ["a/..", "a/.", "", ".hidden.onnx", "model.txt", "a/%2e%2e"])
+def test_a_url_that_names_no_model_file_is_refused_before_anything_is_written(
+    tail: str, clean_env: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 17 item 13: `sard model install http://…/a/..` was an internal error and left a
+    stray `.part` in the store."""
+    store = clean_env / "store"
+    code = main(["model", "install", f"http://127.0.0.1:9/{tail}", "--sha256", SHA,
+                 "--dest", str(store), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "names no model file" in err and len(err.strip().splitlines()) == 1
+    assert not store.exists() or not list(store.iterdir())

@@ -51,6 +51,12 @@ def test_three_mistakes_are_all_named() -> None:
         ({"track": {"confirm_hits": 6}}, "track: confirm_hits must be <= confirm_window"),
         ({"alerts": {"webhook_secret": "x"}}, "alerts.webhook_secret: unknown key"),
         ({"alerts": {"webhook_url": "ftp://x"}}, "alerts.webhook_url: URL scheme should be"),
+        # issue 17 item 13: `sard check` accepted each of these
+        ({"camera": {"width": 640, "ppx": 10000}}, "camera: ppx 10000 lies outside the 640"),
+        ({"camera": {"distortion": [1e308]}}, "camera.distortion: distortion coefficients"),
+        ({"camera": {"fourcc": "MJP\u00e9"}}, "camera.fourcc: fourcc must be four printable"),
+        ({"telemetry": {"connect": "udpin://127.0.0.1:99999"}}, "telemetry.connect: udpin://"),
+        ({"telemetry": {"connect": "udpout://127.0.0.1"}}, "telemetry.connect: udpout://"),
     ],
 )
 def test_each_mistake_has_a_dotted_reason(data: dict[str, object], expected: str) -> None:

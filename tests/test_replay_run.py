@@ -112,6 +112,12 @@ def test_bad_inputs_exit_2_with_one_line(
         assert code == 2, args
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("sard: error: ") and why in lines[0]
+    # issue 17 item 13: `--time-offset nan` was accepted; argparse refuses it now (exit 2)
+    for option, value in (("--time-offset", "nan"), ("--fps", "inf")):
+        with pytest.raises(SystemExit) as stop:
+            main(["replay", "--video", video, "--srt", srt, option, value])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert stop.value.code == 2 and len(err) == 1 and "must be a finite number" in err[0]
 
 
 ZOOMED = {

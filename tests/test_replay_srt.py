@@ -12,6 +12,7 @@ import pytest
 from data_support import DJI_SRT
 
 from sard.errors import InputError
+from sard.replay import limits
 from sard.replay.srt import parse_srt_text, read_srt
 from sard.replay.telemetry import read_flight_log
 
@@ -194,3 +195,60 @@ def test_zoom_from_focal_length_and_digital_zoom(tmp_path: Path) -> None:
     plain = tmp_path / "plain.csv"
     plain.write_text("t,lat,lon,dzoom_ratio\n0,50,18,0\n1,50,18,-2\n")
     assert {read_flight_log(plain).zoom(s) for s in read_flight_log(plain).samples} == {1.0}
+
+
+# -- issue 17 item 13: telemetry files from outside are bounded --------------------------------
+
+
+def _cue(n: int, extra: str = "") -> str:
+    return (
+        f"{n}\n00:00:{n:02d},000 --> 00:00:{n:02d},500\n"
+        f"[latitude: 50.29] [longitude: 18.67] [rel_alt: 15.0 abs_alt: 299.1] {extra}\n\n"
+    )
+
+
+def test_impossible_values_are_bad_cues_not_internal_errors(tmp_path: Path) -> None:
+    path = tmp_path / "odd.SRT"
+    path.write_text(
+        _cue(1) + _cue(2, "[dzoom_ratio: 1e300]") + _cue(3).replace("15.0", "1e308")
+        + _cue(4, "[drone_heading: 99999]") + _cue(5)
+    )  # fmt: skip
+    log = read_srt(path)
+    assert [s.t_start for s in log.samples] == [1.0, 5.0]
+    assert [w.split(": ", 1)[1] for w in log.warnings] == [
+        "dzoom_ratio 1e+300 outside [-1e+06, 1e+06]",
+        "rel_alt 1e+308 outside [-1000, 20000]",
+        "drone_heading 99999 outside [-720, 720]",
+    ]
+    csv_log = tmp_path / "odd.csv"
+    csv_log.write_text("t,lat,lon,alt_m\n0,50.29,18.67,15\n1,50.29,18.67,1e308\n")
+    flight = read_flight_log(csv_log)
+    assert len(flight.samples) == 1 and "alt_m 1e+308 outside" in flight.warnings[0]
+
+
+def test_oversized_files_long_lines_and_deep_json_are_refused_in_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    huge = tmp_path / "huge.SRT"
+    with huge.open("wb") as fh:  # sparse: 65 MiB on paper, nothing on disk
+        fh.truncate(65 * 2**20)
+    with pytest.raises(InputError, match=r"65 MiB is larger than a telemetry log can be"):
+        read_srt(huge)
+    long_line = tmp_path / "long.SRT"
+    long_line.write_text(_cue(1, "x" * 5000) + _cue(2))
+    log = read_srt(long_line)
+    assert len(log.samples) == 1 and "longer than 4096 characters" in log.warnings[0]
+    deep = tmp_path / "deep.jsonl"
+    nested = "[" * 2000 + "]" * 2000
+    deep.write_text('{"t": 0, "lat": 50.29, "lon": 18.67}\n' + nested + "\n" + "[" * 100_000 + "\n")
+    flight = read_flight_log(deep)
+    assert len(flight.samples) == 1
+    assert [w.split(": ", 1)[1] for w in flight.warnings] == [
+        "JSON nested too deep",
+        "a line longer than 4096 characters",
+    ]
+    monkeypatch.setattr(limits, "MAX_ROWS", 3)
+    many = tmp_path / "many.SRT"
+    many.write_text("".join(_cue(n) for n in range(1, 6)))
+    with pytest.raises(InputError, match="more than 3 telemetry rows"):
+        read_srt(many)

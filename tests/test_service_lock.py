@@ -43,3 +43,11 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path: Path) -> None:
             proc.stdout.close()
     with StateLock(tmp_path):
         pass
+
+
+def test_a_dangling_symlink_state_dir_is_a_one_line_usage_error(tmp_path: Path) -> None:
+    """Issue 17 item 13: a `state_dir` that is a dangling symlink was a FileExistsError."""
+    link = tmp_path / "state"
+    link.symlink_to(tmp_path / "gone")
+    with pytest.raises(UsageError, match=r"state directory .*state: a symlink to .*gone, which"):
+        StateLock(link).acquire()

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sard.cli.args import finite
 from sard.cli.detect import add_model_args, detect_config
 from sard.cli.output import emit_json, emit_table
 from sard.detect.bench import Case, bench_interleaved
@@ -35,8 +36,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.add_argument(
         "--tiling", dest="tilings", default="off", help="comma-separated: off, auto, RxC"
     )
-    parser.add_argument("--alt", type=float, help="altitude for auto tiling, m")
-    parser.add_argument("--hfov", type=float, help="horizontal FOV for auto tiling, deg")
+    parser.add_argument("--alt", type=finite, help="altitude for auto tiling, m")
+    parser.add_argument("--hfov", type=finite, help="horizontal FOV for auto tiling, deg")
     parser.add_argument("--image", help="frame to run (default: 1920x1080 noise)")
     parser.add_argument("--runs", type=int, default=20, help="timed runs per row")
     parser.add_argument("--warmup", type=int, default=3, help="untimed runs first")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sard.cli.args import finite
 from sard.cli.output import emit_json, emit_line, emit_table
 from sard.dataset import FORMATS, SPLIT_BY, convert, dataset_stats, parse_ratios, split
 from sard.errors import EXIT_OK
@@ -65,7 +66,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--max-thumb-diff",
-        type=float,
+        type=finite,
         default=6.0,
         help="near-duplicate 16x16 thumbnail mean abs difference (0-255)",
     )

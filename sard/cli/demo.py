@@ -14,6 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from sard.cli.args import finite
 from sard.cli.output import emit_json, emit_line, emit_table
 from sard.config import load_config
 from sard.errors import EXIT_OK, EXIT_RUNTIME, InputError
@@ -27,9 +28,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         "thermal when no RGB model is found and the project's thermal model "
                         "is)")  # fmt: skip
     parser.add_argument("--config", help="base config (model, detector, tracker settings)")
-    parser.add_argument("--deadline", type=float, default=120.0,
+    parser.add_argument("--deadline", type=finite, default=120.0,
                         help="give up after this many seconds (default: 120)")  # fmt: skip
-    parser.add_argument("--scale", type=float, default=1.0,
+    parser.add_argument("--scale", type=finite, default=1.0,
                         help="render at this fraction of the scenario's resolution")  # fmt: skip
     parser.add_argument("--out", help="working folder (default: a new temporary folder)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")

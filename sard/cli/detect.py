@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 from pydantic import ValidationError
 
+from sard.cli.args import finite
 from sard.cli.output import emit_json, emit_line
 from sard.config import format_validation_errors, load_config
 from sard.config.detect import DetectConfig
@@ -27,13 +28,13 @@ def add_model_args(parser: argparse.ArgumentParser, *, tiling: bool = True) -> N
     parser.add_argument("--model", help="ONNX model (default: detect.model, $SARD_MODEL, store)")
     parser.add_argument("--manifest", help="manifest JSON (default: sidecar/metadata/built-in)")
     parser.add_argument("--config", help="sard TOML config whose [detect] section sets defaults")
-    parser.add_argument("--conf", type=float, help="score threshold (default 0.25)")
+    parser.add_argument("--conf", type=finite, help="score threshold (default 0.25)")
     parser.add_argument("--size", type=int, help="model input size (default: the manifest's)")
     parser.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default 2)")
     if tiling:
         parser.add_argument("--tiling", help="off | auto | RxC (default: auto)")
-        parser.add_argument("--alt", type=float, help="altitude above ground, m (auto tiling)")
-        parser.add_argument("--hfov", type=float, help="horizontal field of view, deg")
+        parser.add_argument("--alt", type=finite, help="altitude above ground, m (auto tiling)")
+        parser.add_argument("--hfov", type=finite, help="horizontal field of view, deg")
 
 
 def detect_config(args: argparse.Namespace) -> DetectConfig:

@@ -10,6 +10,7 @@ import asyncio
 
 import aiohttp
 
+from sard.cli.args import finite
 from sard.cli.output import emit_json, emit_line, emit_table
 from sard.config import SardConfig, load_config
 from sard.errors import EXIT_OK, EXIT_UNHEALTHY
@@ -27,7 +28,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         help="run the checks here instead of asking the daemon")  # fmt: skip
     parser.add_argument("--skip", action="append", choices=CHECKS, default=[],
                         help="with --standalone: leave a check out (repeatable)")  # fmt: skip
-    parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the daemon")
+    parser.add_argument(
+        "--timeout", type=finite, default=5.0, help="seconds to wait for the daemon"
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.set_defaults(handler=run)
 

@@ -14,6 +14,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from sard.cli.args import finite
 from sard.cli.output import emit_json, emit_line, emit_table
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.errors import EXIT_OK, EXIT_RUNTIME, RuntimeFailure, UsageError
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     probe.add_argument(
         "--timeout",
         metavar="S",
-        type=float,
+        type=finite,
         default=10.0,
         help="seconds to wait for the autopilot and its streams (default 10)",
     )
@@ -57,7 +58,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     text.add_argument(
         "--timeout",
         metavar="S",
-        type=float,
+        type=finite,
         default=10.0,
         help="seconds to wait for the autopilot (default 10)",
     )

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from sard.cli.args import finite
 from sard.cli.output import emit_error, emit_json, emit_line, emit_table
 from sard.config import SardConfig, load_config
 from sard.detect.detector import Detector
@@ -31,10 +32,7 @@ def _latlon(text: str) -> tuple[float, float]:
 
 
 def _pitch(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from err
+    value = finite(text)
     if not -90 <= value <= 30:
         raise argparse.ArgumentTypeError("gimbal pitch must be in [-90, 30] degrees")
     return value
@@ -70,12 +68,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--time-offset",
-        type=float,
+        type=finite,
         default=0.0,
         metavar="S",
         help="log time = video time + S (default 0: the SRT's own timecodes)",
     )
-    p.add_argument("--fps", type=float, default=None, help="override the video's frame rate")
+    p.add_argument("--fps", type=finite, default=None, help="override the video's frame rate")
     p.add_argument("--no-annotate", action="store_true", help="do not write annotated frames")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from sard.config.base import Section
+
+MAX_DISTORTION = 100.0
+"""Largest |coefficient| accepted in `CameraConfig.distortion`."""
 
 
 class CameraConfig(Section):
@@ -94,4 +97,23 @@ class CameraConfig(Section):
             raise ValueError("fx and fy must be given together")
         if self.retry_max_s < self.retry_interval_s:
             raise ValueError("retry_max_s must be at least retry_interval_s")
+        if self.ppx is not None and self.ppx > self.width:
+            raise ValueError(f"ppx {self.ppx:g} lies outside the {self.width}-pixel-wide image")
+        if self.ppy is not None and self.ppy > self.height:
+            raise ValueError(f"ppy {self.ppy:g} lies outside the {self.height}-pixel-high image")
         return self
+
+    @field_validator("distortion")
+    @classmethod
+    def _plausible_distortion(cls, coeffs: list[float]) -> list[float]:
+        # real lenses stay within a few units; 1e308 overflows the undistortion to inf
+        if any(abs(c) > MAX_DISTORTION for c in coeffs):
+            raise ValueError(f"distortion coefficients must be within ±{MAX_DISTORTION:g}")
+        return coeffs
+
+    @field_validator("fourcc")
+    @classmethod
+    def _ascii_fourcc(cls, code: str) -> str:
+        if not all(" " <= ch <= "~" for ch in code):
+            raise ValueError("fourcc must be four printable ASCII characters (e.g. MJPG, YUYV)")
+        return code

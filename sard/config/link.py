@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from typing import Literal
+from urllib.parse import urlsplit
 
 from pydantic import Field, field_validator
 
@@ -39,6 +40,14 @@ class TelemetryConfig(Section):
                 "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout:// "
                 "or serial:///dev/DEVICE:BAUD"
             )
+        if not url.startswith("serial://"):
+            parts = urlsplit(url)
+            try:
+                port = parts.port
+            except ValueError:
+                port = None
+            if not parts.hostname or port is None or port == 0:
+                raise ValueError(f"{url}: expected HOST:PORT with a port in 1…65535")
         return url
 
     position_rate_hz: float = Field(

@@ -11,6 +11,7 @@ into the store and verifies its sha256 before it becomes visible under its final
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -97,6 +98,20 @@ def _verify(path: Path, sha256: str) -> None:
         )
 
 
+MAX_MODEL_BYTES = 2 * 2**30
+"""A download larger than this is not a detector model (ours are 11 MB)."""
+_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\.onnx")
+
+
+def _model_name(name: str, source: str) -> str:
+    """``name`` if it is a plain ``*.onnx`` file name (no ``..``, no hidden file, no path)."""
+    if not _SAFE_NAME.fullmatch(name):
+        raise InputError(
+            f"{source}: names no model file ({name!r}); expected a plain name ending in .onnx"
+        )
+    return name
+
+
 def _target(name: str, dest_dir: Path | None) -> Path:
     directory = dest_dir or store_dir()
     directory.mkdir(parents=True, exist_ok=True)
@@ -107,7 +122,7 @@ def install_file(source: Path, sha256: str, dest_dir: Path | None = None) -> Pat
     """Copy a local model (and its sidecar manifest, if any) into the store after hashing it."""
     if not source.is_file():
         raise InputError(f"{source}: no such model file")
-    target = _target(source.name, dest_dir)
+    target = _target(_model_name(source.name, str(source)), dest_dir)
     part = target.with_name(target.name + ".part")
     shutil.copyfile(source, part)
     _verify(part, sha256)
@@ -132,9 +147,7 @@ async def download(
     The server's answer to ``Range`` decides: 206 appends, 200 restarts from zero, 416 means
     the part is already complete. The file gets its final name only after the hash matches.
     """
-    name = Path(urlparse(url).path).name
-    if not name:
-        raise InputError(f"{url}: the URL names no file")
+    name = _model_name(Path(urlparse(url).path).name, url)
     target = _target(name, dest_dir)
     part = target.with_name(target.name + ".part")
     have = part.stat().st_size if part.exists() else 0
@@ -165,9 +178,19 @@ async def download(
                     disable=not progress,
                 ) as bar,
             ):
+                written = have if append else 0
                 async for block in resp.content.iter_chunked(chunk):
+                    written += len(block)
+                    if written > MAX_MODEL_BYTES:
+                        part.unlink(missing_ok=True)  # nothing worth resuming
+                        raise ModelError(
+                            f"{url}: larger than {MAX_MODEL_BYTES // 2**30} GiB: not a detector "
+                            "model; refused"
+                        )
                     fh.write(block)
                     bar.update(len(block))
+    except OSError as err:
+        raise ModelError(f"{url}: cannot write {part}: {err.strerror or err}") from err
     except aiohttp.ClientError as err:
         raise ModelError(f"{url}: download failed ({err}); run again to resume") from err
     except TimeoutError as err:

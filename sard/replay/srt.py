@@ -25,6 +25,7 @@ from datetime import datetime
 from pathlib import Path
 
 from sard.errors import InputError
+from sard.replay.limits import MAX_LINE_CHARS, check_rows, check_size, out_of_range
 
 _TIMECODE = re.compile(
     r"^\s*(\d+):(\d{2}):(\d{2})[,.](\d{1,3})\s*-->\s*(\d+):(\d{2}):(\d{2})[,.](\d{1,3})\s*$"
@@ -124,6 +125,8 @@ def _cue(path: str, line_no: int, lines: list[str]) -> SrtSample | str:
                 vals[name] = _num(raw)
             except ValueError:
                 return f"{path}:{line_no}: {key}: not a number: {raw!r}"
+            if (why := out_of_range(name, vals[name])) is not None:
+                return f"{path}:{line_no}: {why}"
     try:
         gps = _GPS.search(body)
         if gps and "latitude" not in vals:
@@ -132,6 +135,8 @@ def _cue(path: str, line_no: int, lines: list[str]) -> SrtSample | str:
         baro = _BARO.search(body) or _HEIGHT.search(body)
         if baro and "rel_alt" not in vals:
             vals["rel_alt"] = _num(baro.group(1))
+            if (why := out_of_range("rel_alt", vals["rel_alt"])) is not None:
+                return f"{path}:{line_no}: {why}"
     except ValueError as err:
         return f"{path}:{line_no}: {err}"
     if "latitude" not in vals or "longitude" not in vals:
@@ -179,6 +184,10 @@ def parse_srt_text(text: str, path: str = "<srt>") -> SrtLog:
         while i < n and lines[i].strip():
             i += 1
         block = lines[start:i]
+        if any(len(line) > MAX_LINE_CHARS for line in block):
+            warnings.append(f"{path}:{start + 1}: a line longer than {MAX_LINE_CHARS} characters")
+            continue
+        check_rows(path, len(samples) + 1)
         # A cue is "<index>\n<timecode>\n<text…>"; tolerate a missing index line.
         first = 1 if block[0].strip().lstrip("\ufeff").isdigit() and len(block) > 1 else 0
         res = _cue(path, start + first + 1, block[first:])
@@ -193,6 +202,7 @@ def parse_srt_text(text: str, path: str = "<srt>") -> SrtLog:
 def read_srt(path: str | Path) -> SrtLog:
     """Read and parse a DJI .SRT; a missing, unreadable or cue-less file is `InputError`."""
     p = Path(path)
+    check_size(p, "SRT")
     try:
         raw = p.read_bytes()
     except OSError as err:

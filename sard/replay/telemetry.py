@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from sard.errors import InputError
+from sard.replay.limits import MAX_LINE_CHARS, check_rows, check_size, out_of_range
 from sard.replay.srt import SrtLog, read_srt
 
 _KEYS = {
@@ -206,7 +207,10 @@ def _rows_to_log(
             try:
                 vals[name] = _float(value)
             except (TypeError, ValueError):
-                bad = f"{source}:{line}: {key}: not a number: {value!r}"
+                bad = f"{source}:{line}: {key}: not a number: {value!r}"[:200]
+                break
+            if (why := out_of_range(name, vals[name])) is not None:
+                bad = f"{source}:{line}: {why}"
                 break
         if bad is None:
             missing = [k for k in ("t", "lat", "lon") if math.isnan(vals.get(k, math.nan))]
@@ -231,12 +235,17 @@ def _rows_to_log(
 
 
 def read_csv_log(path: Path) -> FlightLog:
+    check_size(path)
+    csv.field_size_limit(MAX_LINE_CHARS)
     try:
         with path.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.DictReader(fh)
             if not reader.fieldnames:
                 raise InputError(f"{path}: empty CSV (no header)")
-            rows = [(i + 2, r) for i, r in enumerate(reader)]
+            rows = []
+            for i, r in enumerate(reader):
+                check_rows(str(path), i + 1)
+                rows.append((i + 2, r))
     except OSError as err:
         raise InputError(f"{path}: cannot read telemetry: {err.strerror}") from err
     except (UnicodeDecodeError, csv.Error) as err:
@@ -247,6 +256,7 @@ def read_csv_log(path: Path) -> FlightLog:
 def read_jsonl_log(path: Path) -> FlightLog:
     rows: list[tuple[int, Mapping[str, Any]]] = []
     warnings: list[str] = []
+    check_size(path)
     try:
         text = path.read_text(encoding="utf-8-sig")
     except OSError as err:
@@ -256,10 +266,17 @@ def read_jsonl_log(path: Path) -> FlightLog:
     for i, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
+        if len(line) > MAX_LINE_CHARS:
+            warnings.append(f"{path}:{i}: a line longer than {MAX_LINE_CHARS} characters")
+            continue
+        check_rows(str(path), len(rows) + 1)
         try:
             obj = json.loads(line)
         except json.JSONDecodeError as err:
             warnings.append(f"{path}:{i}: not JSON: {err.msg}")
+            continue
+        except RecursionError:
+            warnings.append(f"{path}:{i}: JSON nested too deep")
             continue
         if not isinstance(obj, dict):
             warnings.append(f"{path}:{i}: not a JSON object")
