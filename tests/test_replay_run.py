@@ -116,8 +116,8 @@ def test_bad_inputs_exit_2_with_one_line(
     for option, value in (("--time-offset", "nan"), ("--fps", "inf")):
         with pytest.raises(SystemExit) as stop:
             main(["replay", "--video", video, "--srt", srt, option, value])
-        err = capsys.readouterr().err.strip().splitlines()
-        assert stop.value.code == 2 and len(err) == 1 and "must be a finite number" in err[0]
+        said = capsys.readouterr().err.strip().splitlines()
+        assert stop.value.code == 2 and len(said) == 1 and "must be a finite number" in said[0]
 
 
 ZOOMED = {
