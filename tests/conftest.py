@@ -125,6 +125,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             names.insert(after, "_loop_guard")
 
 
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """With ``$SARD_SKIPPED_LOG`` set, append each skipped test's node id to that file: CI's
+    second pass, beside ../shared, runs exactly what the fresh-clone pass had to skip."""
+    path = os.environ.get("SARD_SKIPPED_LOG")
+    if path and report.skipped and report.when in ("setup", "call"):
+        with open(path, "a", encoding="utf-8") as fh:
+            fh.write(report.nodeid + "\n")
+
+
 @pytest.fixture
 def shared_dir() -> Path:
     """``../shared`` beside the repo, or skip the test with the reason."""
