@@ -110,7 +110,8 @@ async def _loop_guard() -> AsyncIterator[None]:
         pytest.fail(f"unhandled exception in the event loop: {messages}", pytrace=False)
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    _leave_out_ran(config, items)
     for item in items:
         func = getattr(item, "obj", None)
         if inspect.iscoroutinefunction(func) and isinstance(item, pytest.Function):
@@ -126,12 +127,26 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
-    """With ``$SARD_SKIPPED_LOG`` set, append each skipped test's node id to that file: CI's
-    second pass, beside ../shared, runs exactly what the fresh-clone pass had to skip."""
-    path = os.environ.get("SARD_SKIPPED_LOG")
-    if path and report.skipped and report.when in ("setup", "call"):
+    """With ``$SARD_RAN_LOG`` set, append the node id of each test that ran and passed: CI's
+    second pass, beside ../shared, leaves those out and runs the rest (`_leave_out_ran`)."""
+    path = os.environ.get("SARD_RAN_LOG")
+    if path and report.when == "call" and report.passed:
         with open(path, "a", encoding="utf-8") as fh:
             fh.write(report.nodeid + "\n")
+
+
+def _leave_out_ran(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """With ``$SARD_SKIP_RAN`` naming a `$SARD_RAN_LOG` file, deselect what ran there: the
+    second pass runs exactly what the fresh clone skipped or could not collect."""
+    path = os.environ.get("SARD_SKIP_RAN")
+    if not path:
+        return
+    with open(path, encoding="utf-8") as fh:
+        ran = {line.strip() for line in fh}
+    left_out = [item for item in items if item.nodeid in ran]
+    if left_out:
+        config.hook.pytest_deselected(items=left_out)
+        items[:] = [item for item in items if item.nodeid not in ran]
 
 
 @pytest.fixture

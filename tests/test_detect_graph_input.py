@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
-from data_support import shared_file
+from data_support import SHARED
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from onnx import TensorProto, helper
@@ -25,22 +25,17 @@ from sard.errors import ModelError
 from sitl.demo import scenario_path
 from sitl.scene import SceneRenderer, load_scene
 
-REAL_MODELS = [*(p.name for p in BUNDLED_MODELS.values()),
-               "yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx"]  # fmt: skip
-"""The project's two models, and ../shared's COCO ones (always collected; those skip without
-../shared, naming the file)."""
+
+def _real_models() -> list[Path]:
+    """The project's two models, and ../shared's COCO ones where that folder is beside us."""
+    coco = [SHARED / "models" / n for n in ("yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx")]
+    return [p for p in (*BUNDLED_MODELS.values(), *coco) if p.is_file()]
 
 
-def _real_model(name: str) -> Path:
-    bundled = {p.name: p for p in BUNDLED_MODELS.values()}
-    return bundled[name] if name in bundled else shared_file(f"models/{name}")
-
-
-@pytest.mark.parametrize("model_name", REAL_MODELS)
-def test_adapted_graph_gives_the_float_graphs_output(model_name: str) -> None:
+@pytest.mark.parametrize("path", _real_models(), ids=lambda p: p.name)
+def test_adapted_graph_gives_the_float_graphs_output(path: Path) -> None:
     """Each real model (YOLOX: BGR raw; the YOLO11n ones: RGB /255): the same
     frame as the Python float blob into the file, and as uint8 into the adapted graph."""
-    path = _real_model(model_name)
     model = onnx.load(str(path))
     man, _ = find_manifest(path, {p.key: p.value for p in model.metadata_props},
                            sha256_file(path), None)  # fmt: skip
@@ -168,10 +163,9 @@ def test_detector_adapts_and_falls_back_with_the_same_detections(tmp_path: Path)
     assert a.detections[0].box == pytest.approx((48.0, 16.0, 80.0, 48.0))
 
 
-@pytest.mark.parametrize("name", REAL_MODELS)
-def test_real_detector_finds_the_same_people_either_way(name: str) -> None:
+@pytest.mark.parametrize("path", _real_models(), ids=lambda p: p.name)
+def test_real_detector_finds_the_same_people_either_way(path: Path) -> None:
     """The demo scene at 15 m, tiled, at a low threshold so that there is plenty to compare."""
-    path = _real_model(name)
     renderer = SceneRenderer(load_scene(scenario_path("demo")), width=640, height=360)
     frame = renderer.render(10.0).image
     adapted = Detector.load(path, settings=Settings(tiling="2x2", conf=0.05, uint8_input=True))
