@@ -40,7 +40,7 @@ from sard.errors import RuntimeFailure, UsageError
 from sard.telemetry.buffer import GpsSample, Pose, PoseBuffer, PositionSample, Series
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.seqloss import LossStats, SequenceLoss
-from sard.telemetry.udplink import UDP_SCHEMES, LinkCounters, UdpLink, open_udp_link
+from sard.telemetry.udplink import LinkCounters, UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
@@ -131,7 +131,7 @@ class TelemetryHub:
         self._rates_at = -math.inf
         self._task: asyncio.Task[None] | None = None
         self._done = False
-        udp = config.connect.startswith(tuple(f"{s}://" for s in UDP_SCHEMES))
+        udp = is_udp(config.connect)
         self.loss = SequenceLoss(clock=clock) if config.measure_loss and udp else None
         self._link: UdpLink | None = None
 
@@ -305,7 +305,7 @@ class TelemetryHub:
         """One MAVLink connection, forwarding off. On UDP sard owns the socket and MAVSDK gets
         a ``raw://`` connection: the frames are counted on the way in and nothing but MAVSDK's
         own bytes goes out, to the autopilot only (`sard.telemetry.udplink`)."""
-        if not url.startswith(tuple(f"{s}://" for s in UDP_SCHEMES)):
+        if not is_udp(url):
             try:
                 await mavsdk.add_any_connection(url)
             except MavsdkConnectionError as err:

@@ -59,11 +59,16 @@ class LinkCounters:
     oversized: int
 
 
+def is_udp(url: str) -> bool:
+    """A link sard opens itself (`UdpLink`); TCP and serial stay MAVSDK's own connection."""
+    return urlsplit(url).scheme in UDP_SCHEMES
+
+
 def udp_endpoint(url: str) -> tuple[str, str, int] | None:
     """``(scheme, host, port)`` of a ``udpin://``/``udpout://`` URL, None for other schemes."""
-    parts = urlsplit(url)
-    if parts.scheme not in UDP_SCHEMES:
+    if not is_udp(url):
         return None
+    parts = urlsplit(url)
     try:
         port = parts.port
     except ValueError as err:
