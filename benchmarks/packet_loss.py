@@ -68,7 +68,7 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
             proxy.drop_fraction = fraction
             n1, t1 = hub.state().streams["position"].count, time.monotonic()
             errors: list[float] = []
-            asked = refused = reports = texts_ok = 0
+            asked = refused = reports = texts_ok = link_down = 0
             longest = 0.0
             last_ok = time.monotonic()
             next_report = time.monotonic()
@@ -88,6 +88,8 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
                     outcome = await out.report_person(50.2944, 18.6735, 0.9, 3.0, track)
                     reports += 1
                     texts_ok += outcome.sent
+                    # not `sent` while the heartbeat is missing (lost in the 20 %): said, honest
+                    link_down += not outcome.sent and "LinkDown" in (outcome.skipped or "")
                     next_report = now + 2.0
                 await asyncio.sleep(0.1)
             elapsed = time.monotonic() - t1
@@ -132,6 +134,7 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
         },
         "reports": reports,
         "statustext_sent_ok": texts_ok,
+        "statustext_link_down": link_down,
         "statustext_received": len(received),
         "healthy_after_s": round(healthy_after, 2),
         "reboot_new_port": new_port,
@@ -140,7 +143,7 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
         "bad_mavlink": bad,
         "passed": running
         and longest < 3.0
-        and texts_ok == reports
+        and texts_ok + link_down == reports
         and not bad
         and reboot_s <= 5
         and abs(exported - 100 * up.loss) <= 1.0,

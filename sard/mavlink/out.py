@@ -98,17 +98,22 @@ class MavlinkOut:
         return self._plugins
 
     async def send_text(self, text: str, level: str = "info") -> bool:
-        """Send one STATUSTEXT (chunked by MAVSDK past 50 characters); False if it failed."""
+        """Send one STATUSTEXT (chunked by MAVSDK past 50 characters); False if it failed.
+
+        While the hub has no heartbeat the text is still handed to MAVSDK (on a lossy link the
+        heartbeats may be what was lost, and a text that arrives costs nothing), but it is not
+        counted as sent: MAVSDK takes it either way and cannot tell."""
         kind = severity(level)
         text = clean(text)
         try:
-            if not self.hub.connected:  # MAVSDK would accept the text and send it nowhere
-                raise LinkDown("no autopilot heartbeat")
+            heard = self.hub.connected
             plugins = self._get_plugins()
             await self.hub.call(
                 lambda: plugins.utility.send_status_text(kind, text),
                 timeout_s=self.config.command_timeout_s,
             )
+            if not heard:
+                raise LinkDown("no autopilot heartbeat")
         except (LinkDown, MavsdkError, RuntimeError, TimeoutError) as err:
             self.stats.failed += 1
             self.stats.last_error = f"{type(err).__name__}: {err}"
