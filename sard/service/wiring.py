@@ -29,7 +29,8 @@ from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector
 from sard.health import Check, Metrics, Notifier
 from sard.mavlink import MavlinkOut
-from sard.service.daemon import STUCK_INFERENCE_S, PersonReport, Service
+from sard.service.daemon import PersonReport, Service
+from sard.service.inference import STUCK_INFERENCE_S
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
