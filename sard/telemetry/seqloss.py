@@ -24,11 +24,8 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-import structlog
 from pymavlink.dialects.v20.ardupilotmega import mavlink_map
 from pymavlink.generator.mavcrc import x25crc
-
-log = structlog.get_logger("sard.telemetry")
 
 OWN_SOURCE = (1, 195)
 """(system, component) MAVSDK uses for a companion computer: sard's own messages."""

@@ -172,11 +172,6 @@ class UdpLink(asyncio.DatagramProtocol):
             self._oversized,
         )  # fmt: skip
 
-    @property
-    def local_port(self) -> int:
-        assert self.transport is not None
-        return int(self.transport.get_extra_info("sockname")[1])
-
     def close(self) -> None:
         if self.transport is not None:
             self.transport.close()
