@@ -8,12 +8,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from data_support import SHARED
 
 from sard.cli.main import main
 from sard.dataset import dataset_stats
 from sard.errors import InputError
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
 def _folder(root: Path) -> Path:

@@ -7,10 +7,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from data_support import SHARED
 
 from sard.detect.eval import Sample, evaluate, load_dataset
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
 def _dataset(root: Path) -> Path:

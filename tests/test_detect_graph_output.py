@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
+from data_support import SHARED
 from onnx import TensorProto, helper
 from onnx_support import session
 
@@ -16,8 +17,6 @@ from sard.detect import graph_output
 from sard.detect.detector import Detector, Settings
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
 YOLOX = SHARED / "models" / "yolox_nano_coco_dyn.onnx"
 needs_yolox = pytest.mark.skipif(not YOLOX.is_file(), reason=f"{YOLOX} absent")
 

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import onnx
 import pytest
+from data_support import SHARED
 
 from sard.detect.detector import Detector
 from sard.detect.manifest import KNOWN, find_manifest, sha256_file
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.errors import ModelError
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 MODELS = SHARED / "models"
 ROWS = [[32, 32, 16, 16, 0.9, 0.8, 0.1]]
 
