@@ -48,9 +48,3 @@ class RuntimeFailure(SardError):
     """Something failed while running (a peer vanished, a write failed)."""
 
     exit_code = EXIT_RUNTIME
-
-
-class Unhealthy(SardError):
-    """A health check failed; the message names the failing checks."""
-
-    exit_code = EXIT_UNHEALTHY

@@ -53,6 +53,49 @@ def test_check_lists_every_error_with_exit_2(
     assert out["ok"] is False and len(out["errors"]) == 3
 
 
+def test_check_takes_the_config_as_every_command_spells_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    example = str(REPO / "docs" / "sard.example.toml")
+    assert main(["check", "--config", example]) == 0
+    assert capsys.readouterr().out.strip() == f"{example}: ok"
+    assert main(["check", example, "--config", example]) == 0
+    capsys.readouterr()
+    other = tmp_path / "other.toml"
+    assert main(["check", example, "--config", str(other)]) == 2
+    assert "two configs given" in capsys.readouterr().err
+    assert main(["check"]) == 2
+    assert "name the config" in capsys.readouterr().err
+
+
+_BAD = "[camera]\nfps = -1\nzoom = 2\n[geo]\nsigma_gps_m = nan\n"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["health", "--json"],
+        ["geolocate", "--input", "-"],
+        ["calibrate", "--input", "-", "--target", "0,0"],
+        ["replay", "--video", "v.mp4", "--srt", "v.srt"],
+        ["detect", "x.jpg"],
+    ],
+    ids=lambda a: a[0],
+)
+def test_every_command_lists_every_config_error(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(_BAD, encoding="utf-8")
+    assert main([*argv, "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert len(lines) == 3, err
+    for line, path in zip(lines, ("camera.fps", "camera.zoom", "geo.sigma_gps_m"), strict=True):
+        assert line.startswith(f"sard: error: {cfg}: {path}:")
+    assert "more)" not in err
+
+
 def test_check_accepts_the_example(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", str(REPO / "docs" / "sard.example.toml")]) == 0
     assert capsys.readouterr().out.strip().endswith(": ok")

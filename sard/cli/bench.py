@@ -17,12 +17,12 @@ import numpy as np
 
 from sard.cli.args import finite
 from sard.cli.detect import add_model_args, detect_config
-from sard.cli.output import emit_json, emit_table
 from sard.detect.bench import Case, bench_interleaved
 from sard.detect.detector import Detector, Settings
 from sard.detect.quantize import quantize
 from sard.detect.store import resolve_model
 from sard.errors import EXIT_OK, InputError, UsageError
+from sard.output import emit_json, emit_table
 
 COLUMNS = ("model", "size", "mode", "tiling", "passes", "run_ms_median", "run_ms_p90",
            "detect_ms_median", "detect_ms_p90", "overhead_ms_median", "overhead_pct")  # fmt: skip

@@ -19,15 +19,14 @@ import numpy as np
 import tomlkit
 import tomlkit.exceptions
 
+from sard.cli.args import config_of
 from sard.cli.geolocate import add_common_arguments, read_csv, target_height
-from sard.cli.output import emit_json, emit_line, emit_table
-from sard.config import load_config
-from sard.config.geo import GeoConfig
 from sard.config.load import parse_config
 from sard.errors import EXIT_OK, ConfigError, InputError, RuntimeFailure, UsageError
 from sard.geo.calibrate import PARAMETERS, cross_validate, fit_calibration
 from sard.geo.frames import BoolArray, FloatArray
 from sard.geo.observations import Calibration, Observations, rows_to_columns
+from sard.output import emit_json, emit_line, emit_table
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -111,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     unknown = [p for p in fit if p not in PARAMETERS]
     if unknown or not fit:
         raise UsageError(f"--fit takes some of {','.join(PARAMETERS)}; got {args.fit!r}")
-    geo = load_config(args.config).geo if args.config else GeoConfig()
+    geo = config_of(args).geo
     header, rows = read_csv(args.input)
     columns = rows_to_columns(header, rows)
     if args.cv_by is not None and args.cv_by not in columns:

@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 
 from sard.cli.args import finite
-from sard.cli.output import emit_json, emit_line, emit_table
 from sard.dataset import FORMATS, SPLIT_BY, convert, dataset_stats, parse_ratios, split
 from sard.errors import EXIT_OK
+from sard.output import emit_json, emit_line, emit_table
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

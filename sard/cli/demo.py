@@ -14,10 +14,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from sard.cli.args import finite
-from sard.cli.output import emit_json, emit_line, emit_table
-from sard.config import load_config
+from sard.cli.args import add_config, config_of, finite
 from sard.errors import EXIT_OK, EXIT_RUNTIME, InputError
+from sard.output import emit_json, emit_line, emit_table
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -27,7 +26,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         help="a scenario of sitl/scenarios or a TOML path (default: demo; "
                         "thermal when no RGB model is found and the project's thermal model "
                         "is)")  # fmt: skip
-    parser.add_argument("--config", help="base config (model, detector, tracker settings)")
+    add_config(parser, "base config (model, detector, tracker settings)")
     parser.add_argument("--deadline", type=finite, default=120.0,
                         help="give up after this many seconds (default: 120)")  # fmt: skip
     parser.add_argument("--scale", type=finite, default=1.0,
@@ -44,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"scenario {args.scenario}: no such scenario file")
     if not (0.1 <= args.scale <= 1.0) or not (1.0 <= args.deadline <= 3600.0):
         raise InputError("--scale must be in [0.1, 1] and --deadline in [1, 3600] s")
-    base = load_config(args.config) if args.config else None
+    base = config_of(args) if args.config else None
     if args.scenario is None:
         args.scenario = default_scenario(base)
         if args.scenario == "thermal":

@@ -14,20 +14,20 @@ import cv2
 import numpy as np
 from pydantic import ValidationError
 
-from sard.cli.args import finite
-from sard.cli.output import emit_json, emit_line
-from sard.config import format_validation_errors, load_config
+from sard.cli.args import add_config, config_of, finite
+from sard.config import format_validation_errors
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult, Settings
 from sard.detect.store import resolve_model
 from sard.errors import EXIT_OK, EXIT_USAGE, UsageError
+from sard.output import emit_json, emit_line
 
 
 def add_model_args(parser: argparse.ArgumentParser, *, tiling: bool = True) -> None:
     """The options `detect`, `eval` and `bench` share (defaults come from `[detect]`)."""
     parser.add_argument("--model", help="ONNX model (default: detect.model, $SARD_MODEL, store)")
     parser.add_argument("--manifest", help="manifest JSON (default: sidecar/metadata/built-in)")
-    parser.add_argument("--config", help="sard TOML config whose [detect] section sets defaults")
+    add_config(parser, "sard TOML config whose [detect] section sets defaults")
     parser.add_argument("--conf", type=finite, help="score threshold (default 0.25)")
     parser.add_argument("--size", type=int, help="model input size (default: the manifest's)")
     parser.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default 2)")
@@ -39,7 +39,7 @@ def add_model_args(parser: argparse.ArgumentParser, *, tiling: bool = True) -> N
 
 def detect_config(args: argparse.Namespace) -> DetectConfig:
     """`[detect]` from ``--config`` (or defaults) with the command-line overrides applied."""
-    base = load_config(args.config).detect if args.config else DetectConfig()
+    base = config_of(args).detect
     overrides: dict[str, Any] = {}
     for opt, key in (("model", "model"), ("manifest", "manifest"), ("conf", "conf"),
                      ("size", "input_size"), ("threads", "threads"),

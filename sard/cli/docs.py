@@ -9,7 +9,7 @@ import argparse
 import os
 
 from sard.cli.main import build_parser
-from sard.cli.output import emit_line
+from sard.output import emit_line
 
 HEADER = """# CLI reference
 

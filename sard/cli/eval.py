@@ -18,13 +18,13 @@ from pathlib import Path
 from typing import Any
 
 from sard.cli.detect import add_model_args, detect_config, load_detector
-from sard.cli.output import emit_json, emit_line, emit_table
 from sard.config.detect import DetectConfig
 from sard.detect.bootstrap import Bootstrap, ImageMatches, Interval, bootstrap, paired
 from sard.detect.detector import Settings
 from sard.detect.eval import EVAL_CONF, Sample, evaluate, load_dataset
 from sard.detect.matches import load_matches, save_matches
 from sard.errors import EXIT_OK, UsageError
+from sard.output import emit_json, emit_line, emit_table
 
 AGAINST_RESAMPLES = 1000
 """Resamples for ``--against`` when ``--bootstrap`` is not given."""

@@ -19,14 +19,14 @@ from pathlib import Path
 import numpy as np
 import structlog
 
-from sard.cli.output import emit_line
-from sard.config import load_config
+from sard.cli.args import add_config, config_of
 from sard.config.geo import GeoConfig
 from sard.errors import EXIT_OK, InputError, RuntimeFailure
 from sard.geo.fix import Fixes
 from sard.geo.fusion import fuse_fixes
 from sard.geo.observations import Calibration, Observations, rows_to_columns
 from sard.geo.uncertainty import NoiseModel
+from sard.output import emit_line
 
 log = structlog.get_logger("sard.geolocate")
 
@@ -74,11 +74,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
         help="what u, v is: bottom = the ground contact point (default), center = a standing "
         "person's box centre, [geo] center_height_m above the ground",
     )
-    parser.add_argument(
-        "--config",
-        default=None,
-        metavar="CONFIG",
-        help="TOML config for [geo] (method, noise, range, fusion) and [camera] calibration",
+    add_config(
+        parser, "TOML config for [geo] (method, noise, range, fusion) and [camera] calibration"
     )
 
 
@@ -132,9 +129,7 @@ def _name(source: str) -> str:
 
 def load_settings(args: argparse.Namespace) -> tuple[GeoConfig, Calibration]:
     """The `[geo]` section and the `[camera]` calibration of ``--config`` (or the defaults)."""
-    if args.config is None:
-        return GeoConfig(), Calibration()
-    cfg = load_config(args.config)
+    cfg = config_of(args)
     cam = cfg.camera
     return cfg.geo, Calibration(cam.gimbal_pitch_bias_deg, cam.heading_bias_deg, cam.alt_scale)
 

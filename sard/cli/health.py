@@ -10,11 +10,11 @@ import asyncio
 
 import aiohttp
 
-from sard.cli.args import finite
-from sard.cli.output import emit_json, emit_line, emit_table
-from sard.config import SardConfig, load_config
+from sard.cli.args import add_config, config_of, finite
+from sard.config import SardConfig
 from sard.errors import EXIT_OK, EXIT_UNHEALTHY
 from sard.health.report import Check, HealthReport
+from sard.output import emit_json, emit_line, emit_table
 
 CHECKS = ("model", "camera", "autopilot", "webhook", "outbox")
 
@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser(
         "health", help="health of the daemon, or of this setup", description=__doc__
     )
-    parser.add_argument("--config", help="the daemon's TOML config (default: built-in defaults)")
+    add_config(parser, "the daemon's TOML config (default: built-in defaults)")
     parser.add_argument("--standalone", action="store_true",
                         help="run the checks here instead of asking the daemon")  # fmt: skip
     parser.add_argument("--skip", action="append", choices=CHECKS, default=[],
@@ -49,7 +49,7 @@ async def ask_daemon(cfg: SardConfig, timeout_s: float) -> HealthReport:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config) if args.config else SardConfig()
+    cfg = config_of(args)
     if args.standalone:
         from sard.health.standalone import standalone_report
 

@@ -15,11 +15,11 @@ from typing import Any
 from pydantic import ValidationError
 
 from sard.cli.args import finite
-from sard.cli.output import emit_json, emit_line, emit_table
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.errors import EXIT_OK, EXIT_RUNTIME, RuntimeFailure, UsageError
 from sard.mavlink.out import MavlinkOut
 from sard.mavlink.statustext import SEVERITY
+from sard.output import emit_json, emit_line, emit_table
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import POSE_STREAMS, STATE_STREAMS, TelemetryHub
 

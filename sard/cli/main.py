@@ -18,9 +18,9 @@ from typing import Any, Protocol, cast
 import structlog
 
 from sard import __version__
-from sard.cli.output import emit_error
-from sard.errors import EXIT_RUNTIME, EXIT_USAGE, SardError
+from sard.errors import EXIT_RUNTIME, EXIT_USAGE, ConfigError, SardError
 from sard.logs import configure_logging
+from sard.output import emit_error
 
 COMMANDS: dict[str, str] = {
     "run": "run the daemon",
@@ -109,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SardError as err:
         if args.debug:
             structlog.get_logger("sard.cli").exception("command failed")
-        emit_error(str(err))
+        _report(err)
         return err.exit_code
     except KeyboardInterrupt:
         emit_error("interrupted")
@@ -125,3 +125,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             structlog.get_logger("sard.cli").exception("internal error")
         emit_error(f"internal error: {type(err).__name__}: {err} (run with --debug for details)")
         return EXIT_RUNTIME
+
+
+def _report(err: SardError) -> None:
+    """One line per problem: a bad config lists every error with its path, whichever command
+    read it, so a user fixes them all at once (``sard check`` prints the same lines)."""
+    if isinstance(err, ConfigError) and err.errors:
+        for line in err.errors:
+            emit_error(f"{err.source}: {line}")
+    else:
+        emit_error(str(err))

@@ -11,18 +11,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import importlib
-import importlib.util
 from pathlib import Path
 from typing import Any
 
 import onnxruntime as ort
 
-from sard.cli.output import emit_json, emit_line
 from sard.detect.manifest import find_manifest, sha256_file
 from sard.detect.quantize import QuantOptions, quantize
 from sard.detect.store import download, install_file
 from sard.errors import EXIT_OK, ModelError, UsageError
+from sard.output import emit_json, emit_line
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -70,8 +68,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_quantize)
 
-    if importlib.util.find_spec("sard.train.cli") is not None:
-        importlib.import_module("sard.train.cli").register_train(msub)
+    from sard.train.cli import register_train  # its parser only; Ultralytics runs as a child
+
+    register_train(msub)
     parser.set_defaults(handler=_usage)
 
 

@@ -10,11 +10,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from sard.cli.args import finite
-from sard.cli.output import emit_error, emit_json, emit_line, emit_table
-from sard.config import SardConfig, load_config
+from sard.cli.args import add_config, config_of, finite
 from sard.detect.detector import Detector
 from sard.errors import EXIT_OK, UsageError
+from sard.output import emit_error, emit_json, emit_line, emit_table
 from sard.replay.report import write_report
 from sard.replay.run import nearest_error_m, probe_video, replay
 from sard.replay.telemetry import read_flight_log
@@ -57,7 +56,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="output folder (default: replay-<video name>)"
     )
-    p.add_argument("--config", type=Path, default=None, help="sard TOML config (camera, detect…)")
+    add_config(p, "sard TOML config (camera, detect…)")
     p.add_argument("--model", default=None, help="ONNX model (overrides [detect] model)")
     p.add_argument(
         "--gimbal-pitch",
@@ -81,7 +80,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config) if args.config else SardConfig()
+    cfg = config_of(args)
     if args.model:
         cfg = cfg.model_copy(update={"detect": cfg.detect.model_copy(update={"model": args.model})})
     if args.fps is not None and not (math.isfinite(args.fps) and 0 < args.fps <= 1000):

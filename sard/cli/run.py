@@ -7,15 +7,14 @@ import asyncio
 import signal
 import sys
 
-from sard.cli.output import emit_error
-from sard.config import load_config
-from sard.errors import EXIT_OK, ConfigError
+from sard.cli.args import add_config, config_of
+from sard.errors import EXIT_OK
 from sard.logs import configure_logging
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser("run", help="run the daemon", description=__doc__)
-    parser.add_argument("--config", required=True, help="path of the TOML config")
+    add_config(parser, "path of the TOML config", required=True)
     parser.set_defaults(handler=run)
 
 
@@ -29,13 +28,7 @@ def run(args: argparse.Namespace) -> int:
     # start-up (imports, model load) ends the process with 0 instead of dying on the signal.
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _stop_before_start)
-    try:
-        config = load_config(args.config)
-    except ConfigError as err:
-        # refuse to start, and say everything that is wrong at once (as `sard check` does)
-        for line in err.errors:
-            emit_error(f"{err.source}: {line}")
-        return err.exit_code
+    config = config_of(args)  # a bad config: every error listed, exit 2 (sard.cli.main)
     # The daemon logs to stdout (journald); CLI tools keep stdout for results.
     configure_logging(args.log_level or config.service.log_level, stream=sys.stdout)
     from sard.service.daemon import run_until_signalled

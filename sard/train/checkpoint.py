@@ -10,8 +10,8 @@ import importlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from sard.cli.output import emit_error, emit_line
 from sard.errors import EXIT_OK, EXIT_RUNTIME, InputError, SardError
+from sard.output import emit_error, emit_line
 
 
 def torch_module() -> Any:

@@ -10,8 +10,8 @@ import argparse
 import subprocess
 from pathlib import Path
 
-from sard.cli.output import emit_json, emit_line
 from sard.errors import EXIT_OK, RuntimeFailure
+from sard.output import emit_json, emit_line
 from sard.train.recipe import (
     PROFILES,
     build_plan,

@@ -1,4 +1,4 @@
-"""The CLI's output layer: the one place in sard that writes results to stdout/stderr.
+"""The output layer of the command-line tools: the one place that writes to stdout/stderr.
 
 Results go to stdout (one JSON object or line per result with ``--json``, else a table);
 errors go to stderr as one line ``sard: error: <reason>``.
