@@ -11,14 +11,12 @@ from train_support import run_train_cli, train_inputs
 
 from sard.detect.manifest import parse_manifest
 from sard.errors import InputError, UsageError
+from sard.train.artefacts import finish, manifest_dict, read_names
 from sard.train.recipe import (
     LAUNCHER,
     build_plan,
-    finish,
-    manifest_dict,
     parse_overrides,
     prepare_dataset,
-    read_names,
 )
 
 

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 from train_support import train_inputs
 
 from sard.errors import InputError, UsageError
-from sard.train.recipe import build_plan, model_card
+from sard.train.artefacts import model_card
+from sard.train.recipe import build_plan
 from sard.train.wise import check_alpha, class_rows, main, mix_state
 
 COCO_LIKE = ["person", "bicycle", "car", "motorcycle"]

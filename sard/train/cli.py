@@ -12,11 +12,11 @@ from pathlib import Path
 
 from sard.errors import EXIT_OK, RuntimeFailure
 from sard.output import emit_json, emit_line
+from sard.train.artefacts import finish
 from sard.train.recipe import (
     PROFILES,
     build_plan,
     commands,
-    finish,
     parse_overrides,
     prepare_dataset,
 )
