@@ -104,7 +104,9 @@ def make_app(report: Callable[[], HealthReport], metrics: Metrics) -> web.Applic
         return web.json_response(current.to_json(), status=200 if current.healthy else 503)
 
     async def metrics_view(_request: web.Request) -> web.Response:
-        return web.Response(body=metrics.render(), content_type="text/plain", charset="utf-8")
+        # off the loop: the process collector reads /proc and a large registry takes a while
+        body = await asyncio.to_thread(metrics.render)
+        return web.Response(body=body, content_type="text/plain", charset="utf-8")
 
     app = web.Application()
     app.router.add_get("/healthz", healthz)
