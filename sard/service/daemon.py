@@ -443,8 +443,12 @@ def _link_check(link: LinkState) -> Check:
 
 @contextlib.asynccontextmanager
 async def _locked(state_dir: Path) -> AsyncIterator[StateLock]:
-    with StateLock(state_dir) as lock:
+    """The state lock, taken and checked off the loop (mkdir, open, flock, stat)."""
+    lock = await asyncio.to_thread(StateLock(state_dir).acquire)
+    try:
         yield lock
+    finally:
+        lock.release()
 
 
 async def _keep_lock(lock: StateLock, every_s: float = LOCK_CHECK_S) -> None:
@@ -452,7 +456,7 @@ async def _keep_lock(lock: StateLock, every_s: float = LOCK_CHECK_S) -> None:
     that a second daemon is refused; if one got there first, stop rather than share."""
     while True:
         await asyncio.sleep(every_s)
-        if lock.intact():
+        if await asyncio.to_thread(lock.intact):
             continue
         log.error("state_lock_lost", path=str(lock.path), hint="state directory deleted?")
         try:
