@@ -1,4 +1,4 @@
-"""`sard dataset convert|split|stats` — prepare labelled aerial images for training and eval."""
+"""`sard dataset convert|split|slice|stats` — prepare labelled aerial images for training."""
 
 from __future__ import annotations
 
@@ -73,6 +73,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(handler=run_split)
 
+    p = dsub.add_parser(
+        "slice", help="native-resolution training tiles (slicing-aided fine-tuning, SAHI)"
+    )
+    p.add_argument("src", type=Path, help="dataset folder with images/ and labels/")
+    p.add_argument("--to", dest="dest", type=Path, required=True, help="output folder")
+    p.add_argument("--tile", type=int, default=640, help="tile side in source pixels")
+    p.add_argument("--overlap", type=finite, default=0.2, help="overlap of neighbouring tiles")
+    p.add_argument(
+        "--min-visible",
+        type=finite,
+        default=0.5,
+        help="keep a box cut by a tile edge when this share of it is inside (else paint it grey)",
+    )
+    p.add_argument(
+        "--split", action="append", default=[], help="split list of SRC to carry over (repeatable)"
+    )
+    p.add_argument("--full-frame", action="store_true", help="also list each whole frame")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(handler=run_slice)
+
     p = dsub.add_parser("stats", help="images, boxes and box sizes at an input size")
     p.add_argument("folder", type=Path, help="dataset folder with images/ and labels/")
     p.add_argument("--split", type=Path, default=None, help="split list (default: all images)")
@@ -124,6 +144,29 @@ def run_split(args: argparse.Namespace) -> int:
         emit_line(
             f"near-duplicate pairs {result.near_duplicate_pairs}, groups merged "
             f"{result.merged_groups}; lists in {result.out_dir}"
+        )
+    return EXIT_OK
+
+
+def run_slice(args: argparse.Namespace) -> int:
+    from sard.dataset.slice import slice_dataset
+
+    result = slice_dataset(
+        args.src,
+        args.dest,
+        tile=args.tile,
+        overlap=args.overlap,
+        min_visible=args.min_visible,
+        splits=args.split,
+        full_frame=args.full_frame,
+    )
+    if args.json:
+        emit_json(result.as_dict())
+    else:
+        emit_line(
+            f"{result.dest}: {result.tiles} tiles of {result.images} images "
+            f"({result.empty_tiles} empty), {result.boxes} boxes, {result.masked} fragments "
+            f"painted over; splits {result.splits or '-'}"
         )
     return EXIT_OK
 

@@ -73,6 +73,15 @@ def _windows(width: int, height: int, tw: int, th: int, *, rows: int, cols: int)
     )
 
 
+def square_tiles(width: int, height: int, side: int, overlap: float) -> tuple[Box, ...]:
+    """Square windows of ``side`` source pixels covering the frame, overlapping by at least
+    ``overlap`` of a tile, spread evenly edge to edge: the layout `auto_plan` uses in flight,
+    and `sard.dataset.slice` for training tiles."""
+    tw, th = min(side, width), min(side, height)
+    rows, cols = _count(height, th, overlap), _count(width, tw, overlap)
+    return _windows(width, height, tw, th, rows=rows, cols=cols)
+
+
 def grid_plan(
     width: int, height: int, rows: int, cols: int, *, overlap: float, full_frame: bool
 ) -> TilePlan:
