@@ -16,7 +16,7 @@ import time
 from sard.config.link import TelemetryConfig
 from sard.logs import configure_logging
 from sard.telemetry import PoseUnavailable, TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 
 
 async def one_round(blackhole_s: float) -> dict[str, float]:

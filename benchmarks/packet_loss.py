@@ -32,7 +32,7 @@ from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.invariants import check_outgoing
 from sitl.scenario import Flight, Scenario
 from sitl.udp_proxy import UdpProxy

@@ -32,7 +32,7 @@ from sard.errors import ModelError
 from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, free_udp_port
 from sitl.invariants import check_outgoing
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 

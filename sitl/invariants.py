@@ -20,7 +20,7 @@ import math
 import re
 from typing import Any
 
-from sitl.fake_autopilot import FakeAutopilot
+from sitl.autopilot import FakeAutopilot
 
 SARD_SOURCE = (1, 195)
 """(system, component) of sard's MAVSDK instance: ComponentType.COMPANION_COMPUTER in MAVSDK 4

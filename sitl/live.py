@@ -31,8 +31,8 @@ from sard.config import SardConfig, parse_config
 from sard.detect.store import resolve_model
 from sard.service.daemon import Service
 from sard.service.wiring import build_service
+from sitl.autopilot import FakeAutopilot, free_udp_port
 from sitl.demo import DEFAULT_SCENARIO, demo_config, scenario_path
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 
 

@@ -206,7 +206,7 @@ async def fuzz_hub(
     from sard.config.link import MavlinkConfig, TelemetryConfig
     from sard.mavlink import MavlinkOut
     from sard.telemetry import PoseUnavailable, TelemetryHub
-    from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+    from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
     from sitl.scenario import Flight, Scenario
 
     loop = asyncio.get_running_loop()

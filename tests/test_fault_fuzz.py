@@ -21,7 +21,7 @@ from structlog.testing import capture_logs
 
 from sard.config.link import TelemetryConfig
 from sard.telemetry import TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.mavfuzz import KINDS, fuzz_hub
 
 pytestmark = [pytest.mark.fault, pytest.mark.e2e]

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.invariants import SARD_SOURCE, assert_outgoing_ok, check_outgoing
 
 pytestmark = pytest.mark.fault

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mav2
 from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 from sitl.udp_proxy import UdpProxy
 

@@ -27,7 +27,7 @@ from sard.errors import UsageError
 from sard.logs import configure_logging
 from sard.service.lock import StateLock
 from sard.service.pipeline import FrameOutcome
-from sitl.fake_autopilot import wait_for
+from sitl.autopilot import wait_for
 from sitl.invariants import assert_outgoing_ok
 from sitl.live import child_argv, live_peers, scene_service
 

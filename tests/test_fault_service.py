@@ -25,7 +25,7 @@ from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector
 from sard.health import Metrics, Notifier
 from sard.service.daemon import Service
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = [pytest.mark.fault, pytest.mark.e2e]

@@ -16,7 +16,7 @@ from sard.cli.main import main
 from sard.config import parse_config
 from sard.health import Check, HealthReport, Metrics, serve_health
 from sard.health.standalone import standalone_report
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, free_udp_port
 
 
 def free_tcp_port() -> int:

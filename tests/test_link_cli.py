@@ -14,7 +14,7 @@ import pytest
 
 from sard.cli.main import main
 from sard.logs import configure_logging
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.e2e
@@ -83,7 +83,7 @@ def test_send_text_reaches_the_fake_process(
         [
             sys.executable,
             "-m",
-            "sitl.fake_autopilot",
+            "sitl.autopilot",
             "--connect",
             f"udpout://127.0.0.1:{port}",
             "--scenario",

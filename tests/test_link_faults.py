@@ -14,7 +14,7 @@ import pytest
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import PoseUnavailable, TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = [pytest.mark.e2e, pytest.mark.fault]

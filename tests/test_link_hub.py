@@ -12,7 +12,7 @@ import pytest
 from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = pytest.mark.e2e

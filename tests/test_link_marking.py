@@ -19,7 +19,7 @@ from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.mavlink import MavlinkOut
 from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, append_waypoint, degE7
 from sard.telemetry import TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Scenario
 
 FIX = (50.2950123, 18.6741234)

@@ -15,7 +15,7 @@ from sard.errors import InputError
 from sard.mavlink import MavlinkOut
 from sard.mavlink.statustext import CHUNK, MAV_SEVERITY, RateLimiter, chunks, person_text
 from sard.telemetry import TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, StatusTextRecord, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, StatusTextRecord, free_udp_port, wait_for
 
 
 @given(

@@ -17,7 +17,7 @@ from sard.config import SardConfig, parse_config
 from sard.errors import RuntimeFailure
 from sard.health import Check, Notifier
 from sard.service.daemon import Service
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, free_udp_port
 from sitl.scenario import Flight, Scenario
 
 pytestmark = pytest.mark.e2e

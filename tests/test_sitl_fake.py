@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, main
+from sitl.autopilot import FakeAutopilot, free_udp_port, main
 
 
 class Gcs:

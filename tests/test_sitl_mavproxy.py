@@ -22,8 +22,8 @@ from sard.config import parse_config
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import TelemetryHub
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.demo import run_demo
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.e2e

@@ -1,0 +1,46 @@
+"""A fake quadrotor autopilot that speaks real MAVLink 2 over UDP (pymavlink), for tests and demos.
+
+``python -m sitl.autopilot --connect udpout://127.0.0.1:14540 [--scenario FILE] [--record FILE]``
+flies a scripted scenario (`sitl.scenario`) and streams what an ArduPilot- or PX4-flavoured
+copter streams: HEARTBEAT (component 1), GLOBAL_POSITION_INT, ATTITUDE, ATTITUDE_QUATERNION
+(ArduPilot flavour: only once a rate is requested), GPS_RAW_INT, SYS_STATUS,
+EXTENDED_SYS_STATE, HOME_POSITION, and gimbal protocol v2 (GIMBAL_MANAGER_STATUS,
+GIMBAL_DEVICE_ATTITUDE_STATUS; GIMBAL_MANAGER_INFORMATION, GIMBAL_DEVICE_INFORMATION and
+AUTOPILOT_VERSION with MISSION_INT on request). It answers COMMAND_LONG/COMMAND_INT with
+COMMAND_ACK, the mission protocol (upload, download, clear), parameters and TIMESYNC, and records
+every STATUSTEXT (chunks reassembled), command and mission upload.
+
+Tests import `FakeAutopilot`: a thread-owning object with ``start()``/``stop()`` (or ``with``),
+fault hooks (`pause_heartbeats`, `blackhole`, `drop_fraction`, `reboot`, `gps_loss`, `corrupt`,
+`fail_mission_download`) and thread-safe record accessors.
+
+One concern per module: `link` (the UDP socket, framing, loss in the air), `streams` (what is
+sent unasked, and when; messages sent on request), `mission` (the mission protocol),
+`commands` (COMMAND_*, PARAM_*, TIMESYNC), `statustext` (texts received), `faults` (what a test
+can break), `fake` (the thread and the public surface), `cli` (``python -m sitl.autopilot``).
+"""
+
+from sitl.autopilot.cli import main
+from sitl.autopilot.commands import CommandRecord
+from sitl.autopilot.fake import FakeAutopilot, wait_for
+from sitl.autopilot.faults import Corruption, CorruptTarget
+from sitl.autopilot.link import free_udp_port
+from sitl.autopilot.mission import MISSION_ITEM_KEYS
+from sitl.autopilot.statustext import StatusTextRecord
+from sitl.autopilot.streams import CAPABILITIES, GIMBAL_DEVICE_ID, MODES, STREAMS
+
+__all__ = [
+    "CAPABILITIES",
+    "GIMBAL_DEVICE_ID",
+    "MISSION_ITEM_KEYS",
+    "MODES",
+    "STREAMS",
+    "CommandRecord",
+    "CorruptTarget",
+    "Corruption",
+    "FakeAutopilot",
+    "StatusTextRecord",
+    "free_udp_port",
+    "main",
+    "wait_for",
+]

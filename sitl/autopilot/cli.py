@@ -1,0 +1,71 @@
+"""``python -m sitl.autopilot``: fly the fake autopilot from a shell until SIGINT/SIGTERM or
+``--duration``, optionally writing what it received as JSON (``--record``) at exit.
+
+A separate process is how a second program (``sard link send-text``, MAVProxy) meets the fake
+as it would a real vehicle; the tests start it this way too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import structlog
+
+import sitl.autopilot
+from sitl.autopilot.fake import FakeAutopilot
+from sitl.scenario import Scenario, load_scenario
+
+PROG = "python -m sitl.autopilot"
+log = structlog.get_logger("sitl.autopilot")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Exit 0 after a clean stop, 2 for a bad ``--connect`` or ``--scenario``."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=sitl.autopilot.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--connect",
+        default="udpout://127.0.0.1:14540",
+        help="udpout://HOST:PORT (send to sard's udpin) or udpin://HOST:PORT",
+    )
+    parser.add_argument("--scenario", type=Path, help="scenario TOML (default: hover at 30 m)")
+    parser.add_argument("--record", type=Path, help="write what was received as JSON at exit")
+    parser.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
+    parser.add_argument("--drop", type=float, default=0.0, help="fraction of packets to drop")
+    parser.add_argument("--system-id", type=int, default=1)
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+        fake = FakeAutopilot(args.connect, scenario=scenario, system_id=args.system_id)
+    except ValueError as err:
+        sys.stderr.write(f"{PROG}: error: {err}\n")
+        return 2
+    fake.drop_fraction = args.drop
+    done = threading.Event()
+    previous = {
+        sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        fake.start()
+        log.info(
+            "fake_autopilot_flying",
+            scenario=scenario.name,
+            autopilot=scenario.autopilot,
+            to=f"{fake.host}:{fake.port}",
+        )
+        done.wait(args.duration if args.duration > 0 else None)
+    finally:
+        fake.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if args.record:
+        args.record.write_text(json.dumps(fake.record(), indent=1), encoding="utf-8")
+    return 0

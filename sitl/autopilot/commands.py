@@ -1,0 +1,161 @@
+"""What the fake autopilot answers besides missions: commands, parameters and time sync.
+
+Every COMMAND_LONG/COMMAND_INT is recorded (`CommandRecord`) and acknowledged: accepted for
+the commands sard uses (ROI, gimbal, arm, mode, reposition, loiter), UNSUPPORTED for the rest,
+or whatever a test forces through `results`. MAV_CMD_REQUEST_MESSAGE and
+SET_MESSAGE_INTERVAL are served by the `streams`. Parameters are a small float table,
+enough for MAVSDK's and MAVProxy's start-up reads.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from sitl.autopilot.link import Handler
+from sitl.autopilot.streams import Schedule, Telemetry
+
+ACCEPTED_COMMANDS = frozenset(
+    {
+        mav2.MAV_CMD_DO_SET_ROI_LOCATION,
+        mav2.MAV_CMD_COMPONENT_ARM_DISARM,
+        mav2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+        mav2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+        mav2.MAV_CMD_DO_SET_MODE,
+        mav2.MAV_CMD_DO_REPOSITION,
+        mav2.MAV_CMD_NAV_LOITER_UNLIM,
+    }
+)
+"""Commands acknowledged ACCEPTED without doing anything (the fake flies its scenario)."""
+
+
+@dataclass
+class CommandRecord:
+    t: float
+    command: int
+    kind: Literal["long", "int"]
+    params: list[float]
+    """COMMAND_LONG: param1..7. COMMAND_INT: param1..4, x, y (degE7 ints), z."""
+    frame: int
+    source: tuple[int, int]
+    result: int
+
+
+class CommandServer:
+    """Answers commands, PARAM_* and TIMESYNC; ``send`` puts a message on the link."""
+
+    def __init__(
+        self,
+        mav: mav2.MAVLink,
+        send: Callable[[Any], None],
+        *,
+        schedule: Schedule,
+        telemetry: Telemetry,
+        system_id: int,
+    ) -> None:
+        self._mav = mav
+        self._send = send
+        self._schedule = schedule
+        self._telemetry = telemetry
+        self.records: list[CommandRecord] = []
+        self.results: dict[int, int] = {}
+        """Force a MAV_RESULT for a command id (e.g. DENIED for an ROI)."""
+        self.params: dict[str, float] = {"SYSID_THISMAV": float(system_id), "MNT1_TYPE": 6.0}
+
+    def handlers(self) -> dict[str, Handler]:
+        return {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "TIMESYNC": self._on_timesync,
+        }
+
+    # ------------------------------------------------------------------ commands
+    def _on_command_long(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        params = [
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.param5,
+            msg.param6,
+            msg.param7,
+        ]
+        self._command(cmd=msg.command, kind="long", params=params, frame=0, src=src, now=now)
+
+    def _on_command_int(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
+        self._command(cmd=msg.command, kind="int", params=params, frame=msg.frame, src=src, now=now)
+
+    def _command(
+        self,
+        *,
+        cmd: int,
+        kind: Literal["long", "int"],
+        params: list[float],
+        frame: int,
+        src: tuple[int, int],
+        now: float,
+    ) -> None:
+        """Record, acknowledge, then send the answers (a requested message after its ACK)."""
+        result = mav2.MAV_RESULT_ACCEPTED
+        replies: list[Any] = []
+        if cmd == mav2.MAV_CMD_REQUEST_MESSAGE:
+            reply = self._telemetry.requested(int(params[0]), now)
+            if reply is None:
+                result = mav2.MAV_RESULT_UNSUPPORTED
+            else:
+                replies.append(reply)
+        elif cmd == mav2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            replies.append(self._telemetry.requested(mav2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now))
+        elif cmd == mav2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not self._schedule.set_interval(int(params[0]), params[1]):
+                result = mav2.MAV_RESULT_UNSUPPORTED
+        elif cmd not in ACCEPTED_COMMANDS:
+            result = mav2.MAV_RESULT_UNSUPPORTED
+        result = self.results.get(cmd, result)
+        self.records.append(CommandRecord(now, cmd, kind, params, frame, src, result))
+        self._send(self._mav.command_ack_encode(cmd, result, 0, 0, src[0], src[1]))
+        for reply in replies:
+            self._send(reply)
+
+    # ------------------------------------------------------------------ parameters
+    def _param_value(self, name: str) -> Any:
+        names = sorted(self.params)
+        return self._mav.param_value_encode(
+            name.encode(),
+            self.params[name],
+            mav2.MAV_PARAM_TYPE_REAL32,
+            len(names),
+            names.index(name),
+        )
+
+    def _on_param_request_list(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        for name in sorted(self.params):
+            self._send(self._param_value(name))
+
+    def _on_param_request_read(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        names = sorted(self.params)
+        if msg.param_index >= 0 and msg.param_index < len(names):
+            name = names[msg.param_index]
+        if name in self.params:
+            self._send(self._param_value(name))
+
+    def _on_param_set(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        if name:
+            self.params[name] = float(msg.param_value)
+            self._send(self._param_value(name))
+
+    # ------------------------------------------------------------------ time
+    def _on_timesync(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        """Answer a request (tc1 = 0) with our clock in ns; ignore answers to our own."""
+        if msg.tc1 == 0:
+            self._send(self._mav.timesync_encode(time.monotonic_ns(), msg.ts1))

@@ -1,0 +1,327 @@
+"""`FakeAutopilot`: the parts of the fake (link, streams, mission, commands, texts, faults)
+on one thread, behind the public surface the tests, benchmarks and the demo use.
+
+The parts own their state and know nothing of threads; this class owns the thread, the one
+lock that makes the record accessors safe from the test's thread, and the loop that ticks the
+streams and hands each received message to the part that serves its type.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any, Literal
+
+import structlog
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from sitl.autopilot.commands import CommandRecord, CommandServer
+from sitl.autopilot.faults import Corruption, CorruptTarget, Faults
+from sitl.autopilot.link import Handler, Link
+from sitl.autopilot.mission import MissionServer
+from sitl.autopilot.statustext import StatusTextLog, StatusTextRecord
+from sitl.autopilot.streams import Schedule, Telemetry, default_rates_hz
+from sitl.scenario import Scenario, TruePose, pose_at_time
+
+log = structlog.get_logger("sitl.autopilot")
+
+IDLE_POLL_S = 0.02
+"""The loop's longest wait for a datagram: the streams' timing resolution."""
+
+
+async def wait_for(
+    predicate: Callable[[], object],
+    timeout_s: float,
+    what: str,
+    *,
+    retry_on: tuple[type[Exception], ...] = (),
+) -> float:
+    """Poll ``predicate`` every 20 ms (the fake is a thread: no event to await); return the
+    seconds it took to turn truthy, or raise `TimeoutError` naming ``what``. A predicate that
+    raises one of ``retry_on`` (e.g. sard's `PoseUnavailable`) counts as "not yet".
+    """
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    for _ in range(max(1, int(timeout_s / 0.02) + 1)):
+        try:
+            if predicate():
+                return loop.time() - t0
+        except retry_on:
+            pass
+        if loop.time() - t0 > timeout_s:
+            break
+        await asyncio.sleep(0.02)
+    raise TimeoutError(f"{what}: not within {timeout_s:g} s")
+
+
+class FakeAutopilot:
+    """A scripted MAVLink autopilot on its own thread; see the `sitl.autopilot` docstring.
+
+    ``scenario``, ``system_id``, ``mission_int``, ``gimbal`` and ``gimbal_frame`` describe the
+    vehicle and are read at construction; the fault hooks and test settings
+    (`drop_fraction`, `fail_mission_download`, `mission_item_delay_s`, `command_results`)
+    take effect at once.
+    """
+
+    def __init__(
+        self,
+        connect: str = "udpout://127.0.0.1:14540",
+        *,
+        scenario: Scenario | None = None,
+        system_id: int = 1,
+        seed: int = 0,
+        mission_int: bool = True,
+        gimbal: bool = True,
+        rate_scale: float = 1.0,
+        gimbal_frame: Literal["earth", "vehicle"] = "earth",
+    ) -> None:
+        self.scenario = scenario or Scenario()
+        self.system_id = system_id
+        self.mission_int = mission_int
+        self.gimbal = gimbal
+        self.gimbal_frame = gimbal_frame
+        """GIMBAL_DEVICE_ATTITUDE_STATUS yaw: in the earth frame (PX4-style) or relative to the
+        vehicle's heading (``YAW_IN_VEHICLE_FRAME``, ArduPilot-style follow mode)."""
+        self.t0 = time.monotonic()
+        """`time.monotonic()` at scenario time 0: scenario time = monotonic − t0."""
+        self.reboots = 0
+        mav = mav2.MAVLink(None, srcSystem=system_id, srcComponent=1)
+        mav.robust_parsing = True
+        self._faults = Faults(seed)
+        self._link = Link(connect, mav, self._faults)
+        self._schedule = Schedule(default_rates_hz(self.scenario.autopilot), rate_scale=rate_scale)
+        self._telemetry = Telemetry(
+            mav,
+            self.scenario,
+            self._faults,
+            t0=self.t0,
+            gimbal=gimbal,
+            gimbal_frame=gimbal_frame,
+            mission_int=mission_int,
+        )
+        self._texts = StatusTextLog()
+        self._mission = MissionServer(mav, self._link.send)
+        self._commands = CommandServer(
+            mav,
+            self._link.send,
+            schedule=self._schedule,
+            telemetry=self._telemetry,
+            system_id=system_id,
+        )
+        self._handlers: dict[str, Handler] = {
+            **self._texts.handlers(),
+            **self._mission.handlers(),
+            **self._commands.handlers(),
+        }
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> FakeAutopilot:
+        self._link.open()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="sitl-fake-autopilot", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+            self._thread = None
+        self._link.close()
+
+    def __enter__(self) -> FakeAutopilot:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ---------------------------------------------------------------- the link
+    @property
+    def scheme(self) -> str:
+        return self._link.scheme
+
+    @property
+    def host(self) -> str:
+        return self._link.host
+
+    @property
+    def port(self) -> int:
+        return self._link.port
+
+    @property
+    def source_port(self) -> int:
+        """The local UDP port the fake sends from (changes on `reboot`)."""
+        return self._link.source_port
+
+    @property
+    def sent(self) -> int:
+        return self._link.sent
+
+    @property
+    def dropped(self) -> int:
+        """Messages lost "in the air" (drop_fraction, black-hole, silence): the truth for loss."""
+        return self._link.dropped
+
+    @property
+    def received(self) -> int:
+        return self._link.received
+
+    def send_raw(self, data: bytes) -> bool:
+        """Send ``data`` as is from the fake's socket to its peer (fuzzing: a garbled radio
+        link). False when the socket's buffer is full or there is no peer yet."""
+        return self._link.send_raw(data)
+
+    # ---------------------------------------------------------------- the flight
+    def scenario_time(self, monotonic: float | None = None) -> float:
+        return (time.monotonic() if monotonic is None else monotonic) - self.t0
+
+    def true_pose(self, monotonic: float | None = None) -> TruePose:
+        """The pose the fake is flying at ``monotonic`` (default: now), without corruption."""
+        return pose_at_time(self.scenario, self.scenario_time(monotonic))
+
+    # ---------------------------------------------------------------- faults
+    @property
+    def drop_fraction(self) -> float:
+        """Fraction of datagrams dropped, in both directions."""
+        return self._faults.drop_fraction
+
+    @drop_fraction.setter
+    def drop_fraction(self, fraction: float) -> None:
+        self._faults.drop_fraction = fraction
+
+    def pause_heartbeats(self, seconds: float) -> None:
+        """Send no HEARTBEAT for ``seconds`` (everything else keeps flowing)."""
+        self._faults.pause_heartbeats(seconds)
+
+    def blackhole(self, seconds: float) -> None:
+        """Drop every datagram, both ways, for ``seconds``."""
+        self._faults.blackhole(seconds)
+
+    def gps_loss(self, seconds: float) -> None:
+        """Report no GPS fix and stop GLOBAL_POSITION_INT for ``seconds``."""
+        self._faults.gps_loss(seconds)
+
+    def corrupt(self, target: CorruptTarget, kind: Corruption | None) -> None:
+        """Send NaN/inf/absurd values in one stream (``None`` restores it)."""
+        self._faults.corrupt(target, kind)
+
+    def reboot(self, downtime_s: float = 1.0) -> None:
+        """Go silent for ``downtime_s``, then come back from a new source port with a new boot:
+        requested rates and an upload in progress are forgotten."""
+        with self._lock:
+            self._faults.silence(downtime_s)
+            self._link.reopen()
+            self._telemetry.boot = time.monotonic() + downtime_s
+            self._schedule.reset()
+            self._mission.abort_upload()
+            self._link.heard = False
+            self.reboots += 1
+
+    # ---------------------------------------------------------------- test settings
+    @property
+    def fail_mission_download(self) -> bool:
+        """Answer a mission download with MISSION_ACK(DENIED) instead of the items."""
+        return self._mission.fail_download
+
+    @fail_mission_download.setter
+    def fail_mission_download(self, fail: bool) -> None:
+        self._mission.fail_download = fail
+
+    @property
+    def mission_item_delay_s(self) -> float:
+        """Answer each MISSION_REQUEST_INT this late (a slow radio or a busy autopilot)."""
+        return self._mission.item_delay_s
+
+    @mission_item_delay_s.setter
+    def mission_item_delay_s(self, delay_s: float) -> None:
+        self._mission.item_delay_s = delay_s
+
+    @property
+    def command_results(self) -> dict[int, int]:
+        """Force a MAV_RESULT for a command id (e.g. DENIED for an ROI): set items of this."""
+        return self._commands.results
+
+    def set_mission(self, items: list[dict[str, Any]]) -> None:
+        """Replace the stored mission (dicts with MISSION_ITEM_INT field names)."""
+        with self._lock:
+            self._mission.set(items)
+
+    # ---------------------------------------------------------------- records
+    @property
+    def statustexts(self) -> list[StatusTextRecord]:
+        with self._lock:
+            return list(self._texts.records)
+
+    @property
+    def commands(self) -> list[CommandRecord]:
+        with self._lock:
+            return list(self._commands.records)
+
+    @property
+    def mission(self) -> list[dict[str, Any]]:
+        with self._lock:
+            return [dict(it) for it in self._mission.items]
+
+    @property
+    def uploads(self) -> list[list[dict[str, Any]]]:
+        with self._lock:
+            return [list(u) for u in self._mission.uploads]
+
+    def record(self) -> dict[str, Any]:
+        """Everything recorded, JSON-ready (what ``--record FILE`` writes)."""
+        with self._lock:
+            return {
+                "statustexts": [asdict(s) for s in self._texts.records],
+                "commands": [asdict(c) for c in self._commands.records],
+                "mission": [dict(it) for it in self._mission.items],
+                "mission_uploads": [list(u) for u in self._mission.uploads],
+                "params": dict(self._commands.params),
+                "sent": self.sent,
+                "received": self.received,
+            }
+
+    # ---------------------------------------------------------------- the thread
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                self._tick(now)
+                next_due = self._schedule.next_due(default=now + IDLE_POLL_S)
+                timeout = max(0.0, next_due - time.monotonic())
+                if self._link.wait(min(timeout, IDLE_POLL_S)):
+                    for msg, at in self._link.receive():
+                        with self._lock:
+                            self._handle(msg, at)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    break
+                time.sleep(0.01)  # socket swapped by reboot() under us
+            except Exception:
+                log.exception("fake_autopilot_loop_error")
+                time.sleep(0.05)
+
+    def _tick(self, now: float) -> None:
+        """Close stale texts, move the mission transfers on, send every stream now due."""
+        with self._lock:
+            self._texts.flush(now)
+            self._mission.tick(now)
+            pose = pose_at_time(self.scenario, now - self.t0)
+            for msg_id in self._schedule.due(now, connecting=not self._link.heard):
+                msg = self._telemetry.encode(msg_id, pose, now)
+                if msg is not None:
+                    self._link.send(msg)
+
+    def _handle(self, msg: Any, now: float) -> None:
+        """Hand ``msg`` to the part that serves its type, unless it is for another system."""
+        target = getattr(msg, "target_system", None)
+        if target not in (None, 0, self.system_id):
+            return
+        handler = self._handlers.get(msg.get_type())
+        if handler is not None:
+            handler(msg, now, (msg.get_srcSystem(), msg.get_srcComponent()))
