@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from link_support import fake_fixture
 
 from sard.cli.main import main
 from sard.logs import configure_logging
@@ -28,22 +29,14 @@ def _restore_logging() -> Iterator[None]:
     configure_logging("warning", stream=sys.__stderr__)
 
 
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as f:
-        yield f
+fake = fake_fixture()
 
 
 def test_probe_json_reports_every_stream(
-    port: int, fake: FakeAutopilot, capsys: pytest.CaptureFixture[str]
+    fake: FakeAutopilot, capsys: pytest.CaptureFixture[str]
 ) -> None:
     code = main(
-        ["link", "probe", "--connect", f"udpin://127.0.0.1:{port}", "--timeout", "8", "--json"]
+        ["link", "probe", "--connect", f"udpin://127.0.0.1:{fake.port}", "--timeout", "8", "--json"]
     )
     snap = json.loads(capsys.readouterr().out)
     assert code == 0, snap["missing"]
@@ -53,8 +46,9 @@ def test_probe_json_reports_every_stream(
     assert snap["pose"]["gimbal_pitch_deg"] == pytest.approx(-45.0, abs=0.5)
 
 
-def test_probe_table(port: int, fake: FakeAutopilot, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["link", "probe", "--connect", f"udpin://127.0.0.1:{port}", "--timeout", "8"]) == 0
+def test_probe_table(fake: FakeAutopilot, capsys: pytest.CaptureFixture[str]) -> None:
+    url = f"udpin://127.0.0.1:{fake.port}"
+    assert main(["link", "probe", "--connect", url, "--timeout", "8"]) == 0
     out = capsys.readouterr().out
     assert "connected=True" in out and "gimbal (earth frame)" in out and "attitude" in out
 

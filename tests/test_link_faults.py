@@ -7,40 +7,22 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Iterator
 
 import pytest
+from link_support import HEALTHY, fake_fixture, hub_fixture
 
-from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import PoseUnavailable, TelemetryHub
-from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = [pytest.mark.e2e, pytest.mark.fault]
 SURVEY = Scenario(name="survey", arm_at_s=0.0, flight=Flight(pattern="lawnmower"))
 
 
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=SURVEY, seed=7) as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        await wait_for(lambda: h.state().healthy, 8.0, "a healthy link")
-        yield h
-        assert h.running, "the hub's run task ended on its own"
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture(scenario=SURVEY, seed=7)
+hub = hub_fixture(ready=HEALTHY)
 
 
 def _pose_now(hub: TelemetryHub) -> bool:

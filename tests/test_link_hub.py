@@ -5,11 +5,10 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import AsyncIterator, Iterator
 
 import pytest
+from link_support import connected_hub, fake_fixture, hub_fixture
 
-from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
@@ -20,26 +19,8 @@ pytestmark = pytest.mark.e2e
 ORBIT = Scenario(name="orbit", arm_at_s=0.0, flight=Flight(pattern="orbit", altitude_m=30.0))
 
 
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=ORBIT) as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        yield h
-    # mavsdk.asyncio runs its blocking calls on the loop's default executor ("asyncio_N"
-    # threads); join them so the suite's thread-leak check sees a clean test.
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture(scenario=ORBIT)
+hub = hub_fixture()
 
 
 def _angle_diff(a: float, b: float) -> float:
@@ -110,12 +91,10 @@ async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot
     assert err.value.stream in ("position", "gps")
 
 
-async def test_armed_changes_follow_the_scenario(port: int) -> None:
+async def test_armed_changes_follow_the_scenario() -> None:
     sc = Scenario(name="hop", arm_at_s=1.5, disarm_at_s=3.5)
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=sc):
-        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
-        async with TelemetryHub(cfg) as hub:
-            await hub.wait_connected(timeout_s=8.0)
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=sc) as fake:
+        async with connected_hub(fake) as hub:
             seen: list[bool] = []
             async with asyncio.timeout(8.0):
                 async for armed in hub.armed_changes():
@@ -128,15 +107,13 @@ async def test_armed_changes_follow_the_scenario(port: int) -> None:
             # armed and flight mode come from one HEARTBEAT but reach Python through two
             # MAVSDK streams, in either order
             await wait_for(lambda: hub.state().flight_mode == "STABILIZED", 2.0, "the mode")
-        await asyncio.get_running_loop().shutdown_default_executor()
 
 
-async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame(port: int) -> None:
+async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame() -> None:
     """ArduPilot-style gimbals report yaw relative to the vehicle; `Pose` is earth frame."""
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=ORBIT, gimbal_frame="vehicle") as f:
-        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
-        async with TelemetryHub(cfg) as hub:
-            await hub.wait_connected(timeout_s=8.0)
+    url = f"udpout://127.0.0.1:{free_udp_port()}"
+    with FakeAutopilot(url, scenario=ORBIT, gimbal_frame="vehicle") as f:
+        async with connected_hub(f) as hub:
             await wait_for(
                 lambda: hub.pose_at(time.monotonic() - 0.1),
                 8.0,
@@ -145,7 +122,6 @@ async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame(port: int) -
             )
             t = time.monotonic() - 0.1
             pose, truth = hub.pose_at(t), f.true_pose(t)
-        await asyncio.get_running_loop().shutdown_default_executor()
     assert pose.gimbal_yaw_deg is not None and pose.gimbal_pitch_deg is not None
     assert _angle_diff(pose.gimbal_yaw_deg, truth.gimbal_yaw_deg) < 3.0
     assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0

@@ -7,15 +7,15 @@ import contextlib
 import math
 import re
 import time
-from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from link_support import POSITION, connected_hub, fake_fixture, hub_fixture
 from mavsdk.plugins.mission_raw import MissionItem
 
-from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
 from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, append_waypoint, degE7
 from sard.telemetry import TelemetryHub
@@ -80,25 +80,8 @@ def test_ardupilot_empty_mission_gets_a_home_placeholder() -> None:
 
 
 # --------------------------------------------------------------------------- over MAVLink
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=Scenario(arm_at_s=0.0)) as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        await wait_for(lambda: h.latest_position() is not None, 5.0, "a position")
-        yield h
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture(scenario=Scenario(arm_at_s=0.0))
+hub = hub_fixture(ready=POSITION)
 
 
 @pytest.mark.e2e
@@ -140,15 +123,11 @@ async def test_no_upload_when_the_download_failed(hub: TelemetryHub, fake: FakeA
 
 
 @pytest.mark.e2e
-async def test_upload_refused_without_mission_int(port: int) -> None:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", mission_int=False) as fake:
-        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
-        async with TelemetryHub(cfg) as hub:
-            await hub.wait_connected(timeout_s=8.0)
-            await wait_for(lambda: hub.latest_position() is not None, 5.0, "a position")
+async def test_upload_refused_without_mission_int() -> None:
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", mission_int=False) as fake:
+        async with connected_hub(fake, ready=POSITION) as hub:
             out = MavlinkOut(hub, MavlinkConfig(mark="waypoint"))
             outcome = await out.report_person(*FIX, 0.9, track_id=7)
-        await asyncio.get_running_loop().shutdown_default_executor()
     assert outcome.mark is not None and not outcome.mark.ok
     assert "INT_MESSAGES_NOT_SUPPORTED" in outcome.mark.detail
     assert fake.uploads == []

@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import asyncio
-from collections.abc import AsyncIterator, Iterator
-
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from link_support import fake_fixture, hub_fixture
 from structlog.testing import capture_logs
 
-from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.link import MavlinkConfig
 from sard.errors import InputError
 from sard.mavlink import MavlinkOut
 from sard.mavlink.statustext import CHUNK, MAV_SEVERITY, RateLimiter, chunks, person_text
 from sard.telemetry import TelemetryHub
-from sitl.autopilot import FakeAutopilot, StatusTextRecord, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, StatusTextRecord, wait_for
 
 
 @given(
@@ -68,24 +66,8 @@ def test_rate_limiter_is_per_key_with_injected_clock() -> None:
 
 
 # --------------------------------------------------------------------------- over MAVLink
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        yield h
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture()
+hub = hub_fixture()
 
 
 async def _texts(fake: FakeAutopilot, n: int, timeout_s: float = 3.0) -> list[StatusTextRecord]:
