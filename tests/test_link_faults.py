@@ -39,12 +39,16 @@ async def test_blackhole_5s_reported_then_resumed(hub: TelemetryHub, fake: FakeA
         hub.pose_at(time.monotonic())
     await wait_for(lambda: not hub.state().connected, 3.5, "link reported down")
     down_after = time.monotonic() - t0
-    assert await out.send_text("into the void") in (True, False)  # no exception, no hang
-    await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
-    resumed = await wait_for(lambda: hub.state().healthy, 2.0, "link resumed")
+    # with no heartbeat the text still goes to MAVSDK, into the black hole, but is not counted
+    # as sent; and it returns at once, the black hole lasts another 1.5 s or more
+    assert await out.send_text("into the void") is False
+    assert (out.stats.sent, out.stats.failed) == (0, 1)
+    assert time.monotonic() - t0 < 5.0
+    await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))  # the black hole ends
+    await wait_for(lambda: hub.state().healthy, 2.0, "link resumed")
     await wait_for(lambda: _pose_now(hub), 1.0, "a pose again", retry_on=(PoseUnavailable,))
-    state = hub.state()
-    assert state.connects == 2 and down_after <= 3.5 and resumed <= 2.0
+    assert hub.state().connects == 2 and down_after <= 3.5
+    assert not any(t.text == "into the void" for t in fake.statustexts)
 
 
 async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: FakeAutopilot) -> None:
