@@ -9,6 +9,7 @@ test file states its differences at the top (``fake = fake_fixture(scenario=SURV
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import pytest
 
 from sard.config.link import TelemetryConfig
-from sard.telemetry import TelemetryHub
+from sard.telemetry import PoseUnavailable, TelemetryHub
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Scenario
 
@@ -78,3 +79,13 @@ def hub_fixture(*, ready: Ready | None = None) -> Fixture:
             yield hub
 
     return hub_
+
+
+def pose_refused(hub: TelemetryHub, *streams: str) -> bool:
+    """Whether the pose for now is refused (`PoseUnavailable`) for one of ``streams``: the
+    condition to wait for after a fault that starves those streams."""
+    try:
+        hub.pose_at(time.monotonic())
+    except PoseUnavailable as err:
+        return err.stream in streams
+    return False

@@ -6,20 +6,21 @@ Real MAVLink over UDP on 127.0.0.1 against the fake autopilot's fault hooks.
 from __future__ import annotations
 
 import asyncio
+import functools
 import time
 
 import pytest
-from link_support import HEALTHY, fake_fixture, hub_fixture
+from link_support import HEALTHY, fake_fixture, hub_fixture, pose_refused
 
 from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import PoseUnavailable, TelemetryHub
+from sard.telemetry.seqloss import LossStats
 from sitl.autopilot import FakeAutopilot, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = [pytest.mark.e2e, pytest.mark.fault]
 SURVEY = Scenario(name="survey", arm_at_s=0.0, flight=Flight(pattern="lawnmower"))
-
 
 fake = fake_fixture(scenario=SURVEY, seed=7)
 hub = hub_fixture(ready=HEALTHY)
@@ -56,7 +57,7 @@ async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: Fake
     interval_requests = sum(1 for c in fake.commands if c.command == 511)
     fake.reboot(downtime_s=1.0)
     assert fake.source_port != old_port
-    await asyncio.sleep(1.0)
+    await wait_for(lambda: not hub.state().fresh, 2.0, "stale streams while it reboots")
     # the rebooted autopilot forgot the quaternion rate: the hub asks again, streams resume
     await wait_for(lambda: hub.state().healthy, 6.0, "streams after reboot")
     await wait_for(lambda: _pose_now(hub), 1.0, "a pose after reboot", retry_on=(PoseUnavailable,))
@@ -69,6 +70,13 @@ async def test_heartbeat_loss_is_link_down_then_up(hub: TelemetryHub, fake: Fake
     await wait_for(lambda: not hub.state().connected, 3.5, "link down without heartbeats")
     assert hub.state().fresh  # data still flows; only the heartbeat is missing
     await wait_for(lambda: hub.state().connected, 3.0, "link up after heartbeats return")
+
+
+def _frames_since(hub: TelemetryHub, before: LossStats) -> int:
+    """Frames the hub has counted, received or lost, since ``before``."""
+    counted = hub.state().loss
+    assert counted is not None
+    return counted.received + counted.lost - before.received - before.lost
 
 
 async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None:
@@ -97,12 +105,16 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     await wait_for(lambda: hub.state().healthy, 5.0, "a healthy link after the loss")
     assert hub.running and poses > refused  # 20 % loss thins the streams, it does not stop them
     assert reports >= 2 and out.stats.sent + out.stats.failed >= reports
-    # the exported loss (sequence gaps) against the fake's own count of what it lost
-    await asyncio.sleep(0.3)
-    after = hub.state().loss
-    assert before is not None and after is not None
-    lost, received = after.lost - before.lost, after.received - before.received
+    # the exported loss (sequence gaps) against the fake's own count of what it lost, once the
+    # hub has accounted for every frame the fake had put in the air by then
+    assert before is not None
     true_lost, true_sent = fake.dropped - dropped0, fake.sent - sent0
+    await wait_for(
+        lambda: _frames_since(hub, before) >= true_lost + true_sent, 2.0, "the frames in flight"
+    )
+    after = hub.state().loss
+    assert after is not None
+    lost, received = after.lost - before.lost, after.received - before.received
     measured, truth = lost / (lost + received), true_lost / (true_lost + true_sent)
     assert 0.1 < truth < 0.3 and abs(measured - truth) <= 0.01, (measured, truth)
 
@@ -137,9 +149,8 @@ async def test_corrupt_values_are_rejected_counted_and_give_no_pose(
             3.0,
             f"{kind} {target} rejected",
         )
-        await asyncio.sleep(hub.config.staleness_s + 0.1)
-        with pytest.raises(PoseUnavailable) as err:
-            hub.pose_at(time.monotonic())
-        assert err.value.stream == stream, (target, kind)
+        await wait_for(
+            functools.partial(pose_refused, hub, stream), 2.0, f"no pose for {kind} {target}"
+        )
         fake.corrupt(target, None)  # type: ignore[arg-type]
         await wait_for(lambda: _pose_now(hub), 3.0, "a pose again", retry_on=(PoseUnavailable,))

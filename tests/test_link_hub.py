@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import time
 
 import pytest
-from link_support import connected_hub, fake_fixture, hub_fixture
+from link_support import connected_hub, fake_fixture, hub_fixture, pose_refused
 
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
@@ -17,7 +18,6 @@ from sitl.scenario import Flight, Scenario
 pytestmark = pytest.mark.e2e
 
 ORBIT = Scenario(name="orbit", arm_at_s=0.0, flight=Flight(pattern="orbit", altitude_m=30.0))
-
 
 fake = fake_fixture(scenario=ORBIT)
 hub = hub_fixture()
@@ -36,7 +36,19 @@ async def test_values_arrive_and_match_the_flown_pose(
         "a full pose",
         retry_on=(PoseUnavailable,),
     )
-    await asyncio.sleep(1.0)  # let the climb finish a little and every stream tick
+
+    def settled() -> bool:
+        s = hub.state()
+        return (
+            s.healthy
+            and s.armed is True
+            and s.in_air is True
+            and s.flight_mode == "MISSION"
+            and s.streams["attitude"].rate_hz > 5
+        )
+
+    # the quaternion at the rate the hub asked for: ArduPilot streams none by default
+    await wait_for(settled, 5.0, "armed, in the air, in MISSION mode, attitude at > 5 Hz")
     t = time.monotonic() - 0.1
     pose = hub.pose_at(t)
     truth = fake.true_pose(t)
@@ -52,12 +64,8 @@ async def test_values_arrive_and_match_the_flown_pose(
     assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
     assert pose.fix_type == 3 and pose.satellites == 14
     await wait_for(lambda: hub.state().home is not None, 3.0, "HOME_POSITION (0.5 Hz)")
-    state = hub.state()
-    assert state.connected and state.fresh and state.armed is True and state.in_air is True
-    assert state.home is not None and abs(state.home[0] - ORBIT.origin.lat_deg) < 1e-6
-    assert state.flight_mode == "MISSION"
-    # the quaternion rate request reached the fake (ArduPilot streams none by default)
-    assert state.streams["attitude"].rate_hz > 5
+    home = hub.state().home
+    assert home is not None and abs(home[0] - ORBIT.origin.lat_deg) < 1e-6
     assert any(c.command == 511 and int(c.params[0]) == 31 for c in fake.commands)
     euler = hub.euler_deg()
     assert euler is not None and _angle_diff(euler[2] % 360, euler_deg(pose.q)[0]) < 10
@@ -68,9 +76,14 @@ async def test_loss_counts_the_start_up_exchange_and_loses_nothing(hub: Telemetr
     replies to MAVSDK's own start-up requests included (through the old forwarding side socket
     those went missing and read as loss on a perfect link: the CI failure of stop 13)."""
     assert hub.state().loss is not None
-    await asyncio.sleep(1.5)
+
+    def received() -> int:
+        loss = hub.state().loss
+        return 0 if loss is None else loss.received
+
+    await wait_for(lambda: received() > 100, 5.0, "100 frames counted")
     loss = hub.state().loss
-    assert loss is not None and loss.received > 20, loss
+    assert loss is not None
     assert loss.lost == 0 and loss.window_loss == 0.0 and loss.duplicates == 0, loss
     sock = hub.state().socket
     assert sock is not None and sock.foreign == 0 and sock.peer is not None
@@ -85,10 +98,9 @@ async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot
     with pytest.raises(PoseUnavailable, match="oldest sample"):
         hub.pose_at(time.monotonic() - 60.0)
     fake.gps_loss(3.0)
-    await asyncio.sleep(1.0)
-    with pytest.raises(PoseUnavailable) as err:
-        hub.pose_at(time.monotonic())
-    assert err.value.stream in ("position", "gps")
+    await wait_for(
+        functools.partial(pose_refused, hub, "position", "gps"), 2.0, "no pose without GPS"
+    )
 
 
 async def test_armed_changes_follow_the_scenario() -> None:

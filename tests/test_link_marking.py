@@ -104,8 +104,11 @@ async def test_waypoint_appends_and_keeps_existing_items(
     # the same track again: no second waypoint; the outcome went out as STATUSTEXT
     await out.report_person(*FIX, 0.9, track_id=5)
     assert len(fake.uploads) == 1
-    await asyncio.sleep(0.3)
-    assert any(t.text.startswith("SAR MARK waypoint ok trk 5") for t in fake.statustexts)
+    await wait_for(
+        lambda: any(t.text.startswith("SAR MARK waypoint ok trk 5") for t in fake.statustexts),
+        3.0,
+        "the waypoint's STATUSTEXT",
+    )
 
 
 @pytest.mark.e2e
@@ -117,9 +120,12 @@ async def test_no_upload_when_the_download_failed(hub: TelemetryHub, fake: FakeA
     assert outcome.sent and outcome.mark is not None and not outcome.mark.ok
     assert "untouched" in outcome.mark.detail
     assert fake.uploads == [] and len(fake.mission) == 3
-    await asyncio.sleep(0.3)
-    assert any("SAR MARK waypoint FAILED trk 6" in t.text for t in fake.statustexts)
     assert out.stats.marks_failed == 1
+    await wait_for(
+        lambda: any("SAR MARK waypoint FAILED trk 6" in t.text for t in fake.statustexts),
+        3.0,
+        "the failed mark's STATUSTEXT",
+    )
 
 
 @pytest.mark.e2e

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from sitl.autopilot import FakeAutopilot, free_udp_port, main
+from sitl.autopilot import FakeAutopilot, free_udp_port, main, wait_for
 
 
 class Gcs:
@@ -106,15 +106,13 @@ def test_params_timesync_and_mission_clear(link: tuple[FakeAutopilot, Gcs]) -> N
     assert fake.mission == []
 
 
-def test_statustext_chunks_are_reassembled(link: tuple[FakeAutopilot, Gcs]) -> None:
+async def test_statustext_chunks_are_reassembled(link: tuple[FakeAutopilot, Gcs]) -> None:
     fake, gcs = link
     text = "A" * 50 + "B" * 50 + "tail"
     for seq, i in enumerate(range(0, len(text), 50)):
         gcs.send(gcs.mav.statustext_encode(2, text[i : i + 50].encode(), id=7, chunk_seq=seq))
     gcs.send(gcs.mav.statustext_encode(6, b"alone"))
-    t_end = time.monotonic() + 3
-    while len(fake.statustexts) < 2 and time.monotonic() < t_end:
-        time.sleep(0.02)
+    await wait_for(lambda: len(fake.statustexts) >= 2, 3.0, "both texts at the fake")
     [long, alone] = fake.statustexts
     assert (long.text, long.severity, long.id, len(long.chunks)) == (text, 2, 7, 3)
     assert (alone.text, alone.id, alone.source) == ("alone", 0, (255, 190))
