@@ -6,41 +6,24 @@ Real MAVLink over UDP on 127.0.0.1 against the fake autopilot's fault hooks.
 from __future__ import annotations
 
 import asyncio
+import functools
 import time
-from collections.abc import AsyncIterator, Iterator
 
 import pytest
+from link_support import HEALTHY, fake_fixture, hub_fixture, pose_refused
 
-from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
 from sard.telemetry import PoseUnavailable, TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sard.telemetry.seqloss import LossStats
+from sitl.autopilot import FakeAutopilot, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = [pytest.mark.e2e, pytest.mark.fault]
 SURVEY = Scenario(name="survey", arm_at_s=0.0, flight=Flight(pattern="lawnmower"))
 
-
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=SURVEY, seed=7) as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        await wait_for(lambda: h.state().healthy, 8.0, "a healthy link")
-        yield h
-        assert h.running, "the hub's run task ended on its own"
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture(scenario=SURVEY, seed=7)
+hub = hub_fixture(ready=HEALTHY)
 
 
 def _pose_now(hub: TelemetryHub) -> bool:
@@ -57,12 +40,16 @@ async def test_blackhole_5s_reported_then_resumed(hub: TelemetryHub, fake: FakeA
         hub.pose_at(time.monotonic())
     await wait_for(lambda: not hub.state().connected, 3.5, "link reported down")
     down_after = time.monotonic() - t0
-    assert await out.send_text("into the void") in (True, False)  # no exception, no hang
-    await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
-    resumed = await wait_for(lambda: hub.state().healthy, 2.0, "link resumed")
+    # with no heartbeat the text still goes to MAVSDK, into the black hole, but is not counted
+    # as sent; and it returns at once, the black hole lasts another 1.5 s or more
+    assert await out.send_text("into the void") is False
+    assert (out.stats.sent, out.stats.failed) == (0, 1)
+    assert time.monotonic() - t0 < 5.0
+    await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))  # the black hole ends
+    await wait_for(lambda: hub.state().healthy, 2.0, "link resumed")
     await wait_for(lambda: _pose_now(hub), 1.0, "a pose again", retry_on=(PoseUnavailable,))
-    state = hub.state()
-    assert state.connects == 2 and down_after <= 3.5 and resumed <= 2.0
+    assert hub.state().connects == 2 and down_after <= 3.5
+    assert not any(t.text == "into the void" for t in fake.statustexts)
 
 
 async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: FakeAutopilot) -> None:
@@ -70,7 +57,7 @@ async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: Fake
     interval_requests = sum(1 for c in fake.commands if c.command == 511)
     fake.reboot(downtime_s=1.0)
     assert fake.source_port != old_port
-    await asyncio.sleep(1.0)
+    await wait_for(lambda: not hub.state().fresh, 2.0, "stale streams while it reboots")
     # the rebooted autopilot forgot the quaternion rate: the hub asks again, streams resume
     await wait_for(lambda: hub.state().healthy, 6.0, "streams after reboot")
     await wait_for(lambda: _pose_now(hub), 1.0, "a pose after reboot", retry_on=(PoseUnavailable,))
@@ -83,6 +70,13 @@ async def test_heartbeat_loss_is_link_down_then_up(hub: TelemetryHub, fake: Fake
     await wait_for(lambda: not hub.state().connected, 3.5, "link down without heartbeats")
     assert hub.state().fresh  # data still flows; only the heartbeat is missing
     await wait_for(lambda: hub.state().connected, 3.0, "link up after heartbeats return")
+
+
+def _frames_since(hub: TelemetryHub, before: LossStats) -> int:
+    """Frames the hub has counted, received or lost, since ``before``."""
+    counted = hub.state().loss
+    assert counted is not None
+    return counted.received + counted.lost - before.received - before.lost
 
 
 async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None:
@@ -111,12 +105,16 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     await wait_for(lambda: hub.state().healthy, 5.0, "a healthy link after the loss")
     assert hub.running and poses > refused  # 20 % loss thins the streams, it does not stop them
     assert reports >= 2 and out.stats.sent + out.stats.failed >= reports
-    # the exported loss (sequence gaps) against the fake's own count of what it lost
-    await asyncio.sleep(0.3)
-    after = hub.state().loss
-    assert before is not None and after is not None
-    lost, received = after.lost - before.lost, after.received - before.received
+    # the exported loss (sequence gaps) against the fake's own count of what it lost, once the
+    # hub has accounted for every frame the fake had put in the air by then
+    assert before is not None
     true_lost, true_sent = fake.dropped - dropped0, fake.sent - sent0
+    await wait_for(
+        lambda: _frames_since(hub, before) >= true_lost + true_sent, 2.0, "the frames in flight"
+    )
+    after = hub.state().loss
+    assert after is not None
+    lost, received = after.lost - before.lost, after.received - before.received
     measured, truth = lost / (lost + received), true_lost / (true_lost + true_sent)
     assert 0.1 < truth < 0.3 and abs(measured - truth) <= 0.01, (measured, truth)
 
@@ -151,9 +149,8 @@ async def test_corrupt_values_are_rejected_counted_and_give_no_pose(
             3.0,
             f"{kind} {target} rejected",
         )
-        await asyncio.sleep(hub.config.staleness_s + 0.1)
-        with pytest.raises(PoseUnavailable) as err:
-            hub.pose_at(time.monotonic())
-        assert err.value.stream == stream, (target, kind)
+        await wait_for(
+            functools.partial(pose_refused, hub, stream), 2.0, f"no pose for {kind} {target}"
+        )
         fake.corrupt(target, None)  # type: ignore[arg-type]
         await wait_for(lambda: _pose_now(hub), 3.0, "a pose again", retry_on=(PoseUnavailable,))

@@ -3,43 +3,24 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import time
-from collections.abc import AsyncIterator, Iterator
 
 import pytest
+from link_support import connected_hub, fake_fixture, hub_fixture, pose_refused
 
-from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
 pytestmark = pytest.mark.e2e
 
 ORBIT = Scenario(name="orbit", arm_at_s=0.0, flight=Flight(pattern="orbit", altitude_m=30.0))
 
-
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=ORBIT) as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        yield h
-    # mavsdk.asyncio runs its blocking calls on the loop's default executor ("asyncio_N"
-    # threads); join them so the suite's thread-leak check sees a clean test.
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture(scenario=ORBIT)
+hub = hub_fixture()
 
 
 def _angle_diff(a: float, b: float) -> float:
@@ -55,7 +36,19 @@ async def test_values_arrive_and_match_the_flown_pose(
         "a full pose",
         retry_on=(PoseUnavailable,),
     )
-    await asyncio.sleep(1.0)  # let the climb finish a little and every stream tick
+
+    def settled() -> bool:
+        s = hub.state()
+        return (
+            s.healthy
+            and s.armed is True
+            and s.in_air is True
+            and s.flight_mode == "MISSION"
+            and s.streams["attitude"].rate_hz > 5
+        )
+
+    # the quaternion at the rate the hub asked for: ArduPilot streams none by default
+    await wait_for(settled, 5.0, "armed, in the air, in MISSION mode, attitude at > 5 Hz")
     t = time.monotonic() - 0.1
     pose = hub.pose_at(t)
     truth = fake.true_pose(t)
@@ -71,12 +64,8 @@ async def test_values_arrive_and_match_the_flown_pose(
     assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
     assert pose.fix_type == 3 and pose.satellites == 14
     await wait_for(lambda: hub.state().home is not None, 3.0, "HOME_POSITION (0.5 Hz)")
-    state = hub.state()
-    assert state.connected and state.fresh and state.armed is True and state.in_air is True
-    assert state.home is not None and abs(state.home[0] - ORBIT.origin.lat_deg) < 1e-6
-    assert state.flight_mode == "MISSION"
-    # the quaternion rate request reached the fake (ArduPilot streams none by default)
-    assert state.streams["attitude"].rate_hz > 5
+    home = hub.state().home
+    assert home is not None and abs(home[0] - ORBIT.origin.lat_deg) < 1e-6
     assert any(c.command == 511 and int(c.params[0]) == 31 for c in fake.commands)
     euler = hub.euler_deg()
     assert euler is not None and _angle_diff(euler[2] % 360, euler_deg(pose.q)[0]) < 10
@@ -87,9 +76,14 @@ async def test_loss_counts_the_start_up_exchange_and_loses_nothing(hub: Telemetr
     replies to MAVSDK's own start-up requests included (through the old forwarding side socket
     those went missing and read as loss on a perfect link: the CI failure of stop 13)."""
     assert hub.state().loss is not None
-    await asyncio.sleep(1.5)
+
+    def received() -> int:
+        loss = hub.state().loss
+        return 0 if loss is None else loss.received
+
+    await wait_for(lambda: received() > 100, 5.0, "100 frames counted")
     loss = hub.state().loss
-    assert loss is not None and loss.received > 20, loss
+    assert loss is not None
     assert loss.lost == 0 and loss.window_loss == 0.0 and loss.duplicates == 0, loss
     sock = hub.state().socket
     assert sock is not None and sock.foreign == 0 and sock.peer is not None
@@ -104,18 +98,15 @@ async def test_pose_is_refused_when_stale(hub: TelemetryHub, fake: FakeAutopilot
     with pytest.raises(PoseUnavailable, match="oldest sample"):
         hub.pose_at(time.monotonic() - 60.0)
     fake.gps_loss(3.0)
-    await asyncio.sleep(1.0)
-    with pytest.raises(PoseUnavailable) as err:
-        hub.pose_at(time.monotonic())
-    assert err.value.stream in ("position", "gps")
+    await wait_for(
+        functools.partial(pose_refused, hub, "position", "gps"), 2.0, "no pose without GPS"
+    )
 
 
-async def test_armed_changes_follow_the_scenario(port: int) -> None:
+async def test_armed_changes_follow_the_scenario() -> None:
     sc = Scenario(name="hop", arm_at_s=1.5, disarm_at_s=3.5)
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=sc):
-        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
-        async with TelemetryHub(cfg) as hub:
-            await hub.wait_connected(timeout_s=8.0)
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=sc) as fake:
+        async with connected_hub(fake) as hub:
             seen: list[bool] = []
             async with asyncio.timeout(8.0):
                 async for armed in hub.armed_changes():
@@ -128,15 +119,13 @@ async def test_armed_changes_follow_the_scenario(port: int) -> None:
             # armed and flight mode come from one HEARTBEAT but reach Python through two
             # MAVSDK streams, in either order
             await wait_for(lambda: hub.state().flight_mode == "STABILIZED", 2.0, "the mode")
-        await asyncio.get_running_loop().shutdown_default_executor()
 
 
-async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame(port: int) -> None:
+async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame() -> None:
     """ArduPilot-style gimbals report yaw relative to the vehicle; `Pose` is earth frame."""
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=ORBIT, gimbal_frame="vehicle") as f:
-        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
-        async with TelemetryHub(cfg) as hub:
-            await hub.wait_connected(timeout_s=8.0)
+    url = f"udpout://127.0.0.1:{free_udp_port()}"
+    with FakeAutopilot(url, scenario=ORBIT, gimbal_frame="vehicle") as f:
+        async with connected_hub(f) as hub:
             await wait_for(
                 lambda: hub.pose_at(time.monotonic() - 0.1),
                 8.0,
@@ -145,7 +134,6 @@ async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame(port: int) -
             )
             t = time.monotonic() - 0.1
             pose, truth = hub.pose_at(t), f.true_pose(t)
-        await asyncio.get_running_loop().shutdown_default_executor()
     assert pose.gimbal_yaw_deg is not None and pose.gimbal_pitch_deg is not None
     assert _angle_diff(pose.gimbal_yaw_deg, truth.gimbal_yaw_deg) < 3.0
     assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0

@@ -7,19 +7,19 @@ import contextlib
 import math
 import re
 import time
-from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from link_support import POSITION, connected_hub, fake_fixture, hub_fixture
 from mavsdk.plugins.mission_raw import MissionItem
 
-from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
 from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, append_waypoint, degE7
 from sard.telemetry import TelemetryHub
-from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Scenario
 
 FIX = (50.2950123, 18.6741234)
@@ -80,25 +80,8 @@ def test_ardupilot_empty_mission_gets_a_home_placeholder() -> None:
 
 
 # --------------------------------------------------------------------------- over MAVLink
-@pytest.fixture
-def port() -> int:
-    return free_udp_port()
-
-
-@pytest.fixture
-def fake(port: int) -> Iterator[FakeAutopilot]:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=Scenario(arm_at_s=0.0)) as f:
-        yield f
-
-
-@pytest.fixture
-async def hub(port: int, fake: FakeAutopilot) -> AsyncIterator[TelemetryHub]:
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as h:
-        await h.wait_connected(timeout_s=8.0)
-        await wait_for(lambda: h.latest_position() is not None, 5.0, "a position")
-        yield h
-    await asyncio.get_running_loop().shutdown_default_executor()
+fake = fake_fixture(scenario=Scenario(arm_at_s=0.0))
+hub = hub_fixture(ready=POSITION)
 
 
 @pytest.mark.e2e
@@ -121,8 +104,11 @@ async def test_waypoint_appends_and_keeps_existing_items(
     # the same track again: no second waypoint; the outcome went out as STATUSTEXT
     await out.report_person(*FIX, 0.9, track_id=5)
     assert len(fake.uploads) == 1
-    await asyncio.sleep(0.3)
-    assert any(t.text.startswith("SAR MARK waypoint ok trk 5") for t in fake.statustexts)
+    await wait_for(
+        lambda: any(t.text.startswith("SAR MARK waypoint ok trk 5") for t in fake.statustexts),
+        3.0,
+        "the waypoint's STATUSTEXT",
+    )
 
 
 @pytest.mark.e2e
@@ -134,21 +120,20 @@ async def test_no_upload_when_the_download_failed(hub: TelemetryHub, fake: FakeA
     assert outcome.sent and outcome.mark is not None and not outcome.mark.ok
     assert "untouched" in outcome.mark.detail
     assert fake.uploads == [] and len(fake.mission) == 3
-    await asyncio.sleep(0.3)
-    assert any("SAR MARK waypoint FAILED trk 6" in t.text for t in fake.statustexts)
     assert out.stats.marks_failed == 1
+    await wait_for(
+        lambda: any("SAR MARK waypoint FAILED trk 6" in t.text for t in fake.statustexts),
+        3.0,
+        "the failed mark's STATUSTEXT",
+    )
 
 
 @pytest.mark.e2e
-async def test_upload_refused_without_mission_int(port: int) -> None:
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", mission_int=False) as fake:
-        cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}")
-        async with TelemetryHub(cfg) as hub:
-            await hub.wait_connected(timeout_s=8.0)
-            await wait_for(lambda: hub.latest_position() is not None, 5.0, "a position")
+async def test_upload_refused_without_mission_int() -> None:
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", mission_int=False) as fake:
+        async with connected_hub(fake, ready=POSITION) as hub:
             out = MavlinkOut(hub, MavlinkConfig(mark="waypoint"))
             outcome = await out.report_person(*FIX, 0.9, track_id=7)
-        await asyncio.get_running_loop().shutdown_default_executor()
     assert outcome.mark is not None and not outcome.mark.ok
     assert "INT_MESSAGES_NOT_SUPPORTED" in outcome.mark.detail
     assert fake.uploads == []
