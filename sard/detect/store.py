@@ -25,7 +25,6 @@ from sard.errors import InputError, ModelError
 
 DEFAULT_MODEL = "yolox_nano_coco_dyn.onnx"
 """The permissive default detector (YOLOX-nano COCO, Apache-2.0)."""
-DEFAULT_SOURCE = "../shared/models/yolox_nano_coco_dyn.onnx"
 
 tqdm.monitor_interval = 0  # no monitor thread: a progress bar must not outlive its download
 

@@ -10,7 +10,8 @@ Accepted variants (see docs/replay.md, "SRT formats"):
 * Mavic 2 / Air 2 style: ``SrtCnt : 1``, spaces around colons (``[latitude : 22.1]``),
   ``altitude`` (AMSL) instead of ``abs_alt``, HTML ``<font>`` tags;
 * older Phantom / Mavic Pro / Mini 2: ``GPS(lon,lat,alt)`` or ``GPS (lon, lat, alt)``,
-  ``BAROMETER:12.3`` or ``H 20.5m`` (height above take-off), ``HOME(lon,lat)``.
+  ``BAROMETER:12.3`` or ``H 20.5m`` (height above take-off); ``HOME(lon,lat)`` and
+  ``DiffTime`` are ignored (the timecode gives each cue's time).
 
 A cue that cannot be used (no timecode, a number that does not parse, no position, a position
 of 0,0 = no GPS fix) is skipped with a warning ``file:line: reason``; parsing goes on.
@@ -36,11 +37,9 @@ _PAIR = re.compile(r"([A-Za-z_][A-Za-z0-9_.]*)\s*:\s*([^\s,\]]+)")
 _GPS = re.compile(
     r"GPS\s*\(\s*([-+\d.]+)\s*,\s*([-+\d.]+)\s*(?:,\s*([-+\d.]+)\s*(?:m)?)?\)", re.IGNORECASE
 )
-_HOME = re.compile(r"HOME\s*\(\s*([-+\d.]+)\s*,\s*([-+\d.]+)", re.IGNORECASE)
 _BARO = re.compile(r"BAROMETER\s*:\s*([-+\d.]+)", re.IGNORECASE)
 _HEIGHT = re.compile(r"(?:^|[\s,])H\s+([-+\d.]+)\s*m\b")
 _COUNT = re.compile(r"(?:FrameCnt|SrtCnt)\s*:\s*(\d+)", re.IGNORECASE)
-_DIFF = re.compile(r"DiffTime\s*:\s*([\d.]+)\s*ms", re.IGNORECASE)
 _STAMP = re.compile(
     r"(\d{4})[-./](\d{2})[-./](\d{2})[ T](\d{2}):(\d{2}):(\d{2})(?:[.,](\d{1,6}))?(?:[,.]\d+)?"
 )
