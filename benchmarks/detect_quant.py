@@ -79,7 +79,7 @@ def main() -> None:
     src = Path(args.model)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    settings = Settings(max_det=300)
+    settings = Settings(max_detections=300)
     dets = {"fp32": Detector.load(src, input_size=args.size, settings=settings)}
     for name in args.variants.split(","):
         mode, opts = VARIANTS[name]

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         cases = [
             Case(
                 Detector.load(paths[mode], input_size=size, threads=cfg.threads,
-                              settings=Settings.from_config(cfg)),
+                              settings=Settings.from_config(cfg), providers=cfg.providers),
                 tiling, mode, src.name,
             )
             for size in _ints(args.sizes)

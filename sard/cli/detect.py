@@ -60,6 +60,7 @@ def load_detector(cfg: DetectConfig, *, settings: Settings | None = None) -> Det
         input_size=cfg.input_size,
         threads=cfg.threads,
         settings=settings or Settings.from_config(cfg),
+        providers=cfg.providers,
     )
 
 

@@ -63,7 +63,7 @@ Scored = tuple[dict[str, Any], tuple[ImageMatches, ...]]
 
 
 def _score(cfg: DetectConfig, samples: list[Sample], args: argparse.Namespace) -> Scored:
-    settings = dataclasses.replace(Settings.from_config(cfg), conf=EVAL_CONF, max_det=300)
+    settings = dataclasses.replace(Settings.from_config(cfg), conf=EVAL_CONF, max_detections=300)
     detector = load_detector(cfg, settings=settings)
 
     def detect(frame: Any) -> list[tuple[tuple[float, float, float, float], float]]:

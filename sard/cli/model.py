@@ -16,11 +16,10 @@ import importlib.util
 from pathlib import Path
 from typing import Any
 
-import onnxruntime as ort
-
 from sard.cli.output import emit_json, emit_line
 from sard.detect.manifest import find_manifest, sha256_file
 from sard.detect.quantize import QuantOptions, quantize
+from sard.detect.session import file_session
 from sard.detect.store import download, install_file
 from sard.errors import EXIT_OK, ModelError, UsageError
 
@@ -84,10 +83,7 @@ def _inspect(args: argparse.Namespace) -> int:
     if not path.is_file():
         raise ModelError(f"{path}: no such model file")
     digest = sha256_file(path)
-    try:
-        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime's exceptions are untyped
-        raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {err}") from err
+    session = file_session(path)
     meta = dict(session.get_modelmeta().custom_metadata_map)
     manifest, source = find_manifest(
         path, meta, digest, Path(args.manifest) if args.manifest else None

@@ -10,6 +10,13 @@ from pydantic import Field, field_validator
 from sard.config.base import Section
 
 _TILING = re.compile(r"^(off|auto|[1-9][0-9]?x[1-9][0-9]?)$")
+_PROVIDER = re.compile(r"^[A-Z][A-Za-z0-9]*ExecutionProvider$")
+
+Merge = Literal["nms", "nmm"]
+"""How tile results are merged (`sard.detect.postprocess`: ``nms`` or ``nmm``)."""
+
+DEFAULT_PROVIDERS = ("CPUExecutionProvider",)
+"""ONNX Runtime's own CPU provider: in every onnxruntime build."""
 
 
 class DetectConfig(Section):
@@ -59,7 +66,7 @@ class DetectConfig(Section):
         description="Path of a manifest JSON for the model (none = sidecar, ONNX metadata, "
         "then the built-in manifests of known models).",
     )
-    tile_merge: Literal["nms", "nmm"] = Field(
+    tile_merge: Merge = Field(
         "nmm",
         description="How tile results are merged: `nms` (suppress) or `nmm` (greedy merge of "
         "boxes cut by tile borders into their union).",
@@ -70,6 +77,27 @@ class DetectConfig(Section):
     workers: int = Field(
         1, ge=1, le=16, description="Inference threads of the daemon's detector executor."
     )
+    providers: list[str] = Field(
+        default_factory=lambda: list(DEFAULT_PROVIDERS),
+        min_length=1,
+        max_length=8,
+        description="ONNX Runtime execution providers, in order of preference, e.g. "
+        '`["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]` on a '
+        "Jetson; one this onnxruntime build lacks fails the model load, naming those it has.",
+    )
+
+    @field_validator("providers")
+    @classmethod
+    def _provider_names(cls, value: list[str]) -> list[str]:
+        bad = [p for p in value if not _PROVIDER.match(p)]
+        if bad:
+            raise ValueError(
+                f"{bad[0]!r} is not an execution provider name (`…ExecutionProvider`, "
+                "e.g. CUDAExecutionProvider)"
+            )
+        if len(set(value)) != len(value):
+            raise ValueError("a provider is listed twice")
+        return value
 
     @field_validator("tiling")
     @classmethod

@@ -1,29 +1,28 @@
 """The person detector: one ONNX Runtime session, a manifest, tiling, and ``detect()``.
 
-``Detector.load(path)`` finds the manifest (see `sard.detect.manifest`), checks the hash,
-opens the session and runs one warm-up pass at the chosen input size so that a size the model
-refuses or an output that does not fit the head fails at load time (``ModelError``), not on the
-first frame. ``detect()`` is thread-safe: the session is shared (onnxruntime releases the GIL)
-and each thread gets its own letterbox buffers.
+``Detector.load(path)`` opens the session (`sard.detect.session`: the manifest, the hash, the
+execution providers, the graph adapted in memory) and runs one warm-up pass at the chosen input
+size, so that a size the model refuses or an output that does not fit the head fails at load
+time (``ModelError``), not on the first frame. ``detect()`` is thread-safe: the session is
+shared (onnxruntime releases the GIL) and each thread gets its own letterbox buffers.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
-import onnx
 import onnxruntime as ort
 import structlog
 
-from sard.config.detect import DetectConfig
-from sard.detect import graph_input, graph_output, metrics
+from sard.config.detect import DEFAULT_PROVIDERS, DetectConfig, Merge
+from sard.detect import session as sessions
 from sard.detect.heads import (
     Candidates,
     FloatArray,
@@ -31,7 +30,7 @@ from sard.detect.heads import (
     decode_yolov5,
     decode_yolox,
 )
-from sard.detect.manifest import Manifest, find_manifest, read_manifest_file, sha256_file
+from sard.detect.manifest import Manifest, sha256_file
 from sard.detect.postprocess import Detection, clip, concat, nmm, nms, to_detections
 from sard.detect.preprocess import ImageArray, InputArray, Letterboxer
 from sard.detect.store import resolve_model
@@ -66,115 +65,31 @@ class DetectResult:
         return len(self.detections)
 
 
+_DEFAULT = DetectConfig()
+
+
 @dataclass(frozen=True, slots=True)
 class Settings:
-    """Per-detector knobs (the `[detect]` config section minus the model location)."""
+    """Per-detector knobs: the `[detect]` keys that shape each frame's detection, under the
+    config's own names, types and defaults (`from_config` copies them by name), without the
+    load-time keys (model, manifest, input size, threads, providers)."""
 
-    conf: float = 0.25
-    iou: float = 0.45
-    tiling: str = "auto"
-    overlap: float = 0.2
-    max_tiles: int = 12
-    full_frame: bool = True
-    min_person_px: float = 32.0
-    max_det: int = 100
-    merge: str = "nmm"
-    merge_threshold: float = 0.5
-    rect: bool = True
-    uint8_input: bool = False
+    conf: float = _DEFAULT.conf
+    iou: float = _DEFAULT.iou
+    tiling: str = _DEFAULT.tiling
+    tile_overlap: float = _DEFAULT.tile_overlap
+    max_tiles: int = _DEFAULT.max_tiles
+    full_frame_pass: bool = _DEFAULT.full_frame_pass
+    min_person_px: float = _DEFAULT.min_person_px
+    max_detections: int = _DEFAULT.max_detections
+    tile_merge: Merge = _DEFAULT.tile_merge
+    merge_threshold: float = _DEFAULT.merge_threshold
+    rect: bool = _DEFAULT.rect
+    uint8_input: bool = _DEFAULT.uint8_input
 
     @classmethod
     def from_config(cls, cfg: DetectConfig) -> Settings:
-        return cls(
-            conf=cfg.conf,
-            iou=cfg.iou,
-            tiling=cfg.tiling,
-            overlap=cfg.tile_overlap,
-            max_tiles=cfg.max_tiles,
-            full_frame=cfg.full_frame_pass,
-            min_person_px=cfg.min_person_px,
-            max_det=cfg.max_detections,
-            merge=cfg.tile_merge,
-            merge_threshold=cfg.merge_threshold,
-            rect=cfg.rect,
-            uint8_input=cfg.uint8_input,
-        )
-
-
-def _input_dims(
-    session: ort.InferenceSession, name: str | None, nhwc: bool
-) -> tuple[str, Any, Any]:
-    inputs = session.get_inputs()
-    chosen = next((i for i in inputs if i.name == name), None) if name else inputs[0]
-    if chosen is None:
-        raise ModelError(f"model has no input {name!r} (inputs: {[i.name for i in inputs]})")
-    shape = list(chosen.shape)
-    if len(shape) != 4:
-        raise ModelError(f"input {chosen.name} has shape {shape}; expected [1, 3, H, W]")
-    return (chosen.name, shape[1], shape[2]) if nhwc else (chosen.name, shape[2], shape[3])
-
-
-def _read_graph(path: Path) -> onnx.ModelProto | None:
-    """The model as a protobuf, or None where onnx cannot read it (ORT then says why)."""
-    try:
-        return onnx.load(str(path))
-    except Exception:  # DecodeError, OSError, ValueError…: reported by the session's load
-        return None
-
-
-def _plain_session(path: Path, opts: ort.SessionOptions) -> ort.InferenceSession:
-    try:
-        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime raises its own untyped Fail/InvalidProtobuf
-        reason = str(err).strip().splitlines()[0][:200]
-        raise ModelError(f"{path}: cannot load (truncated or not ONNX?): {reason}") from err
-
-
-@dataclass(frozen=True, slots=True)
-class _Opened:
-    session: ort.InferenceSession
-    manifest: Manifest
-    source: str
-    uint8_input: bool
-    output_transposed: bool
-
-
-def _open(
-    path: Path, opts: ort.SessionOptions, digest: str, explicit: Path | None, uint8: bool
-) -> _Opened:
-    """The session, read once: with the final transpose of a ``[1, N, 5+nc]`` head dropped
-    (`sard.detect.graph_output`) and, if asked, a uint8 NHWC input (`sard.detect.graph_input`),
-    both in memory; the plain file where a graph cannot be adapted (the reason is logged)."""
-    model = _read_graph(path)
-    if model is None:  # onnx cannot parse it: ONNX Runtime's own load says why
-        session = _plain_session(path, opts)
-        meta = dict(session.get_modelmeta().custom_metadata_map)
-        man, source = find_manifest(path, meta, digest, explicit)
-        return _Opened(session, man, source, False, False)
-    meta = {p.key: p.value for p in model.metadata_props}
-    man, source = find_manifest(path, meta, digest, explicit)
-    transposed = False
-    if man.head in ("yolox", "yolov5"):
-        reason = graph_output.drop_final_transpose(model)
-        transposed = reason is None
-        if reason is not None:
-            log.debug("detector.output_kept", model=str(path), reason=reason)
-    nhwc = False
-    if uint8:
-        reason = graph_input.adapt(model, man, man.input_name)
-        nhwc = reason is None
-        if reason is not None:
-            log.info("detector.float_input", model=str(path), reason=reason)
-    if not (transposed or nhwc):
-        return _Opened(_plain_session(path, opts), man, source, False, False)
-    try:
-        session = ort.InferenceSession(
-            model.SerializeToString(), opts, providers=["CPUExecutionProvider"]
-        )
-    except Exception as err:  # an op or opset the adapted graph trips on: the file as it is
-        log.info("detector.graph_kept", model=str(path), reason=str(err).splitlines()[0][:200])
-        return _Opened(_plain_session(path, opts), man, source, False, False)
-    return _Opened(session, man, source, nhwc, transposed)
+        return cls(**{f.name: getattr(cfg, f.name) for f in fields(cls)})
 
 
 @dataclass
@@ -208,54 +123,37 @@ class Detector:
         input_size: int | None = None,
         threads: int = 2,
         settings: Settings | None = None,
+        providers: Sequence[str] = DEFAULT_PROVIDERS,
     ) -> Detector:
-        """Open ``path`` (see the module doc); every failure is a one-line `ModelError`."""
+        """Open ``path`` on ``providers`` (`sard.detect.session`) and warm it up; every failure
+        is a one-line `ModelError`."""
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: no such model file")
-        digest = sha256_file(path)
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
-        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        opts.log_severity_level = 3
-        # No busy-waiting between runs: the detector shares the CPU with capture, tracking and
-        # the link, and spinning pool threads would steal it from them (and from other sessions).
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         settings = settings or Settings()
-        explicit = Path(manifest) if manifest is not None else None
-        opened = _open(path, opts, digest, explicit, settings.uint8_input)
-        session, man, source, uint8 = (
-            opened.session,
-            opened.manifest,
-            opened.source,
-            opened.uint8_input,
+        digest = sha256_file(path)
+        opened = sessions.open_model(
+            path,
+            sessions.session_options(threads),
+            digest=digest,
+            explicit=Path(manifest) if manifest is not None else None,
+            uint8=settings.uint8_input,
+            providers=providers,
         )
-        name, dim_h, dim_w = _input_dims(session, man.input_name, uint8)
-        size = input_size or man.input_size
-        fixed = [d for d in (dim_h, dim_w) if isinstance(d, int)]
-        if fixed:
-            if input_size is not None and any(d != input_size for d in fixed):
-                raise ModelError(
-                    f"{path}: fixed input {dim_w}x{dim_h}; input size {input_size} refused"
-                )
-            size = int(fixed[0])
-        elif size % man.stride:
-            raise ModelError(
-                f"{path}: input size {size} refused: must be a multiple of {man.stride}"
-            )
-        free = man.dynamic and not fixed
-        det = cls(path, man, source, digest, session, name, size, settings, free, uint8,
-                  opened.output_transposed)  # fmt: skip
+        man, uint8 = opened.manifest, opened.uint8_input
+        name, dim_h, dim_w = sessions.input_dims(opened.session, man.input_name, uint8)
+        size, free = sessions.input_size(path, man, dim_h, dim_w, input_size)
+        det = cls(path, man, opened.source, digest, opened.session, name, size, settings,
+                  free, uint8, opened.output_transposed)  # fmt: skip
         det._warm_up()
         log.info(
             "detector.loaded",
             model=str(path),
-            manifest=source,
+            manifest=opened.source,
             head=man.head,
             input_size=size,
             threads=threads,
+            providers=opened.session.get_providers(),
             uint8_input=uint8,
             output_transposed=opened.output_transposed,
         )
@@ -271,6 +169,7 @@ class Detector:
             input_size=cfg.input_size,
             threads=cfg.threads,
             settings=Settings.from_config(cfg),
+            providers=cfg.providers,
         )
 
     def blank(self, shape: tuple[int, int] | None = None) -> InputArray:
@@ -384,11 +283,11 @@ class Detector:
             hfov_deg=hfov_deg,
             min_person_px=s.min_person_px,
             max_tiles=s.max_tiles,
-            overlap=s.overlap,
-            full_frame=s.full_frame,
+            overlap=s.tile_overlap,
+            full_frame=s.full_frame_pass,
         )
         if max_passes is not None:
-            tp = cap_passes(tp, max_passes, width, height, overlap=s.overlap)
+            tp = cap_passes(tp, max_passes, width, height, overlap=s.tile_overlap)
         windows = list(tp.tiles)
         if tp.full_frame or not windows:
             windows.insert(0, (0, 0, width, height))
@@ -408,20 +307,16 @@ class Detector:
             cands = self.decode(out, threshold, shape)
             if len(cands):
                 geom.to_source(cands.boxes)
-                parts.append(nms(cands, s.iou, s.max_det))
+                parts.append(nms(cands, s.iou, s.max_detections))
         merged = concat(parts)
         if len(parts) > 1:
             merged = (
-                nmm(merged, s.merge_threshold, s.max_det)
-                if s.merge == "nmm"
-                else nms(merged, s.iou, s.max_det)
+                nmm(merged, s.merge_threshold, s.max_detections)
+                if s.tile_merge == "nmm"
+                else nms(merged, s.iou, s.max_detections)
             )
-        dets = to_detections(clip(merged, width, height))[: s.max_det]
+        dets = to_detections(clip(merged, width, height))[: s.max_detections]
         elapsed = time.perf_counter() - t0
-        metrics.FRAMES.labels(tp.reason).inc()
-        metrics.PASSES.inc(tp.passes)
-        metrics.TILES.observe(tp.passes)
-        metrics.LATENCY.observe(elapsed)
         log.debug(
             "detect.frame",
             decision=tp.reason,
@@ -444,8 +339,3 @@ def _as_bgr(frame: Any) -> ImageArray:
     if frame.ndim == 3 and frame.shape[2] == 4:
         return np.asarray(cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR), dtype=np.uint8)
     raise InputError(f"frame shape {list(frame.shape)}: expected H×W×3 BGR")
-
-
-def load_manifest(path: Path | str) -> Manifest:
-    """Read a manifest JSON (for `sard model inspect --manifest`)."""
-    return read_manifest_file(Path(path))

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import cv2
 import numpy as np
 
 from sard.detect.heads import Candidates, FloatArray, empty
-
-Merge = Literal["nms", "nmm"]
 
 
 @dataclass(frozen=True, slots=True)
