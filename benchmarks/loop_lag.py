@@ -53,9 +53,9 @@ async def one_round(det: Detector | None, frame: np.ndarray, seconds: float) -> 
         nonlocal frames
         if det is None:
             return
-        async with DetectorExecutor(det, workers=1) as ex:
+        async with DetectorExecutor(det.detect) as ex:
             while not stop.is_set():
-                await ex.submit_latest(frame)
+                await ex.detect(frame)
                 frames += 1
 
     async def echo() -> None:

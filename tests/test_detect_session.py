@@ -67,6 +67,16 @@ def test_provider_names_are_validated(providers: list[str], reason: str) -> None
     assert reason in info.value.errors[0]
 
 
+def test_the_removed_workers_key_says_why_in_one_line() -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config({"detect": {"workers": 2}})
+    (line,) = info.value.errors
+    assert line.startswith("detect.workers: removed: ")
+    assert "one frame at a time" in line and "detect.threads" in line
+    with pytest.raises(ConfigError, match="unknown key"):  # other unknown keys as before
+        parse_config({"detect": {"wrokers": 2}})
+
+
 def test_settings_use_the_config_names_types_and_defaults() -> None:
     hints = typing.get_type_hints(Settings)
     default = DetectConfig()

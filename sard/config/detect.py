@@ -74,9 +74,6 @@ class DetectConfig(Section):
     merge_threshold: float = Field(
         0.5, gt=0, le=1, description="`nmm`: intersection over the smaller box that merges two."
     )
-    workers: int = Field(
-        1, ge=1, le=16, description="Inference threads of the daemon's detector executor."
-    )
     providers: list[str] = Field(
         default_factory=lambda: list(DEFAULT_PROVIDERS),
         min_length=1,

@@ -15,6 +15,13 @@ from sard.errors import ConfigError
 MAX_CONFIG_BYTES = 1024 * 1024
 """A config is a few kB; anything over 1 MiB is a mistake (or an attack), not a config."""
 
+REMOVED_KEYS = {
+    "detect.workers": "removed: the daemon detects one frame at a time on one thread (the "
+    "camera keeps only its newest frame), so more workers never ran; `detect.threads` gives "
+    "the detector more cores (docs/detection.md)",
+}
+"""Keys that once existed, by dotted path, with why they went: clearer than "unknown key"."""
+
 
 def load_config(path: str | Path) -> SardConfig:
     """Read and validate ``path``; raise `ConfigError` naming every problem."""
@@ -60,7 +67,12 @@ def _read_toml(path: Path, source: str) -> dict[str, Any]:
 
 def format_validation_errors(err: ValidationError) -> list[str]:
     """Turn pydantic's errors into ``dotted.path: reason`` lines a user can act on."""
-    return [f"{_dotted(e['loc'])}: {_reason(e)}" for e in err.errors(include_url=False)]
+    lines = []
+    for e in err.errors(include_url=False):
+        path = _dotted(e["loc"])
+        removed = REMOVED_KEYS.get(path) if e["type"] == "extra_forbidden" else None
+        lines.append(f"{path}: {removed or _reason(e)}")
+    return lines
 
 
 def _dotted(loc: Sequence[int | str]) -> str:

@@ -1,128 +1,87 @@
-"""Bounded, latest-frame-wins inference for the asyncio daemon.
+"""The daemon's detector thread: one frame at a time, off the event loop.
 
-Inference runs in a dedicated ``ThreadPoolExecutor`` of ``workers`` threads (onnxruntime releases
-the GIL, so the loop stays responsive). At most ``workers`` frames run and at most ``workers``
-more wait; a frame arriving when the waiting room is full replaces the *oldest* waiting one,
-whose ``submit_latest`` call then returns ``None`` and is counted in ``dropped`` (and the
-``sard_detect_dropped_frames`` metric). A camera faster than the detector therefore costs
-latency of at most one frame per worker, never an unbounded queue.
+`Detector.detect` runs in a dedicated one-thread ``ThreadPoolExecutor`` (onnxruntime releases
+the GIL, so the loop stays responsive; the session's own ``detect.threads`` spread each run over
+the cores). The daemon awaits each frame before it takes the next, and the camera reader keeps
+only its newest frame, so a camera faster than the detector costs skipped frames (counted at the
+camera), never a queue: there is no waiting room here. Calls take turns: one made while an
+earlier call still runs — its caller gave up on it, the daemon's stuck-inference timeout —
+waits for it (`sard.service.inference` replaces an executor that stays stuck).
 """
 
 from __future__ import annotations
 
 import asyncio
 import functools
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Generic, TypeVar
+from typing import Any
 
-from sard.detect import metrics
-from sard.detect.detector import Detector, DetectResult
-
-R = TypeVar("R")
+from sard.detect.detector import DetectResult
 
 
 @dataclass(frozen=True, slots=True)
 class ExecutorStats:
     submitted: int
     completed: int
-    dropped: int
     failed: int
     running: int
-    waiting: int
+    """1 while a call runs on the thread (also one whose caller gave up on it), else 0."""
 
 
-@dataclass
-class _Job(Generic[R]):
-    args: tuple[Any, ...]
-    kwargs: dict[str, Any]
-    future: asyncio.Future[R | None]
+class DetectorExecutor:
+    """``await ex.detect(frame, alt_m=…, hfov_deg=…)`` runs ``detect`` (`Detector.detect`) on
+    the executor's thread and gives its `DetectResult` (see the module doc)."""
 
-
-class LatestExecutor(Generic[R]):
-    """Runs ``fn(frame, **kwargs)`` in worker threads, newest frames first (see module doc)."""
-
-    def __init__(self, fn: Callable[..., R], workers: int = 1, name: str = "sard-detect") -> None:
-        if workers < 1:
-            raise ValueError("workers must be ≥ 1")
-        self._fn = fn
-        self._workers = workers
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix=name)
-        self._waiting: deque[_Job[R]] = deque()
-        self._running: set[asyncio.Future[R]] = set()
+    def __init__(self, detect: Callable[..., DetectResult], name: str = "sard-detect") -> None:
+        self._detect = detect
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=name)
+        self._turn = asyncio.Lock()
+        self._running: asyncio.Future[DetectResult] | None = None
         self._closed = False
-        self.submitted = self.completed = self.dropped = self.failed = 0
+        self.submitted = self.completed = self.failed = 0
 
     def stats(self) -> ExecutorStats:
-        return ExecutorStats(
-            self.submitted,
-            self.completed,
-            self.dropped,
-            self.failed,
-            len(self._running),
-            len(self._waiting),
-        )
+        running = int(self._running is not None and not self._running.done())
+        return ExecutorStats(self.submitted, self.completed, self.failed, running)
 
-    async def submit_latest(self, frame: Any, /, **kwargs: Any) -> R | None:
-        """Run ``frame`` when a worker is free; ``None`` if a newer frame replaced it."""
+    async def detect(self, frame: Any, /, **kwargs: Any) -> DetectResult:
+        """Run ``frame`` once the thread is free; a caller that is cancelled (a timeout) stops
+        waiting, the call itself runs to its end."""
         if self._closed:
             raise RuntimeError("executor is closed")
-        loop = asyncio.get_running_loop()
-        job: _Job[R] = _Job((frame,), kwargs, loop.create_future())
-        self.submitted += 1
-        if len(self._running) < self._workers:
-            self._start(loop, job)
-        else:
-            if len(self._waiting) >= self._workers:
-                self._drop(self._waiting.popleft())
-            self._waiting.append(job)
-        return await job.future
+        async with self._turn:
+            if self._running is not None:
+                await asyncio.wait({self._running})  # never cancels the call it waits for
+            if self._closed:
+                raise RuntimeError("executor is closed")
+            call = functools.partial(self._detect, frame, **kwargs)
+            work = asyncio.get_running_loop().run_in_executor(self._pool, call)
+            work.add_done_callback(self._finished)
+            self._running = work
+            self.submitted += 1
+        return await asyncio.shield(work)
 
-    def _drop(self, job: _Job[R]) -> None:
-        self.dropped += 1
-        metrics.DROPPED.inc()
-        if not job.future.done():
-            job.future.set_result(None)
-
-    def _start(self, loop: asyncio.AbstractEventLoop, job: _Job[R]) -> None:
-        call = functools.partial(self._fn, *job.args, **job.kwargs)
-        work = loop.run_in_executor(self._pool, call)
-        self._running.add(work)
-        work.add_done_callback(functools.partial(self._finished, loop, job))
-
-    def _finished(
-        self, loop: asyncio.AbstractEventLoop, job: _Job[R], work: asyncio.Future[R]
-    ) -> None:
-        self._running.discard(work)
-        if work.cancelled():
-            job.future.cancel()
-        elif (err := work.exception()) is not None:
+    def _finished(self, work: asyncio.Future[DetectResult]) -> None:
+        if self._running is work:
+            self._running = None
+        if work.cancelled() or work.exception() is not None:
             self.failed += 1
-            if not job.future.done():
-                job.future.set_exception(err)
         else:
             self.completed += 1
-            if not job.future.done():
-                job.future.set_result(work.result())
-        while self._waiting and not self._closed:
-            nxt = self._waiting.popleft()
-            if not nxt.future.done():  # its caller may have been cancelled meanwhile
-                self._start(loop, nxt)
-                break
 
     async def aclose(self) -> None:
-        """Drop waiting frames, let running ones finish, and join the worker threads."""
+        """Refuse new frames, let the running one finish, and join the thread (which ends with
+        that call even when this wait is given up on: a stuck call at shutdown)."""
         self._closed = True
-        while self._waiting:
-            self._drop(self._waiting.popleft())
-        if self._running:
-            await asyncio.gather(*self._running, return_exceptions=True)
+        self._pool.shutdown(wait=False)
+        if self._running is not None:
+            await asyncio.wait({self._running})
         self._pool.shutdown(wait=True)
 
-    async def __aenter__(self) -> LatestExecutor[R]:
+    async def __aenter__(self) -> DetectorExecutor:
         return self
 
     async def __aexit__(
@@ -132,13 +91,3 @@ class LatestExecutor(Generic[R]):
         tb: TracebackType | None,
     ) -> None:
         await self.aclose()
-
-
-class DetectorExecutor(LatestExecutor[DetectResult]):
-    """`LatestExecutor` over `Detector.detect`: ``await ex.submit_latest(frame, alt_m=…,
-    hfov_deg=…)`` gives a `DetectResult`, or ``None`` for a dropped frame. Total CPU use is
-    ``workers × detect.threads`` (the session's intra-op threads)."""
-
-    def __init__(self, detector: Detector, workers: int = 1) -> None:
-        super().__init__(detector.detect, workers, name="sard-detect")
-        self.detector = detector

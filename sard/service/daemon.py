@@ -294,7 +294,7 @@ class Service:
             self.metrics.frames.inc()
             self._progress.first_frame = True
             pose, refusal = self._pose(hub, geolocator, frame.t_capture)
-            result = await executor.submit_latest(
+            result = await executor.detect(
                 frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
             )
             if result is None:

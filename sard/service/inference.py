@@ -27,7 +27,8 @@ class Inference:
     is either a hang (a wedged driver, a pathological input) or a detector far too slow for its
     tile plan. A Python thread cannot be killed: the stuck executor is abandoned (it is closed
     at shutdown, within the stop deadline) and a fresh one takes the next frame — but only
-    while no earlier abandoned call is still running, so there are never more than two
+    while no earlier abandoned call is still running (until then the next frames wait their
+    turn behind the stuck call, `DetectorExecutor`), so there are never more than two
     detector threads (a 16 s tile plan once multiplied them, 15 → 23, with no frame done).
 
     The time budget, ``BUDGET_FRACTION × stuck_s`` a frame: no pass starts after it (the
@@ -43,26 +44,26 @@ class Inference:
         self._detector = detector
         self._stuck_s = stuck_s
         self._on_restart = on_restart
-        self.current: DetectorExecutor = DetectorExecutor(detector, workers=1)
+        self.current = DetectorExecutor(detector.detect)
         self._abandoned: list[DetectorExecutor] = []
         self.restarts = 0
         self.max_passes: int | None = None
         """The budget's cap on passes per frame; None until a frame needs one."""
         self.slow: str | None = None
 
-    async def submit_latest(self, image: Any, **kwargs: Any) -> DetectResult | None:
+    async def detect(self, image: Any, **kwargs: Any) -> DetectResult | None:
+        """The frame's detections, or None when the call timed out (it is then stuck)."""
         executor = self.current
         t0 = time.monotonic()
         try:
             async with asyncio.timeout(self._stuck_s):
-                result = await executor.submit_latest(
+                result = await executor.detect(
                     image, max_passes=self.max_passes, budget_s=self.budget_s, **kwargs
                 )
         except TimeoutError:
             self._timed_out(executor)
             return None
-        if result is not None:
-            self._budget(result, time.monotonic() - t0)
+        self._budget(result, time.monotonic() - t0)
         return result
 
     @property
@@ -97,7 +98,7 @@ class Inference:
         self.restarts += 1
         log.error("detector_stuck", after_s=self._stuck_s, restarts=self.restarts)
         self._abandoned = [*(old for old in self._abandoned if old.stats().running), executor]
-        self.current = DetectorExecutor(self._detector, workers=1)
+        self.current = DetectorExecutor(self._detector.detect)
         self._on_restart()
 
     async def __aenter__(self) -> Inference:
