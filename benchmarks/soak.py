@@ -60,7 +60,7 @@ async def soak(minutes: float, every_s: float, scale: float, model: str | None) 
                         "rss_mb": round(st["VmRSS"] / 1024, 1),
                         "fds": st["fds"],
                         "threads": st["Threads"],
-                        "frames": service.metrics.frames_processed._value.get(),
+                        "frames": service.metrics.value("sard_frames_processed_total"),
                         "statustexts": len(peers.fake.statustexts),
                         "alerts": len(peers.rx.deliveries),
                     }

@@ -279,13 +279,11 @@ async def run_demo(
             texts = [s.text for s in fake.statustexts]
             bad_mavlink = check_outgoing(fake)  # the SITL invariant: sane lat/lon, sard's ids
             latencies = _statustext_latencies(service, fake)
-            inference = service.metrics.registry.get_sample_value("sard_inference_seconds_sum")
-            inferences = service.metrics.registry.get_sample_value("sard_inference_seconds_count")
+            inference = service.metrics.value("sard_detect_seconds_sum")
+            inferences = service.metrics.value("sard_detect_seconds_count")
             attempts = len(rx.attempts)
             restarts = sum(r.state().restarts for r in readers)
-            no_pose = service.metrics.registry.get_sample_value(
-                "sard_fixes_total", {"status": "no_pose"}
-            )
+            no_pose = service.metrics.value("sard_fixes_total", status="no_pose")
         deliveries = rx.deliveries
     tracks = []
     per_frame: list[float] = []
@@ -333,8 +331,8 @@ async def run_demo(
         camera_restarts=restarts,
         statustext_latency_s=latencies,
         per_frame_error_m=per_frame,
-        inference_mean_s=(inference or 0.0) / inferences if inferences else None,
-        detections_without_pose=int(no_pose or 0),
+        inference_mean_s=inference / inferences if inferences else None,
+        detections_without_pose=int(no_pose),
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
         reasons=reasons,

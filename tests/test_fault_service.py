@@ -9,6 +9,7 @@ assertion messages and `record_property` (junit XML).
 from __future__ import annotations
 
 import asyncio
+import functools
 import socket
 import threading
 import time
@@ -23,7 +24,7 @@ from sard.camera import FrameReader, Grabbed
 from sard.config import SardConfig, parse_config
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector
-from sard.health import Metrics, Notifier
+from sard.health import Notifier
 from sard.service.daemon import Service
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
@@ -32,6 +33,7 @@ pytestmark = [pytest.mark.fault, pytest.mark.e2e]
 
 HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=20.0))
 FPS = 10.0
+PROCESSED = "sard_frames_processed_total"
 
 
 class NoiseSource:
@@ -99,10 +101,6 @@ def rss_mb() -> float:
     raise AssertionError("no VmRSS")
 
 
-def counter(metrics: Metrics, name: str, **labels: str) -> float:
-    return metrics.registry.get_sample_value(name, labels) or 0.0
-
-
 class Running:
     def __init__(self, service: Service, source: NoiseSource, slow: list[SlowDetector]) -> None:
         self.service, self.source, self.slow = service, source, slow
@@ -142,7 +140,7 @@ def run_service(
             self.task = asyncio.create_task(service.run(), name="service under test")
             self.running = Running(service, source, slow)
             await wait_for(
-                lambda: self.task.done() or service.metrics.frames_processed._value.get() > 0,  # type: ignore[union-attr]
+                lambda: self.task.done() or service.metrics.value(PROCESSED) > 0,  # type: ignore[union-attr]
                 60.0,
                 "the first processed frame",
             )
@@ -167,15 +165,15 @@ async def test_detector_10x_slower_than_the_frames(
         m = run.service.metrics
         await asyncio.sleep(0.5)  # warm-up
         rss0, t0 = rss_mb(), time.monotonic()
-        processed0 = m.frames_processed._value.get()
+        processed0 = m.value(PROCESSED)
         await asyncio.sleep(6.0)
         elapsed = time.monotonic() - t0
-        processed = m.frames_processed._value.get() - processed0
+        processed = m.value(PROCESSED) - processed0
         cam = run.service._camera.state() if run.service._camera else None
         growth = rss_mb() - rss0
         lag_p99, lag_n = m.loop_lag_p99()
-        frames = m.frames._value.get()
-        dropped = counter(m, "sard_frames_dropped_total", stage="camera")
+        frames = m.value("sard_frames_total")
+        dropped = m.value("sard_frames_dropped_total", stage="camera")
     assert cam is not None
     figures = (
         f"{processed} frames processed in {elapsed:.1f} s ({processed / elapsed:.2f}/s) from a "
@@ -205,16 +203,14 @@ async def test_stuck_inference_restarts_the_executor(
     async with run_service(sleep_s=0.0, hang_call=3, hang_s=5.0) as run:
         m = run.service.metrics
         t_hang = await wait_for(lambda: run.slow[0].calls >= 3, 20.0, "the stuck call")
-        await wait_for(lambda: counter(m, "sard_detector_restarts_total") >= 1, 5.0, "a restart")
+        await wait_for(lambda: m.value("sard_detector_restarts_total") >= 1, 5.0, "a restart")
         restarted_after = time.monotonic()
-        before = m.frames_processed._value.get()
-        await wait_for(
-            lambda: m.frames_processed._value.get() >= before + 5, 10.0, "detection going on"
-        )
+        before = m.value(PROCESSED)
+        await wait_for(lambda: m.value(PROCESSED) >= before + 5, 10.0, "detection going on")
         resumed_s = time.monotonic() - restarted_after
         still_stuck = run.slow[0].calls >= 3 and resumed_s < 5.0
     record_property("resumed_s", resumed_s)
-    assert counter(m, "sard_detector_restarts_total") == 1, (t_hang, resumed_s)
+    assert m.value("sard_detector_restarts_total") == 1, (t_hang, resumed_s)
     assert still_stuck, f"5 frames after the restart took {resumed_s:.1f} s"
 
 
@@ -248,7 +244,7 @@ async def test_watchdog_pings_stop_when_frames_stop(
             health = {c.name: c.level for c in run.service.health().checks}
             # a frame grabbed before the stall may still be in inference on a loaded machine:
             # the pings must stop once nothing is processed any more (that is the contract)
-            processed = run.service.metrics.frames_processed._value.get
+            processed = functools.partial(run.service.metrics.value, PROCESSED)
             for _ in range(100):
                 before = processed()
                 await messages(0.6)  # one watchdog interval and a bit, pings discarded
@@ -303,7 +299,7 @@ async def test_a_detector_too_slow_for_its_tile_plan_degrades_instead_of_running
                 threads = [t for t in threading.enumerate() if t.name.startswith("sard-detect")]
                 most_threads = max(most_threads, len(threads))
                 await asyncio.sleep(0.1)
-            processed = service.metrics.frames_processed._value.get()
+            processed = service.metrics.value(PROCESSED)
             report = service.health()
         finally:
             t_stop = time.monotonic()

@@ -11,7 +11,6 @@ from pathlib import Path
 import aiohttp
 import pytest
 
-from sard.detect import metrics as detect_metrics
 from sard.health import Check, HealthReport, Metrics, Notifier, serve_health, watchdog_on_progress
 from sard.health.server import ConnectionGate
 
@@ -89,7 +88,6 @@ async def test_healthz_and_metrics_over_http() -> None:
     metrics = Metrics()
     metrics.frames.inc(3)
     metrics.frames_dropped.labels(stage="detector").inc()
-    detect_metrics.PASSES.inc(0)  # the detector registers its metrics in the default registry
     state = {"report": HealthReport((Check.ok("camera"), Check.degraded("outbox", "disk full")))}
     async with (
         serve_health(lambda: state["report"], metrics, "127.0.0.1", 0) as port,
@@ -110,7 +108,7 @@ async def test_healthz_and_metrics_over_http() -> None:
             text = await resp.text()
         assert "sard_frames_total 3.0" in text
         assert 'sard_frames_dropped_total{stage="detector"} 1.0' in text
-        assert "sard_detect_passes_total" in text  # the detector's, from the default registry
+        assert "sard_detect_passes_total 0.0" in text  # the detector's, in the same registry
         assert "process_resident_memory_bytes" in text
 
 

@@ -92,7 +92,16 @@ async def test_ready_health_watchdog_and_graceful_stop(
             assert resp.status == 200
             messages = [await next_message(notify_socket, within_s=5) for _ in range(2)]
             assert "WATCHDOG=1" in messages
-            assert service.metrics.frames_processed._value.get() > 0
+            assert service.metrics.value("sard_frames_processed_total") > 0
+            async with (
+                aiohttp.ClientSession() as http,
+                http.get(f"http://127.0.0.1:{service.health_port}/metrics") as resp,
+            ):
+                text = await resp.text()
+            # the detector's frames, recorded by the daemon into its own registry, once each
+            assert service.metrics.value("sard_detect_seconds_count") > 0
+            assert 'sard_detect_frames_total{decision="off"}' in text
+            assert "sard_inference_seconds" not in text and "sard_tiles_per_frame" not in text
         finally:
             service.stop()
             await asyncio.wait_for(task, timeout=10)

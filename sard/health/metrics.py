@@ -1,4 +1,10 @@
-"""Prometheus metrics of the daemon, in a registry of its own (no global state between tests)."""
+"""Prometheus metrics of the daemon, in one registry of its own, injected where they are recorded.
+
+No module-level metric anywhere: a `Metrics` is made per `Service` (so tests and a demo beside a
+daemon share nothing), and what runs without a daemon (`sard detect`, replay, bench) records
+nothing. The detector itself stays free of metrics: its `DetectResult` says what a frame cost
+(decision, passes, time), and the daemon records it here (`detected`).
+"""
 
 from __future__ import annotations
 
@@ -6,42 +12,71 @@ from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING
 
 from prometheus_client import (
-    REGISTRY,
     CollectorRegistry,
     Counter,
     Gauge,
+    GCCollector,
     Histogram,
+    PlatformCollector,
+    ProcessCollector,
     generate_latest,
 )
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
 if TYPE_CHECKING:
+    from sard.detect.detector import DetectResult
     from sard.telemetry import LinkState
 
 _MS_BUCKETS = (0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.28, 2.56, 5.12)
+_DETECT_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 6.4)
+"""Up to 6.4 s: a frame cut at the daemon's 5 s time budget still lands in a bucket."""
+_PASS_BUCKETS = (1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 65)
+_SAMPLE_SUFFIXES = ("", "_total", "_sum", "_count", "_bucket", "_created")
 
 
 class Metrics:
-    """Every metric `/metrics` exports; stages update them, nobody reads them back in code."""
+    """Every metric `/metrics` exports; stages update them, code reads them only in tests and
+    reports (`value`)."""
 
     def __init__(self) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
         r = self.registry
+        for collector in (ProcessCollector, PlatformCollector, GCCollector):
+            collector(registry=r)  # RSS, open files, CPU; Python version; GC: as the default
         self.frames = Counter("sard_frames", "Frames received from the camera.", registry=r)
         self.frames_dropped = Counter(
-            "sard_frames_dropped", "Frames dropped before detection.", ["stage"], registry=r
+            "sard_frames_dropped",
+            "Frames dropped, by stage: camera (newer frames came while the detector was busy), "
+            "camera_size (far larger than configured), detector (the call got stuck), track "
+            "(tracking behind).",
+            ["stage"],
+            registry=r,
         )
         self.frames_processed = Counter(
             "sard_frames_processed", "Frames that went through detection.", registry=r
         )
-        self.inference_seconds = Histogram(
-            "sard_inference_seconds", "Time of one detect() call.", buckets=_MS_BUCKETS, registry=r
+        self.detect_frames = Counter(
+            "sard_detect_frames",
+            "Frames run through the detector, by tiling decision.",
+            ["decision"],
+            registry=r,
+        )
+        self.detect_passes = Counter(
+            "sard_detect_passes", "session.run calls (tiles + full-frame passes).", registry=r
+        )
+        self.detect_seconds = Histogram(
+            "sard_detect_seconds",
+            "Wall time of one detect() call.",
+            buckets=_DETECT_BUCKETS,
+            registry=r,
+        )
+        self.detect_tiles = Histogram(
+            "sard_detect_tiles", "Passes per frame.", buckets=_PASS_BUCKETS, registry=r
         )
         self.detector_restarts = Counter(
             "sard_detector_restarts", "Executors replaced after a stuck inference.", registry=r
         )
-        self.tiles = Gauge("sard_tiles_per_frame", "Detector passes of the last frame.", registry=r)
         self.detections = Counter("sard_detections", "Person detections.", registry=r)
         self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
         self.tracks_confirmed = Counter(
@@ -53,6 +88,25 @@ class Metrics:
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r
         )
+
+    def detected(self, result: DetectResult) -> None:
+        """One frame through the detector: its tiling decision, passes, time and detections."""
+        self.detect_frames.labels(decision=result.plan.reason).inc()
+        self.detect_passes.inc(result.tiles)
+        self.detect_tiles.observe(result.tiles)
+        self.detect_seconds.observe(result.ms / 1000)
+        self.detections.inc(len(result))
+
+    def value(self, name: str, **labels: str) -> float:
+        """The current value of the sample ``name`` (``sard_frames_total``,
+        ``sard_detect_seconds_count``…) with ``labels``; 0 for a labelled series not yet
+        counted, `KeyError` for a name no metric here has."""
+        found = self.registry.get_sample_value(name, labels)
+        if found is not None:
+            return found
+        if any(name == m.name + s for m in self.registry.collect() for s in _SAMPLE_SUFFIXES):
+            return 0.0
+        raise KeyError(f"no metric has a sample {name!r}")
 
     def watch_link(self, state: Callable[[], LinkState]) -> None:
         """Export the link's state, stream ages and packet loss, read from ``state()`` at each
@@ -73,9 +127,8 @@ class Metrics:
         return edge, int(total)
 
     def render(self) -> bytes:
-        """This service's metrics, then the process-wide default registry: the detector's
-        (`sard.detect.metrics`) and prometheus-client's process collector (RSS, open files)."""
-        return generate_latest(self.registry) + generate_latest(REGISTRY)
+        """Every metric, in the text exposition format."""
+        return generate_latest(self.registry)
 
 
 class _LinkCollector(Collector):

@@ -300,9 +300,7 @@ class Service:
             if result is None:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
-            self.metrics.inference_seconds.observe(result.ms / 1000)
-            self.metrics.tiles.set(result.tiles)
-            self.metrics.detections.inc(len(result))
+            self.metrics.detected(result)
             _put_latest(out, (frame, pose, refusal, result),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
