@@ -108,7 +108,7 @@ def main() -> int:
         for f in _read(clip.video):
             s = flight.at(i / fps)
             assert s is not None
-            pose = camera_pose(s, cfg, -90.0)
+            pose = camera_pose(s, proc.geolocator, -90.0)
             assert not isinstance(pose, str)
             found = det.detect(f, alt_m=pose.alt_m, hfov_deg=hfov)
             if found.detections:
@@ -117,10 +117,11 @@ def main() -> int:
         return i
 
     poses = []
+    geolocator = FrameProcessor(cfg).geolocator
     for i in range(n):
         s = flight.at(i / fps)
         assert s is not None
-        p = camera_pose(s, cfg, -90.0)
+        p = camera_pose(s, geolocator, -90.0)
         assert not isinstance(p, str)
         poses.append(p)
     dets = [det.detect(f, alt_m=15.0, hfov_deg=hfov).detections for f in frames]

@@ -17,6 +17,7 @@ from sard.geo.fix import Fixes, ground_fix
 from sard.geo.frames import (
     ArrayLike,
     FloatArray,
+    GimbalFrame,
     GimbalQuaternionFrame,
     Orientation,
     orientation_from_angles,
@@ -118,8 +119,10 @@ class Geolocator:
         gimbal_pitch_deg: ArrayLike = -90.0,
         gimbal_yaw_deg: ArrayLike = 0.0,
         gimbal_roll_deg: ArrayLike = 0.0,
+        gimbal_frame: GimbalFrame | None = None,
     ) -> Orientation:
-        """See `orientation_from_angles`, with ``[camera] gimbal_frame`` and the biases."""
+        """See `orientation_from_angles`, with the biases; the gimbal angles' frame is
+        ``[camera] gimbal_frame`` unless the source says (a DJI log's angles are earth-framed)."""
         return orientation_from_angles(
             yaw_deg,
             pitch_deg,
@@ -127,7 +130,7 @@ class Geolocator:
             gimbal_pitch_deg=gimbal_pitch_deg,
             gimbal_yaw_deg=gimbal_yaw_deg,
             gimbal_roll_deg=gimbal_roll_deg,
-            gimbal_frame=self.camera.gimbal_frame,
+            gimbal_frame=gimbal_frame or self.camera.gimbal_frame,
             heading_bias_deg=self.calibration.heading_bias_deg,
             gimbal_pitch_bias_deg=self.calibration.gimbal_pitch_bias_deg,
         )

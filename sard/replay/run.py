@@ -4,9 +4,9 @@ Three stages overlap: frames are decoded on a reader thread (bounded queue), det
 detector thread one frame ahead, and tracked on the calling thread in order, so decoding and
 the per-frame core hide behind inference when a core is free. Each frame's video time
 ``t = index / fps`` picks the interpolated telemetry sample, which becomes a `CameraPose`
-exactly as the daemon's would (datum, earth-framed gimbal, calibration biases);
-`FrameProcessor` does the rest: the same fixes, tracks and confirmations as `sard run`.
-Frames outside the log's span are counted, not processed.
+through the daemon's own `Geolocator` (datum and terrain, calibration biases; the log's gimbal
+earth-framed); `FrameProcessor` does the rest: the same fixes, tracks and confirmations as
+`sard run`. Frames outside the log's span are counted, not processed.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from sard.alerts.annotate import Box, annotate
 from sard.config import SardConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.errors import InputError, RuntimeFailure
-from sard.geo.frames import orientation_from_angles
+from sard.geo.engine import Geolocator
 from sard.replay.telemetry import FlightLog, Sample
 from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.track import GroundPoint, Track, ground_distance_m
@@ -144,30 +144,34 @@ def decoded_frames(path: Path, depth: int = QUEUE_FRAMES) -> Iterator[Iterator[t
         thread.join(timeout=10)
 
 
-def camera_pose(s: Sample, cfg: SardConfig, default_gimbal_pitch_deg: float) -> CameraPose | str:
+def camera_pose(
+    s: Sample, geolocator: Geolocator, default_gimbal_pitch_deg: float
+) -> CameraPose | str:
     """The camera pose of a telemetry sample, or why there is none.
 
-    Same rules as the daemon's `sard.service.poses.camera_pose`: ``datum = relative`` uses the
-    height above take-off, ``amsl`` the AMSL altitude minus ``geo.ground_elevation_m``; the
-    gimbal is earth-framed (DJI's gimbal angles are), its yaw from north, defaulting to the
-    vehicle heading; a log without gimbal pitch uses ``default_gimbal_pitch_deg``.
+    Through the daemon's own `Geolocator` (`sard.service.poses.camera_pose`): the height above
+    ground from the sample's altitudes per ``[geo] datum`` and the geolocator's terrain provider,
+    the calibration biases. The log's gimbal is earth-framed (DJI's gimbal angles are), its yaw
+    from north, defaulting to the vehicle heading; a log without gimbal pitch uses
+    ``default_gimbal_pitch_deg``.
     """
-    if cfg.geo.datum == "amsl":
-        alt = s.alt_amsl_m - cfg.geo.ground_elevation_m
-        if math.isnan(alt):
+    amsl = geolocator.geo.datum == "amsl"
+    if math.isnan(s.alt_amsl_m if amsl else s.alt_m):
+        if amsl:
             return "no AMSL altitude in the log (datum = amsl)"
-    else:
-        alt = s.alt_m
-        if math.isnan(alt):
-            return "no height above take-off in the log (rel_alt); try [geo] datum = amsl"
+        return "no height above take-off in the log (rel_alt); try [geo] datum = amsl"
+    alt = float(geolocator.height_above_ground(
+        s.lat_deg, s.lon_deg, relative_alt_m=s.alt_m, amsl_alt_m=s.alt_amsl_m
+    )[0])  # fmt: skip
+    if math.isnan(alt):
+        return f"no terrain elevation at {s.lat_deg:.6f}, {s.lon_deg:.6f} (datum = amsl)"
     heading = s.yaw_deg if not math.isnan(s.yaw_deg) else s.gimbal_yaw_deg
     if math.isnan(heading):
         return "no heading in the log"
     cam_yaw = heading if math.isnan(s.gimbal_yaw_deg) else s.gimbal_yaw_deg
     pitch = default_gimbal_pitch_deg if math.isnan(s.gimbal_pitch_deg) else s.gimbal_pitch_deg
     roll = 0.0 if math.isnan(s.gimbal_roll_deg) else s.gimbal_roll_deg
-    c = cfg.camera
-    orientation = orientation_from_angles(
+    orientation = geolocator.orientation_from_angles(
         heading,
         0.0 if math.isnan(s.pitch_deg) else s.pitch_deg,
         0.0 if math.isnan(s.roll_deg) else s.roll_deg,
@@ -175,8 +179,6 @@ def camera_pose(s: Sample, cfg: SardConfig, default_gimbal_pitch_deg: float) -> 
         gimbal_yaw_deg=cam_yaw - heading,
         gimbal_roll_deg=roll,
         gimbal_frame="earth",
-        heading_bias_deg=c.heading_bias_deg,
-        gimbal_pitch_bias_deg=c.gimbal_pitch_bias_deg,
     )
     return CameraPose(s.t, s.lat_deg, s.lon_deg, alt, orientation, heading % 360, s.alt_amsl_m)
 
@@ -293,7 +295,7 @@ def replay(
                 if progress:
                     progress(1)
                 continue
-            pose = camera_pose(sample, cfg, default_gimbal_pitch_deg)
+            pose = camera_pose(sample, proc.geolocator, default_gimbal_pitch_deg)
             cam = None if isinstance(pose, str) else pose
             zoom = flight.zoom(sample)
             hfov = float(proc.intrinsics(info.width, info.height, zoom).hfov_deg[0])
