@@ -26,13 +26,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from sard.detect.detector import Detector, Settings
+from sard.detect.executor import DetectorExecutor
+from sard.health.lag import measure_loop_lag
+from sard.logs import configure_logging
 
-from sard.detect.detector import Detector, Settings  # noqa: E402
-from sard.detect.executor import DetectorExecutor  # noqa: E402
-from sard.health.lag import measure_loop_lag  # noqa: E402
-from sard.logs import configure_logging  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SHARED = ROOT.parent / "shared"
 FRAME = SHARED / "data/aerial/uav-sar-mountains-beaches/images"

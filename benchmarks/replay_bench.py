@@ -32,16 +32,15 @@ from typing import Any
 
 import cv2
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from sard.config import parse_config
+from sard.detect.detector import Detector
+from sard.logs import configure_logging
+from sard.replay.run import camera_pose, replay
+from sard.replay.telemetry import read_flight_log
+from sard.service.pipeline import FrameProcessor
+from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video
 
-from sard.config import parse_config  # noqa: E402
-from sard.detect.detector import Detector  # noqa: E402
-from sard.logs import configure_logging  # noqa: E402
-from sard.replay.run import camera_pose, replay  # noqa: E402
-from sard.replay.telemetry import read_flight_log  # noqa: E402
-from sard.service.pipeline import FrameProcessor  # noqa: E402
-from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _read(video: Path) -> Iterator[Any]:

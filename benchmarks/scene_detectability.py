@@ -23,18 +23,17 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from sard.config import parse_config
+from sard.detect.detector import Detector, Settings
+from sard.geo.frames import orientation_from_angles
+from sard.logs import configure_logging
+from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.track import GroundPoint, ground_distance_m, iou
+from sitl.scenario import pose_at_time
+from sitl.scene import SceneCamera, SceneRenderer, View, camera_axes, scene_from_dict
+from sitl.scene.ground import make_ground
 
-from sard.config import parse_config  # noqa: E402
-from sard.detect.detector import Detector, Settings  # noqa: E402
-from sard.geo.frames import orientation_from_angles  # noqa: E402
-from sard.logs import configure_logging  # noqa: E402
-from sard.service.pipeline import CameraPose, FrameProcessor  # noqa: E402
-from sard.track import GroundPoint, ground_distance_m, iou  # noqa: E402
-from sitl.scenario import pose_at_time  # noqa: E402
-from sitl.scene import SceneCamera, SceneRenderer, View, camera_axes, scene_from_dict  # noqa: E402
-from sitl.scene.ground import make_ground  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 ALTS = (15.0, 20.0, 25.0, 30.0)
 PITCHES = (-45.0, -60.0, -90.0)
