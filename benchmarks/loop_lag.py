@@ -26,13 +26,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from sard.detect.detector import Detector, Settings
+from sard.detect.executor import DetectorExecutor
+from sard.health.lag import measure_loop_lag
+from sard.logs import configure_logging
 
-from sard.detect.detector import Detector, Settings  # noqa: E402
-from sard.detect.executor import DetectorExecutor  # noqa: E402
-from sard.health.lag import measure_loop_lag  # noqa: E402
-from sard.logs import configure_logging  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SHARED = ROOT.parent / "shared"
 FRAME = SHARED / "data/aerial/uav-sar-mountains-beaches/images"
@@ -53,9 +52,9 @@ async def one_round(det: Detector | None, frame: np.ndarray, seconds: float) -> 
         nonlocal frames
         if det is None:
             return
-        async with DetectorExecutor(det, workers=1) as ex:
+        async with DetectorExecutor(det.detect) as ex:
             while not stop.is_set():
-                await ex.submit_latest(frame)
+                await ex.detect(frame)
                 frames += 1
 
     async def echo() -> None:

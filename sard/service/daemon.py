@@ -294,15 +294,13 @@ class Service:
             self.metrics.frames.inc()
             self._progress.first_frame = True
             pose, refusal = self._pose(hub, geolocator, frame.t_capture)
-            result = await executor.submit_latest(
+            result = await executor.detect(
                 frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
             )
             if result is None:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
-            self.metrics.inference_seconds.observe(result.ms / 1000)
-            self.metrics.tiles.set(result.tiles)
-            self.metrics.detections.inc(len(result))
+            self.metrics.detected(result)
             _put_latest(out, (frame, pose, refusal, result),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
