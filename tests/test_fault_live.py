@@ -18,7 +18,9 @@ import signal
 import sqlite3
 import time
 from collections.abc import Callable
+from errno import ENOTEMPTY
 from pathlib import Path
+from typing import Any
 
 import aiohttp
 import pytest
@@ -214,6 +216,22 @@ async def test_a_closed_log_pipe_never_stops_the_service(model: str, tmp_path: P
     assert rc == 0 and len(peers.rx.delivered_ids()) == 1
 
 
+def _rm_rf(path: Path) -> None:
+    """``rm -rf`` on a directory a live daemon writes into: a file renamed away mid-walk
+    (the outbox's atomic ``.tmp``) or created after it is not an error, as it is not for rm."""
+
+    def gone_or_busy(_fn: object, _path: str, exc: tuple[Any, BaseException, Any]) -> None:
+        err = exc[1]
+        if not (isinstance(err, FileNotFoundError) or getattr(err, "errno", None) == ENOTEMPTY):
+            raise err
+
+    for _ in range(20):
+        if not path.exists():
+            return
+        shutil.rmtree(path, onerror=gone_or_busy)  # Python 3.11: onerror (onexc is 3.12)
+    raise AssertionError(f"{path} keeps coming back")
+
+
 async def test_a_state_directory_deleted_under_the_daemon_is_noticed_and_rebuilt(
     model: str, tmp_path: Path
 ) -> None:
@@ -227,7 +245,7 @@ async def test_a_state_directory_deleted_under_the_daemon_is_noticed_and_rebuilt
         task = asyncio.create_task(service.run(), name="service under test")
         try:
             await peers.rx.wait_for(0, attempts=1, within_s=60)
-            await asyncio.to_thread(shutil.rmtree, peers.state_dir)
+            await asyncio.to_thread(_rm_rf, peers.state_dir)
             lock = peers.state_dir / "sard.lock"
             mine = f"{os.getpid()}\n"  # written once the daemon holds the new lock
 
