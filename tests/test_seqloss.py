@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav2
 
-from sard.service.daemon import _link_check
+from sard.service.health import link_quality
 from sard.telemetry.hub import LinkState
 from sard.telemetry.seqloss import (
     LATE_WINDOW,
@@ -155,18 +155,18 @@ def _link(loss: LossStats | None, socket: LinkCounters | None = None) -> LinkSta
 
 
 def test_link_health_reports_the_loss_and_degrades_when_most_is_lost() -> None:
-    assert _link_check(_link(None)).level == "ok"
-    low = _link_check(_link(LossStats(100, 5, 95, 5)))
+    assert link_quality(_link(None)).level == "ok"
+    low = link_quality(_link(LossStats(100, 5, 95, 5)))
     assert (low.level, low.reason) == ("ok", "packet loss 5.0 % over the last 60 s")
-    high = _link_check(_link(LossStats(100, 500, 40, 60)))
+    high = link_quality(_link(LossStats(100, 500, 40, 60)))
     assert (high.level, high.reason) == ("degraded", "packet loss 60.0 % over the last 60 s")
 
 
 def test_link_health_degrades_while_a_second_source_is_refused() -> None:
     quiet = LinkCounters("127.0.0.1:5000", 0, 3, "127.0.0.1:6000", 61.0, 0)
-    assert _link_check(_link(LossStats(100, 0, 50, 0), quiet)).level == "ok"
+    assert link_quality(_link(LossStats(100, 0, 50, 0), quiet)).level == "ok"
     busy = LinkCounters("127.0.0.1:5000", 0, 40, "127.0.0.1:6000", 0.5, 0)
-    check = _link_check(_link(LossStats(100, 0, 50, 0), busy))
+    check = link_quality(_link(LossStats(100, 0, 50, 0), busy))
     assert check.level == "degraded"
     assert check.reason == (
         "refusing datagrams from a second source (127.0.0.1:6000; 40 so far): "

@@ -82,6 +82,14 @@ class Metrics:
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
         )
+        self.reports_dropped = Counter(
+            "sard_reports_dropped",
+            "Confirmed-person updates dropped from a full queue, by queue: mavlink (the autopilot "
+            "link behind; the alert is raised apart from this queue) and outcomes (the demo's and "
+            "tests' tap).",
+            ["queue"],
+            registry=r,
+        )
         self.alerts = Counter("sard_alerts", "Alerts by outcome.", ["state"], registry=r)
         self.statustext = Counter("sard_statustext", "STATUSTEXT messages sent.", registry=r)
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)

@@ -19,9 +19,8 @@ import asyncio
 import contextlib
 import signal
 import time
-from collections.abc import AsyncIterator, Callable, Coroutine
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import structlog
@@ -31,16 +30,18 @@ from sard.camera import Frame, FrameReader, open_source
 from sard.config import SardConfig
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
-from sard.errors import RuntimeFailure, SardError, UsageError
+from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
+from sard.service.health import daemon_health
 from sard.service.inference import STUCK_INFERENCE_S, Inference
-from sard.service.lock import StateLock
+from sard.service.lock import held as lock_held
+from sard.service.lock import keep as keep_lock
 from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
-from sard.telemetry.hub import LinkState, TelemetryHub
+from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, Track
 
 log = structlog.get_logger("sard.service")
@@ -53,13 +54,6 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 """Each a graceful stop. SIGHUP too: its default (exit 129, nothing flushed) reads as a clean
 exit to systemd, so `Restart=on-failure` would not restart it; sard has no reload, and a
 terminal that hangs up on a foreground `sard run` should stop it cleanly."""
-
-HIGH_LOSS = 0.5
-"""Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
-LOCK_CHECK_S = 2.0
-"""How often the daemon checks that its state lock file is still in place."""
-FOREIGN_S = 60.0
-"""Link health is degraded this long after a datagram from a second source was refused."""
 
 
 class _StopRequested(Exception):
@@ -216,7 +210,7 @@ class Service:
         self._hub = hub
         self.metrics.watch_link(hub.state)
         async with (
-            _locked(resolve_state_dir(cfg.service.state_dir)) as lock,
+            lock_held(resolve_state_dir(cfg.service.state_dir)) as lock,
             self._camera_factory() as camera,
             Inference(
                 detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
@@ -241,7 +235,7 @@ class Service:
                 "systemd notifier": self._notify(),
                 "systemd watchdog": self._watchdog(),
                 "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
-                "state lock": _keep_lock(lock),
+                "state lock": keep_lock(lock),
                 "stop": self._until_stopped(),
             }
             try:
@@ -335,7 +329,11 @@ class Service:
             elif result.detections:
                 self.metrics.fixes.labels(status="no_pose").inc(len(result.detections))
             if self.outcomes is not None:
-                _put_latest(self.outcomes, outcome, lambda: None)
+                _put_latest(
+                    self.outcomes,
+                    outcome,
+                    self.metrics.reports_dropped.labels(queue="outcomes").inc,
+                )
             for track in outcome.update.newly_confirmed:
                 self.metrics.tracks_confirmed.inc()
                 log.info("person_confirmed", track=track.track_id, score=track.median_score,
@@ -347,9 +345,15 @@ class Service:
                 if not track.confirmed or where is None:
                     continue
                 person = PersonReport(track, where, frame, outcome, pose, track.median_score)
-                _put_latest(confirmed, person, lambda: None)
+                _put_latest(confirmed, person, self._report_dropped)
                 if alerts is not None:
                     await alerts.raise_alert(person)
+
+    def _report_dropped(self) -> None:
+        """The MAVLink side fell 64 updates behind: the oldest goes, counted and said (the
+        person's alert does not depend on this queue; a later update repeats the fix)."""
+        self.metrics.reports_dropped.labels(queue="mavlink").inc()
+        log.warning("person_report_dropped", queue="mavlink", hint="autopilot link behind")
 
     async def _mavlink_out(
         self, confirmed: asyncio.Queue[PersonReport], reporter: Reporter | None
@@ -392,76 +396,15 @@ class Service:
         return f"{self._progress.frames_processed} frames, {problems}"
 
     def health(self) -> HealthReport:
-        slow = self._inference.slow if self._inference is not None else None
-        if self._detector is None:
-            checks = [Check.failed("model", "not loaded")]
-        elif slow is not None:
-            checks = [Check.degraded("model", f"{self._progress.model}: {slow}")]
-        else:
-            checks = [Check.ok("model", self._progress.model)]
-        if self._camera is not None:
-            cam = self._camera.state()
-            checks.append(Check.ok("camera") if cam.online else Check.failed("camera", cam.reason))
-        if self._hub is not None:
-            link = self._hub.state()
-            if not link.connected:
-                checks.append(Check.failed("link", f"no autopilot heartbeat on {link.url}"))
-            elif not link.fresh:
-                stale = [
-                    n
-                    for n, s in link.streams.items()
-                    if n in ("position", "attitude", "gimbal")
-                    and (s.age_s is None or s.age_s > self.config.telemetry.staleness_s)
-                ]
-                checks.append(Check.degraded("link", f"stale streams: {', '.join(stale)}"))
-            else:
-                checks.append(_link_check(link))
-        if self._alerts is not None:
-            checks.extend(self._alerts.checks())
-        return HealthReport(tuple(checks))
-
-
-def _link_check(link: LinkState) -> Check:
-    """A fresh link: ok with its packet loss; degraded when most messages are lost or while a
-    second source sends to the link's port (refused, but someone is there: a spoofer or a
-    second ground station configured onto the autopilot's port)."""
-    sock = link.socket
-    if sock is not None and sock.foreign_age_s is not None and sock.foreign_age_s <= FOREIGN_S:
-        return Check.degraded(
-            "link",
-            f"refusing datagrams from a second source ({sock.foreign_from}; {sock.foreign} "
-            f"so far): only {sock.peer} is accepted",
+        """Every check of the running daemon (`sard.service.health` says what each means)."""
+        return daemon_health(
+            model=None if self._detector is None else self._progress.model,
+            slow=None if self._inference is None else self._inference.slow,
+            camera=None if self._camera is None else self._camera.state(),
+            link=None if self._hub is None else self._hub.state(),
+            staleness_s=self.config.telemetry.staleness_s,
+            alerts=() if self._alerts is None else self._alerts.checks(),
         )
-    ratio = None if link.loss is None else link.loss.window_loss
-    if ratio is None:
-        return Check.ok("link")
-    text = f"packet loss {100 * ratio:.1f} % over the last 60 s"
-    return Check.degraded("link", text) if ratio >= HIGH_LOSS else Check.ok("link", text)
-
-
-@contextlib.asynccontextmanager
-async def _locked(state_dir: Path) -> AsyncIterator[StateLock]:
-    """The state lock, taken and checked off the loop (mkdir, open, flock, stat)."""
-    lock = await asyncio.to_thread(StateLock(state_dir).acquire)
-    try:
-        yield lock
-    finally:
-        lock.release()
-
-
-async def _keep_lock(lock: StateLock, every_s: float = LOCK_CHECK_S) -> None:
-    """Re-take the state lock when its file goes (the state directory deleted under us), so
-    that a second daemon is refused; if one got there first, stop rather than share."""
-    while True:
-        await asyncio.sleep(every_s)
-        if await asyncio.to_thread(lock.intact):
-            continue
-        log.error("state_lock_lost", path=str(lock.path), hint="state directory deleted?")
-        try:
-            await asyncio.to_thread(lock.retake)
-        except UsageError as err:
-            raise RuntimeFailure(f"state lock lost and taken by another: {err}") from None
-        log.warning("state_lock_retaken", path=str(lock.path))
 
 
 def _where(track: Track) -> dict[str, float]:

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import fcntl
 import os
+from collections.abc import AsyncIterator
 from pathlib import Path
 from types import TracebackType
 
-from sard.errors import UsageError
+import structlog
+
+from sard.errors import RuntimeFailure, UsageError
+
+log = structlog.get_logger("sard.service")
 
 LOCK_NAME = "sard.lock"
 
@@ -75,3 +82,32 @@ class StateLock:
         self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.release()
+
+
+LOCK_CHECK_S = 2.0
+"""How often the daemon checks that its state lock file is still in place."""
+
+
+@contextlib.asynccontextmanager
+async def held(state_dir: Path) -> AsyncIterator[StateLock]:
+    """The state lock, taken and checked off the loop (mkdir, open, flock, stat)."""
+    lock = await asyncio.to_thread(StateLock(state_dir).acquire)
+    try:
+        yield lock
+    finally:
+        lock.release()
+
+
+async def keep(lock: StateLock, every_s: float = LOCK_CHECK_S) -> None:
+    """Re-take the state lock when its file goes (the state directory deleted under us), so
+    that a second daemon is refused; if one got there first, stop rather than share."""
+    while True:
+        await asyncio.sleep(every_s)
+        if await asyncio.to_thread(lock.intact):
+            continue
+        log.error("state_lock_lost", path=str(lock.path), hint="state directory deleted?")
+        try:
+            await asyncio.to_thread(lock.retake)
+        except UsageError as err:
+            raise RuntimeFailure(f"state lock lost and taken by another: {err}") from None
+        log.warning("state_lock_retaken", path=str(lock.path))
