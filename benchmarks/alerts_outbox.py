@@ -30,10 +30,10 @@ from pydantic import SecretStr
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder, OfflineGeocoder
-from sard.alerts.receiver import Receiver
 from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import new_id
 from sard.config.alerts import AlertsConfig
+from sitl.receiver import Receiver
 
 
 def frame() -> np.ndarray:

@@ -33,10 +33,10 @@ from pydantic import SecretStr
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder
-from sard.alerts.receiver import Receiver
 from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import new_id
 from sard.config.alerts import AlertsConfig
+from sitl.receiver import Receiver
 
 
 async def _raise(svc: AlertService) -> str:

@@ -23,7 +23,6 @@ import pymap3d
 import structlog
 from pydantic import SecretStr
 
-from sard.alerts.receiver import Receiver
 from sard.alerts.state import alerts_dir
 from sard.camera import CameraUnavailable, FrameReader, Grabbed
 from sard.config import SardConfig, parse_config
@@ -34,6 +33,7 @@ from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
 from sitl.invariants import check_outgoing
+from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 
 log = structlog.get_logger("sitl.demo")

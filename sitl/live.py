@@ -25,7 +25,6 @@ from typing import Any
 
 from pydantic import SecretStr
 
-from sard.alerts.receiver import Receiver
 from sard.camera import FrameReader
 from sard.config import SardConfig, parse_config
 from sard.detect.store import resolve_model
@@ -33,6 +32,7 @@ from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sitl.demo import DEFAULT_SCENARIO, demo_config, scenario_path
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
 
 

@@ -15,9 +15,9 @@ import pytest
 from pydantic import SecretStr
 
 from sard.alerts.geocode import Place
-from sard.alerts.receiver import Receiver
 from sard.alerts.service import AlertService
 from sard.config.alerts import AlertsConfig
+from sitl.receiver import Receiver
 
 # The child is a real sard sender: it queues one alert, starts delivering it to a receiver that
 # holds the request open, and is SIGKILLed mid-delivery. The secret comes from the environment,

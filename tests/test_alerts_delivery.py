@@ -28,13 +28,13 @@ from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import Place
 from sard.alerts.outbox import OutboxStore
-from sard.alerts.receiver import Receiver
 from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after, redact_url
 from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
 from sard.errors import ConfigError
+from sitl.receiver import Receiver
 
 SCHEMA = json.loads(pl.SCHEMA_PATH.read_text(encoding="utf-8"))
 FRAME = np.full((360, 640, 3), 80, np.uint8)

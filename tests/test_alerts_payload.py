@@ -29,9 +29,9 @@ from sard.alerts.geocode import (
     haversine_m,
     initial_bearing_deg,
 )
-from sard.alerts.receiver import parse_body
 from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import resolve_state_dir
+from sitl.receiver import parse_body
 
 SCHEMA: dict[str, Any] = json.loads(pl.SCHEMA_PATH.read_text(encoding="utf-8"))
 VALIDATOR = jsonschema.Draft202012Validator(

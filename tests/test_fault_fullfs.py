@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from test_alerts_delivery import config, raise_one, sending, service, session_id, until
 
-from sard.alerts.receiver import Receiver
 from sard.alerts.state import alerts_dir
+from sitl.receiver import Receiver
 
 pytestmark = pytest.mark.fault
 

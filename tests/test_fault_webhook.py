@@ -28,11 +28,11 @@ from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder
 from sard.alerts.outbox import OutboxStore
-from sard.alerts.receiver import Receiver
 from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import new_id
 from sard.alerts.state import outbox_path
 from sard.config.alerts import AlertsConfig
+from sitl.receiver import Receiver
 
 pytestmark = pytest.mark.fault
 

@@ -11,11 +11,11 @@ from pathlib import Path
 import cv2
 import pytest
 
-from sard.alerts.receiver import Receiver
 from sard.config import parse_config
 from sard.service.wiring import build_service
 from sitl.demo import scenario_path
 from sitl.fake_autopilot import FakeAutopilot, free_udp_port
+from sitl.receiver import Receiver
 from sitl.scenario import Flight, Scenario
 from sitl.scene import SceneRenderer, load_scene
 

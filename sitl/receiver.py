@@ -6,7 +6,7 @@ deliveries it accepted (ids, payloads, images), and can be programmed to fail: a
 hang on a request (to kill a sender mid-delivery). It answers 2xx again for an id it already
 accepted — as a receiver should, deduplicating on ``webhook-id``.
 
-Demo: ``SARD_WEBHOOK_SECRET=whsec_… python -m sard.alerts.receiver --port 8788`` logs one line
+Demo: ``SARD_WEBHOOK_SECRET=whsec_… python -m sitl.receiver --port 8788`` logs one line
 per delivery.
 """
 
@@ -27,7 +27,7 @@ import structlog
 from aiohttp import web
 from standardwebhooks.webhooks import Webhook, WebhookVerificationError
 
-log = structlog.get_logger("sard.alerts.receiver")
+log = structlog.get_logger("sitl.receiver")
 LOOPBACK = frozenset({"127.0.0.1", "::1", "localhost"})
 
 
@@ -259,7 +259,7 @@ async def _serve(host: str, port: int, secret: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sard.alerts.receiver`` — the demo receiver; the secret from the env."""
+    """``python -m sitl.receiver`` — the demo receiver; the secret from the env."""
     from sard.config.secrets import read_secret
     from sard.logs import configure_logging
 
