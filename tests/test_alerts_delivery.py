@@ -13,6 +13,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
+from dataclasses import replace
 from email.utils import formatdate
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,7 @@ from sard.alerts.geocode import Place
 from sard.alerts.outbox import OutboxStore
 from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after, redact_url
 from sard.alerts.service import AlertService, Sighting
-from sard.alerts.session import SessionTracker, new_id
+from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
 from sard.errors import ConfigError
@@ -89,21 +90,22 @@ def service(cfg: AlertsConfig, state: Path, secret: str, **kw: Any) -> AlertServ
     return AlertService(cfg, state, secret=SecretStr(secret), **kw)
 
 
-async def raise_one(svc: AlertService, session: str, track: int = 1) -> str | None:
-    return await svc.raise_alert(
-        session,
-        Sighting(
-            track_id=track,
-            fix=pl.Fix(46.5197, 6.6323, 2.5),
-            confidence=0.9,
-            detected_at=time.time(),
-            drone=pl.DronePose(46.5196, 6.6320, 420.0, 30.0, 90.0),
-            detections=[Box(100, 100, 140, 200, 0.9, track), Box(300, 120, 330, 190, 0.7, 99)],
-            frame=FRAME,
-            model="yolox_nano",
-            gsd_m=0.02,
-        ),
+def sighting(track: int = 1) -> Sighting:
+    return Sighting(
+        track_id=track,
+        fix=pl.Fix(46.5197, 6.6323, 2.5),
+        confidence=0.9,
+        detected_at=time.time(),
+        drone=pl.DronePose(46.5196, 6.6320, 420.0, 30.0, 90.0),
+        detections=[Box(100, 100, 140, 200, 0.9, track), Box(300, 120, 330, 190, 0.7, 99)],
+        frame=FRAME,
+        model="yolox_nano",
+        gsd_m=0.02,
     )
+
+
+async def raise_one(svc: AlertService, session: str, track: int = 1) -> str | None:
+    return await svc.raise_alert(session, sighting(track))
 
 
 @contextlib.asynccontextmanager
@@ -477,6 +479,60 @@ async def test_disk_full_degrades_keeps_sending_and_recovers(
             stored = await svc._db(lambda s: s.get_alert(alert_id), write=False)
     assert stored is not None and stored.state == "delivered", stored
     assert rx.delivered_ids() == [alert_id]
+
+
+async def test_an_alert_written_late_keeps_its_sessions_kind_and_start(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    """An alert held in memory while the disk was full, and its session row with it, was
+    written down later under a made-up session: kind "armed", started at the alert. An
+    unarmed run came back as an armed flight, resumable for an hour from the wrong time."""
+    svc = service(config(rx.url), tmp_path, secret, store_retry_s=0.05)
+    flight = Session(session_id(), "unarmed", time.time() - 600.0)
+    async with svc:
+        pages = await svc._db(lambda s: s.page_count())
+        await svc._db(lambda s: s.set_max_page_count(pages))  # full before the session's row
+        async with sending(svc):
+            alert_id = await svc.raise_alert(
+                flight.id,
+                sighting(),
+                session_kind=flight.kind,
+                session_started_at=flight.started_at,
+            )
+            assert alert_id is not None and svc.state().volatile == 1
+            await svc._db(lambda s: s.set_max_page_count(1_000_000))  # space freed
+            await until(lambda: svc.state().volatile == 0)
+    async with service(config(rx.url), tmp_path, secret) as svc:
+        assert await svc.open_session() == flight
+
+
+async def test_alerts_saved_again_after_the_outbox_was_deleted_keep_their_session(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    """The queued alerts re-saved in a new outbox (the old file deleted under the service)
+    went the same way: their session came back as an open armed flight started at the alert."""
+    rx.fail_for(503, 60)  # the alert is still queued when the file goes
+    flight = Session(session_id(), "unarmed", time.time() - 600.0)
+    ended = replace(flight, ended_at=time.time() - 60.0)
+    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        await svc.record_session(flight)
+        alert_id = await svc.raise_alert(
+            flight.id, sighting(), session_kind=flight.kind, session_started_at=flight.started_at
+        )
+        assert alert_id is not None
+        await svc.record_session(ended)
+        await rx.wait_for(0, attempts=1)
+        for path in await asyncio.to_thread(lambda: list(tmp_path.glob("outbox.sqlite3*"))):
+            path.unlink()
+        await until(lambda: "deleted or replaced" in (svc.state().degraded or ""))
+        await until(lambda: svc.state().volatile == 0 and outbox_path(tmp_path).is_file())
+    store = OutboxStore(outbox_path(tmp_path))
+    try:
+        assert [r.id for r in store.pending()] == [alert_id]
+        assert store.session(flight.id) == ended
+        assert store.open_session() is None
+    finally:
+        store.close()
 
 
 async def test_unwritable_alert_files_degrade_but_the_alert_goes_out(

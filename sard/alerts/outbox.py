@@ -17,7 +17,7 @@ import errno
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from sard.alerts.session import Session, SessionKind
 
@@ -154,6 +154,11 @@ class AlertRow:
     delivered_at: float | None = None
 
 
+def _session(row: tuple[Any, ...]) -> Session:
+    kind: SessionKind = "armed" if row[1] == "armed" else "unarmed"
+    return Session(str(row[0]), kind, float(row[2]), None if row[3] is None else float(row[3]))
+
+
 class OutboxStore:
     """The SQLite side of the outbox; call only from the outbox thread."""
 
@@ -199,13 +204,17 @@ class OutboxStore:
     def open_session(self) -> Session | None:
         """The most recent session that never ended (a crash or a kill left it open)."""
         row = self._db.execute(
-            "SELECT id, kind, started_at FROM sessions WHERE ended_at IS NULL "
+            "SELECT id, kind, started_at, ended_at FROM sessions WHERE ended_at IS NULL "
             "ORDER BY started_at DESC LIMIT 1"
         ).fetchone()
-        if row is None:
-            return None
-        kind: SessionKind = "armed" if row[1] == "armed" else "unarmed"
-        return Session(str(row[0]), kind, float(row[2]))
+        return None if row is None else _session(row)
+
+    def session(self, session_id: str) -> Session | None:
+        """The stored session ``session_id`` (None: no such session)."""
+        row = self._db.execute(
+            "SELECT id, kind, started_at, ended_at FROM sessions WHERE id = ?", (session_id,)
+        ).fetchone()
+        return None if row is None else _session(row)
 
     def suppressed(self, session_id: str, track_id: int | None, policy: Policy) -> bool:
         """Whether an alert for this session (and track, under per_target) already exists."""

@@ -105,6 +105,9 @@ class _Item:
     due: float = 0.0  # monotonic seconds
     durable: bool = True
     dirty: bool = False
+    session: Session | None = None
+    """Its session, to write with the row if that is written late; None for a row loaded from
+    the outbox (the session is read back from the file if it is lost)."""
 
 
 @dataclass(slots=True)
@@ -431,6 +434,7 @@ class AlertService:
         cancelled mid-commit (the row is committed all the same) cannot strand it unsent.
         """
         store, policy = self._store, self.config.policy
+        session = Session(row.session_id, session_kind, started)
         if store is not None:
             fut = asyncio.get_running_loop().run_in_executor(
                 self._db_pool,
@@ -438,7 +442,7 @@ class AlertService:
                     row, session_kind=session_kind, session_started_at=started, policy=policy
                 ),
             )
-            fut.add_done_callback(lambda f: self._committed(row, f))
+            fut.add_done_callback(lambda f: self._committed(row, session, f))
             try:
                 inserted = await asyncio.shield(fut)
             except Exception as err:
@@ -452,19 +456,19 @@ class AlertService:
         # The disk failed: hold the alert in memory, send it, write it down later.
         if self._suppressed_in_memory(row.session_id, row.track_id):
             return False, False
-        self._accept(row, durable=False)
+        self._accept(row, session, durable=False)
         return False, True
 
-    def _committed(self, row: AlertRow, fut: asyncio.Future[bool]) -> None:
+    def _committed(self, row: AlertRow, session: Session, fut: asyncio.Future[bool]) -> None:
         if not fut.cancelled() and fut.exception() is None and fut.result():
-            self._accept(row, durable=True)
+            self._accept(row, session, durable=True)
 
-    def _accept(self, row: AlertRow, *, durable: bool) -> None:
+    def _accept(self, row: AlertRow, session: Session, *, durable: bool) -> None:
         """Mark the session alerted in memory and hand the row to the sender (idempotent)."""
         self._alerted.setdefault(row.session_id, set()).add(row.track_id)
         if row.state == "queued":
             if row.id not in self._items:
-                self._items[row.id] = _Item(row, due=self._mono(), durable=durable)
+                self._items[row.id] = _Item(row, self._mono(), durable, session=session)
                 self._wakeup.set()
         elif row.id not in self._local_ids:
             self._local_ids.add(row.id)
@@ -611,6 +615,7 @@ class AlertService:
             for item in queued:
                 if item.row.body is None:
                     item.row.body = store.body_of(item.row.id)
+                item.session = store.session(item.row.session_id) or item.session
                 item.durable = False
 
         await self._run(self._db_pool, rescue)
@@ -768,15 +773,22 @@ class AlertService:
 
 
 def _persister(item: _Item) -> Callable[[OutboxStore], None]:
-    row, volatile = item.row, not item.durable
+    row, late = item.row, not item.durable
+    # Unknown only for a row whose outbox had no session for it (its foreign key forbids that).
+    session = item.session or Session(row.session_id, "armed", row.created_at)
 
     def persist(store: OutboxStore) -> None:
-        if volatile:
-            # Written late because the disk was full when it was raised; the session's mark
-            # is set by the same transaction.
+        if late:
+            # Written late (the disk was full when it was raised, or the outbox file was lost):
+            # the session's row and mark go in the same transaction, as they were.
             store.insert_alert(
-                row, session_kind="armed", session_started_at=row.created_at, policy="per_target"
+                row,
+                session_kind=session.kind,
+                session_started_at=session.started_at,
+                policy="per_target",
             )
+            if session.ended_at is not None:  # a session read back from a lost file
+                store.save_session(session)
         store.update_alert(row)
 
     return persist
