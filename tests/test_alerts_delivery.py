@@ -364,7 +364,7 @@ async def test_restart_resends_undelivered_with_the_same_id(
     rx.clear_faults()
     async with service(config(rx.url), tmp_path, secret) as svc2:
         assert svc2.state().queued == 1
-        assert [it.row.body for it in svc2._items.values()] == [None]  # read when sent
+        assert [it.row.body for it in svc2._outbox.items.values()] == [None]  # read when sent
         async with sending(svc2):
             await rx.wait_for(1)
             await until(lambda: svc2.state().queued == 0)
@@ -405,7 +405,7 @@ async def test_once_per_session(rx: Receiver, secret: str, tmp_path: Path) -> No
         second = await raise_one(svc, second_flight.id, 1)
         assert second is not None and second != first
         await rx.wait_for(2)
-        log = await svc._db(lambda s: s.session_log(flight.id))
+        log = await svc._outbox.db(lambda s: s.session_log(flight.id))
     assert sorted(rx.delivered_ids()) == sorted([first, second])
     assert log == [(1, first), (2, None), (1, None)]  # later persons: session log only
 
@@ -461,8 +461,8 @@ async def test_disk_full_degrades_keeps_sending_and_recovers(
 ) -> None:
     svc = service(config(rx.url), tmp_path, secret, store_retry_s=0.05)
     async with svc:
-        pages = await svc._db(lambda s: s.page_count())
-        await svc._db(lambda s: s.set_max_page_count(pages))  # the disk is now "full"
+        pages = await svc._outbox.db(lambda s: s.page_count())
+        await svc._outbox.db(lambda s: s.set_max_page_count(pages))  # the disk is now "full"
         async with sending(svc):
             flight = session_id()
             alert_id = await raise_one(svc, flight)  # no exception escapes
@@ -474,9 +474,9 @@ async def test_disk_full_degrades_keeps_sending_and_recovers(
             await until(lambda: svc.state().delivered == 1)
             assert await raise_one(svc, flight, 2) is None  # still once per session
             assert "disk full" in (svc.state().degraded or ""), svc.state()
-            await svc._db(lambda s: s.set_max_page_count(1_000_000))  # space freed
+            await svc._outbox.db(lambda s: s.set_max_page_count(1_000_000))  # space freed
             await until(lambda: svc.state().degraded is None and svc.state().volatile == 0)
-            stored = await svc._db(lambda s: s.get_alert(alert_id), write=False)
+            stored = await svc._outbox.db(lambda s: s.get_alert(alert_id), write=False)
     assert stored is not None and stored.state == "delivered", stored
     assert rx.delivered_ids() == [alert_id]
 
@@ -490,8 +490,8 @@ async def test_an_alert_written_late_keeps_its_sessions_kind_and_start(
     svc = service(config(rx.url), tmp_path, secret, store_retry_s=0.05)
     flight = Session(session_id(), "unarmed", time.time() - 600.0)
     async with svc:
-        pages = await svc._db(lambda s: s.page_count())
-        await svc._db(lambda s: s.set_max_page_count(pages))  # full before the session's row
+        pages = await svc._outbox.db(lambda s: s.page_count())
+        await svc._outbox.db(lambda s: s.set_max_page_count(pages))  # full before the session's row
         async with sending(svc):
             alert_id = await svc.raise_alert(
                 flight.id,
@@ -500,7 +500,7 @@ async def test_an_alert_written_late_keeps_its_sessions_kind_and_start(
                 session_started_at=flight.started_at,
             )
             assert alert_id is not None and svc.state().volatile == 1
-            await svc._db(lambda s: s.set_max_page_count(1_000_000))  # space freed
+            await svc._outbox.db(lambda s: s.set_max_page_count(1_000_000))  # space freed
             await until(lambda: svc.state().volatile == 0)
     async with service(config(rx.url), tmp_path, secret) as svc:
         assert await svc.open_session() == flight
@@ -616,8 +616,8 @@ async def test_store_is_wal_and_alert_and_mark_commit_together(secret: str, tmp_
     async with service(config(None), tmp_path, secret) as svc:
         flight = session_id()
         alert_id = await raise_one(svc, flight)
-        mode = await svc._db(lambda s: s._db.execute("PRAGMA journal_mode").fetchone()[0])
-        mark = await svc._db(
+        mode = await svc._outbox.db(lambda s: s._db.execute("PRAGMA journal_mode").fetchone()[0])
+        mark = await svc._outbox.db(
             lambda s: s._db.execute(
                 "SELECT alerted_id FROM sessions WHERE id = ?", (flight,)
             ).fetchone()[0]
@@ -671,11 +671,11 @@ async def test_an_invalid_fix_is_refused_without_crashing(secret: str, tmp_path:
 
 async def test_sqlite_is_owned_by_the_outbox_thread(secret: str, tmp_path: Path) -> None:
     async with service(config(None), tmp_path, secret) as svc:
-        store = svc._store
+        store = svc._outbox.store
         assert store is not None
         with pytest.raises(sqlite3.ProgrammingError, match="thread"):
             store.counts()  # from the event loop's thread: refused, so nothing can block it
-        owner = await svc._db(lambda s: threading.current_thread().name)
+        owner = await svc._outbox.db(lambda s: threading.current_thread().name)
     assert owner.startswith("sard-outbox")
 
 

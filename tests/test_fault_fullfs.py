@@ -65,7 +65,7 @@ async def test_full_filesystem_degrades_keeps_sending_and_recovers(small_fs: Pat
             assert await raise_one(svc, flight, 2) is None  # still once per session
             filler.unlink()  # space returns
             await until(lambda: svc.state().degraded is None and svc.state().volatile == 0)
-            stored = await svc._db(lambda s: s.get_alert(alert_id), write=False)
+            stored = await svc._outbox.db(lambda s: s.get_alert(alert_id), write=False)
     assert stored is not None and stored.state == "delivered", stored
     assert rx.delivered_ids() == [first, alert_id]
     folder = alerts_dir(small_fs / "state")

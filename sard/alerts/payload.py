@@ -1,8 +1,9 @@
 """The alert payload (schema ``sard.alert/1``, see docs/alerts.md and alert.schema.json).
 
-`build_payload` makes the JSON document from plain inputs; `encode_body` turns it and the JPEG
-into the exact bytes that are signed and sent — built once, stored in the outbox, and resent
-byte for byte on every retry (only the ``webhook-timestamp`` and the signature change).
+`build_payload` makes the JSON document from plain inputs; `build_alert` makes it and the
+annotated JPEG from a `Sighting`; `encode_body` turns them into the exact bytes that are signed
+and sent — built once, stored in the outbox, and resent byte for byte on every retry (only the
+``webhook-timestamp`` and the signature change).
 """
 
 from __future__ import annotations
@@ -10,14 +11,22 @@ from __future__ import annotations
 import base64
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
+import cv2
+import numpy as np
+import numpy.typing as npt
+import structlog
+
 from sard import __version__
+from sard.alerts.annotate import Box, annotate, encode_jpeg
 from sard.alerts.geocode import Place, wrap360
 
+log = structlog.get_logger("sard.alerts")
 SCHEMA_ID = "sard.alert/1"
 SCHEMA_PATH = Path(__file__).with_name("alert.schema.json")
 ImageMode = Literal["base64", "multipart", "none"]
@@ -43,6 +52,24 @@ class DronePose:
     rel_alt_m: float | None = None
     """Height above the take-off point (m)."""
     heading_deg: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Sighting:
+    """One confirmed person, as its alert reports it."""
+
+    track_id: int | None
+    fix: Fix
+    confidence: float
+    detected_at: float
+    """The frame's capture time (Unix s)."""
+    drone: DronePose
+    detections: Sequence[Box]
+    """Every person box in that frame, with track ids."""
+    frame: npt.NDArray[np.uint8] | None
+    model: str
+    gsd_m: float | None = None
+    """Metres per pixel at the person (the 1-σ circle and the scale bar)."""
 
 
 def _r(value: float | None, digits: int) -> float | None:
@@ -146,6 +173,53 @@ def build_payload(
         "producer": {"name": "sard", "version": __version__},
         "image": None,
     }
+
+
+def build_alert(
+    alert_id: str,
+    session_id: str,
+    seen: Sighting,
+    *,
+    place: Place | None,
+    max_width: int,
+    jpeg_quality: int,
+) -> tuple[dict[str, Any], bytes | None]:
+    """The payload and the annotated JPEG (None without a frame, or when it fails: a person
+    found is never lost to an image glitch — the alert goes without it, with an error line).
+
+    CPU work (annotation, JPEG encoding): the service runs it on its build executor.
+    """
+    fix, frame = seen.fix, seen.frame
+    payload = build_payload(
+        alert_id=alert_id,
+        session_id=session_id,
+        track_id=seen.track_id,
+        fix=fix,
+        confidence=seen.confidence,
+        detected_at=seen.detected_at,
+        drone=seen.drone,
+        persons_in_view=len(seen.detections),
+        model=seen.model,
+        place=place,
+    )
+    if frame is None:
+        return payload, None
+    fix_text = f"{fix.lat:.6f}, {fix.lon:.6f}  1-sigma {fix.sigma_m:.1f} m"
+    try:
+        img = annotate(
+            frame,
+            seen.detections,
+            target_track_id=seen.track_id,
+            fix_text=fix_text,
+            sigma_m=fix.sigma_m,
+            gsd_m=seen.gsd_m,
+            max_width=max_width,
+        )
+        return payload, encode_jpeg(img, jpeg_quality)
+    except (ValueError, TypeError, cv2.error) as err:
+        log.error("alert.image_failed", alert=alert_id, error=str(err),
+                  shape=getattr(frame, "shape", None))  # fmt: skip
+        return payload, None
 
 
 def _dumps(doc: dict[str, Any]) -> bytes:
