@@ -12,7 +12,7 @@ import secrets
 import sqlite3
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import replace
 from email.utils import formatdate
 from pathlib import Path
@@ -35,6 +35,7 @@ from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
 from sard.config.alerts import AlertsConfig
 from sard.errors import ConfigError
+from sitl.fake_autopilot import wait_for
 from sitl.receiver import Receiver
 
 SCHEMA = json.loads(pl.SCHEMA_PATH.read_text(encoding="utf-8"))
@@ -119,10 +120,18 @@ async def sending(svc: AlertService) -> AsyncIterator[asyncio.Task[None]]:
             await task
 
 
-async def until(cond: Callable[[], bool], within_s: float = 10.0) -> None:
-    async with asyncio.timeout(within_s):
-        while not cond():  # noqa: ASYNC110 - polls the service's state; it has no event to await
-            await asyncio.sleep(0.01)
+def sender_waits(svc: AlertService, monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The queued count each time the sender goes back to waiting: it has looked at its queue
+    and found nothing to send now. A check that nothing is sent needs this, not a sleep."""
+    waits: list[int] = []
+    wait = svc._sender._wait
+
+    async def recording(delay: float | None) -> None:
+        waits.append(svc.state().queued)
+        await wait(delay)
+
+    monkeypatch.setattr(svc._sender, "_wait", recording)
+    return waits
 
 
 def session_id() -> str:
@@ -139,7 +148,7 @@ async def test_signed_alert_is_delivered_once_with_its_image(
         alert_id = await raise_one(svc, session_id())
         assert alert_id is not None
         await rx.wait_for(1)
-        await until(lambda: svc.state().delivered == 1)
+        await wait_for(lambda: svc.state().delivered == 1, 10, "delivered")
     [delivery] = rx.deliveries
     assert delivery.id == alert_id  # webhook-id = alert id
     assert all(a.signature_ok for a in rx.attempts)
@@ -176,7 +185,7 @@ async def test_wrong_secret_is_rejected_by_the_receiver_and_kept_queued(
 ) -> None:
     async with service(config(rx.url), tmp_path, make_secret()) as svc, sending(svc):
         await raise_one(svc, session_id())
-        await until(lambda: len(rx.attempts) >= 3)
+        await wait_for(lambda: len(rx.attempts) >= 3, 10, "three attempts")
         state = svc.state()
     assert {(a.status, a.signature_ok) for a in rx.attempts} == {(401, False)}
     assert rx.deliveries == []
@@ -190,15 +199,18 @@ async def test_503_for_a_while_then_exactly_one_delivery_per_alert(
     async with service(cfg, tmp_path, secret) as svc:
         session = session_id()
         ids = {await raise_one(svc, session, track) for track in (1, 2, 3)}
-        rx.fail_for(503, 1.0)  # the receiver is down for a second, from now
+        rx.fail_for(503, 60)  # the receiver is down …
         async with sending(svc):
+            await rx.wait_for(0, attempts=5)
+            rx.clear_faults()  # … for five attempts (10-50 ms backoff), then up again
             await rx.wait_for(3, within_s=20)
-            await until(lambda: svc.state().delivered == 3)
-            await asyncio.sleep(0.2)  # nothing more arrives
+            await wait_for(lambda: svc.state().delivered == 3, 10, "three delivered")
+        state = svc.state()
     assert None not in ids and len(ids) == 3
+    assert state.queued == 0  # nothing left to send: no later duplicate can arrive
     assert sorted(rx.delivered_ids()) == sorted(i for i in ids if i)
     retried = [a for a in rx.attempts if a.status == 503]
-    assert retried  # the outage was seen (at 10-50 ms backoff: many times)
+    assert len(retried) >= 5  # the outage was seen
     assert {a.id for a in retried} <= ids  # retries carry the same webhook-id
 
 
@@ -238,13 +250,14 @@ def test_backoff_bounds() -> None:
 
 
 async def test_retry_after_seconds_is_honoured(rx: Receiver, secret: str, tmp_path: Path) -> None:
-    rx.fail_next(429, retry_after="1")
-    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+    fake = FakeTime()
+    rx.fail_next(429, retry_after="7")
+    svc = service(config(rx.url), tmp_path, secret, monotonic=fake, sleep=fake.sleep)
+    async with svc, sending(svc):
         await raise_one(svc, session_id())
-        await rx.wait_for(1, within_s=10)
-    first, second = rx.attempts
-    assert first.status == 429 and second.status == 204
-    assert second.received_at - first.received_at >= 1.0
+        await rx.wait_for(1)
+    assert [a.status for a in rx.attempts] == [429, 204]
+    assert fake.sleeps == pytest.approx([7.0])  # Retry-After, not the 10-50 ms backoff
 
 
 async def test_retry_after_http_date_is_honoured(rx: Receiver, secret: str, tmp_path: Path) -> None:
@@ -291,23 +304,25 @@ def test_status_classification(status: int, kind: str) -> None:
 
 
 async def test_410_disables_the_endpoint_and_keeps_the_alerts(
-    rx: Receiver, secret: str, tmp_path: Path
+    rx: Receiver, secret: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     rx.fail_next(410)
     async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
+        waits = sender_waits(svc, monkeypatch)
         first = await raise_one(svc, session_id())
-        await until(lambda: svc.state().endpoint_disabled is not None)
+        await wait_for(lambda: svc.state().endpoint_disabled is not None, 10, "disabled")
         second = await raise_one(svc, session_id())
-        await asyncio.sleep(0.2)
+        await wait_for(lambda: waits[-1:] == [2] or len(rx.attempts) > 1, 10, "sender idle")
         assert [a.status for a in rx.attempts] == [410]  # nothing sent while disabled
-        assert svc.state().queued == 2
     # still disabled after a restart
-    async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
-        await asyncio.sleep(0.1)
-        assert svc.state().endpoint_disabled is not None
-        assert len(rx.attempts) == 1
-        await svc.enable_endpoint()
-        await rx.wait_for(2)
+    async with service(config(rx.url), tmp_path, secret) as svc:
+        waits = sender_waits(svc, monkeypatch)
+        async with sending(svc):
+            await wait_for(lambda: waits[-1:] == [2] or len(rx.attempts) > 1, 10, "idle")
+            assert svc.state().endpoint_disabled is not None
+            assert len(rx.attempts) == 1
+            await svc.enable_endpoint()
+            await rx.wait_for(2)
     assert first is not None and second is not None
     assert sorted(rx.delivered_ids()) == sorted([first, second])
 
@@ -320,11 +335,11 @@ async def test_other_4xx_keeps_the_alert_queued_and_retries_loudly(
     with capture_logs() as logs:
         async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
             alert_id = await raise_one(svc, session_id())
-            await until(lambda: svc.state().rejecting is not None)
+            await wait_for(lambda: svc.state().rejecting is not None, 10, "rejecting")
             rejecting = svc.state().rejecting
             assert svc.state().queued == 1
             await rx.wait_for(1)
-            await until(lambda: svc.state().rejecting is None)
+            await wait_for(lambda: svc.state().rejecting is None, 10, "rejecting cleared")
     assert [a.status for a in rx.attempts] == [422, 422, 422, 204]
     assert rx.delivered_ids() == [alert_id]
     rejected = [e for e in logs if e["event"] == "alert.rejected"]
@@ -348,7 +363,7 @@ async def test_connection_refused_retries_until_the_receiver_is_up(
     port = int(url.rsplit(":", 1)[1].split("/")[0])
     async with service(config(url), tmp_path, secret) as svc, sending(svc):
         alert_id = await raise_one(svc, session_id())
-        await until(lambda: "Connect" in (svc.state().last_error or ""))
+        await wait_for(lambda: "Connect" in (svc.state().last_error or ""), 10, "refused")
         async with Receiver(secret, port=port) as rx2:
             await rx2.wait_for(1)
             assert rx2.delivered_ids() == [alert_id]
@@ -367,7 +382,7 @@ async def test_restart_resends_undelivered_with_the_same_id(
         assert [it.row.body for it in svc2._outbox.items.values()] == [None]  # read when sent
         async with sending(svc2):
             await rx.wait_for(1)
-            await until(lambda: svc2.state().queued == 0)
+            await wait_for(lambda: svc2.state().queued == 0, 10, "nothing queued")
     assert rx.delivered_ids() == [alert_id]
     assert {a.id for a in rx.attempts} == {alert_id}
 
@@ -439,16 +454,16 @@ async def test_concurrent_raises_in_one_session_alert_once(
         flight = session_id()
         results = await asyncio.gather(*(raise_one(svc, flight, t) for t in range(5)))
         await rx.wait_for(1)
-        await asyncio.sleep(0.1)
+        await wait_for(lambda: svc.state().queued == 0, 10, "nothing queued")
+        state = svc.state()
     assert sum(r is not None for r in results) == 1
-    assert len(rx.deliveries) == 1
+    assert (state.delivered, len(rx.deliveries)) == (1, 1)  # and nothing left to send
 
 
 async def test_without_webhook_alerts_are_kept_as_files_only(secret: str, tmp_path: Path) -> None:
     async with service(config(None), tmp_path, secret) as svc, sending(svc):
         alert_id = await raise_one(svc, session_id())
-        await asyncio.sleep(0.05)
-        state = svc.state()
+        state = svc.state()  # counted when raise_alert returns
     assert (state.local, state.queued, state.delivered) == (1, 0, 0)
     assert (alerts_dir(tmp_path) / f"{alert_id}.json").is_file()
 
@@ -471,11 +486,13 @@ async def test_disk_full_degrades_keeps_sending_and_recovers(
             assert state.degraded is not None and "disk full" in state.degraded, state
             assert state.volatile == 1, state
             await rx.wait_for(1)  # delivered from memory all the same
-            await until(lambda: svc.state().delivered == 1)
+            await wait_for(lambda: svc.state().delivered == 1, 10, "delivered")
             assert await raise_one(svc, flight, 2) is None  # still once per session
             assert "disk full" in (svc.state().degraded or ""), svc.state()
             await svc._outbox.db(lambda s: s.set_max_page_count(1_000_000))  # space freed
-            await until(lambda: svc.state().degraded is None and svc.state().volatile == 0)
+            await wait_for(
+                lambda: svc.state().degraded is None and svc.state().volatile == 0, 10, "recovered"
+            )
             stored = await svc._outbox.db(lambda s: s.get_alert(alert_id), write=False)
     assert stored is not None and stored.state == "delivered", stored
     assert rx.delivered_ids() == [alert_id]
@@ -501,7 +518,7 @@ async def test_an_alert_written_late_keeps_its_sessions_kind_and_start(
             )
             assert alert_id is not None and svc.state().volatile == 1
             await svc._outbox.db(lambda s: s.set_max_page_count(1_000_000))  # space freed
-            await until(lambda: svc.state().volatile == 0)
+            await wait_for(lambda: svc.state().volatile == 0, 10, "written down")
     async with service(config(rx.url), tmp_path, secret) as svc:
         assert await svc.open_session() == flight
 
@@ -524,8 +541,8 @@ async def test_alerts_saved_again_after_the_outbox_was_deleted_keep_their_sessio
         await rx.wait_for(0, attempts=1)
         for path in await asyncio.to_thread(lambda: list(tmp_path.glob("outbox.sqlite3*"))):
             path.unlink()
-        await until(lambda: "deleted or replaced" in (svc.state().degraded or ""))
-        await until(lambda: svc.state().volatile == 0 and outbox_path(tmp_path).is_file())
+        await wait_for(lambda: "deleted or" in (svc.state().degraded or ""), 10, "noticed")
+        await wait_for(lambda: svc.state().volatile == 0, 10, "re-saved")
     store = OutboxStore(outbox_path(tmp_path))
     try:
         assert [r.id for r in store.pending()] == [alert_id]
@@ -641,7 +658,7 @@ async def test_caller_cancelled_mid_commit_does_not_strand_the_alert(
     monkeypatch.setattr(OutboxStore, "insert_alert", slow_insert)
     async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
         raising = asyncio.create_task(raise_one(svc, session_id()))
-        await until(committed.is_set)
+        await wait_for(committed.is_set, 10, "committed")
         raising.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await raising

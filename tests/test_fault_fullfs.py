@@ -13,9 +13,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_alerts_delivery import config, raise_one, sending, service, session_id, until
+from test_alerts_delivery import config, raise_one, sending, service, session_id
 
 from sard.alerts.state import alerts_dir
+from sitl.fake_autopilot import wait_for
 from sitl.receiver import Receiver
 
 pytestmark = pytest.mark.fault
@@ -64,7 +65,9 @@ async def test_full_filesystem_degrades_keeps_sending_and_recovers(small_fs: Pat
             await rx.wait_for(2)  # delivered from memory all the same
             assert await raise_one(svc, flight, 2) is None  # still once per session
             filler.unlink()  # space returns
-            await until(lambda: svc.state().degraded is None and svc.state().volatile == 0)
+            await wait_for(
+                lambda: svc.state().degraded is None and svc.state().volatile == 0, 10, "recovered"
+            )
             stored = await svc._outbox.db(lambda s: s.get_alert(alert_id), write=False)
     assert stored is not None and stored.state == "delivered", stored
     assert rx.delivered_ids() == [first, alert_id]
