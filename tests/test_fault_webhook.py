@@ -4,6 +4,7 @@ Found by `benchmarks/webhook_down.py`: after a 3-min outage, 10 alerts took 171 
 receiver came back, because each waited out its own exponential backoff (up to
 ``retry_max_s`` = 300 s) although the first delivery had just proved the endpoint up.
 The longer runs, Retry-After and 410 are in tests/test_alerts_delivery.py and the benchmark.
+Then issue 17: what a receiver (or whatever answers at its address) can do to the sender.
 """
 
 from __future__ import annotations
@@ -28,10 +29,11 @@ from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder
 from sard.alerts.outbox import OutboxStore
-from sard.alerts.service import AlertService, Sighting
+from sard.alerts.service import AlertService, AlertsState, Sighting
 from sard.alerts.session import new_id
 from sard.alerts.state import outbox_path
 from sard.config.alerts import AlertsConfig
+from sitl.fake_autopilot import wait_for
 from sitl.receiver import Receiver
 
 pytestmark = pytest.mark.fault
@@ -47,34 +49,70 @@ async def _raise(svc: AlertService) -> str:
     return alert_id
 
 
+class ManualClock:
+    """The sender's monotonic clock and sleep, moved only by `jump`: its backoff schedule is
+    then exact, whatever the machine's load."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self._sleepers: list[tuple[float, asyncio.Future[None]]] = []
+
+    def __call__(self) -> float:
+        return self.now
+
+    async def sleep(self, seconds: float) -> None:
+        entry = (self.now + seconds, asyncio.get_running_loop().create_future())
+        self._sleepers.append(entry)
+        try:
+            await entry[1]
+        finally:
+            self._sleepers.remove(entry)
+
+    async def jump(self) -> None:
+        """Wait until the sender sleeps, then move the clock to the end of that sleep."""
+
+        def asleep() -> list[tuple[float, asyncio.Future[None]]]:
+            return [(due, fut) for due, fut in self._sleepers if not fut.done()]
+
+        await wait_for(asleep, 10, "the sender asleep")
+        due, fut = min(asleep(), key=lambda s: s[0])
+        self.now = max(self.now, due)
+        fut.set_result(None)
+
+
 async def test_backed_off_alerts_follow_the_first_delivery(
     tmp_path: Path, record_property: Callable[[str, object], None]
 ) -> None:
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
-    probe = Receiver(secret)
-    await probe.start()
-    port, url = probe._port, probe.url
-    await probe.stop()  # the port now refuses connections
-    cfg = AlertsConfig(webhook_url=url, retry_initial_s=0.2, retry_max_s=60.0)
-    svc = AlertService(cfg, tmp_path, secret=SecretStr(secret), geocoder=NoGeocoder(),
-                       rand=lambda: 0.0)  # fmt: skip
-    async with svc:
-        sender = asyncio.create_task(svc.run(), name="alert sender")
-        try:
-            old = await _raise(svc)  # fails at 0, 0.1, 0.3, 0.7, 1.5, 3.1; then due at 6.3 s
-            await asyncio.sleep(3.2)
-            new = await _raise(svc)  # fails at 3.2, 3.3, 3.5, 3.9; then due at 4.7 s
-            await asyncio.sleep(0.8)
-            async with Receiver(secret, port=port) as rx:
-                await rx.wait_for(2, within_s=15)
-                times = {d.id: d.received_at for d in rx.deliveries}
-        finally:
-            sender.cancel()
-            await asyncio.gather(sender, return_exceptions=True)
-    gap = times[old] - times[new]
-    record_property("second_delivery_after_first_s", gap)
-    # without following the first delivery, the old alert would wait for its 6.3 s slot (≥ 1.6 s)
-    assert set(times) == {old, new} and gap < 0.8, times
+    clock = ManualClock()
+    async with Receiver(secret) as rx:
+        rx.fail_next(503, times=9)  # down for the first nine attempts
+        cfg = AlertsConfig(webhook_url=rx.url, retry_initial_s=0.2, retry_max_s=60.0)
+        svc = AlertService(cfg, tmp_path, secret=SecretStr(secret), geocoder=NoGeocoder(),
+                           monotonic=clock, sleep=clock.sleep, rand=lambda: 0.0)  # fmt: skip
+        async with svc:
+            sender = asyncio.create_task(svc.run(), name="alert sender")
+            try:
+                old = await _raise(svc)  # fails at 0, 0.1, 0.3, 0.7, 1.5, 3.1; then due at 6.3
+                for n in range(2, 7):
+                    await rx.wait_for(0, attempts=n - 1)
+                    await clock.jump()
+                await rx.wait_for(0, attempts=6)
+                new = await _raise(svc)  # fails at 3.1, 3.2, 3.4; then due at 3.8
+                for n in range(8, 10):
+                    await rx.wait_for(0, attempts=n - 1)
+                    await clock.jump()
+                await rx.wait_for(0, attempts=9)
+                await clock.jump()  # to 3.8: the new alert is delivered; the old one follows
+                await rx.wait_for(2)  # without the clock moving on to its own due time, 6.3
+                after = clock.now - 1000.0
+            finally:
+                sender.cancel()
+                await asyncio.gather(sender, return_exceptions=True)
+    times = {d.id: d.received_at for d in rx.deliveries}
+    record_property("second_delivery_after_first_s", times[old] - times[new])
+    assert [a.id for a in rx.attempts] == [old] * 6 + [new] * 3 + [new, old]
+    assert after == pytest.approx(3.8)
 
 
 # -- issue 17: what a receiver (or whatever answers at its address) can do to the sender --------
@@ -136,9 +174,7 @@ async def test_a_1_gb_answer_is_read_4_kib_deep(
             try:
                 t0 = time.monotonic()
                 await _raise(svc)
-                async with asyncio.timeout(20):
-                    while svc.state().delivered == 0:  # noqa: ASYNC110
-                        await asyncio.sleep(0.01)
+                await wait_for(lambda: svc.state().delivered, 20, "delivered")
                 took = time.monotonic() - t0
             finally:
                 sender.cancel()
@@ -161,14 +197,10 @@ async def test_a_receiver_with_a_skewed_clock_delays_the_alert_but_never_loses_i
             sender = asyncio.create_task(svc.run(), name="alert sender")
             try:
                 alert_id = await _raise(svc)
-                async with asyncio.timeout(10):
-                    while len(rx.attempts) < 3:  # noqa: ASYNC110
-                        await asyncio.sleep(0.01)
+                await wait_for(lambda: len(rx.attempts) >= 3, 10, "three attempts")
                 during = svc.state()
                 skew[0] = 0.0
-                async with asyncio.timeout(10):
-                    while svc.state().delivered == 0:  # noqa: ASYNC110
-                        await asyncio.sleep(0.01)
+                await wait_for(lambda: svc.state().delivered, 10, "delivered")
                 after = svc.state()
             finally:
                 sender.cancel()
@@ -199,10 +231,7 @@ async def test_redirects_are_followed_only_307_308_to_the_same_origin(tmp_path: 
                     sender = asyncio.create_task(svc.run(), name="alert sender")
                     try:
                         await _raise(svc)
-                        async with asyncio.timeout(10):
-                            while not (svc.state().delivered or svc.state().rejecting):  # noqa: ASYNC110
-                                await asyncio.sleep(0.01)
-                        outcomes[path] = svc.state()
+                        outcomes[path] = await _verdict(svc)
                     finally:
                         sender.cancel()
                         await asyncio.gather(sender, return_exceptions=True)
@@ -215,6 +244,12 @@ async def test_redirects_are_followed_only_307_308_to_the_same_origin(tmp_path: 
     assert elsewhere_hits == []
 
 
+async def _verdict(svc: AlertService) -> AlertsState:
+    """The state once the alert was delivered or rejected."""
+    await wait_for(lambda: svc.state().delivered or svc.state().rejecting, 10, "a verdict")
+    return svc.state()
+
+
 async def _accept(request: web.Request) -> web.Response:
     await request.read()
     return web.Response(status=204)
@@ -224,7 +259,10 @@ async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) 
     """Item 9: a garbage status line put the full URL (path and query: credentials) into the
     `alert.retry` log and the outbox's `last_error`."""
 
+    served: list[int] = []
+
     async def garbage(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        served.append(1)
         with contextlib.suppress(ConnectionError):
             await reader.read(65536)
             writer.write(b"HTTP/1.1 twohundred OK\r\n\r\n")
@@ -243,10 +281,8 @@ async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) 
                 sender = asyncio.create_task(svc.run(), name="alert sender")
                 try:
                     alert_id = await _raise(svc)
-                    async with asyncio.timeout(10):
-                        while (svc.state().last_error or "") == "":  # noqa: ASYNC110
-                            await asyncio.sleep(0.01)
-                    await asyncio.sleep(0.3)  # a few more attempts
+                    await wait_for(lambda: len(served) >= 4, 10, "four attempts")
+                    await wait_for(lambda: svc.state().last_error, 10, "an error")
                     last = svc.state().last_error
                 finally:
                     sender.cancel()
