@@ -18,6 +18,7 @@ import pytest
 import reverse_geocode
 from hypothesis import given
 from hypothesis import strategies as st
+from structlog.testing import capture_logs
 
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box, annotate, encode_jpeg, nice_length_m
@@ -91,6 +92,46 @@ def test_every_body_mode_carries_a_schema_valid_alert(mode: pl.ImageMode) -> Non
         assert doc["image"]["bytes"] == len(jpeg)
     if mode == "multipart":
         assert content_type.startswith("multipart/form-data; boundary=")
+
+
+def sighting(**kw: Any) -> pl.Sighting:
+    fields: dict[str, Any] = {
+        "track_id": 7,
+        "fix": PAYLOAD_ARGS["fix"],
+        "confidence": 0.87,
+        "detected_at": PAYLOAD_ARGS["detected_at"],
+        "drone": PAYLOAD_ARGS["drone"],
+        "detections": [Box(100, 100, 140, 200, 0.87, 7), Box(400, 150, 430, 220, 0.5, 8)],
+        "frame": frame(),
+        "model": "m",
+        "gsd_m": 0.05,
+    }
+    return pl.Sighting(**{**fields, **kw})
+
+
+def test_build_alert_makes_the_payload_and_the_annotated_jpeg() -> None:
+    ids = PAYLOAD_ARGS["alert_id"], PAYLOAD_ARGS["session_id"]
+    payload, jpeg = pl.build_alert(
+        *ids, sighting(), place=ZURICH_PLACE, max_width=320, jpeg_quality=80
+    )
+    VALIDATOR.validate(payload)
+    assert payload["persons_in_view"] == 2 and payload["track_id"] == 7
+    assert payload["nearest_place"]["name"] == "Zürich"
+    assert jpeg is not None
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape == (240, 320, 3)  # shrunk to max_width
+
+
+def test_build_alert_without_a_usable_frame_still_makes_the_alert() -> None:
+    ids = PAYLOAD_ARGS["alert_id"], PAYLOAD_ARGS["session_id"]
+    args: dict[str, Any] = {"place": None, "max_width": 320, "jpeg_quality": 80}
+    payload, jpeg = pl.build_alert(*ids, sighting(frame=None), **args)
+    assert jpeg is None
+    VALIDATOR.validate(payload)
+    with capture_logs() as logs:
+        broken, jpeg = pl.build_alert(*ids, sighting(frame=np.zeros((4, 4, 4), np.uint8)), **args)
+    assert jpeg is None and broken == payload
+    assert [e["event"] for e in logs] == ["alert.image_failed"]
 
 
 def test_operator_copy_is_schema_valid_and_names_the_jpeg() -> None:
