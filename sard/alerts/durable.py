@@ -312,6 +312,7 @@ class DurableOutbox:
             await self.db(lambda s: s.disable_endpoint(url, now, reason))
 
     async def enable_endpoint(self, url: str) -> None:
+        """The operator fixed the receiver: send to ``url`` again, now."""
         with contextlib.suppress(StoreDown):
             await self.db(lambda s: s.enable_endpoint(url))
         self.endpoint_disabled = None
