@@ -227,6 +227,10 @@ async def test_a_state_directory_deleted_under_the_daemon_is_noticed_and_rebuilt
         task = asyncio.create_task(service.run(), name="service under test")
         try:
             await peers.rx.wait_for(0, attempts=1, within_s=60)
+            # the operator's files are written after the commit: deleting the directory while
+            # they are renamed into place fails the rmtree, not the daemon
+            kept = peers.state_dir / "alerts" / f"{peers.rx.attempts[0].id}.json"
+            await wait_for(kept.is_file, 10.0, "the alert's files written")
             await asyncio.to_thread(shutil.rmtree, peers.state_dir)
             lock = peers.state_dir / "sard.lock"
             mine = f"{os.getpid()}\n"  # written once the daemon holds the new lock
