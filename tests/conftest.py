@@ -1,8 +1,9 @@
 """Test hygiene for the whole suite (after Home Assistant's and aiohttp's habits).
 
 - every test: fails if it leaves threads or sockets behind;
-- every async test: fails if it leaves asyncio tasks pending, or if a task raised an exception
-  that nobody retrieved (the loop's exception handler records it);
+- every async test: fails if it leaves asyncio tasks pending, if a task raised an exception
+  that nobody retrieved (the loop's exception handler records it), or if sard's code made a
+  blocking call inside the event loop (blockbuster);
 - warnings are errors (pyproject: ``filterwarnings = ["error"]``) and each test has a timeout.
 """
 
@@ -21,8 +22,16 @@ from typing import Any
 
 import pytest
 import structlog
+from blockbuster import BlockBuster, blockbuster_ctx
 from data_support import SHARED
 from model_support import bundled_model
+
+TRACEBACK_RENDERING = (
+    ("linecache.py", {"checkcache", "updatecache"}),
+    ("rich/traceback.py", {"_render_stack", "from_exception", "extract"}),
+)
+"""A crash logged with its traceback reads the source lines from disk: once per crash, the
+price of a readable journal, not a loop that blocks (blockbuster lets these through)."""
 
 THREAD_GRACE_S = 2.0
 ALLOWED_THREAD_PREFIXES: tuple[str, ...] = ()
@@ -82,7 +91,19 @@ def _no_leaked_threads_or_sockets() -> Iterator[None]:
 
 
 @pytest.fixture
-async def _loop_guard() -> AsyncIterator[None]:
+def blockbuster() -> Iterator[BlockBuster]:
+    """sard's own code must never block the event loop (file, socket, lock or sleep calls in a
+    coroutine): while an async test runs, such a call raises `BlockingError` where it is made.
+    Only calls with a frame of ``sard`` on the stack count: a test's own setup may block."""
+    with blockbuster_ctx("sard") as guard:
+        for function in guard.functions.values():
+            for filename, names in TRACEBACK_RENDERING:
+                function.can_block_in(filename, names)
+        yield guard
+
+
+@pytest.fixture
+async def _loop_guard(blockbuster: BlockBuster) -> AsyncIterator[None]:
     """Fail an async test that leaves tasks pending or lets a task exception go unretrieved."""
     loop = asyncio.get_running_loop()
     errors: list[dict[str, Any]] = []

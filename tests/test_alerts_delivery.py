@@ -22,6 +22,8 @@ import cv2
 import jsonschema
 import numpy as np
 import pytest
+from blockbuster import BlockBuster
+from outbox_support import read_outbox
 from pydantic import SecretStr
 from structlog.testing import capture_logs
 
@@ -346,11 +348,7 @@ async def test_other_4xx_keeps_the_alert_queued_and_retries_loudly(
     assert len(rejected) == 3 and rejected[0]["log_level"] == "error"
     assert rejected[0]["alert"] == alert_id
     assert rejecting is not None and "422" in rejecting and alert_id is not None
-    row = OutboxStore(outbox_path(tmp_path))
-    try:
-        stored = row.get_alert(alert_id)
-    finally:
-        row.close()
+    stored = await read_outbox(tmp_path, lambda store: store.get_alert(alert_id))
     assert stored is not None and (stored.state, stored.last_status) == ("delivered", 204)
 
 
@@ -543,13 +541,12 @@ async def test_alerts_saved_again_after_the_outbox_was_deleted_keep_their_sessio
             path.unlink()
         await wait_for(lambda: "deleted or" in (svc.state().degraded or ""), 10, "noticed")
         await wait_for(lambda: svc.state().volatile == 0, 10, "re-saved")
-    store = OutboxStore(outbox_path(tmp_path))
-    try:
-        assert [r.id for r in store.pending()] == [alert_id]
-        assert store.session(flight.id) == ended
-        assert store.open_session() is None
-    finally:
-        store.close()
+    pending, session, still_open = await read_outbox(
+        tmp_path, lambda s: (s.pending(), s.session(flight.id), s.open_session())
+    )
+    assert [r.id for r in pending] == [alert_id]
+    assert session == ended
+    assert still_open is None
 
 
 async def test_unwritable_alert_files_degrade_but_the_alert_goes_out(
@@ -686,12 +683,19 @@ async def test_an_invalid_fix_is_refused_without_crashing(secret: str, tmp_path:
         assert await raise_one(svc, session_id()) is not None  # the service goes on
 
 
-async def test_sqlite_is_owned_by_the_outbox_thread(secret: str, tmp_path: Path) -> None:
+async def test_sqlite_is_owned_by_the_outbox_thread(
+    secret: str, tmp_path: Path, blockbuster: BlockBuster
+) -> None:
     async with service(config(None), tmp_path, secret) as svc:
         store = svc._outbox.store
         assert store is not None
-        with pytest.raises(sqlite3.ProgrammingError, match="thread"):
-            store.counts()  # from the event loop's thread: refused, so nothing can block it
+        execute = blockbuster.functions["sqlite3.Connection.execute"]
+        execute.deactivate()  # past the suite's guard: sqlite itself refuses the loop's thread
+        try:
+            with pytest.raises(sqlite3.ProgrammingError, match="thread"):
+                store.counts()
+        finally:
+            execute.activate()
         owner = await svc._outbox.db(lambda s: threading.current_thread().name)
     assert owner.startswith("sard-outbox")
 

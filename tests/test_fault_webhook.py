@@ -22,13 +22,13 @@ from typing import Any
 import numpy as np
 import pytest
 from aiohttp import web
+from outbox_support import read_outbox
 from pydantic import SecretStr
 from structlog.testing import capture_logs
 
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import NoGeocoder
-from sard.alerts.outbox import OutboxStore
 from sard.alerts.service import AlertService, AlertsState, Sighting
 from sard.alerts.session import new_id
 from sard.alerts.state import outbox_path
@@ -290,11 +290,7 @@ async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) 
     finally:
         server.close()
         await server.wait_closed()
-    store = OutboxStore(outbox_path(tmp_path))
-    try:
-        row = store.get_alert(alert_id)
-    finally:
-        store.close()
+    row = await read_outbox(tmp_path, lambda store: store.get_alert(alert_id))
     assert row is not None and row.last_error
     texts = [repr(logs), last or "", row.last_error]
     for secret_part in ("T0SECRET", "B0SECRET", "s3cr3t"):

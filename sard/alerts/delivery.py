@@ -152,7 +152,8 @@ class SenderLoop:
         elif outcome.kind == "rejected":
             # Never given up (the flight's one alert): kept queued with backoff, health says why.
             self._retry_later(item, outcome)
-            self.rejecting = f"{row.id}: {outcome.reason}{clock_hint(outcome.status)}"
+            hint = await asyncio.to_thread(clock_hint, outcome.status)  # reads /run, adjtimex
+            self.rejecting = f"{row.id}: {outcome.reason}{hint}"
             bound.error(
                 "alert.rejected",
                 reason=outcome.reason,

@@ -135,8 +135,8 @@ class DurableOutbox:
         store, self._store = self._store, None
         if store is not None:
             await run_in(self._db_pool, store.close)
-        await run_in(self._db_pool, lambda: None)  # so that the join does not block the loop
-        self._db_pool.shutdown(wait=True)
+        await run_in(self._db_pool, lambda: None)  # after the work already submitted
+        await asyncio.to_thread(self._db_pool.shutdown, wait=True)  # the join, off the loop
 
     async def _open_store(self) -> None:
         def opener() -> tuple[OutboxStore, list[AlertRow], dict[str, int], str | None]:

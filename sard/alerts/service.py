@@ -142,7 +142,7 @@ class AlertService:
     async def open(self) -> Self:
         """Open (or create) the outbox and load undelivered alerts; never fails on the disk."""
         if self._url is not None:
-            warn_if_unset()
+            await asyncio.to_thread(warn_if_unset)  # reads /run and adjtimex: off the loop
         await self._outbox.open()
         if self._outbox.store is not None and isinstance(self._geocoder, OfflineGeocoder):
             # Warm the GeoNames index (~1 s) in the background, off the loop.
@@ -155,10 +155,10 @@ class AlertService:
             return
         self._closed = True
         await self._outbox.close()
-        # Drain the build pool from the loop's side (a no-op queued behind any work, e.g. the
-        # geocoder warm-up), so that the join below does not block the event loop.
+        # Drain the build pool (a no-op queued behind any work, e.g. the geocoder warm-up),
+        # then join its thread off the loop.
         await run_in(self._build_pool, lambda: None)
-        self._build_pool.shutdown(wait=True)
+        await asyncio.to_thread(self._build_pool.shutdown, wait=True)
 
     async def __aenter__(self) -> Self:
         return await self.open()

@@ -79,7 +79,7 @@ class DetectorExecutor:
         self._pool.shutdown(wait=False)
         if self._running is not None:
             await asyncio.wait({self._running})
-        self._pool.shutdown(wait=True)
+        await asyncio.to_thread(self._pool.shutdown, wait=True)  # the join, off the loop
 
     async def __aenter__(self) -> DetectorExecutor:
         return self

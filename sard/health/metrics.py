@@ -42,8 +42,11 @@ class Metrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
         r = self.registry
+        # RSS, open files, CPU; Python version; GC, as the default registry has them: in a
+        # registry of their own, read only at a scrape (/proc), never by `value`
+        self._runtime = CollectorRegistry(auto_describe=False)
         for collector in (ProcessCollector, PlatformCollector, GCCollector):
-            collector(registry=r)  # RSS, open files, CPU; Python version; GC: as the default
+            collector(registry=self._runtime)
         self.frames = Counter("sard_frames", "Frames received from the camera.", registry=r)
         self.frames_dropped = Counter(
             "sard_frames_dropped",
@@ -136,7 +139,7 @@ class Metrics:
 
     def render(self) -> bytes:
         """Every metric, in the text exposition format."""
-        return generate_latest(self.registry)
+        return generate_latest(self.registry) + generate_latest(self._runtime)
 
 
 class _LinkCollector(Collector):
