@@ -227,7 +227,9 @@ async def run_demo(
     t_start = time.monotonic()
     faults = faults or DemoFaults()
     spec = load_scene(scenario_path(scenario))
-    model = resolve_model(base.detect.model if base else None, spec.settings.camera_kind)
+    model = await asyncio.to_thread(
+        resolve_model, base.detect.model if base else None, spec.settings.camera_kind
+    )
     truth = planted(spec)
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     vehicle, link = relay or (0, free_udp_port())

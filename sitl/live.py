@@ -72,7 +72,8 @@ async def live_peers(
 ) -> AsyncIterator[Peers]:
     """The fake autopilot and the receiver, up; yields them with the daemon's config."""
     spec = load_scene(scenario_path(scenario))
-    model_path = resolve_model(model)  # None: $SARD_MODEL, then the project's model, then the store
+    # None: $SARD_MODEL, then the project's model, then the store (file checks: off the loop)
+    model_path = await asyncio.to_thread(resolve_model, model)
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     link = free_udp_port()
     await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import queue
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from sard.camera import (
     RestartPolicy,
     offline_after_s,
     open_source,
+    opened,
 )
 from sard.config.camera import CameraConfig
 from sard.errors import RuntimeFailure
@@ -78,6 +79,22 @@ def scripted_reader(
     finally:
         source.commands.put("end")  # unblock a read so the thread can see the stop
         reader.close()
+
+
+@asynccontextmanager
+async def scripted_reader_async(
+    fps: float = 10.0,
+) -> AsyncIterator[tuple[FrameReader, ScriptedSource, FakeClock]]:
+    """`scripted_reader` for async tests: closed with `aclose`, which never blocks the loop."""
+    clock = FakeClock()
+    source = ScriptedSource(clock)
+    reader = FrameReader(source, fps=fps, retry_interval_s=1.5, retry_max_s=30, clock=clock)
+    await asyncio.to_thread(reader.start)
+    try:
+        yield reader, source, clock
+    finally:
+        source.commands.put("end")
+        await reader.aclose()
 
 
 def frame_now(reader: FrameReader, source: ScriptedSource, after: int) -> int:
@@ -184,7 +201,7 @@ def test_restart_policy_bounds(retry: float, cap: float, gaps: list[float]) -> N
 async def test_slow_consumer_gets_the_latest_frame_and_drops_are_counted(tmp_path: Path) -> None:
     levels = [(i * 8) % 250 for i in range(30)]
     folder = write_folder(tmp_path / "imgs", levels)
-    async with open_source(CameraConfig(source=str(folder), fps=60)) as reader:
+    async with opened(lambda: open_source(CameraConfig(source=str(folder), fps=60))) as reader:
         got = []
         seq = 0
         while (frame := await reader.latest(seq)) is not None:  # None: the folder ended
@@ -201,13 +218,13 @@ async def test_slow_consumer_gets_the_latest_frame_and_drops_are_counted(tmp_pat
 
 
 async def test_latest_times_out_with_none_and_leaves_no_waiter() -> None:
-    with scripted_reader() as (reader, _source, _clock):
+    async with scripted_reader_async() as (reader, _source, _clock):
         assert await reader.latest(0, timeout=0.05) is None
         assert reader._waiters == []
 
 
 async def test_close_wakes_a_waiting_consumer() -> None:
-    with scripted_reader() as (reader, source, _clock):
+    async with scripted_reader_async() as (reader, source, _clock):
         waiter = asyncio.create_task(reader.latest())
         await asyncio.sleep(0.01)
         closer = asyncio.create_task(reader.aclose())
@@ -218,7 +235,7 @@ async def test_close_wakes_a_waiting_consumer() -> None:
 
 
 async def test_frames_iterates_until_the_end() -> None:
-    with scripted_reader() as (reader, source, _clock):
+    async with scripted_reader_async() as (reader, source, _clock):
         for _ in range(3):
             source.commands.put("frame")
             await asyncio.sleep(0.02)
@@ -233,7 +250,7 @@ async def test_frames_iterates_until_the_end() -> None:
 
 
 async def test_a_bug_in_the_reader_reaches_the_consumer() -> None:
-    with scripted_reader() as (reader, source, _clock):
+    async with scripted_reader_async() as (reader, source, _clock):
         source.commands.put("boom")
         with pytest.raises(RuntimeFailure, match="crashed: ZeroDivisionError"):
             await reader.latest(0, timeout=5)

@@ -105,9 +105,12 @@ async def test_close_lets_the_running_frame_finish_and_refuses_new_ones() -> Non
 
 
 async def test_detector_executor_runs_a_real_model(tmp_path: Path) -> None:
-    model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.9, 0.0]],
-                                manifest=tiny_manifest())  # fmt: skip
-    det = Detector.load(model, threads=1, settings=Settings(tiling="off"))
+    def load() -> Detector:  # writing and loading a model are blocking: off the loop
+        model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.9, 0.0]],
+                                    manifest=tiny_manifest())  # fmt: skip
+        return Detector.load(model, threads=1, settings=Settings(tiling="off"))
+
+    det = await asyncio.to_thread(load)
     async with DetectorExecutor(det.detect) as ex:
         result = await ex.detect(np.zeros((64, 64, 3), np.uint8), alt_m=None)
     assert len(result) == 1

@@ -81,7 +81,7 @@ async def test_rgb_demo_runs_on_the_projects_own_model(tmp_path: Path) -> None:
     """With nothing configured and nothing from ../shared, `sard demo` runs the RGB scene on
     the committed RGB model (models/rgb/, WiSE-FT YOLO11n): the default detects the person."""
     bundled_model("rgb")
-    assert default_scenario() == "demo"
+    assert await asyncio.to_thread(default_scenario) == "demo"
     summary = await run_demo(workdir=tmp_path / "demo", scale=0.5, deadline_s=60)
     assert summary.passed, summary.reasons
     assert summary.alerts_delivered == 1
@@ -102,7 +102,7 @@ async def test_thermal_demo_runs_on_the_projects_own_model(
     the fused tracks: each person has one within a metre."""
     monkeypatch.setitem(BUNDLED_MODELS, "rgb", tmp_path / "no-rgb-model.onnx")
     bundled_model("thermal")
-    assert default_scenario() == "thermal"
+    assert await asyncio.to_thread(default_scenario) == "thermal"
     summary = await run_demo("thermal", workdir=tmp_path / "demo", deadline_s=60)
     assert summary.passed, summary.reasons
     assert summary.alerts_delivered == 1 and len(summary.persons_planted) == 2

@@ -258,7 +258,7 @@ async def test_a_state_directory_deleted_under_the_daemon_is_noticed_and_rebuilt
 
             await wait_for(retaken, 5.0, "the lock taken again")
             with pytest.raises(UsageError, match="another sard"):
-                StateLock(peers.state_dir).acquire()
+                await asyncio.to_thread(StateLock(peers.state_dir).acquire)
             outbox = peers.state_dir / "outbox.sqlite3"
             await wait_for(outbox.is_file, 5.0, "a new outbox")
             report = service.health()

@@ -1,5 +1,6 @@
-"""The suite's own guards fail the tests they should: leaked tasks, threads, sockets, and
-task exceptions nobody retrieved (run in a separate pytest with this conftest)."""
+"""The suite's own guards fail the tests they should: leaked tasks, threads, sockets, task
+exceptions nobody retrieved, and sard blocking the event loop (run in a separate pytest with
+this conftest)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,15 @@ async def test_clean_async():
 
 def test_clean_sync():
     asyncio.run(asyncio.sleep(0))
+
+async def test_blocks_the_loop(tmp_path):
+    from sard.service.lock import StateLock
+    StateLock(tmp_path / "state").acquire()  # mkdir, open, flock: inside the event loop
+
+async def test_blocks_off_the_loop(tmp_path):
+    from sard.service.lock import StateLock
+    lock = await asyncio.to_thread(StateLock(tmp_path / "state").acquire)
+    lock.release()
 """
 
 
@@ -48,12 +58,13 @@ def test_guards_catch_each_leak(pytester: pytest.Pytester) -> None:
     )
     pytester.makepyfile(test_leaky=LEAKY)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
-    result.assert_outcomes(passed=6, errors=4)
+    result.assert_outcomes(passed=7, failed=1, errors=4)
     result.stdout.fnmatch_lines_random(
         [
             "test left asyncio tasks pending: ?'leaky'?",
             "unhandled exception in the event loop: ?'boom'?",
             "test left threads running: ?'sleepy'?",
             "test left sockets open: *",
+            "*BlockingError: Blocking call to os.mkdir*",
         ]
     )

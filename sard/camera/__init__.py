@@ -7,6 +7,9 @@ stops and joins the reader thread. See docs/camera.md.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 from sard.camera.files import ImageFolderSource, VideoFileSource
@@ -42,6 +45,7 @@ __all__ = [
     "make_source",
     "offline_after_s",
     "open_source",
+    "opened",
 ]
 
 
@@ -99,3 +103,12 @@ def open_source(cfg: CameraConfig, *, clock: Clock = SYSTEM_CLOCK) -> FrameReade
         expected_size=(cfg.width, cfg.height),
     )
     return reader.start()
+
+
+@contextlib.asynccontextmanager
+async def opened(factory: Callable[[], FrameReader]) -> AsyncIterator[FrameReader]:
+    """``factory()``'s reader, opened off the event loop (a path checked, a device or stream
+    opened, the reader thread started) and closed on exit: how async code opens a camera."""
+    reader = await asyncio.to_thread(factory)
+    async with reader:
+        yield reader

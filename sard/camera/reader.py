@@ -225,7 +225,10 @@ class FrameReader:
         # A thread has no awaitable exit; poll it (a few iterations: a stop ends waits at once).
         while thread.is_alive() and loop.time() < deadline:  # noqa: ASYNC110
             await asyncio.sleep(0.01)
-        self.close(timeout=0.1)
+        if thread.is_alive():  # (a join here would block the loop: the poll above is the join)
+            raise RuntimeFailure(
+                f"camera reader for {self.source.description} did not stop in {timeout:g} s"
+            )
 
     def __enter__(self) -> FrameReader:
         return self

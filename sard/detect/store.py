@@ -10,6 +10,8 @@ into the store and verifies its sha256 before it becomes visible under its final
 
 from __future__ import annotations
 
+import asyncio
+import functools
 import os
 import re
 import shutil
@@ -147,9 +149,9 @@ async def download(
     the part is already complete. The file gets its final name only after the hash matches.
     """
     name = _model_name(Path(urlparse(url).path).name, url)
-    target = _target(name, dest_dir)
+    # every file operation on a thread: the loop also runs the transfer (and maybe more)
+    target, have = await asyncio.to_thread(_resume_point, name, dest_dir)
     part = target.with_name(target.name + ".part")
-    have = part.stat().st_size if part.exists() else 0
     headers = {"Range": f"bytes={have}-"} if have else {}
     timeout = aiohttp.ClientTimeout(total=timeout_s, sock_read=60)
     try:
@@ -158,16 +160,16 @@ async def download(
             session.get(url, headers=headers) as resp,
         ):
             if resp.status == 416 and have:
-                _verify(part, sha256)
-                part.replace(target)
+                await asyncio.to_thread(_verify_and_place, part, target, sha256)
                 return target
             if resp.status not in (200, 206):
                 raise ModelError(f"{url}: HTTP {resp.status} {resp.reason}")
             append = resp.status == 206
             total = (resp.content_length or 0) + (have if append else 0)
-            with (
-                part.open("ab" if append else "wb") as fh,
-                tqdm(
+            fh = await asyncio.to_thread(part.open, "ab" if append else "wb")
+            bar = await asyncio.to_thread(
+                functools.partial(
+                    tqdm,
                     total=total or None,
                     initial=have if append else 0,
                     unit="B",
@@ -175,18 +177,19 @@ async def download(
                     desc=name,
                     file=sys.stderr,
                     disable=not progress,
-                ) as bar,
-            ):
+                )
+            )  # (tqdm looks at the terminal and the working directory)
+            with fh, bar:
                 written = have if append else 0
                 async for block in resp.content.iter_chunked(chunk):
                     written += len(block)
                     if written > MAX_MODEL_BYTES:
-                        part.unlink(missing_ok=True)  # nothing worth resuming
+                        await asyncio.to_thread(part.unlink, missing_ok=True)  # nothing to resume
                         raise ModelError(
                             f"{url}: larger than {MAX_MODEL_BYTES // 2**30} GiB: not a detector "
                             "model; refused"
                         )
-                    fh.write(block)
+                    await asyncio.to_thread(fh.write, block)
                     bar.update(len(block))
     except OSError as err:
         raise ModelError(f"{url}: cannot write {part}: {err.strerror or err}") from err
@@ -194,6 +197,17 @@ async def download(
         raise ModelError(f"{url}: download failed ({err}); run again to resume") from err
     except TimeoutError as err:
         raise ModelError(f"{url}: download timed out; run again to resume") from err
+    await asyncio.to_thread(_verify_and_place, part, target, sha256)
+    return target
+
+
+def _resume_point(name: str, dest_dir: Path | None) -> tuple[Path, int]:
+    """The store path of ``name`` (its folder made) and the bytes of a ``.part`` left there."""
+    target = _target(name, dest_dir)
+    part = target.with_name(target.name + ".part")
+    return target, part.stat().st_size if part.exists() else 0
+
+
+def _verify_and_place(part: Path, target: Path, sha256: str) -> None:
     _verify(part, sha256)
     part.replace(target)
-    return target

@@ -16,7 +16,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from sard.alerts.state import resolve_state_dir
-from sard.camera import open_source
+from sard.camera import open_source, opened
 from sard.config import SardConfig
 from sard.detect.detector import Detector
 from sard.errors import SardError
@@ -41,7 +41,7 @@ async def check_model(cfg: SardConfig) -> Check:
 
 async def check_camera(cfg: SardConfig, within_s: float = 10.0) -> Check:
     try:
-        async with open_source(cfg.camera) as camera:
+        async with opened(lambda: open_source(cfg.camera)) as camera:
             frame = await camera.latest(timeout=within_s)
             if frame is None:
                 return Check.failed("camera", camera.state().reason or f"no frame in {within_s} s")
@@ -60,8 +60,6 @@ async def check_autopilot(cfg: SardConfig) -> Check:
             return Check.ok("autopilot", f"heartbeat on {cfg.telemetry.connect}")
     except SardError as err:
         return Check.failed("autopilot", str(err))
-    finally:
-        await asyncio.get_running_loop().shutdown_default_executor()
 
 
 async def check_webhook(cfg: SardConfig, within_s: float = 5.0) -> Check:
@@ -107,5 +105,5 @@ async def standalone_report(cfg: SardConfig, *, skip: frozenset[str] = frozenset
     if "webhook" not in skip:
         checks.append(await check_webhook(cfg))
     if "outbox" not in skip:
-        checks.append(check_outbox(cfg))
+        checks.append(await asyncio.to_thread(check_outbox, cfg))  # statvfs, a test write
     return HealthReport(tuple(checks))

@@ -19,14 +19,14 @@ import asyncio
 import contextlib
 import signal
 import time
-from collections.abc import AsyncIterator, Callable, Coroutine
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import structlog
 
 from sard.alerts.state import resolve_state_dir
-from sard.camera import Frame, FrameReader, open_source
+from sard.camera import Frame, FrameReader, open_source, opened
 from sard.config import SardConfig
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
@@ -211,7 +211,7 @@ class Service:
         self.metrics.watch_link(hub.state)
         async with (
             lock_held(resolve_state_dir(cfg.service.state_dir)) as lock,
-            _opened(self._camera_factory) as camera,
+            opened(self._camera_factory) as camera,
             Inference(
                 detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
             ) as executor,
@@ -405,15 +405,6 @@ class Service:
             staleness_s=self.config.telemetry.staleness_s,
             alerts=() if self._alerts is None else self._alerts.checks(),
         )
-
-
-@contextlib.asynccontextmanager
-async def _opened(factory: Callable[[], FrameReader]) -> AsyncIterator[FrameReader]:
-    """The camera, opened off the loop (a path checked, a device or stream opened, the reader
-    thread started), closed on exit."""
-    reader = await asyncio.to_thread(factory)
-    async with reader:
-        yield reader
 
 
 def _where(track: Track) -> dict[str, float]:
