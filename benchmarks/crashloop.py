@@ -33,8 +33,7 @@ from typing import Any
 
 from sitl.live import Peers, child_argv, live_peers
 
-EVENTS = ("service_started", "service_ready", "person_confirmed", "alert.raised", "alert_raised",
-          "alert.delivered")  # fmt: skip
+EVENTS = ("service_started", "service_ready", "person_confirmed", "alert_raised", "alert_delivered")
 
 
 def outbox(state: Path) -> dict[str, str]:

@@ -1,7 +1,10 @@
 """structlog setup: JSON lines when stdout is not a TTY (journald), the console renderer on a TTY.
 
-Context such as ``session``, ``frame``, ``track`` and ``alert`` is bound with
-`structlog.contextvars.bind_contextvars` and appears on every line logged inside that context.
+Context is bound with `structlog.contextvars.bound_contextvars` and appears on every line
+logged inside it: ``frame`` around a frame's detection, ``track`` around a confirmed person's
+report and alert, ``session`` around raising an alert, ``alert`` (and its session) around each
+delivery attempt. Event names are ``subject_what_happened`` (``alert_raised``, ``link_down``);
+each alert has one canonical line, ``alert_raised``, with everything needed to read it.
 Standard-library loggers (aiohttp, asyncio, mavsdk's bridge) are routed through the same
 renderer so the journal holds one format.
 

@@ -210,7 +210,7 @@ class Receiver:
             Delivery(msg_id, ts, received, payload, image, request.headers.get("Content-Type", ""))
         )
         log.info(
-            "receiver.delivery",
+            "receiver_delivery",
             alert=msg_id,
             session=payload.get("session_id"),
             fix=payload.get("fix"),
@@ -254,7 +254,7 @@ class Receiver:
 
 async def _serve(host: str, port: int, secret: str) -> None:
     async with Receiver(secret, host=host, port=port) as rx:
-        log.info("receiver.listening", url=rx.url)
+        log.info("receiver_listening", url=rx.url)
         await asyncio.Event().wait()
 
 

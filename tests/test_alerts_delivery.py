@@ -344,7 +344,7 @@ async def test_other_4xx_keeps_the_alert_queued_and_retries_loudly(
             await wait_for(lambda: svc.state().rejecting is None, 10, "rejecting cleared")
     assert [a.status for a in rx.attempts] == [422, 422, 422, 204]
     assert rx.delivered_ids() == [alert_id]
-    rejected = [e for e in logs if e["event"] == "alert.rejected"]
+    rejected = [e for e in logs if e["event"] == "alert_rejected"]
     assert len(rejected) == 3 and rejected[0]["log_level"] == "error"
     assert rejected[0]["alert"] == alert_id
     assert rejecting is not None and "422" in rejecting and alert_id is not None

@@ -131,7 +131,7 @@ def test_build_alert_without_a_usable_frame_still_makes_the_alert() -> None:
     with capture_logs() as logs:
         broken, jpeg = pl.build_alert(*ids, sighting(frame=np.zeros((4, 4, 4), np.uint8)), **args)
     assert jpeg is None and broken == payload
-    assert [e["event"] for e in logs] == ["alert.image_failed"]
+    assert [e["event"] for e in logs] == ["alert_image_failed"]
 
 
 def test_operator_copy_is_schema_valid_and_names_the_jpeg() -> None:

@@ -257,7 +257,7 @@ async def _accept(request: web.Request) -> web.Response:
 
 async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) -> None:
     """Item 9: a garbage status line put the full URL (path and query: credentials) into the
-    `alert.retry` log and the outbox's `last_error`."""
+    `alert_retry` log and the outbox's `last_error`."""
 
     served: list[int] = []
 
@@ -335,4 +335,4 @@ async def test_an_outbox_of_another_schema_is_moved_aside_not_crash_looped(
     assert rx.delivered_ids() == [alert_id]
     assert state.degraded is not None and "moved to outbox.sqlite3.incompatible-" in state.degraded
     assert "delivered_at" in state.degraded
-    assert [e for e in logs if e["event"] == "outbox.moved_aside"]
+    assert [e for e in logs if e["event"] == "outbox_moved_aside"]

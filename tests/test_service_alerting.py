@@ -10,10 +10,12 @@ from pathlib import Path
 
 import cv2
 import pytest
+from structlog.contextvars import merge_contextvars
+from structlog.testing import capture_logs
 
 from sard.config import parse_config
 from sard.service.wiring import build_service
-from sitl.autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.demo import scenario_path
 from sitl.receiver import Receiver
 from sitl.scenario import Flight, Scenario
@@ -23,15 +25,6 @@ pytestmark = pytest.mark.e2e
 
 SECRET = "whsec_" + "c2FyZC10ZXN0LXNlY3JldC0xMjM0NTY3ODkw"
 HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=15.0))
-
-
-async def until(pred: object, within_s: float, what: str) -> None:
-    assert callable(pred)
-    for _ in range(int(within_s * 10)):
-        if pred():
-            return
-        await asyncio.sleep(0.1)
-    raise AssertionError(f"no {what} within {within_s} s")
 
 
 async def test_one_alert_per_session_and_statustext(
@@ -56,12 +49,15 @@ async def test_one_alert_per_session_and_statustext(
                 "health": {"port": 0},
             }
         )  # fmt: skip
-        with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=HOVER) as fake:
+        with (
+            capture_logs(processors=[merge_contextvars]) as logs,
+            FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=HOVER) as fake,
+        ):
             service = build_service(cfg)
             task = asyncio.create_task(service.run(), name="daemon under test")
             try:
                 await rx.wait_for(1, within_s=40)
-                await until(
+                await wait_for(
                     lambda: any(s.text.startswith("SAR PERSON ") for s in fake.statustexts),
                     10, "STATUSTEXT at the autopilot",
                 )  # fmt: skip
@@ -71,6 +67,19 @@ async def test_one_alert_per_session_and_statustext(
                 await asyncio.wait_for(task, timeout=10)
         assert len(rx.deliveries) == 1
         payload = rx.deliveries[0].payload
+        # one canonical line per alert, with the whole story; session and track bound through
+        # contextvars reach the lines logged inside (the delivery's names its alert too)
+        raised = [e for e in logs if e["event"] == "alert_raised"]
+        assert len(raised) == 1, [e["event"] for e in logs]
+        line = raised[0]
+        assert (line["alert"], line["session"], line["track"]) == (
+            payload["alert_id"], payload["session_id"], payload["track_id"])  # fmt: skip
+        assert line["seen_at"] == payload["timestamp"] and line["model"] == payload["model"]
+        delivered = [e for e in logs if e["event"] == "alert_delivered"]
+        assert [(e["alert"], e["session"]) for e in delivered] == [
+            (payload["alert_id"], payload["session_id"])]  # fmt: skip
+        confirmed = [e for e in logs if e["event"] == "person_confirmed"]
+        assert confirmed and all("track" in e for e in confirmed)
         assert payload["type"] == "person_found"
         assert payload["links"]["geo"].startswith("geo:")
         assert rx.deliveries[0].id == payload["alert_id"]

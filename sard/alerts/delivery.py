@@ -19,6 +19,7 @@ from typing import Any
 
 import aiohttp
 import structlog
+from structlog.contextvars import bound_contextvars
 
 from sard.alerts.clock import clock_hint
 from sard.alerts.durable import DurableOutbox, QueuedAlert, StoreDown
@@ -110,6 +111,10 @@ class SenderLoop:
             await asyncio.gather(*tasks, return_exceptions=True)
 
     async def _deliver(self, http: aiohttp.ClientSession, item: QueuedAlert) -> None:
+        with bound_contextvars(alert=item.row.id, session=item.row.session_id):
+            await self._attempt(http, item)
+
+    async def _attempt(self, http: aiohttp.ClientSession, item: QueuedAlert) -> None:
         assert self._signer is not None and self._url is not None
         outbox, row = self._outbox, item.row
         body = row.body
@@ -120,7 +125,7 @@ class SenderLoop:
                 item.due = self._mono() + self._store_retry_s
                 return
             if body is None:  # gone from the database (deleted by hand): nothing to send
-                log.error("alert.missing", alert=row.id)
+                log.error("alert_missing", alert=row.id)
                 del outbox.items[row.id]
                 return
         row.attempts += 1
@@ -136,13 +141,13 @@ class SenderLoop:
         # A durable row's body is read again for its next attempt; memory holds only the due.
         row.body = None if item.durable else body
         row.last_status = outcome.status
-        bound = log.bind(alert=row.id, attempt=row.attempts, status=outcome.status)
+        bound = log.bind(attempt=row.attempts, status=outcome.status)
         if outcome.kind == "delivered":
             now = self._wall()
             row.state, row.delivered_at, row.last_error = "delivered", now, None
             outbox.counts.delivered += 1
             self.rejecting = None
-            bound.info("alert.delivered", latency_s=round(now - row.created_at, 3))
+            bound.info("alert_delivered", latency_s=round(now - row.created_at, 3))
             # A 2xx speaks for the endpoint (as Retry-After does): the alerts that were backing
             # off while it was down go now, not minutes later when their own backoff ends.
             mono = self._mono()
@@ -155,7 +160,7 @@ class SenderLoop:
             hint = await asyncio.to_thread(clock_hint, outcome.status)  # reads /run, adjtimex
             self.rejecting = f"{row.id}: {outcome.reason}{hint}"
             bound.error(
-                "alert.rejected",
+                "alert_rejected",
                 reason=outcome.reason,
                 in_s=round(max(item.due, self._not_before) - self._mono(), 3),
                 hint="kept queued and retried with backoff; fix the receiver or webhook_url",
@@ -166,7 +171,7 @@ class SenderLoop:
         else:
             self._retry_later(item, outcome)
             bound.warning(
-                "alert.retry",
+                "alert_retry",
                 reason=outcome.reason,
                 in_s=round(max(item.due, self._not_before) - self._mono(), 3),
             )
@@ -192,7 +197,7 @@ class SenderLoop:
         url, reason, now = self._url, outcome.reason, self._wall()
         self.last_error = reason
         log.error(
-            "webhook.disabled",
+            "webhook_disabled",
             url=redact_url(url),
             reason=reason,
             hint="queued alerts are kept; fix the receiver and re-enable the endpoint",

@@ -149,7 +149,7 @@ class DurableOutbox:
                 aside = move_aside(path, time.strftime("%Y%m%dT%H%M%S", time.gmtime()))
                 self._storage_note = f"an incompatible outbox ({err}) was moved to {aside.name}"
                 log.error(
-                    "outbox.moved_aside",
+                    "outbox_moved_aside",
                     reason=str(err),
                     to=str(aside),
                     hint="alerts queued in it were not sent; inspect it with sqlite3",
@@ -184,7 +184,7 @@ class DurableOutbox:
                 self.items[row.id] = QueuedAlert(row)
         self._clear_degraded("db")
         if pending:
-            log.info("outbox.resumed", undelivered=len(pending), ids=[r.id for r in pending])
+            log.info("outbox_resumed", undelivered=len(pending), ids=[r.id for r in pending])
             self.wakeup.set()
 
     async def db(self, fn: Callable[[OutboxStore], T], *, write: bool = True) -> T:
@@ -213,12 +213,12 @@ class DurableOutbox:
 
     def _set_degraded(self, part: str, reason: str) -> None:
         if self._degraded.get(part) != reason:
-            log.error("outbox.degraded", part=part, reason=reason)
+            log.error("outbox_degraded", part=part, reason=reason)
         self._degraded[part] = reason
 
     def _clear_degraded(self, part: str) -> None:
         if self._degraded.pop(part, None) is not None:
-            log.info("outbox.recovered", part=part)
+            log.info("outbox_recovered", part=part)
 
     def degraded(self) -> str | None:
         """What is wrong with the storage, part by part (None: fully durable)."""
@@ -354,7 +354,7 @@ class DurableOutbox:
             f"the outbox file was deleted or replaced while running (state directory "
             f"{self.state_dir} removed?): recreated, {len(queued)} queued alert(s) re-saved"
         )
-        log.error("outbox.lost", path=str(path), requeued=len(queued))
+        log.error("outbox_lost", path=str(path), requeued=len(queued))
         await self._open_store()
 
     async def persist_pending(self) -> None:

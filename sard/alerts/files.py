@@ -49,14 +49,14 @@ class OperatorFiles:
         except OSError as err:
             reason = storage_problem(err) or str(err)
             if self.problem != reason:
-                log.error("outbox.degraded", part="files", reason=reason)
+                log.error("outbox_degraded", part="files", reason=reason)
             self.problem = reason
             if len(self._unwritten) < MAX_UNWRITTEN or alert_id in self._unwritten:
                 self._unwritten[alert_id] = (payload, jpeg)
             return False
         self._unwritten.pop(alert_id, None)
         if not self._unwritten and self.problem is not None:
-            log.info("outbox.recovered", part="files")
+            log.info("outbox_recovered", part="files")
             self.problem = None
         return True
 

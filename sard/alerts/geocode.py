@@ -127,7 +127,7 @@ class OfflineGeocoder:
             geocode, countries = data_dir / "geocode.gz", data_dir / "countries.csv"
             if not (geocode.is_file() and countries.is_file()):
                 self._unavailable = f"GeoNames data missing in {data_dir}"
-                log.warning("geocode.unavailable", reason=self._unavailable)
+                log.warning("geocode_unavailable", reason=self._unavailable)
                 return False
             import reverse_geocode
 
@@ -138,7 +138,7 @@ class OfflineGeocoder:
                 )
             except (OSError, ValueError) as err:
                 self._unavailable = f"GeoNames data unreadable: {err}"
-                log.warning("geocode.unavailable", reason=self._unavailable)
+                log.warning("geocode_unavailable", reason=self._unavailable)
                 return False
             return True
 

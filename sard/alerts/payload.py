@@ -217,7 +217,7 @@ def build_alert(
         )
         return payload, encode_jpeg(img, jpeg_quality)
     except (ValueError, TypeError, cv2.error) as err:
-        log.error("alert.image_failed", alert=alert_id, error=str(err),
+        log.error("alert_image_failed", alert=alert_id, error=str(err),
                   shape=getattr(frame, "shape", None))  # fmt: skip
         return payload, None
 

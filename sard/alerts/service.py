@@ -222,7 +222,7 @@ class AlertService:
         """
         fix, track_id = seen.fix, seen.track_id
         if not pl.valid_position(fix.lat, fix.lon):
-            log.error("alert.invalid_fix", session=session_id, track=track_id, lat=fix.lat,
+            log.error("alert_invalid_fix", session=session_id, track=track_id, lat=fix.lat,
                       lon=fix.lon)  # fmt: skip
             return None
         if await self._outbox.suppressed(session_id, track_id):
@@ -257,7 +257,7 @@ class AlertService:
             return None
         place = payload["nearest_place"]
         log.warning(
-            "alert.raised",
+            "alert_raised",
             alert=alert_id,
             session=session_id,
             track=track_id,
@@ -265,6 +265,9 @@ class AlertService:
             lon=payload["fix"]["lon"],
             sigma_m=payload["fix"]["sigma_m"],
             confidence=payload["confidence"],
+            seen_at=payload["timestamp"],
+            drone=payload["drone"],
+            model=payload["model"],
             place=place["description"] if place else None,
             osm=payload["links"]["osm"],
             durable=durable,
@@ -278,7 +281,7 @@ class AlertService:
         fix = seen.fix
         if alert_id is None:
             log.info(
-                "person.logged",
+                "person_logged",
                 session=session_id,
                 track=seen.track_id,
                 lat=round(fix.lat, 7),

@@ -86,10 +86,10 @@ class SessionTracker:
             and 0 <= now - candidate.started_at < self._resume_s
         ):
             self._current = candidate
-            log.info("session.resumed", session=candidate.id)
+            log.info("session_resumed", session=candidate.id)
             return candidate
         self._current = Session(new_id("ses", now), "armed", now)
-        log.info("session.started", session=self._current.id, kind="armed")
+        log.info("session_started", session=self._current.id, kind="armed")
         return self._current
 
     def disarmed(self) -> Session | None:
@@ -105,12 +105,12 @@ class SessionTracker:
             return self._current
         now = self._clock()
         self._current = Session(new_id("ses", now), "unarmed", now)
-        log.info("session.started", session=self._current.id, kind="unarmed")
+        log.info("session_started", session=self._current.id, kind="unarmed")
         return self._current
 
     def _end(self, session: Session) -> Session:
         now = self._clock()
         ended = replace(session, ended_at=now)
         self._current = ended
-        log.info("session.ended", session=ended.id, duration_s=round(now - ended.started_at, 1))
+        log.info("session_ended", session=ended.id, duration_s=round(now - ended.started_at, 1))
         return ended

@@ -157,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     )
     codes = np.bincount(fixes.status, minlength=3)
     log.info(
-        "geolocated",
+        "geolocate_done",
         rows=len(obs),
         ok=int(codes[0]),
         no_intersection=int(codes[1]),

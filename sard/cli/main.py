@@ -108,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return handler(args)
     except SardError as err:
         if args.debug:
-            structlog.get_logger("sard.cli").exception("command failed")
+            structlog.get_logger("sard.cli").exception("command_failed")
         _report(err)
         return err.exit_code
     except KeyboardInterrupt:
@@ -122,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BROKEN_PIPE
     except Exception as err:
         if args.debug:
-            structlog.get_logger("sard.cli").exception("internal error")
+            structlog.get_logger("sard.cli").exception("internal_error")
         emit_error(f"internal error: {type(err).__name__}: {err} (run with --debug for details)")
         return EXIT_RUNTIME
 

@@ -147,7 +147,7 @@ class Detector:
                   free, uint8, opened.output_transposed)  # fmt: skip
         det._warm_up()
         log.info(
-            "detector.loaded",
+            "detector_loaded",
             model=str(path),
             manifest=opened.source,
             head=man.head,
@@ -318,7 +318,7 @@ class Detector:
         dets = to_detections(clip(merged, width, height))[: s.max_detections]
         elapsed = time.perf_counter() - t0
         log.debug(
-            "detect.frame",
+            "detect_frame",
             decision=tp.reason,
             grid=tp.grid,
             tiles=tp.passes,

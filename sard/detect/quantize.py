@@ -281,7 +281,7 @@ def quantize(
     final = base.model_copy(update={"sha256": sha256_file(out)})
     out.with_suffix(".json").write_text(final.model_dump_json(indent=2, exclude_none=True) + "\n")
     log.info(
-        "model.quantized",
+        "model_quantized",
         src=str(src),
         out=str(out),
         mode=mode,

@@ -120,19 +120,19 @@ def open_model(
         reason = graph_output.drop_final_transpose(model)
         transposed = reason is None
         if reason is not None:
-            log.debug("detector.output_kept", model=str(path), reason=reason)
+            log.debug("detector_output_kept", model=str(path), reason=reason)
     nhwc = False
     if uint8:
         reason = graph_input.adapt(model, man, man.input_name)
         nhwc = reason is None
         if reason is not None:
-            log.info("detector.float_input", model=str(path), reason=reason)
+            log.info("detector_float_input", model=str(path), reason=reason)
     if not (transposed or nhwc):
         return OpenedModel(file_session(path, opts, providers), man, source, False, False)
     try:
         session = _session(model.SerializeToString(), opts, providers)
     except Exception as err:  # an op or opset the adapted graph trips on: the file as it is
-        log.info("detector.graph_kept", model=str(path), reason=str(err).splitlines()[0][:200])
+        log.info("detector_graph_kept", model=str(path), reason=str(err).splitlines()[0][:200])
         return OpenedModel(file_session(path, opts, providers), man, source, False, False)
     return OpenedModel(session, man, source, nhwc, transposed)
 

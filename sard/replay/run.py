@@ -318,7 +318,7 @@ def replay(
         )
     res.confirmed = [t for t in proc.tracker.tracks if t.confirmed]
     _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, truth)
-    log.info("replay.done", frames=res.frames_read, posed=res.frames_posed,
+    log.info("replay_done", frames=res.frames_read, posed=res.frames_posed,
              confirmed=len(res.confirmed), fps=round(res.fps, 2))  # fmt: skip
     return res
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import structlog
+from structlog.contextvars import bound_contextvars
 
 from sard.alerts.state import resolve_state_dir
 from sard.camera import Frame, FrameReader, open_source, opened
@@ -288,9 +289,10 @@ class Service:
             self.metrics.frames.inc()
             self._progress.first_frame = True
             pose, refusal = self._pose(hub, geolocator, frame.t_capture)
-            result = await executor.detect(
-                frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
-            )
+            with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
+                result = await executor.detect(
+                    frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
+                )
             if result is None:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
@@ -336,8 +338,8 @@ class Service:
                 )
             for track in outcome.update.newly_confirmed:
                 self.metrics.tracks_confirmed.inc()
-                log.info("person_confirmed", track=track.track_id, score=track.median_score,
-                         **_where(track))  # fmt: skip
+                with bound_contextvars(track=track.track_id):
+                    log.info("person_confirmed", score=track.median_score, **_where(track))
             # Every confirmed person seen in this frame with a position goes out: STATUSTEXT is
             # rate-limited per track downstream, the alert is raised once per session.
             for track in outcome.update.hit:
@@ -345,9 +347,10 @@ class Service:
                 if not track.confirmed or where is None:
                     continue
                 person = PersonReport(track, where, frame, outcome, pose, track.median_score)
-                _put_latest(confirmed, person, self._report_dropped)
-                if alerts is not None:
-                    await alerts.raise_alert(person)
+                with bound_contextvars(track=track.track_id):  # on every line the alert logs
+                    _put_latest(confirmed, person, self._report_dropped)
+                    if alerts is not None:
+                        await alerts.raise_alert(person)
 
     def _report_dropped(self) -> None:
         """The MAVLink side fell 64 updates behind: the oldest goes, counted and said (the
@@ -363,7 +366,8 @@ class Service:
             person = await confirmed.get()
             if reporter is None:
                 continue
-            await reporter.report(person)
+            with bound_contextvars(track=person.track.track_id):
+                await reporter.report(person)
             self.metrics.statustext.inc()
 
     async def _notify(self) -> None:

@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import structlog
 from pydantic import SecretStr
+from structlog.contextvars import bound_contextvars
 
 from sard.alerts.annotate import Box
 from sard.alerts.payload import DronePose, Fix
@@ -138,27 +139,26 @@ class SessionAlerts:
         ids = person.outcome.update.track_ids
         boxes = [Box(*d.box, d.score, ids[i]) for i, d in enumerate(person.outcome.detections)]
         wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
-        alert_id = await self.service.raise_alert(
-            session.id,
-            Sighting(
-                track_id=track_id,
-                fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
-                confidence=person.confidence,
-                detected_at=wall_at_capture,
-                drone=drone,
-                detections=boxes,
-                frame=person.frame.image,
-                model=self._model,
-                gsd_m=self._gsd_m(person),
-            ),
-            session_kind=session.kind,
-            session_started_at=session.started_at,
+        sighting = Sighting(
+            track_id=track_id,
+            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+            confidence=person.confidence,
+            detected_at=wall_at_capture,
+            drone=drone,
+            detections=boxes,
+            frame=person.frame.image,
+            model=self._model,
+            gsd_m=self._gsd_m(person),
         )
-        if alert_id is not None:
+        with bound_contextvars(session=session.id):  # on every line the alert logs
+            alert_id = await self.service.raise_alert(
+                session.id,
+                sighting,
+                session_kind=session.kind,
+                session_started_at=session.started_at,
+            )
+        if alert_id is not None:  # (its one canonical line, `alert_raised`, is the service's)
             self._metrics.alerts.labels(state="queued").inc()
-            log.info("alert_raised", alert=alert_id, session=session.id,
-                     track=person.track.track_id, lat=where.lat_deg, lon=where.lon_deg,
-                     sigma_m=where.sigma_m, confidence=person.confidence)  # fmt: skip
         return alert_id
 
     def _gsd_m(self, person: PersonReport) -> float | None:
