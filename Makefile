@@ -33,6 +33,8 @@ lint: venv
 	$(BIN)/ruff check sard tests sitl benchmarks
 	$(BIN)/ruff format --check sard tests sitl benchmarks
 	$(BIN)/mypy --strict sard tests sitl benchmarks
+	$(BIN)/lint-imports
+	$(BIN)/vulture sard sitl benchmarks tests vulture_whitelist.py --min-confidence 60
 
 # The long reliability runs (docs/reliability.md): ~1 h 45 min in all. Fast cases: pytest -m fault.
 reliability: venv

@@ -62,11 +62,9 @@ class _CuttableScene(SceneSource):
     def __init__(self, *args: Any, cut: tuple[float, float] | None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._cut = cut
-        self.cut_reads = 0
 
     def read(self) -> Grabbed | None:
         if self._cut is not None and self._cut[0] <= time.monotonic() < self._cut[1]:
-            self.cut_reads += 1
             raise CameraUnavailable("scene camera cut (fault injection)")
         return super().read()
 

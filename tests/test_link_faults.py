@@ -56,7 +56,7 @@ async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: Fake
     old_port = fake.source_port
     interval_requests = sum(1 for c in fake.commands if c.command == 511)
     fake.reboot(downtime_s=1.0)
-    assert fake.source_port != old_port
+    assert fake.source_port != old_port and fake.reboots == 1
     await wait_for(lambda: not hub.state().fresh, 2.0, "stale streams while it reboots")
     # the rebooted autopilot forgot the quaternion rate: the hub asks again, streams resume
     await wait_for(lambda: hub.state().healthy, 6.0, "streams after reboot")

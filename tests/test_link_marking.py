@@ -104,6 +104,7 @@ async def test_waypoint_appends_and_keeps_existing_items(
     # the same track again: no second waypoint; the outcome went out as STATUSTEXT
     await out.report_person(*FIX, 0.9, track_id=5)
     assert len(fake.uploads) == 1
+    assert (out.stats.marks_ok, out.stats.marks_failed) == (1, 0)
     await wait_for(
         lambda: any(t.text.startswith("SAR MARK waypoint ok trk 5") for t in fake.statustexts),
         3.0,
