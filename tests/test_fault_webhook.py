@@ -24,6 +24,7 @@ import pytest
 from aiohttp import web
 from outbox_support import read_outbox
 from pydantic import SecretStr
+from structlog.contextvars import merge_contextvars
 from structlog.testing import capture_logs
 
 from sard.alerts import payload as pl
@@ -275,7 +276,7 @@ async def test_no_reason_carries_the_webhook_urls_path_or_query(tmp_path: Path) 
     port = server.sockets[0].getsockname()[1]
     url = f"http://127.0.0.1:{port}/services/T0SECRET/B0SECRET?token=s3cr3t"
     try:
-        with capture_logs() as logs:
+        with capture_logs(processors=[merge_contextvars]) as logs:
             svc = _svc(url, tmp_path, _secret())
             async with svc:
                 sender = asyncio.create_task(svc.run(), name="alert sender")
@@ -315,7 +316,7 @@ async def test_an_outbox_of_another_schema_is_moved_aside_not_crash_looped(
     old.close()
     secret = _secret()
     async with Receiver(secret) as rx:
-        with capture_logs() as logs:
+        with capture_logs(processors=[merge_contextvars]) as logs:
             svc = _svc(rx.url, tmp_path, secret)
             async with svc:
                 sender = asyncio.create_task(svc.run(), name="alert sender")
