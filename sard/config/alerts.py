@@ -42,3 +42,22 @@ class AlertsConfig(Section):
         True,
         description="Name the nearest place (offline GeoNames; ~150 MB of memory, ~2 s to load).",
     )
+    require_in_air: bool = Field(
+        True,
+        description="Withhold the alert (and the ROI/waypoint) while the autopilot reports the "
+        "vehicle on the ground (EXTENDED_SYS_STATE landed state; ignored where none is reported).",
+    )
+    min_height_m: float = Field(
+        5.0,
+        ge=0,
+        le=500,
+        description="Withhold the alert while the vehicle is below this height above home (m; "
+        "0 = off): the launch crew is who the camera sees on the way up.",
+    )
+    exclusion_radius_m: float = Field(
+        30.0,
+        ge=0,
+        le=5000,
+        description="Withhold the alert for a person whose fused fix may lie within this radius "
+        "of home or the take-off point: distance − 2·sigma_m < radius (m; 0 = off).",
+    )

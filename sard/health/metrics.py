@@ -94,6 +94,13 @@ class Metrics:
             registry=r,
         )
         self.alerts = Counter("sard_alerts", "Alerts by outcome.", ["state"], registry=r)
+        self.alerts_withheld = Counter(
+            "sard_alerts_withheld",
+            "Confirmed people the launch gate held back (each track once per reason): "
+            "on_ground, below_min_height, near_home.",
+            ["reason"],
+            registry=r,
+        )
         self.statustext = Counter("sard_statustext", "STATUSTEXT messages sent.", registry=r)
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(

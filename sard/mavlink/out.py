@@ -132,12 +132,15 @@ class MavlinkOut:
         *,
         alt_m: float = 0.0,
         mark_now: bool = True,
+        mark: bool = True,
     ) -> ReportOutcome:
         """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track) and mark it once.
 
         ``alt_m`` is the target's altitude above home (0 for a person on flat ground), used by
         the ROI. With ``mark_now=False`` the marking is queued for `run_marks` and the outcome's
-        ``mark`` is None. Invalid coordinates raise `InputError`; link problems never raise.
+        ``mark`` is None. ``mark=False`` sends the text but does not mark (the launch gate holds
+        this person back: `sard.alerts.gate`); a later report may mark it. Invalid coordinates
+        raise `InputError`; link problems never raise.
         """
         text = person_text(lat_deg, lon_deg, confidence, sigma_m=sigma_m, track_id=track_id)
         key: Hashable = (
@@ -156,14 +159,14 @@ class MavlinkOut:
             track=track_id,
             sent=sent,
         )
-        mark = None
-        if self.config.mark != "none" and key not in self._marked:
+        marked = None
+        if mark and self.config.mark != "none" and key not in self._marked:
             if mark_now:
-                mark = await self._mark(key, lat_deg, lon_deg, alt_m)
+                marked = await self._mark(key, lat_deg, lon_deg, alt_m)
             elif key not in self._pending and not self._marks.full():
                 self._pending.add(key)
                 self._marks.put_nowait((key, lat_deg, lon_deg, alt_m))
-        return ReportOutcome(sent, text, None if sent else self.stats.last_error, mark)
+        return ReportOutcome(sent, text, None if sent else self.stats.last_error, marked)
 
     async def run_marks(self) -> None:
         """Mark the queued targets one at a time, for as long as the service runs."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 
 import structlog
@@ -20,6 +20,7 @@ from pydantic import SecretStr
 from structlog.contextvars import bound_contextvars
 
 from sard.alerts.annotate import Box
+from sard.alerts.gate import Reason
 from sard.alerts.payload import DronePose, Fix
 from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import SessionTracker
@@ -32,6 +33,7 @@ from sard.health import Check, Metrics, Notifier
 from sard.mavlink import MavlinkOut
 from sard.service.daemon import PersonReport, Service
 from sard.service.inference import STUCK_INFERENCE_S
+from sard.service.launch import LaunchGuard
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
@@ -42,10 +44,16 @@ ARMING_GRACE_S = 5.0
 
 
 class MavlinkReporter:
-    """A confirmed person → STATUSTEXT (rate-limited per track) and the configured marking."""
+    """A confirmed person → STATUSTEXT (rate-limited per track) and the configured marking.
 
-    def __init__(self, hub: TelemetryHub, config: SardConfig) -> None:
+    The launch gate applies to the marking (a waypoint at the pilot is the alert's mistake
+    again); the STATUSTEXT still goes out, unchanged, for everyone the camera confirms: the
+    ground station sees sard working on the ground, and a text costs nothing the search needs.
+    """
+
+    def __init__(self, hub: TelemetryHub, config: SardConfig, guard: LaunchGuard) -> None:
         self._out = MavlinkOut(hub, config.mavlink)
+        self._guard = guard
         self.sent: deque[tuple[str, float]] = deque(maxlen=1000)
         """(text, capture time of the frame it reports) of recent STATUSTEXTs, for latency."""
 
@@ -53,7 +61,7 @@ class MavlinkReporter:
         where = person.where
         outcome = await self._out.report_person(
             where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
-            mark_now=False,
+            mark_now=False, mark=self._guard.check(where) is None,
         )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
@@ -64,7 +72,11 @@ class MavlinkReporter:
 
 
 class SessionAlerts:
-    """Sessions from the armed state, and the once-per-session webhook alert."""
+    """Sessions from the armed state, and the once-per-session webhook alert.
+
+    A person the launch gate withholds (`sard.service.launch`) raises nothing, is not marked
+    as handed over, and is judged again on its next report.
+    """
 
     def __init__(
         self,
@@ -72,8 +84,10 @@ class SessionAlerts:
         metrics: Metrics,
         config: SardConfig,
         secret: SecretStr | None = None,
+        guard: LaunchGuard | None = None,
     ) -> None:
         self._hub = hub
+        self.guard = guard or LaunchGuard(hub, config.alerts)
         self._metrics = metrics
         self._cfg = config
         state_dir = resolve_state_dir(config.service.state_dir)
@@ -81,6 +95,8 @@ class SessionAlerts:
         self._sessions = SessionTracker(resume_s=config.alerts.session_resume_s)
         self._model = config.detect.model or "default"
         self._reported = {"delivered": 0, "failed": 0}
+        self._withheld: Counter[Reason] = Counter()
+        """Withheld counts already exported to the metric."""
         self._seen: set[tuple[str, int]] = set()
         """(session, track) pairs already handed to the alert service."""
 
@@ -94,6 +110,7 @@ class SessionAlerts:
                 tg.create_task(self.service.run(), name="alert sender")
                 tg.create_task(self._watch_sessions(), name="sessions")
                 tg.create_task(self._export_metrics(), name="alert metrics")
+                tg.create_task(self.guard.run(), name="launch site")
 
     async def _watch_sessions(self) -> None:
         await self._hub.wait_connected(None)
@@ -119,6 +136,12 @@ class SessionAlerts:
                 if total > self._reported[key]:
                     self._metrics.alerts.labels(state=key).inc(total - self._reported[key])
                     self._reported[key] = total
+            for reason, count in self.guard.counts.items():
+                if count > self._withheld[reason]:
+                    self._metrics.alerts_withheld.labels(reason=reason).inc(
+                        count - self._withheld[reason]
+                    )
+                    self._withheld[reason] = count
             await asyncio.sleep(1.0)
 
     async def raise_alert(self, person: PersonReport) -> str | None:
@@ -128,6 +151,8 @@ class SessionAlerts:
         if session is None or not session.open:
             return None
         if (session.id, track_id) in self._seen:
+            return None
+        if self.guard.judge(track_id, where) is not None:
             return None
         self._seen.add((session.id, track_id))
         pose = person.pose
@@ -174,7 +199,7 @@ class SessionAlerts:
 
     def checks(self) -> list[Check]:
         state = self.service.state()
-        out = []
+        out = [self.guard.health()]
         if state.degraded:
             out.append(Check.degraded("outbox", state.degraded))
         else:
@@ -196,6 +221,20 @@ class SessionAlerts:
         return out
 
 
+class _Guards:
+    """One `LaunchGuard` per hub: the reporter and the alerts judge with the same take-off
+    point (each factory is handed the hub the service made)."""
+
+    def __init__(self, config: SardConfig) -> None:
+        self._config = config
+        self._last: tuple[TelemetryHub, LaunchGuard] | None = None
+
+    def of(self, hub: TelemetryHub) -> LaunchGuard:
+        if self._last is None or self._last[0] is not hub:
+            self._last = (hub, LaunchGuard(hub, self._config.alerts))
+        return self._last[1]
+
+
 def build_service(
     config: SardConfig,
     *,
@@ -211,10 +250,13 @@ def build_service(
     one up); ``camera_factory`` replaces the configured camera (the demo's scene camera);
     ``detector_factory``, ``notifier`` and ``stuck_inference_s`` are for fault injection.
     """
+    guards = _Guards(config)
     return Service(
         config,
-        reporter_factory=lambda hub: MavlinkReporter(hub, config),
-        alerts_factory=lambda hub, metrics: SessionAlerts(hub, metrics, config, secret),
+        reporter_factory=lambda hub: MavlinkReporter(hub, config, guards.of(hub)),
+        alerts_factory=lambda hub, metrics: SessionAlerts(
+            hub, metrics, config, secret, guards.of(hub)
+        ),
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,
