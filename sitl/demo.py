@@ -23,6 +23,7 @@ import pymap3d
 import structlog
 from pydantic import SecretStr
 
+from sard.alerts.gate import REASONS
 from sard.alerts.state import alerts_dir
 from sard.camera import CameraUnavailable, FrameReader, Grabbed
 from sard.config import SardConfig, parse_config
@@ -100,6 +101,8 @@ class DemoSummary:
     """Every single-frame fix of the confirmed tracks: distance to the nearest planted person."""
     detections_without_pose: int
     """Detections that got no fix because the pose was stale or missing."""
+    alerts_withheld: dict[str, int]
+    """Tracks the launch gate held back, by reason (`sard.alerts.gate`)."""
     workdir: str
     elapsed_s: float
     reasons: list[str] = field(default_factory=list)
@@ -128,6 +131,7 @@ class DemoSummary:
             "inference_mean_s": self.inference_mean_s,
             "per_frame_error_m": [round(x, 3) for x in self.per_frame_error_m],
             "detections_without_pose": self.detections_without_pose,
+            "alerts_withheld": self.alerts_withheld,
             "workdir": self.workdir,
             "elapsed_s": round(self.elapsed_s, 2),
         }
@@ -141,11 +145,11 @@ def scenario_path(name_or_path: str) -> Path:
     return SCENARIOS / f"{name_or_path}.toml"
 
 
-def planted(spec: SceneSpec) -> list[GroundPoint]:
-    """WGS84 positions of the scene's persons."""
+def planted(spec: SceneSpec, *, crew: bool = False) -> list[GroundPoint]:
+    """WGS84 positions of the scene's persons searched for (``crew``: of its launch crew)."""
     o = spec.scenario.origin
     out = []
-    for p in spec.persons:
+    for p in (p for p in spec.persons if p.crew == crew):
         if math.isfinite(p.lat_deg) and math.isfinite(p.lon_deg):
             lat, lon = p.lat_deg, p.lon_deg
         else:
@@ -284,6 +288,11 @@ async def run_demo(
             attempts = len(rx.attempts)
             restarts = sum(r.state().restarts for r in readers)
             no_pose = service.metrics.value("sard_fixes_total", status="no_pose")
+            withheld = {
+                r: int(n)
+                for r in REASONS
+                if (n := service.metrics.value("sard_alerts_withheld_total", reason=r))
+            }
         deliveries = rx.deliveries
     tracks = []
     per_frame: list[float] = []
@@ -333,6 +342,7 @@ async def run_demo(
         per_frame_error_m=per_frame,
         inference_mean_s=inference / inferences if inferences else None,
         detections_without_pose=int(no_pose),
+        alerts_withheld=withheld,
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
         reasons=reasons,

@@ -63,7 +63,9 @@ class Flight:
     """Hover: the heading held. Lawnmower: the direction of the first leg."""
     center_north_m: float = 0.0
     center_east_m: float = 0.0
-    """Hover position / orbit centre, metres from home."""
+    """Hover position / orbit centre, metres from home. A hover away from home takes off at
+    home, climbs, then flies there in a straight line at ``speed_m_s`` (0: it is there from the
+    start), as a real launch does: the launch crew is at home, the search is out there."""
     radius_m: float = 40.0
     length_m: float = 100.0
     width_m: float = 60.0
@@ -228,6 +230,20 @@ def _along_polyline(pts: list[tuple[float, float]], d: float) -> tuple[float, fl
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def _hover_transit(sc: Scenario, t: float) -> tuple[float, float, float, float, float]:
+    """Hover: north, east, unit direction and speed on the way from home to the hover point
+    (climb at home to ``altitude_m`` first; at the point from the start when speed is 0)."""
+    f = sc.flight
+    far = math.hypot(f.center_north_m, f.center_east_m)
+    if far == 0 or f.speed_m_s == 0:
+        return f.center_north_m, f.center_east_m, 0.0, 0.0, 0.0
+    dn, de = f.center_north_m / far, f.center_east_m / far
+    climbed_at = sc.arm_at_s + f.altitude_m / f.climb_rate_m_s
+    flown = min(far, max(0.0, f.speed_m_s * (t - climbed_at)))
+    moving = 0 < flown < far and t < sc.disarm_at_s
+    return dn * flown, de * flown, dn, de, f.speed_m_s if moving else 0.0
+
+
 def pose_at_time(sc: Scenario, t: float) -> TruePose:
     """The true vehicle pose and gimbal angles at scenario time ``t`` (seconds)."""
     f, o = sc.flight, sc.origin
@@ -254,8 +270,7 @@ def pose_at_time(sc: Scenario, t: float) -> TruePose:
         yaw = math.degrees(math.atan2(de, dn)) % 360
         gimbal_yaw = yaw
     else:
-        n, e, dn, de = f.center_north_m, f.center_east_m, 0.0, 0.0
-        speed = 0.0
+        n, e, dn, de, speed = _hover_transit(sc, t)
         yaw = f.heading_deg % 360
         gimbal_yaw = yaw
     pitch = -0.8 * speed  # a multirotor leans into its travel, ~0.8° per m/s

@@ -50,7 +50,8 @@ async def test_webhook_503_then_200_delivers_once(model: str, tmp_path: Path) ->
 
 
 async def test_link_black_holed_mid_flight(model: str, tmp_path: Path) -> None:
-    faults = DemoFaults(link_blackhole_at_s=2.0, link_blackhole_s=5.0)
+    # the person comes into view once the vehicle has climbed and flown out (~9 s)
+    faults = DemoFaults(link_blackhole_at_s=9.0, link_blackhole_s=5.0)
     summary = await run_demo(
         workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
     )

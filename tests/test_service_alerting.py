@@ -24,7 +24,13 @@ from sitl.scene import SceneRenderer, load_scene
 pytestmark = pytest.mark.e2e
 
 SECRET = "whsec_" + "c2FyZC10ZXN0LXNlY3JldC0xMjM0NTY3ODkw"
-HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=15.0))
+HOVER = Scenario(
+    name="hover",
+    arm_at_s=0.0,
+    # takes off at home and hovers 40 m out: the frame's person is then 55 m from home, clear
+    # of the launch gate (tests/test_service_launch.py has the crew at home)
+    flight=Flight(pattern="hover", altitude_m=15.0, center_north_m=40.0, speed_m_s=20.0),
+)
 
 
 async def test_one_alert_per_session_and_statustext(

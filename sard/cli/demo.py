@@ -72,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
         for text in summary.statustext_received:
             emit_line(f"STATUSTEXT at the autopilot: {text}")
         emit_line(f"webhook deliveries: {summary.alerts_delivered} {summary.alert_ids}")
+        if summary.alerts_withheld:
+            held = ", ".join(f"{r} {n}" for r, n in summary.alerts_withheld.items())
+            emit_line(f"alerts withheld by the launch gate (tracks): {held}")
         if summary.alert_error_m is not None:
             emit_line(f"alert fix error: {summary.alert_error_m:.2f} m")
         emit_line(f"annotated frame: {summary.annotated_frame or '-'}")

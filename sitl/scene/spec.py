@@ -23,6 +23,7 @@ stays `sitl.scenario`'s)::
     heading_deg = 30.0            # lying: direction of the head from the feet; others: unused
     shirt = "#d02020"             # optional clothing colours (hex RGB); default from the seed
     trousers = "#203060"
+    crew = false                  # the launch crew: drawn and tracked, never to be alerted on
 
     [[distractor]]
     north_m = 5.0
@@ -76,6 +77,8 @@ class Person:
     skin: RGB = (200, 150, 110)
     lat_deg: float = math.nan
     lon_deg: float = math.nan
+    crew: bool = False
+    """The launch crew (the pilot at home): the demo fails if the alert goes to one of them."""
 
     @property
     def size_m(self) -> float:
@@ -233,6 +236,10 @@ def _table(cls: type[Any], raw: Any, where: str, defaults: dict[str, Any]) -> An
             if not math.isfinite(value):
                 raise ScenarioError(f"{where}.{key}: must be finite")
             kwargs[key] = float(value)
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise ScenarioError(f"{where}.{key}: expected true or false")
+            kwargs[key] = value
         elif kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ScenarioError(f"{where}.{key}: expected an integer")
