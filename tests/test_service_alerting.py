@@ -24,13 +24,7 @@ from sitl.scene import SceneRenderer, load_scene
 pytestmark = pytest.mark.e2e
 
 SECRET = "whsec_" + "c2FyZC10ZXN0LXNlY3JldC0xMjM0NTY3ODkw"
-HOVER = Scenario(
-    name="hover",
-    arm_at_s=0.0,
-    # takes off at home and hovers 40 m out: the frame's person is then 55 m from home, clear
-    # of the launch gate (tests/test_service_launch.py has the crew at home)
-    flight=Flight(pattern="hover", altitude_m=15.0, center_north_m=40.0, speed_m_s=20.0),
-)
+HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=15.0))
 
 
 async def test_one_alert_per_session_and_statustext(
@@ -51,7 +45,11 @@ async def test_one_alert_per_session_and_statustext(
                 "detect": {"model": model, "tiling": "off", "input_size": 640},
                 "telemetry": {"connect": f"udpin://127.0.0.1:{link}"},
                 "mavlink": {"statustext_interval_s": 1.0},
-                "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.2, "geocode": False},
+                # the launch gate off: one static frame shows its person from every height, the
+                # climb's first report is the alert's (tests/test_service_launch.py: the gate)
+                "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.2, "geocode": False,
+                           "require_in_air": False, "min_height_m": 0.0,
+                           "exclusion_radius_m": 0.0},
                 "health": {"port": 0},
             }
         )  # fmt: skip
