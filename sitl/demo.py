@@ -288,7 +288,7 @@ async def run_demo(
             attempts = len(rx.attempts)
             restarts = sum(r.state().restarts for r in readers)
             no_pose = service.metrics.value("sard_fixes_total", status="no_pose")
-            withheld = {
+            withheld: dict[str, int] = {
                 r: int(n)
                 for r in REASONS
                 if (n := service.metrics.value("sard_alerts_withheld_total", reason=r))

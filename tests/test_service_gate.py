@@ -12,6 +12,7 @@ import numpy as np
 import pymap3d
 from structlog.testing import capture_logs
 
+from sard.alerts.gate import LatLon
 from sard.config import parse_config
 from sard.service.launch import LaunchGuard
 from sard.telemetry.buffer import PositionSample
@@ -107,6 +108,11 @@ def test_defaults_off_and_unknown_state() -> None:
     assert guard(hub).health().reason == "nothing withheld"
 
 
+def take_off(g: LaunchGuard) -> LatLon | None:
+    """Read through a call: the run task sets it while the test awaits."""
+    return g.take_off
+
+
 async def test_the_take_off_point_is_where_the_vehicle_armed() -> None:
     hub = StubHub()
     hub.home = None  # e.g. HOME_POSITION not received yet
@@ -117,14 +123,14 @@ async def test_the_take_off_point_is_where_the_vehicle_armed() -> None:
     try:
         await hub.armed.put(True)
         await asyncio.sleep(0.05)
-        assert g.take_off is None  # armed, but no position yet: waits for one
+        assert take_off(g) is None  # armed, but no position yet: waits for one
         far = at(1000.0)
         hub.position = PositionSample(far.lat_deg, far.lon_deg, 0.0, HOME[2])
         for _ in range(50):
-            if g.take_off is not None:
+            if take_off(g) is not None:
                 break
             await asyncio.sleep(0.02)
-        assert g.take_off == (far.lat_deg, far.lon_deg)
+        assert take_off(g) == (far.lat_deg, far.lon_deg)
         hub.position = PositionSample(far.lat_deg, far.lon_deg, 20.0, HOME[2] + 20)
         assert g.judge(3, at(1010.0)) == "near_home"
         assert g.judge(4, at(500.0)) is None

@@ -124,10 +124,10 @@ def test_a_hover_away_from_home_takes_off_at_home_and_flies_there() -> None:
         assert math.hypot(n, e) < 1e-3
     assert pose_at_time(sc, 3.0).in_air
     n, e, _ = _ned(sc, 11.0)  # 5 s after the climb: 50 m along the 100 m leg
-    assert (n, e) == (pytest.approx(30.0, abs=0.01), pytest.approx(40.0, abs=0.01))
+    assert [n, e] == pytest.approx([30.0, 40.0], abs=0.01)
     assert math.hypot(pose_at_time(sc, 11.0).vn_m_s, pose_at_time(sc, 11.0).ve_m_s) == 10.0
     n, e, _ = _ned(sc, 30.0)
-    assert (n, e) == (pytest.approx(60.0, abs=0.01), pytest.approx(80.0, abs=0.01))
+    assert [n, e] == pytest.approx([60.0, 80.0], abs=0.01)
     assert pose_at_time(sc, 30.0).vn_m_s == 0.0
     still = Scenario(flight=Flight(pattern="hover", speed_m_s=0.0, center_north_m=60.0))
     assert _ned(still, 0.0)[0] == pytest.approx(60.0, abs=0.01)  # speed 0: there from the start
