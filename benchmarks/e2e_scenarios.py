@@ -42,8 +42,10 @@ def variant(base: dict[str, Any], alt: float, pitch: float, pose: str, out: Path
     doc["name"] = f"demo-{alt:.0f}m-{-pitch:.0f}deg-{pose}"
     doc["flight"]["altitude_m"] = alt
     doc["flight"]["gimbal_pitch_deg"] = pitch
-    # keep the person where the boresight meets the ground (under the drone at nadir)
-    north = 0.0 if pitch <= -89 else alt / abs(math.tan(math.radians(pitch)))
+    # keep the person where the boresight meets the ground (under the drone at nadir); the
+    # drone hovers `center_north_m` out from home (clear of the launch gate)
+    ahead = 0.0 if pitch <= -89 else alt / abs(math.tan(math.radians(pitch)))
+    north = float(doc["flight"].get("center_north_m", 0.0)) + ahead
     for person in doc["person"]:
         person["pose"] = pose
         person["north_m"] = north
