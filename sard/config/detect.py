@@ -83,6 +83,26 @@ class DetectConfig(Section):
         "Jetson; one this onnxruntime build lacks fails the model load, naming those it has.",
     )
 
+    masks: list[list[tuple[float, float]]] = Field(
+        default_factory=list,
+        max_length=32,
+        description="Image masks: polygons of (x, y) in normalised image coordinates (0..1, y "
+        "down), e.g. `[[[0.0, 0.8], [1.0, 0.8], [1.0, 1.0], [0.0, 1.0]]]` for landing gear along "
+        "the bottom; a detection whose box's bottom centre lies inside one is dropped.",
+    )
+
+    @field_validator("masks")
+    @classmethod
+    def _mask_polygons(
+        cls, value: list[list[tuple[float, float]]]
+    ) -> list[list[tuple[float, float]]]:
+        for i, polygon in enumerate(value):
+            if not 3 <= len(polygon) <= 64:
+                raise ValueError(f"mask {i}: a polygon has 3 to 64 points")
+            if not all(0.0 <= c <= 1.0 for point in polygon for c in point):
+                raise ValueError(f"mask {i}: coordinates are normalised, 0 to 1")
+        return value
+
     @field_validator("providers")
     @classmethod
     def _provider_names(cls, value: list[str]) -> list[str]:

@@ -81,6 +81,11 @@ class Metrics:
             "sard_detector_restarts", "Executors replaced after a stuck inference.", registry=r
         )
         self.detections = Counter("sard_detections", "Person detections.", registry=r)
+        self.detections_masked = Counter(
+            "sard_detections_masked",
+            "Detections dropped by an image mask (detect.masks) before tracking.",
+            registry=r,
+        )
         self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r

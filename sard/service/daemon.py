@@ -328,8 +328,9 @@ class Service:
             if outcome.fixes is not None:
                 for status in outcome.fixes.status_text():
                     self.metrics.fixes.labels(status=status.split(":")[0]).inc()
-            elif result.detections:
-                self.metrics.fixes.labels(status="no_pose").inc(len(result.detections))
+            elif outcome.detections:
+                self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
+            self.metrics.detections_masked.inc(outcome.masked)
             if self.outcomes is not None:
                 _put_latest(
                     self.outcomes,

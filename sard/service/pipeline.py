@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sard.config import SardConfig
+from sard.detect.masks import masked
 from sard.detect.postprocess import Detection
 from sard.geo.engine import Geolocator
 from sard.geo.fix import Fixes
@@ -53,6 +54,8 @@ class FrameOutcome:
     """The tracker's view: ``update.track_ids[i]`` is detection i's track."""
     pose: CameraPose | None
     refusal: str | None = None
+    masked: int = 0
+    """Detections dropped by ``detect.masks`` before tracking (not in ``detections``)."""
 
 
 def fuse_points(
@@ -137,7 +140,12 @@ class FrameProcessor:
         refusal: str | None = None,
         zoom: float = 1.0,
     ) -> FrameOutcome:
-        """Geolocate (when a pose is given) and track one frame's detections."""
+        """Drop masked detections (``detect.masks``), geolocate (when a pose is given) and
+        track the rest."""
+        found = len(detections)
+        masks = self._cfg.detect.masks
+        if masks:
+            detections = [d for d in detections if not masked(d.box, width, height, masks)]
         fixes = (
             self.geolocate(detections, pose, width, height, zoom) if pose and detections else None
         )
@@ -158,4 +166,5 @@ class FrameProcessor:
         return FrameOutcome(
             t=t, detections=list(detections), fixes=fixes,
             update=update, pose=pose, refusal=refusal if pose is None else None,
+            masked=found - len(detections),
         )  # fmt: skip
