@@ -40,7 +40,7 @@ async def test_demo_passes_with_one_alert_near_the_person(model: str, tmp_path: 
 
 
 async def test_webhook_503_then_200_delivers_once(model: str, tmp_path: Path) -> None:
-    faults = DemoFaults(webhook_503_s=14.0)  # the alert is raised ~10 s in (after the flight out)
+    faults = DemoFaults(webhook_503_s=20.0)  # the alert is raised ~12 s in (after the flight out)
     summary = await run_demo(
         workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
     )

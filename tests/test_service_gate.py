@@ -117,7 +117,7 @@ async def test_the_take_off_point_is_where_the_vehicle_armed() -> None:
     hub = StubHub()
     hub.home = None  # e.g. HOME_POSITION not received yet
     hub.position = None
-    hub.in_air = True
+    hub.in_air = False
     g = guard(hub)
     task = asyncio.create_task(g.run())
     try:
@@ -131,9 +131,20 @@ async def test_the_take_off_point_is_where_the_vehicle_armed() -> None:
                 break
             await asyncio.sleep(0.02)
         assert take_off(g) == (far.lat_deg, far.lon_deg)
+        hub.in_air = True
         hub.position = PositionSample(far.lat_deg, far.lon_deg, 20.0, HOME[2] + 20)
         assert g.judge(3, at(1010.0)) == "near_home"
         assert g.judge(4, at(500.0)) is None
+        # sard restarted mid-flight: "armed" arrives with the vehicle out over the search
+        # area; that is no take-off point (it would exclude the ground under the camera)
+        await hub.armed.put(False)
+        await hub.armed.put(True)
+        for _ in range(50):
+            if take_off(g) is None:
+                break
+            await asyncio.sleep(0.02)
+        assert take_off(g) is None
+        assert g.judge(5, at(1010.0)) is None
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)

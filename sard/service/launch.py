@@ -1,10 +1,10 @@
 """The launch gate (`sard.alerts.gate`) in the running daemon.
 
 `LaunchGuard` reads the vehicle's state off the hub (landed state, height above home, home),
-remembers the take-off point (where the vehicle was when it armed), and keeps the record of who
-was withheld and why, so the crew is still seen to be tracked: one ``alert_withheld`` line per
-track and reason, counts for ``sard_alerts_withheld_total{reason}`` and the ``launch_gate``
-check of ``/healthz``.
+remembers the take-off point (where the vehicle was when it armed on the ground), and keeps the
+record of who was withheld and why, so the crew is still seen to be tracked: one
+``alert_withheld`` line per track and reason, counts for ``sard_alerts_withheld_total{reason}``
+and the ``launch_gate`` check of ``/healthz``.
 
 A withheld track is not barred for good: every report is judged afresh, and a track whose fix
 now passes every gate (the vehicle climbed, the fix settled far from home) raises the alert as
@@ -40,7 +40,8 @@ class LaunchGuard:
         self._hub = hub
         self.rule = GateRule.from_config(config)
         self.take_off: LatLon | None = None
-        """Where the vehicle was when it last armed (None before)."""
+        """Where the vehicle was when it last armed on the ground (None before, or when sard
+        first heard "armed" with the vehicle already flying)."""
         self.counts: Counter[Reason] = Counter()
         """Tracks withheld, by reason (a track counts once per reason)."""
         self._held: dict[int, Reason] = {}
@@ -95,12 +96,25 @@ class LaunchGuard:
         return reason
 
     async def run(self) -> None:
-        """Record the take-off point at each arming (once the vehicle's position is known)."""
+        """Record the take-off point at each arming (once the vehicle's position is known).
+
+        Only a vehicle still on the ground gives one: the landed state says so, or, where none
+        is reported, it is below ``min_height_m`` (at least 1 m). A daemon that (re)starts
+        mid-flight first hears "armed" with the vehicle out over the search area; taking that
+        point would exclude the ground right under the camera, so it keeps home only.
+        """
         await self._hub.wait_connected(None)
         async for armed in self._hub.armed_changes():
             if not armed:
                 continue
             position = await self._position()
+            in_air = self._hub.state().in_air
+            low = position.alt_rel_m < max(self.rule.min_height_m, 1.0)
+            if in_air is True or (in_air is None and not low):
+                self.take_off = None
+                log.info("take_off_point_unknown", reason="armed in the air (sard started "
+                         "mid-flight)", height_m=round(position.alt_rel_m, 1))  # fmt: skip
+                continue
             self.take_off = (position.lat_deg, position.lon_deg)
             log.info("take_off_point_recorded", lat=round(position.lat_deg, 7),
                      lon=round(position.lon_deg, 7))  # fmt: skip
