@@ -240,7 +240,9 @@ async def test_a_state_directory_deleted_under_the_daemon_is_noticed_and_rebuilt
     started on the same directory. Now the lock is re-taken (a second daemon is refused), the
     queued alert is re-saved in a new outbox and delivered, and health says what happened."""
     async with live_peers(tmp_path, model=model) as peers:
-        peers.rx.fail_for(503, 8.0)  # the alert is still queued when the directory goes
+        # the alert is still queued when the directory goes: its first attempts are refused
+        # (by count, not for a time: the alert comes once the vehicle has flown out)
+        peers.rx.fail_next(503, times=4)
         service = scene_service(peers)
         task = asyncio.create_task(service.run(), name="service under test")
         try:
