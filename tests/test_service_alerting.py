@@ -8,6 +8,7 @@ import asyncio
 import re
 from pathlib import Path
 
+import aiohttp
 import cv2
 import pytest
 from structlog.contextvars import merge_contextvars
@@ -66,10 +67,17 @@ async def test_one_alert_per_session_and_statustext(
                     10, "STATUSTEXT at the autopilot",
                 )  # fmt: skip
                 await asyncio.sleep(2.0)  # more frames, more confirmations: still one alert
+                async with (
+                    aiohttp.ClientSession() as http,
+                    http.get(f"http://127.0.0.1:{service.health_port}/healthz") as resp,
+                ):
+                    health = await resp.json()
             finally:
                 service.stop()
                 await asyncio.wait_for(task, timeout=10)
         assert len(rx.deliveries) == 1
+        gate = next(c for c in health["checks"] if c["name"] == "launch_gate")
+        assert gate == {"name": "launch_gate", "level": "ok", "reason": "nothing withheld"}
         payload = rx.deliveries[0].payload
         # one canonical line per alert, with the whole story; session and track bound through
         # contextvars reach the lines logged inside (the delivery's names its alert too)
