@@ -81,6 +81,11 @@ class Metrics:
             "sard_detector_restarts", "Executors replaced after a stuck inference.", registry=r
         )
         self.detections = Counter("sard_detections", "Person detections.", registry=r)
+        self.detections_masked = Counter(
+            "sard_detections_masked",
+            "Detections dropped by an image mask (detect.masks) before tracking.",
+            registry=r,
+        )
         self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
@@ -94,6 +99,13 @@ class Metrics:
             registry=r,
         )
         self.alerts = Counter("sard_alerts", "Alerts by outcome.", ["state"], registry=r)
+        self.alerts_withheld = Counter(
+            "sard_alerts_withheld",
+            "Confirmed people the launch gate held back (each track once per reason): "
+            "on_ground, below_min_height, near_home.",
+            ["reason"],
+            registry=r,
+        )
         self.statustext = Counter("sard_statustext", "STATUSTEXT messages sent.", registry=r)
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(
