@@ -1,7 +1,8 @@
 """The output layer of the command-line tools: the one place that writes to stdout/stderr.
 
 Results go to stdout (one JSON object or line per result with ``--json``, else a table);
-errors go to stderr as one line ``sard: error: <reason>``.
+errors go to stderr as one line ``sard: error: <reason>``, warnings as
+``sard: warning: <reason>``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,11 @@ def emit_line(text: str = "", *, stream: TextIO | None = None) -> None:
 def emit_error(reason: str) -> None:
     """Write a one-line error to stderr."""
     print(f"sard: error: {reason}", file=sys.stderr)
+
+
+def emit_warning(reason: str) -> None:
+    """Write a one-line warning to stderr (something to fix that does not stop the command)."""
+    print(f"sard: warning: {reason}", file=sys.stderr)
 
 
 def emit_table(

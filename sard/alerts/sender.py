@@ -35,6 +35,7 @@ from pydantic import SecretStr
 from standardwebhooks.webhooks import Webhook
 from yarl import URL
 
+from sard.config.secrets import read_secret
 from sard.errors import ConfigError
 
 RETRY_STATUSES = frozenset({408, 425, 429})
@@ -92,6 +93,23 @@ class Signer:
             "webhook-timestamp": str(math.floor(now_s)),
             "webhook-signature": self._webhook.sign(msg_id, ts, body),
         }
+
+
+NO_SECRET = (
+    "needs a signing secret: set $SARD_WEBHOOK_SECRET or the systemd credential webhook_secret"
+)
+
+
+def webhook_signer(secret: SecretStr | None = None) -> Signer:
+    """The signer of the configured webhook: ``secret``, else the one `read_secret` finds.
+
+    One rule for `AlertService` and `sard.service.preflight`, so `sard check` refuses exactly
+    what the daemon would refuse at start: no secret, or one that is not a Standard Webhooks key.
+    """
+    secret = secret if secret is not None else read_secret("webhook_secret")
+    if secret is None:
+        raise ConfigError("alerts.webhook_url", [NO_SECRET])
+    return Signer(secret)
 
 
 def parse_retry_after(value: str | None, now_s: float) -> float | None:

@@ -42,11 +42,9 @@ from sard.alerts.durable import DurableOutbox, StoreDown, run_in
 from sard.alerts.geocode import Geocoder, NoGeocoder, OfflineGeocoder
 from sard.alerts.outbox import AlertRow, AlertState
 from sard.alerts.payload import Sighting
-from sard.alerts.sender import Signer, redact_url
+from sard.alerts.sender import Signer, redact_url, webhook_signer
 from sard.alerts.session import Session, SessionKind, new_id
 from sard.config.alerts import AlertsConfig
-from sard.config.secrets import read_secret
-from sard.errors import ConfigError
 
 __all__ = ["AlertService", "AlertsState", "Sighting"]
 
@@ -93,16 +91,7 @@ class AlertService:
         self._url = str(config.webhook_url) if config.webhook_url is not None else None
         self._signer: Signer | None = None
         if self._url is not None:
-            secret = secret if secret is not None else read_secret("webhook_secret")
-            if secret is None:
-                raise ConfigError(
-                    "alerts.webhook_url",
-                    [
-                        "needs a signing secret: set $SARD_WEBHOOK_SECRET or the systemd "
-                        "credential webhook_secret"
-                    ],
-                )
-            self._signer = Signer(secret)
+            self._signer = webhook_signer(secret)
         self._geocoder: Geocoder = (
             geocoder
             if geocoder is not None

@@ -1,6 +1,11 @@
-"""`sard check [--config] FILE` — validate a config file and list every error with its dotted path.
+"""`sard check [--config] FILE` — validate a config as `sard run` would start it, start nothing.
 
-The path may be given as ``--config FILE``, like every other command, or positionally.
+The path may be given as ``--config FILE``, like every other command, or positionally. First
+the file itself (every error with its dotted path), then every start-up validation of
+`sard run` (`sard.service.preflight`): the webhook's signing secret, the model resolved and
+opened (not run), a file camera source present and readable, the link URL. Each problem is one
+line on stderr; an error exits 2, a warning (a device or stream that may appear later) is
+printed and the config is still ok (exit 0).
 """
 
 from __future__ import annotations
@@ -8,8 +13,8 @@ from __future__ import annotations
 import argparse
 
 from sard.config import load_config
-from sard.errors import EXIT_OK, ConfigError, UsageError
-from sard.output import emit_error, emit_json, emit_line
+from sard.errors import EXIT_OK, EXIT_USAGE, ConfigError, UsageError
+from sard.output import emit_error, emit_json, emit_line, emit_warning
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -32,16 +37,23 @@ def _path(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     path = _path(args)
     try:
-        load_config(path)
+        config = load_config(path)
     except ConfigError as err:
-        if args.json:
-            emit_json({"config": err.source, "ok": False, "errors": err.errors})
-        else:
-            for line in err.errors:
-                emit_error(f"{err.source}: {line}")
-        return err.exit_code
+        return _report(args, err.source, err.errors, [])
+    from sard.service.preflight import preflight  # onnxruntime and OpenCV: only once it parsed
+
+    found = preflight(config)
+    return _report(args, path, found.errors, found.warnings)
+
+
+def _report(args: argparse.Namespace, source: str, errors: list[str], warnings: list[str]) -> int:
     if args.json:
-        emit_json({"config": path, "ok": True, "errors": []})
+        emit_json({"config": source, "ok": not errors, "errors": errors, "warnings": warnings})
     else:
-        emit_line(f"{path}: ok")
-    return EXIT_OK
+        for line in warnings:
+            emit_warning(f"{source}: {line}")
+        for line in errors:
+            emit_error(f"{source}: {line}")
+        if not errors:
+            emit_line(f"{source}: ok")
+    return EXIT_USAGE if errors else EXIT_OK

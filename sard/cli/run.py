@@ -7,9 +7,13 @@ import asyncio
 import signal
 import sys
 
+import structlog
+
 from sard.cli.args import add_config, config_of
-from sard.errors import EXIT_OK
+from sard.errors import EXIT_OK, ConfigError
 from sard.logs import configure_logging
+
+log = structlog.get_logger("sard.service")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -32,7 +36,15 @@ def run(args: argparse.Namespace) -> int:
     # The daemon logs to stdout (journald); CLI tools keep stdout for results.
     configure_logging(args.log_level or config.service.log_level, stream=sys.stdout)
     from sard.service.daemon import run_until_signalled
+    from sard.service.preflight import preflight
     from sard.service.wiring import build_service  # the heavy imports only for `run`
+
+    # What `sard check` checks, before the model loads: the same lines, the same exit 2.
+    found = preflight(config)
+    for line in found.warnings:
+        log.warning("startup_warning", problem=line)
+    if found.errors:
+        raise ConfigError(args.config, found.errors)
 
     asyncio.run(run_until_signalled(build_service(config)))
     return EXIT_OK

@@ -124,9 +124,11 @@ class Detector:
         threads: int = 2,
         settings: Settings | None = None,
         providers: Sequence[str] = DEFAULT_PROVIDERS,
+        warm_up: bool = True,
     ) -> Detector:
         """Open ``path`` on ``providers`` (`sard.detect.session`) and warm it up; every failure
-        is a one-line `ModelError`."""
+        is a one-line `ModelError`. ``warm_up=False`` only opens it (manifest, providers,
+        input size): what `sard check` asks of a model without running it."""
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: no such model file")
@@ -145,6 +147,8 @@ class Detector:
         size, free = sessions.input_size(path, man, dim_h, dim_w, input_size)
         det = cls(path, man, opened.source, digest, opened.session, name, size, settings,
                   free, uint8, opened.output_transposed)  # fmt: skip
+        if not warm_up:
+            return det
         det._warm_up()
         log.info(
             "detector_loaded",
@@ -160,7 +164,7 @@ class Detector:
         return det
 
     @classmethod
-    def from_config(cls, cfg: DetectConfig, kind: str = "rgb") -> Detector:
+    def from_config(cls, cfg: DetectConfig, kind: str = "rgb", *, warm_up: bool = True) -> Detector:
         """The detector the `[detect]` section describes (model via `resolve_model`, whose
         last resort is the project's model for the camera ``kind``)."""
         return cls.load(
@@ -170,6 +174,7 @@ class Detector:
             threads=cfg.threads,
             settings=Settings.from_config(cfg),
             providers=cfg.providers,
+            warm_up=warm_up,
         )
 
     def blank(self, shape: tuple[int, int] | None = None) -> InputArray:

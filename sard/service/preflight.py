@@ -1,0 +1,148 @@
+"""The start-up validations of `sard run`, as one function `sard check` calls too.
+
+`preflight` answers, without starting anything (no socket kept, no thread, no state lock):
+is the webhook's signing secret there and well-formed, does the model resolve and open in
+ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
+(and a ``udpin`` host belong to this machine). `sard run` calls it before loading the model,
+so a config `sard check` passes is one the daemon starts with, and the reverse.
+
+A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
+when it may resolve itself later: a ``/dev/video*`` or serial device not plugged in yet, an
+RTSP camera not answering yet (the reader and the link keep retrying). Each is one line that
+starts with the config key it is about.
+
+It blocks (file checks, a model load, a short TCP probe): from async code, on a thread.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import urlsplit
+
+from pydantic import SecretStr
+
+from sard.alerts.sender import webhook_signer
+from sard.camera import make_source
+from sard.camera.source import CameraUnavailable, redact
+from sard.config import SardConfig
+from sard.detect.detector import Detector
+from sard.errors import ConfigError, SardError
+from sard.telemetry.udplink import udp_endpoint
+
+RTSP_PROBE_S = 1.0
+"""How long `preflight` waits for an RTSP camera's TCP port before warning it is not up."""
+
+
+@dataclass(frozen=True, slots=True)
+class Findings:
+    """What `preflight` found: ``errors`` stop the daemon (exit 2), ``warnings`` do not."""
+
+    errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+
+Say = Callable[[str], None]
+
+
+def preflight(config: SardConfig, *, secret: SecretStr | None = None) -> Findings:
+    """Every start-up validation of `sard run` (see the module doc); ``secret`` overrides the
+    webhook secret from the environment or credentials, as `build_service`'s does."""
+    found = Findings()
+    error, warn = found.errors.append, found.warnings.append
+    _secret(config, secret, error)
+    _model(config, error)
+    _camera(config, error, warn)
+    _link(config, error, warn)
+    return found
+
+
+def _lines(err: ConfigError) -> list[str]:
+    return [f"{err.source}: {line}" for line in err.errors]
+
+
+def _secret(config: SardConfig, secret: SecretStr | None, error: Say) -> None:
+    if config.alerts.webhook_url is None:
+        return
+    try:
+        webhook_signer(secret)
+    except ConfigError as err:
+        for line in _lines(err):
+            error(line)
+
+
+def _model(config: SardConfig, error: Say) -> None:
+    """Resolved and opened (manifest, providers, input size), but no frame run."""
+    try:
+        Detector.from_config(config.detect, config.camera.kind, warm_up=False)
+    except SardError as err:
+        reason = str(err)
+        error(reason if reason.startswith("detect.") else f"detect.model: {reason}")
+
+
+def _camera(config: SardConfig, error: Say, warn: Say) -> None:
+    src = config.camera.source
+    key = "camera.source"
+    try:
+        source = make_source(config.camera)  # a missing file or folder, an unknown scheme
+    except SardError as err:
+        error(f"{key}: {err}")
+        return
+    if source.kind == "v4l2":
+        if not Path(src).exists():
+            warn(f"{key}: {src} is not present (yet): sard waits for the device")
+    elif source.kind == "rtsp":
+        url = urlsplit(src)
+        try:
+            port = url.port or 554
+        except ValueError:
+            port = 0
+        if not url.hostname or not port:
+            error(f"{key}: {redact(src)}: expected rtsp://HOST[:PORT]/PATH")
+            return
+        try:
+            socket.create_connection((url.hostname, port), RTSP_PROBE_S).close()
+        except OSError as err:
+            why = err.strerror or type(err).__name__
+            warn(f"{key}: {redact(src)} not answering ({why}): sard keeps retrying")
+    else:  # a video file or an image folder: it opens now, or it never will
+        try:
+            source.open()
+        except CameraUnavailable as err:
+            error(f"{key}: {err}")
+        finally:
+            source.close()
+
+
+def _link(config: SardConfig, error: Say, warn: Say) -> None:
+    url = config.telemetry.connect
+    key = "telemetry.connect"
+    if url.startswith("serial://"):
+        device, _, baud = url.removeprefix("serial://").rpartition(":")
+        if not device or not baud.isdigit():
+            error(f"{key}: {url}: expected serial:///dev/DEVICE:BAUD")
+        elif not Path(device).exists():
+            warn(f"{key}: {device} is not present (yet): sard waits for the autopilot")
+        return
+    try:
+        endpoint = udp_endpoint(url)
+    except SardError as err:
+        error(f"{key}: {err}")
+        return
+    if endpoint is None or endpoint[0] != "udpin":
+        return
+    # Bind the host on a free port: an address not of this machine fails as the daemon's
+    # bind would, and the daemon's own port (maybe in use by a running sard) is not touched.
+    host = endpoint[1]
+    try:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_DGRAM) as probe:
+            probe.bind((host, 0))
+    except OSError as err:
+        error(f"{key}: cannot listen on {host}: {err.strerror or err}")
