@@ -8,6 +8,7 @@ import contextlib
 import json
 import math
 import pickle
+import re
 import secrets
 import sqlite3
 import threading
@@ -16,7 +17,7 @@ from collections.abc import AsyncIterator
 from dataclasses import replace
 from email.utils import formatdate
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import jsonschema
@@ -30,13 +31,17 @@ from structlog.testing import capture_logs
 from sard.alerts import payload as pl
 from sard.alerts.annotate import Box
 from sard.alerts.geocode import Place
-from sard.alerts.outbox import OutboxStore
+from sard.alerts.outbox import AlertRow, OutboxStore
 from sard.alerts.sender import Signer, backoff_s, classify, parse_retry_after, redact_url
-from sard.alerts.service import AlertService, Sighting
+from sard.alerts.service import UNDELIVERED_AFTER_ATTEMPTS, AlertService, Sighting, undelivered
 from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import alerts_dir, outbox_path
+from sard.config import parse_config
 from sard.config.alerts import AlertsConfig
 from sard.errors import ConfigError
+from sard.health import HealthReport, Metrics
+from sard.service.wiring import SessionAlerts
+from sard.telemetry.hub import TelemetryHub
 from sitl.autopilot import wait_for
 from sitl.receiver import Receiver
 
@@ -721,3 +726,50 @@ async def test_a_bad_frame_still_alerts_without_the_image(
     [delivery] = rx.deliveries
     assert delivery.id == alert_id and delivery.image is None
     assert delivery.payload["image"] is None
+
+
+# -- health: an alert that cannot be delivered -------------------------------------------------
+
+
+async def test_an_alert_the_webhook_does_not_take_makes_health_degraded(
+    rx: Receiver, secret: str, tmp_path: Path
+) -> None:
+    """Issue 16: webhook down, 6 failed attempts, and health said `outbox ok 1 queued`."""
+    rx.fail_next(503, times=100)
+    cfg = parse_config(
+        {
+            "service": {"state_dir": str(tmp_path)},
+            "alerts": {"webhook_url": rx.url, "retry_initial_s": 0.01, "retry_max_s": 0.05,
+                       "geocode": False},
+        }
+    )  # fmt: skip
+    alerts = SessionAlerts(cast(TelemetryHub, None), Metrics(), cfg, SecretStr(secret))
+    async with alerts.service as svc, sending(svc):
+        await raise_one(svc, session_id())
+        await wait_for(lambda: len(rx.attempts) >= UNDELIVERED_AFTER_ATTEMPTS, 10, "attempts")
+        await wait_for(lambda: svc.state().undelivered is not None, 10, "undelivered")
+        checks = {c.name: c for c in alerts.checks()}
+    webhook = checks["webhook"]
+    assert webhook.level == "degraded"
+    assert re.fullmatch(
+        r"alert alert_\S+ undelivered for \d+ s after \d+ attempt\(s\); last: HTTP 503 \(.*\)",
+        webhook.reason,
+    ), webhook.reason
+    assert HealthReport(tuple(checks.values())).status == "degraded"
+
+
+def test_undelivered_is_the_oldest_alert_past_its_age_or_its_attempts() -> None:
+    def row(name: str, age_s: float, attempts: int, status: int | None = None) -> AlertRow:
+        created = 1000.0 - age_s
+        return AlertRow(name, "ses", 1, created, "application/json", None, attempts=attempts,
+                        last_status=status, last_error="connection refused")  # fmt: skip
+
+    assert undelivered([row("a", 5.0, 1, 503)], 1000.0) is None  # a blip
+    assert undelivered([replace(row("a", 5.0, 3), state="delivered")], 1000.0) is None
+    down = undelivered([row("new", 1.0, 3), row("old", 35.0, 0)], 1000.0)
+    assert down == (
+        "alert old undelivered for 35 s after 0 attempt(s); last: no response (connection refused)"
+    )
+    assert undelivered([row("a", 2.0, 6, 503)], 1000.0) == (
+        "alert a undelivered for 2 s after 6 attempt(s); last: HTTP 503 (connection refused)"
+    )

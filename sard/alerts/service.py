@@ -46,7 +46,7 @@ from sard.alerts.sender import Signer, redact_url, webhook_signer
 from sard.alerts.session import Session, SessionKind, new_id
 from sard.config.alerts import AlertsConfig
 
-__all__ = ["AlertService", "AlertsState", "Sighting"]
+__all__ = ["AlertService", "AlertsState", "Sighting", "undelivered"]
 
 log = structlog.get_logger("sard.alerts")
 
@@ -67,6 +67,41 @@ class AlertsState:
     rejecting: str | None = None
     """The receiver's last refusal (alert id: reason) since the last delivery; the alert is
     still queued and retried."""
+    undelivered: str | None = None
+    """The oldest alert the webhook has not taken although it should have by now (see
+    `UNDELIVERED_AFTER_S`, `UNDELIVERED_AFTER_ATTEMPTS`): its id, age, attempts and last
+    status. None while every queued alert is young and has failed fewer times."""
+
+
+UNDELIVERED_AFTER_S = 30.0
+"""A queued alert older than this is *undelivered* (health degraded). On loopback an alert is
+delivered in 0.1–0.2 s (docs/alerts.md) and a receiver 10 s away still answers well within it;
+30 s is the retries of a webhook down, not a slow one."""
+UNDELIVERED_AFTER_ATTEMPTS = 3
+"""…or one that failed this many attempts (at the default 1 s initial backoff, ~3 s of a
+receiver that refuses or is down); a single failure is a blip the next retry clears."""
+
+
+def undelivered(rows: list[AlertRow], now: float) -> str | None:
+    """The health line for the oldest queued alert past either threshold, or None.
+
+    ``now`` is wall-clock seconds, as ``AlertRow.created_at``.
+    """
+    late = [
+        r
+        for r in rows
+        if r.state == "queued"
+        and (now - r.created_at >= UNDELIVERED_AFTER_S or r.attempts >= UNDELIVERED_AFTER_ATTEMPTS)
+    ]
+    if not late:
+        return None
+    row = min(late, key=lambda r: r.created_at)
+    last = f"HTTP {row.last_status}" if row.last_status is not None else "no response"
+    why = f" ({row.last_error})" if row.last_error else ""
+    return (
+        f"alert {row.id} undelivered for {max(0.0, now - row.created_at):.0f} s after "
+        f"{row.attempts} attempt(s); last: {last}{why}"
+    )
 
 
 class AlertService:
@@ -174,6 +209,7 @@ class AlertService:
             volatile=sum(1 for it in items if not it.durable),
             last_error=self._sender.last_error,
             rejecting=self._sender.rejecting,
+            undelivered=undelivered([it.row for it in items], self._wall()),
         )
 
     async def enable_endpoint(self) -> None:

@@ -189,6 +189,8 @@ class SessionAlerts:
                     "queued, retried with backoff",
                 )
             )
+        elif state.undelivered:  # down or unreachable past the thresholds of sard.alerts
+            out.append(Check.degraded("webhook", state.undelivered))
         elif state.failed:
             out.append(
                 Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
