@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from aiohttp import web
 
+from sard.cli import health as health_cmd
 from sard.cli.main import main
 from sard.config import parse_config
 from sard.health import Check, HealthReport, Metrics, serve_health
@@ -99,3 +100,27 @@ async def test_standalone_all_checks_against_real_peers(model: str, tmp_path: Pa
         assert not report.healthy
     finally:
         await runner.cleanup()
+
+
+def test_without_config_the_deployed_config_names_the_port(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 16: `sard health` asked 8787 while the daemon ran on its configured port, and the
+    reason was aiohttp's (`… ssl:default [Connect call failed …]`)."""
+    port = free_tcp_port()
+    deployed = write_config(tmp_path / "sard.toml", f"[health]\nport = {port}\n")
+    monkeypatch.setattr(health_cmd, "DEFAULT_CONFIG", deployed)
+    assert main(["health", "--json", "--timeout", "2"]) == 3
+    [check] = json.loads(capsys.readouterr().out)["checks"]
+    assert check["reason"] == (
+        f"no daemon answering on 127.0.0.1:{port} (port from {deployed}; --config FILE names "
+        "another)"
+    )
+    report = HealthReport((Check.ok("camera"),))
+
+    async def scenario() -> int:
+        async with serve_health(lambda: report, Metrics(), "127.0.0.1", port):
+            return await asyncio.to_thread(main, ["health"])
+
+    assert asyncio.run(scenario()) == 0
+    assert capsys.readouterr().out.strip().endswith("status: ok")

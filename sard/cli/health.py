@@ -1,5 +1,7 @@
 """`sard health` — ask the running daemon (127.0.0.1), or check everything here with --standalone.
 
+Without ``--config`` the daemon's config is the deployed one, /etc/sard/sard.toml (docs/deploy.md),
+when it exists, else the built-in defaults: the port asked is the one the daemon listens on.
 Exit 0 healthy (degraded counts as healthy, with its reason shown), 3 unhealthy, 2 bad config.
 """
 
@@ -7,23 +9,27 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+from pathlib import Path
 
 import aiohttp
 
-from sard.cli.args import add_config, config_of, finite
-from sard.config import SardConfig
+from sard.cli.args import add_config, finite
+from sard.config import SardConfig, load_config
 from sard.errors import EXIT_OK, EXIT_UNHEALTHY
 from sard.health.report import Check, HealthReport
 from sard.output import emit_json, emit_line, emit_table
 
 CHECKS = ("model", "camera", "autopilot", "webhook", "outbox")
+DEFAULT_CONFIG = Path("/etc/sard/sard.toml")
+"""Where the systemd unit's daemon reads its config (`systemd/sard.service`, docs/deploy.md)."""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser(
         "health", help="health of the daemon, or of this setup", description=__doc__
     )
-    add_config(parser, "the daemon's TOML config (default: built-in defaults)")
+    add_config(parser, f"the daemon's TOML config (default: {DEFAULT_CONFIG} if it exists, else "
+               "built-in defaults)")  # fmt: skip
     parser.add_argument("--standalone", action="store_true",
                         help="run the checks here instead of asking the daemon")  # fmt: skip
     parser.add_argument("--skip", action="append", choices=CHECKS, default=[],
@@ -35,27 +41,44 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.set_defaults(handler=run)
 
 
-async def ask_daemon(cfg: SardConfig, timeout_s: float) -> HealthReport:
-    url = f"http://{cfg.health.host}:{cfg.health.port}/healthz"
+def config_of(args: argparse.Namespace) -> tuple[SardConfig, str]:
+    """The daemon's config and where it came from: ``--config``, else `DEFAULT_CONFIG` if it
+    exists, else the built-in defaults."""
+    if args.config is not None:
+        return load_config(args.config), args.config
+    if DEFAULT_CONFIG.is_file():
+        return load_config(DEFAULT_CONFIG), str(DEFAULT_CONFIG)
+    return SardConfig(), "the built-in defaults"
+
+
+async def ask_daemon(cfg: SardConfig, timeout_s: float, source: str = "") -> HealthReport:
+    where = f"{cfg.health.host}:{cfg.health.port}"
+    url = f"http://{where}/healthz"
+    port_from = f" (port from {source}; --config FILE names another)" if source else ""
     try:
         async with (
             aiohttp.ClientSession(timeout=aiohttp.ClientTimeout(total=timeout_s)) as http,
             http.get(url) as resp,
         ):
             return HealthReport.from_json(await resp.json())
-    except (aiohttp.ClientError, TimeoutError, ValueError, KeyError) as err:
-        reason = str(err) or type(err).__name__
-        return HealthReport((Check.failed("daemon", f"not reachable at {url}: {reason}"),))
+    except TimeoutError:
+        reason = f"no answer from {where} within {timeout_s:g} s{port_from}"
+    except aiohttp.ClientConnectionError:
+        reason = f"no daemon answering on {where}{port_from}"
+    except (aiohttp.ClientError, ValueError, KeyError) as err:
+        why = type(err).__name__ if isinstance(err, KeyError) else str(err) or type(err).__name__
+        reason = f"{where} answered, but not with sard's health report ({why}){port_from}"
+    return HealthReport((Check.failed("daemon", reason),))
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = config_of(args)
+    cfg, source = config_of(args)
     if args.standalone:
         from sard.health.standalone import standalone_report
 
         report = asyncio.run(standalone_report(cfg, skip=frozenset(args.skip)))
     else:
-        report = asyncio.run(ask_daemon(cfg, args.timeout))
+        report = asyncio.run(ask_daemon(cfg, args.timeout, source))
     if args.json:
         emit_json(report.to_json())
     else:
