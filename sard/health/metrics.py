@@ -94,7 +94,18 @@ class Metrics:
             registry=r,
         )
         self.alerts = Counter("sard_alerts", "Alerts by outcome.", ["state"], registry=r)
-        self.statustext = Counter("sard_statustext", "STATUSTEXT messages sent.", registry=r)
+        self.statustext = Counter(
+            "sard_statustext",
+            "Person STATUSTEXTs sent with the autopilot link up (what the autopilot received).",
+            registry=r,
+        )
+        self.statustext_reports = Counter(
+            "sard_statustext_reports",
+            "Confirmed-person reports by what became of their STATUSTEXT: sent, rate_limited "
+            "(the same track within mavlink.statustext_interval_s) or failed (link down, timeout).",
+            ["outcome"],
+            registry=r,
+        )
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r

@@ -29,6 +29,9 @@ from sard.telemetry.hub import LinkDown, TelemetryHub
 
 log = structlog.get_logger("sard.mavlink")
 
+RATE_LIMITED = "rate-limited"
+"""`ReportOutcome.skipped` of a report held back by ``statustext_interval_s``."""
+
 MAX_PENDING_MARKS = 16
 """Targets waiting for their ROI or waypoint; beyond that a report waits for the next one."""
 
@@ -145,7 +148,7 @@ class MavlinkOut:
         )
         if not self._limiter.allow(key):
             self.stats.rate_limited += 1
-            return ReportOutcome(False, text, skipped="rate-limited")
+            return ReportOutcome(False, text, skipped=RATE_LIMITED)
         sent = await self.send_text(text, self.config.severity)
         log.info(
             "person_reported",

@@ -21,7 +21,7 @@ import signal
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import structlog
 from structlog.contextvars import bound_contextvars
@@ -104,10 +104,15 @@ class PersonReport:
     confidence: float
 
 
+Reported = Literal["sent", "rate_limited", "failed"]
+"""What became of one person report's STATUSTEXT: sent with the link up, held back by
+``mavlink.statustext_interval_s`` (the same track reported too recently), or failed."""
+
+
 class Reporter(Protocol):
     """Tells the autopilot and ground station (STATUSTEXT, ROI/waypoint)."""
 
-    async def report(self, person: PersonReport) -> None: ...
+    async def report(self, person: PersonReport) -> Reported: ...
 
     async def run(self) -> None:
         """Work that must not hold up `report` (the marking), for as long as the service runs."""
@@ -367,8 +372,11 @@ class Service:
             if reporter is None:
                 continue
             with bound_contextvars(track=person.track.track_id):
-                await reporter.report(person)
-            self.metrics.statustext.inc()
+                reported = await reporter.report(person)
+            # what reached the autopilot, not every report (143 counted, 15 received)
+            self.metrics.statustext_reports.labels(outcome=reported).inc()
+            if reported == "sent":
+                self.metrics.statustext.inc()
 
     async def _notify(self) -> None:
         """READY=1 once link, first frame and model are up; then a STATUS= line every 5 s."""

@@ -30,7 +30,8 @@ from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector
 from sard.health import Check, Metrics, Notifier
 from sard.mavlink import MavlinkOut
-from sard.service.daemon import PersonReport, Service
+from sard.mavlink.out import RATE_LIMITED
+from sard.service.daemon import PersonReport, Reported, Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
@@ -49,7 +50,7 @@ class MavlinkReporter:
         self.sent: deque[tuple[str, float]] = deque(maxlen=1000)
         """(text, capture time of the frame it reports) of recent STATUSTEXTs, for latency."""
 
-    async def report(self, person: PersonReport) -> None:
+    async def report(self, person: PersonReport) -> Reported:
         where = person.where
         outcome = await self._out.report_person(
             where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
@@ -57,6 +58,8 @@ class MavlinkReporter:
         )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
+            return "sent"
+        return "rate_limited" if outcome.skipped == RATE_LIMITED else "failed"
 
     async def run(self) -> None:
         """The ROI/waypoint marking, apart from the STATUSTEXTs (a mission upload is slow)."""
