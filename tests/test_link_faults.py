@@ -11,6 +11,7 @@ import time
 
 import pytest
 from link_support import HEALTHY, fake_fixture, hub_fixture, pose_refused
+from structlog.testing import capture_logs
 
 from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
@@ -66,10 +67,13 @@ async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: Fake
 
 @pytest.mark.slow
 async def test_heartbeat_loss_is_link_down_then_up(hub: TelemetryHub, fake: FakeAutopilot) -> None:
-    fake.pause_heartbeats(4.0)
-    await wait_for(lambda: not hub.state().connected, 3.5, "link down without heartbeats")
-    assert hub.state().fresh  # data still flows; only the heartbeat is missing
-    await wait_for(lambda: hub.state().connected, 3.0, "link up after heartbeats return")
+    with capture_logs() as logs:
+        fake.pause_heartbeats(4.0)
+        await wait_for(lambda: not hub.state().connected, 3.5, "link down without heartbeats")
+        assert hub.state().fresh  # data still flows; only the heartbeat is missing
+        await wait_for(lambda: hub.state().connected, 3.0, "link up after heartbeats return")
+    levels = {e["event"]: e["log_level"] for e in logs if e["event"] in ("link_down", "link_up")}
+    assert levels == {"link_down": "warning", "link_up": "info"}  # issue 16: it was info
 
 
 def _frames_since(hub: TelemetryHub, before: LossStats) -> int:

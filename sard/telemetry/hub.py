@@ -397,12 +397,10 @@ class TelemetryHub:
             self._connects += 1
             self._connected_evt.set()
             self._rates_at = -math.inf
-        if not quiet:
-            log.info(
-                "link_up" if connected else "link_down",
-                url=self.config.connect,
-                connects=self._connects,
-            )
+        if not quiet:  # a lost autopilot is a warning (no pose, no STATUSTEXT); its return not
+            emit = log.info if connected else log.warning
+            emit("link_up" if connected else "link_down", url=self.config.connect,
+                 connects=self._connects)  # fmt: skip
 
     # ------------------------------------------------------------------ handlers
     def _on_position(self, t: float, p: Any) -> None:
