@@ -34,6 +34,11 @@ def emit_warning(reason: str) -> None:
     print(f"sard: warning: {reason}", file=sys.stderr)
 
 
+def emit_progress(text: str, *, end: str = "\n") -> None:
+    """Write progress to stderr at once (``end=" "`` leaves the line open for its outcome)."""
+    print(text, end=end, file=sys.stderr, flush=True)
+
+
 def emit_table(
     rows: Sequence[Mapping[str, Any]],
     columns: Sequence[str] | None = None,

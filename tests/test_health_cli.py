@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import socket
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+import structlog
 from aiohttp import web
 
 from sard.cli import health as health_cmd
 from sard.cli.main import main
-from sard.config import parse_config
+from sard.config import SardConfig, parse_config
 from sard.health import Check, HealthReport, Metrics, serve_health
 from sard.health.standalone import standalone_report
 from sitl.autopilot import FakeAutopilot, free_udp_port
@@ -124,3 +126,37 @@ def test_without_config_the_deployed_config_names_the_port(
 
     assert asyncio.run(scenario()) == 0
     assert capsys.readouterr().out.strip().endswith("status: ok")
+
+
+def test_standalone_says_what_run_would_refuse_and_shows_its_progress(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 16: `--standalone` said ok for a webhook without its secret (`run` exits 2), ran
+    24.6 s without a word, and a JSON log line (`camera_lost`) landed in its table."""
+    monkeypatch.delenv("SARD_WEBHOOK_SECRET", raising=False)
+    monkeypatch.delenv("CREDENTIALS_DIRECTORY", raising=False)
+    cfg = write_config(
+        tmp_path / "c.toml",
+        f'[service]\nstate_dir = "{tmp_path / "state"}"\n'
+        '[camera]\nsource = "/dev/video99"\n'
+        '[alerts]\nwebhook_url = "http://127.0.0.1:9/hook"\n',
+    )
+    argv = ["health", "--standalone", "--config", str(cfg), "--skip", "autopilot"]
+    monkeypatch.setattr("sard.health.standalone.check_camera", _camera_lost)
+    assert main([*argv, "--skip", "model"]) == 3
+    out, err = capsys.readouterr()
+    rows = {line.split()[0]: line for line in out.splitlines()[2:-1]}
+    assert rows["config"].split()[1] == "failed"
+    assert "alerts.webhook_url: needs a signing secret" in rows["config"]
+    assert "{" not in out and "camera_lost" not in out + err  # no log line, in or out
+    progress = err.splitlines()
+    assert [line.split(" … ")[0] for line in progress] == [
+        f"sard: checking {name}" for name in ("config", "camera", "webhook", "outbox")
+    ]
+    assert re.fullmatch(r"sard: checking camera … failed \(\d+\.\d s\)", progress[1]), progress
+
+
+async def _camera_lost(cfg: SardConfig) -> Check:
+    """The camera check as it goes with a device absent: the reader logs `camera_lost`."""
+    structlog.get_logger("sard.camera").warning("camera_lost", source=cfg.camera.source)
+    return Check.failed("camera", f"{cfg.camera.source}: no such device")

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import sys
+import time
 from pathlib import Path
 
 import aiohttp
@@ -17,7 +19,8 @@ from sard.cli.args import add_config, finite
 from sard.config import SardConfig, load_config
 from sard.errors import EXIT_OK, EXIT_UNHEALTHY
 from sard.health.report import Check, HealthReport
-from sard.output import emit_json, emit_line, emit_table
+from sard.logs import configure_logging
+from sard.output import emit_json, emit_line, emit_progress, emit_table
 
 CHECKS = ("model", "camera", "autopilot", "webhook", "outbox")
 DEFAULT_CONFIG = Path("/etc/sard/sard.toml")
@@ -74,9 +77,7 @@ async def ask_daemon(cfg: SardConfig, timeout_s: float, source: str = "") -> Hea
 def run(args: argparse.Namespace) -> int:
     cfg, source = config_of(args)
     if args.standalone:
-        from sard.health.standalone import standalone_report
-
-        report = asyncio.run(standalone_report(cfg, skip=frozenset(args.skip)))
+        report = _standalone(args, cfg)
     else:
         report = asyncio.run(ask_daemon(cfg, args.timeout, source))
     if args.json:
@@ -85,3 +86,33 @@ def run(args: argparse.Namespace) -> int:
         emit_table([{"check": c.name, "level": c.level, "reason": c.reason} for c in report.checks])
         emit_line(f"status: {report.status}")
     return EXIT_OK if report.healthy else EXIT_UNHEALTHY
+
+
+def _standalone(args: argparse.Namespace, cfg: SardConfig) -> HealthReport:
+    """The checks here, each announced on stderr as it runs (they take up to ~25 s in all); the
+    components' own log lines stay off the terminal (what they say, the table says) unless
+    ``--log-level`` asks for them."""
+    from sard.health.standalone import standalone_report
+    from sard.service.preflight import preflight
+
+    configure_logging(args.log_level or "error", stream=sys.stderr)
+    started: dict[str, float] = {}
+
+    def progress(name: str, check: Check | None) -> None:
+        if check is None:
+            started[name] = time.monotonic()
+            emit_progress(f"sard: checking {name} …", end=" ")
+        else:
+            emit_progress(f"{check.level} ({time.monotonic() - started[name]:.1f} s)")
+
+    progress("config", None)
+    found = preflight(cfg)  # what `sard run` refuses to start with: the secret, the model…
+    if found.errors:
+        config = Check.failed("config", "; ".join(found.errors))
+    elif found.warnings:
+        config = Check.degraded("config", "; ".join(found.warnings))
+    else:
+        config = Check.ok("config")
+    return asyncio.run(
+        standalone_report(cfg, skip=frozenset(args.skip), config=config, progress=progress)
+    )

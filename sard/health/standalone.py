@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import shutil
 import tempfile
+from collections.abc import Awaitable, Callable
 from urllib.parse import urlsplit
 
 import numpy as np
@@ -93,17 +94,34 @@ def check_outbox(cfg: SardConfig) -> Check:
     return Check.ok("outbox", f"{state}: {free_mb:.0f} MB free")
 
 
-async def standalone_report(cfg: SardConfig, *, skip: frozenset[str] = frozenset()) -> HealthReport:
-    """Run every check not named in ``skip`` (config validity is the caller's first check)."""
-    checks = [Check.ok("config")]
-    if "model" not in skip:
-        checks.append(await check_model(cfg))
-    if "camera" not in skip:
-        checks.append(await check_camera(cfg))
-    if "autopilot" not in skip:
-        checks.append(await check_autopilot(cfg))
-    if "webhook" not in skip:
-        checks.append(await check_webhook(cfg))
-    if "outbox" not in skip:
-        checks.append(await asyncio.to_thread(check_outbox, cfg))  # statvfs, a test write
+Progress = Callable[[str, Check | None], None]
+"""Told ``(name, None)`` as a check starts and ``(name, check)`` when it is done."""
+
+
+async def standalone_report(
+    cfg: SardConfig,
+    *,
+    skip: frozenset[str] = frozenset(),
+    config: Check | None = None,
+    progress: Progress | None = None,
+) -> HealthReport:
+    """Run every check not named in ``skip``; ``config`` is the caller's verdict on the config
+    (`sard health` runs `sard run`'s preflight), ok by default. ``progress`` hears of each check
+    as it starts and ends: the camera may take 10 s and the autopilot 13 s to fail."""
+    say = progress or (lambda _name, _check: None)
+    checks = [config or Check.ok("config")]
+    say("config", checks[0])
+    runs: dict[str, Callable[[], Awaitable[Check]]] = {
+        "model": lambda: check_model(cfg),
+        "camera": lambda: check_camera(cfg),
+        "autopilot": lambda: check_autopilot(cfg),
+        "webhook": lambda: check_webhook(cfg),
+        "outbox": lambda: asyncio.to_thread(check_outbox, cfg),  # statvfs, a test write
+    }
+    for name, run in runs.items():
+        if name in skip:
+            continue
+        say(name, None)
+        checks.append(await run())
+        say(name, checks[-1])
     return HealthReport(tuple(checks))
