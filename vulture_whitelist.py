@@ -35,4 +35,4 @@ _.get_next, _.rewind, _.describe, _.datagram_received, _.error_received
 # pytest: hooks, autouse fixtures and module marks, found by name.
 pytestmark, pytest_plugins, pytest_collection_modifyitems, pytest_runtest_logreport
 _reset_logging, _no_leaked_threads_or_sockets, _loop_guard, no_model_configured, fresh_machine
-_restore_logging
+_restore_logging, _no_secret
