@@ -26,6 +26,7 @@ import pytest
 from blockbuster import BlockBuster
 from outbox_support import read_outbox
 from pydantic import SecretStr
+from structlog.contextvars import merge_contextvars
 from structlog.testing import capture_logs
 
 from sard.alerts import payload as pl
@@ -339,7 +340,7 @@ async def test_other_4xx_keeps_the_alert_queued_and_retries_loudly(
 ) -> None:
     """A flight has one alert: a 422 is reported (error log, health) but never loses it."""
     rx.fail_next(422, times=3)
-    with capture_logs() as logs:
+    with capture_logs(processors=[merge_contextvars]) as logs:  # the alert id is bound
         async with service(config(rx.url), tmp_path, secret) as svc, sending(svc):
             alert_id = await raise_one(svc, session_id())
             await wait_for(lambda: svc.state().rejecting is not None, 10, "rejecting")
