@@ -31,7 +31,8 @@ from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector
 from sard.health import Check, Metrics, Notifier
 from sard.mavlink import MavlinkOut
-from sard.service.daemon import PersonReport, Service
+from sard.mavlink.out import RATE_LIMITED
+from sard.service.daemon import PersonReport, Reported, Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
 from sard.telemetry.hub import TelemetryHub
@@ -57,7 +58,7 @@ class MavlinkReporter:
         self.sent: deque[tuple[str, float]] = deque(maxlen=1000)
         """(text, capture time of the frame it reports) of recent STATUSTEXTs, for latency."""
 
-    async def report(self, person: PersonReport) -> None:
+    async def report(self, person: PersonReport) -> Reported:
         where = person.where
         outcome = await self._out.report_person(
             where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
@@ -65,6 +66,8 @@ class MavlinkReporter:
         )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
+            return "sent"
+        return "rate_limited" if outcome.skipped == RATE_LIMITED else "failed"
 
     async def run(self) -> None:
         """The ROI/waypoint marking, apart from the STATUSTEXTs (a mission upload is slow)."""
@@ -214,6 +217,8 @@ class SessionAlerts:
                     "queued, retried with backoff",
                 )
             )
+        elif state.undelivered:  # down or unreachable past the thresholds of sard.alerts
+            out.append(Check.degraded("webhook", state.undelivered))
         elif state.failed:
             out.append(
                 Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
