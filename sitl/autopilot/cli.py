@@ -18,6 +18,7 @@ import structlog
 
 import sitl.autopilot
 from sitl.autopilot.fake import FakeAutopilot
+from sitl.autopilot.profiles import PROFILES, check_profile
 from sitl.scenario import Scenario, load_scenario
 
 PROG = "python -m sitl.autopilot"
@@ -41,10 +42,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
     parser.add_argument("--drop", type=float, default=0.0, help="fraction of packets to drop")
     parser.add_argument("--system-id", type=int, default=1)
+    parser.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="lab",
+        help="lab: stream everything from boot; ardupilot: nothing until asked (SRn_* = 0); "
+        "px4-onboard: PX4's fast onboard set, never slowed",
+    )
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario) if args.scenario else Scenario()
-        fake = FakeAutopilot(args.connect, scenario=scenario, system_id=args.system_id)
+        fake = FakeAutopilot(
+            args.connect,
+            scenario=scenario,
+            system_id=args.system_id,
+            profile=check_profile(args.profile, scenario.autopilot),
+        )
     except ValueError as err:
         sys.stderr.write(f"{PROG}: error: {err}\n")
         return 2
@@ -59,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
             "fake_autopilot_flying",
             scenario=scenario.name,
             autopilot=scenario.autopilot,
+            profile=fake.profile,
             to=f"{fake.host}:{fake.port}",
         )
         done.wait(args.duration if args.duration > 0 else None)

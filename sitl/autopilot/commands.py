@@ -17,6 +17,7 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sitl.autopilot.link import Handler
+from sitl.autopilot.profiles import ARDUPILOT_GROUPS
 from sitl.autopilot.streams import Schedule, Telemetry
 
 ACCEPTED_COMMANDS = frozenset(
@@ -45,6 +46,17 @@ class CommandRecord:
     result: int
 
 
+@dataclass
+class StreamRequest:
+    """A REQUEST_DATA_STREAM received (or injected as a second GCS's, `source` (0, 0))."""
+
+    t: float
+    stream_id: int
+    rate_hz: int
+    start: bool
+    source: tuple[int, int]
+
+
 class CommandServer:
     """Answers commands, PARAM_* and TIMESYNC; ``send`` puts a message on the link."""
 
@@ -56,12 +68,16 @@ class CommandServer:
         schedule: Schedule,
         telemetry: Telemetry,
         system_id: int,
+        data_streams: bool = False,
     ) -> None:
         self._mav = mav
         self._send = send
         self._schedule = schedule
         self._telemetry = telemetry
         self.records: list[CommandRecord] = []
+        self.data_streams = data_streams
+        """Honour REQUEST_DATA_STREAM (the ``ardupilot`` profile); others ignore it, as PX4 does."""
+        self.stream_requests: list[StreamRequest] = []
         self.results: dict[int, int] = {}
         """Force a MAV_RESULT for a command id (e.g. DENIED for an ROI)."""
         self.params: dict[str, float] = {"SYSID_THISMAV": float(system_id), "MNT1_TYPE": 6.0}
@@ -74,6 +90,7 @@ class CommandServer:
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
         }
 
     # ------------------------------------------------------------------ commands
@@ -115,7 +132,10 @@ class CommandServer:
         elif cmd == mav2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             replies.append(self._telemetry.requested(mav2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now))
         elif cmd == mav2.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if not self._schedule.set_interval(int(params[0]), params[1]):
+            forced = self.results.get(cmd, mav2.MAV_RESULT_ACCEPTED)
+            if forced != mav2.MAV_RESULT_ACCEPTED:
+                result = forced  # rejected: the rate stays as it was
+            elif not self._schedule.set_interval(int(params[0]), params[1]):
                 result = mav2.MAV_RESULT_UNSUPPORTED
         elif cmd not in ACCEPTED_COMMANDS:
             result = mav2.MAV_RESULT_UNSUPPORTED
@@ -124,6 +144,30 @@ class CommandServer:
         self._send(self._mav.command_ack_encode(cmd, result, 0, 0, src[0], src[1]))
         for reply in replies:
             self._send(reply)
+
+    # ------------------------------------------------------------------ data streams
+    def _on_request_data_stream(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        self.request_data_stream(
+            int(msg.req_stream_id), int(msg.req_message_rate), bool(msg.start_stop), now, src
+        )
+
+    def request_data_stream(
+        self, stream_id: int, rate_hz: int, start: bool, now: float, src: tuple[int, int]
+    ) -> None:
+        """ArduPilot's REQUEST_DATA_STREAM: every stream of the group (all groups for
+        MAV_DATA_STREAM_ALL) to ``rate_hz``, or stopped; per-message intervals are overwritten.
+        No answer: the message has no acknowledgement."""
+        self.stream_requests.append(StreamRequest(now, stream_id, rate_hz, start, src))
+        if not self.data_streams:
+            return
+        groups = (
+            ARDUPILOT_GROUPS
+            if stream_id == mav2.MAV_DATA_STREAM_ALL
+            else {stream_id: ARDUPILOT_GROUPS.get(stream_id, ())}
+        )
+        for members in groups.values():
+            for msg_id in members:
+                self._schedule.set_rate_hz(msg_id, rate_hz if start else 0)
 
     # ------------------------------------------------------------------ parameters
     def _param_value(self, name: str) -> Any:

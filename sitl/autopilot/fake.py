@@ -18,10 +18,11 @@ from typing import Any, Literal
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from sitl.autopilot.commands import CommandRecord, CommandServer
+from sitl.autopilot.commands import CommandRecord, CommandServer, StreamRequest
 from sitl.autopilot.faults import Corruption, CorruptTarget, Faults
 from sitl.autopilot.link import Handler, Link
 from sitl.autopilot.mission import MissionServer
+from sitl.autopilot.profiles import Profile, boot_rates_hz, check_profile
 from sitl.autopilot.statustext import StatusTextLog, StatusTextRecord
 from sitl.autopilot.streams import Schedule, Telemetry, default_rates_hz
 from sitl.scenario import Scenario, TruePose, pose_at_time
@@ -60,10 +61,11 @@ async def wait_for(
 class FakeAutopilot:
     """A scripted MAVLink autopilot on its own thread; see the `sitl.autopilot` docstring.
 
-    ``scenario``, ``system_id``, ``mission_int``, ``gimbal`` and ``gimbal_frame`` describe the
-    vehicle and are read at construction; the fault hooks and test settings
-    (`drop_fraction`, `fail_mission_download`, `mission_item_delay_s`, `command_results`)
-    take effect at once.
+    ``scenario``, ``system_id``, ``mission_int``, ``gimbal``, ``gimbal_frame`` and ``profile``
+    (what streams unasked: ``lab``, everything; ``ardupilot``, nothing until asked;
+    ``px4-onboard``, fast and never slowed) describe the vehicle and are read at construction;
+    the fault hooks and test settings (`drop_fraction`, `fail_mission_download`,
+    `mission_item_delay_s`, `command_results`, `gcs_request_data_stream`) take effect at once.
     """
 
     def __init__(
@@ -77,8 +79,11 @@ class FakeAutopilot:
         gimbal: bool = True,
         rate_scale: float = 1.0,
         gimbal_frame: Literal["earth", "vehicle"] = "earth",
+        profile: Profile = "lab",
     ) -> None:
         self.scenario = scenario or Scenario()
+        self.profile = check_profile(profile, self.scenario.autopilot)
+        """What streams unasked and which requests it honours (`sitl.autopilot.profiles`)."""
         self.system_id = system_id
         self.mission_int = mission_int
         self.gimbal = gimbal
@@ -92,7 +97,11 @@ class FakeAutopilot:
         mav.robust_parsing = True
         self._faults = Faults(seed)
         self._link = Link(connect, mav, self._faults)
-        self._schedule = Schedule(default_rates_hz(self.scenario.autopilot), rate_scale=rate_scale)
+        self._schedule = Schedule(
+            boot_rates_hz(profile, default_rates_hz(self.scenario.autopilot)),
+            rate_scale=rate_scale,
+            keep_faster=profile == "px4-onboard",
+        )
         self._telemetry = Telemetry(
             mav,
             self.scenario,
@@ -110,6 +119,7 @@ class FakeAutopilot:
             schedule=self._schedule,
             telemetry=self._telemetry,
             system_id=system_id,
+            data_streams=profile == "ardupilot",
         )
         self._handlers: dict[str, Handler] = {
             **self._texts.handlers(),
@@ -247,6 +257,18 @@ class FakeAutopilot:
         """Force a MAV_RESULT for a command id (e.g. DENIED for an ROI): set items of this."""
         return self._commands.results
 
+    def stream_rate_hz(self, msg_id: int) -> float:
+        """The rate the fake streams ``msg_id`` at now (0: not at all)."""
+        with self._lock:
+            period = self._schedule.period_s(msg_id)
+        return 1.0 / period if period > 0 else 0.0
+
+    def gcs_request_data_stream(self, stream_id: int, rate_hz: int, *, start: bool = True) -> None:
+        """A REQUEST_DATA_STREAM from a ground station on sard's channel (a GCS behind the same
+        router): in the ``ardupilot`` profile it resets the group's rates under sard."""
+        with self._lock:
+            self._commands.request_data_stream(stream_id, rate_hz, start, time.monotonic(), (0, 0))
+
     def set_mission(self, items: list[dict[str, Any]]) -> None:
         """Replace the stored mission (dicts with MISSION_ITEM_INT field names)."""
         with self._lock:
@@ -262,6 +284,11 @@ class FakeAutopilot:
     def commands(self) -> list[CommandRecord]:
         with self._lock:
             return list(self._commands.records)
+
+    @property
+    def stream_requests(self) -> list[StreamRequest]:
+        with self._lock:
+            return list(self._commands.stream_requests)
 
     @property
     def mission(self) -> list[dict[str, Any]]:

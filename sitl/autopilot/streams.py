@@ -75,20 +75,28 @@ class Schedule:
     """When each stream is next due; a period of 0 s means the stream is not sent.
 
     The heartbeat keeps its rate (1 Hz in every table): ``rate_scale`` thins the data streams
-    only, and SET_MESSAGE_INTERVAL cannot change it.
+    only, and SET_MESSAGE_INTERVAL cannot change it. With ``keep_faster`` (PX4 onboard) a
+    request for a slower rate than the boot rate is accepted and ignored.
     """
 
-    def __init__(self, rates_hz: Mapping[int, float], *, rate_scale: float = 1.0) -> None:
+    def __init__(
+        self, rates_hz: Mapping[int, float], *, rate_scale: float = 1.0, keep_faster: bool = False
+    ) -> None:
         self._default = {
             msg_id: _period_s(hz if msg_id == HEARTBEAT else hz * rate_scale)
             for msg_id, hz in rates_hz.items()
         }
         self._period = dict(self._default)
         self._due: dict[int, float] = {}
+        self._keep_faster = keep_faster
 
     def reset(self) -> None:
         """Back to the boot rates (a reboot forgets every requested interval)."""
         self._period = dict(self._default)
+
+    def period_s(self, msg_id: int) -> float:
+        """The stream's period now (0: not sent)."""
+        return self._period.get(msg_id, 0.0)
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """SET_MESSAGE_INTERVAL: ``interval_us`` > 0 sets the period, 0 restores the default,
@@ -96,10 +104,19 @@ class Schedule:
         if msg_id not in self._period or msg_id == HEARTBEAT:
             return False
         if interval_us == 0:
-            self._period[msg_id] = self._default[msg_id]
+            period = self._default[msg_id]
         else:
-            self._period[msg_id] = interval_us / 1e6 if interval_us > 0 else 0.0
+            period = interval_us / 1e6 if interval_us > 0 else 0.0
+        default = self._default[msg_id]
+        if self._keep_faster and default > 0 and (period <= 0 or period > default):
+            return True
+        self._period[msg_id] = period
         return True
+
+    def set_rate_hz(self, msg_id: int, hz: float) -> None:
+        """REQUEST_DATA_STREAM's per-group rate for one of its streams (0: stop it)."""
+        if msg_id in self._period and msg_id != HEARTBEAT:
+            self.set_interval(msg_id, 1e6 / hz if hz > 0 else -1)
 
     def due(self, now: float, *, connecting: bool) -> list[int]:
         """The streams due at ``now``, each then booked for its next period. A stream that fell
