@@ -66,7 +66,12 @@ async def test_values_arrive_and_match_the_flown_pose(
     await wait_for(lambda: hub.state().home is not None, 3.0, "HOME_POSITION (0.5 Hz)")
     home = hub.state().home
     assert home is not None and abs(home[0] - ORBIT.origin.lat_deg) < 1e-6
-    assert any(c.command == 511 and int(c.params[0]) == 31 for c in fake.commands)
+    # the stream keeper asks once it has seen what streams unasked (`STREAM_GRACE_S`)
+    await wait_for(
+        lambda: any(c.command == 511 and int(c.params[0]) == 31 for c in fake.commands),
+        3.0,
+        "ATTITUDE_QUATERNION asked for",
+    )
     euler = hub.euler_deg()
     assert euler is not None and _angle_diff(euler[2] % 360, euler_deg(pose.q)[0]) < 10
 

@@ -12,13 +12,15 @@ from collections.abc import Iterable
 from sard.camera import CameraState
 from sard.health import Check, HealthReport
 from sard.telemetry.hub import LinkState
+from sard.telemetry.streams import SERIES_MESSAGES
 
 HIGH_LOSS = 0.5
 """Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
 FOREIGN_S = 60.0
 """Link health is degraded this long after a datagram from a second source was refused."""
-POSE_STREAMS = ("position", "attitude", "gimbal")
-"""The streams a camera pose is made of: a stale one degrades the link."""
+POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
+"""The streams a camera pose is made of (GPS_RAW_INT: the fix a pose is checked against): one
+not arriving degrades the link, named with its MAVLink message."""
 
 
 def daemon_health(
@@ -48,16 +50,18 @@ def daemon_health(
 
 
 def link_health(link: LinkState, staleness_s: float) -> Check:
-    """No heartbeat: failed; a pose stream stale: degraded naming it; else `link_quality`."""
+    """No heartbeat: failed; a pose stream not arriving: degraded naming it and its message
+    (sard asked for it; the autopilot does not send it); else `link_quality`."""
     if not link.connected:
         return Check.failed("link", f"no autopilot heartbeat on {link.url}")
     if not link.fresh:
-        stale = [
+        stale = list(link.stale) or [
             n
             for n, s in link.streams.items()
             if n in POSE_STREAMS and (s.age_s is None or s.age_s > staleness_s)
         ]
-        return Check.degraded("link", f"stale streams: {', '.join(stale)}")
+        named = [f"{n} ({SERIES_MESSAGES[n]})" if n in SERIES_MESSAGES else n for n in stale]
+        return Check.degraded("link", f"stale streams: {', '.join(named)}")
     return link_quality(link)
 
 

@@ -8,7 +8,9 @@ and append it to the ring buffer (`sard.telemetry.buffer`). MAVSDK's asyncio gen
 
 Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
-source port); the hub only reports it through `state()`. Blocking MAVSDK calls (rates, and the
+source port); the hub only reports it through `state()`. What to stream is asked for, checked
+and asked for again by `sard.telemetry.streams` (an autopilot may stream nothing until asked).
+Blocking MAVSDK calls (stream requests, and the
 `sard.mavlink` commands through `call`) run on executor threads that cannot be cancelled, so the
 hub tracks them and waits for them before it destroys MAVSDK.
 """
@@ -29,17 +31,25 @@ from mavsdk.asyncio import (
     Configuration,
     Mavsdk,
     MavsdkConnectionError,
-    MavsdkError,
     System,
 )
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
+from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
 from sard.config.link import TelemetryConfig
 from sard.errors import RuntimeFailure, UsageError
-from sard.telemetry.buffer import GpsSample, Pose, PoseBuffer, PositionSample, Series
+from sard.telemetry.buffer import (
+    GpsSample,
+    Pose,
+    PoseBuffer,
+    PositionSample,
+    Series,
+    quat_from_euler_deg,
+)
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.seqloss import LossStats, SequenceLoss
+from sard.telemetry.streams import StreamKeeper, wanted_streams
 from sard.telemetry.udplink import LinkCounters, UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
@@ -47,9 +57,12 @@ R = TypeVar("R")
 
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
-RATE_RETRY_S = 3.0
-"""Re-request stream rates when attitude has been silent this long while connected (a rebooted
-autopilot forgets them)."""
+QUATERNION_GAP_S = 1.0
+"""With no ATTITUDE_QUATERNION this long, ATTITUDE feeds the pose's attitude: ArduPilot streams
+the quaternion only by SET_MESSAGE_INTERVAL, and MAVSDK derives none from ATTITUDE."""
+STREAM_GRACE_S = 1.2
+"""After a (re)connection, watch what streams unasked this long before asking for anything:
+a stream already faster than sard needs (PX4 onboard) is left alone."""
 
 
 class LinkDown(RuntimeFailure):
@@ -72,7 +85,8 @@ class LinkState:
     url: str
     connected: bool
     fresh: bool
-    """Every stream a pose needs has a sample within ``staleness_s`` of now."""
+    """Every stream a pose needs has a sample within ``staleness_s`` of now (GPS_RAW_INT's
+    fix report: within ``gps_staleness_s``)."""
     connects: int
     """Times the autopilot (re)appeared; > 1 means the link dropped and came back."""
     since_change_s: float | None
@@ -90,6 +104,8 @@ class LinkState:
     on a link sard does not own the socket of (TCP, serial)."""
     socket: LinkCounters | None = None
     """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
+    stale: tuple[str, ...] = ()
+    """The pose streams that are not arriving (none when `fresh`)."""
 
     @property
     def healthy(self) -> bool:
@@ -128,7 +144,8 @@ class TelemetryHub:
         self._armed: bool | None = None
         self._armed_evt = asyncio.Event()
         self._inflight: set[asyncio.Task[Any]] = set()
-        self._rates_at = -math.inf
+        self._reask = True
+        self._quaternion_at = -math.inf
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
@@ -164,24 +181,32 @@ class TelemetryHub:
         latest = self.buffer.position.latest()
         return latest[1] if latest else None
 
-    def state(self) -> LinkState:
-        now = self._clock()
-        series: dict[str, Series[Any]] = {
+    def _series(self) -> dict[str, Series[Any]]:
+        return {
             "position": self.buffer.position,
             "attitude": self.buffer.attitude,
             "gimbal": self.buffer.gimbal,
             "gps": self.buffer.gps,
             **self._aux,
         }
+
+    def state(self) -> LinkState:
+        now = self._clock()
+        series = self._series()
         streams: dict[str, StreamState] = {}
         for name, s in series.items():
             latest = s.latest()
             streams[name] = StreamState(
                 s.count, s.rejected, None if latest is None else now - latest[0], s.rate_hz(now)
             )
-        needed = ["position", "attitude", *(["gimbal"] if self.config.require_gimbal else [])]
-        fresh = all(
-            (a := streams[n].age_s) is not None and a <= self.config.staleness_s for n in needed
+        needed = {
+            "position": self.config.staleness_s,
+            "attitude": self.config.staleness_s,
+            "gps": self.config.gps_staleness_s,
+            **({"gimbal": self.config.staleness_s} if self.config.require_gimbal else {}),
+        }
+        stale = tuple(
+            n for n, limit in needed.items() if (a := streams[n].age_s) is None or a > limit
         )
         gps = self.buffer.gps.latest()
         home = self._aux["home"].latest()
@@ -191,7 +216,8 @@ class TelemetryHub:
         return LinkState(
             url=self.config.connect,
             connected=self._connected,
-            fresh=fresh,
+            fresh=not stale,
+            stale=stale,
             connects=self._connects,
             since_change_s=None if self._changed_at is None else now - self._changed_at,
             streams=streams,
@@ -324,10 +350,11 @@ class TelemetryHub:
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
         gimbal = GimbalAsync(system)
+        direct = MavlinkDirectAsync(system)
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
-                tg.create_task(self._keep_rates(tel), name="telemetry.rates")
+                tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
                 streams = [
                     ("position", tel.subscribe_position(), self._on_position),
@@ -349,6 +376,7 @@ class TelemetryHub:
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
                 gimbal.destroy()
+                direct.destroy()
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
@@ -362,31 +390,32 @@ class TelemetryHub:
             async for connected in states:
                 self._set_connected(bool(connected))
 
-    async def _keep_rates(self, tel: TelemetryAsync) -> None:
+    async def _keep_streams(self, system: System, direct: MavlinkDirectAsync) -> None:
+        """Ask for what a pose and health need (`sard.telemetry.streams`), once a second, from
+        `STREAM_GRACE_S` after each (re)connection: first see what streams unasked."""
+        target = await system.get_system_id()
+        keeper = StreamKeeper(wanted_streams(self.config), self, direct, self.call, target)
         while True:
-            latest = self.buffer.attitude.latest()
             now = self._clock()
-            silent = latest is None or now - latest[0] > RATE_RETRY_S
-            if self._connected and silent and now - self._rates_at > RATE_RETRY_S:
-                self._rates_at = now
-                await self._set_rate(
-                    "attitude_quaternion",
-                    self.config.attitude_rate_hz,
-                    tel.set_rate_attitude_quaternion,
-                )
-                await self._set_rate(
-                    "position", self.config.position_rate_hz, tel.set_rate_position
-                )
+            settled = self._changed_at is not None and now - self._changed_at >= STREAM_GRACE_S
+            if self._connected and settled:
+                if self._reask:
+                    self._reask = False
+                    keeper.reset()
+                await keeper.check(now)
             await asyncio.sleep(1.0)
 
-    async def _set_rate(
-        self, what: str, rate: float, setter: Callable[[float], Awaitable[Any]]
-    ) -> None:
-        try:
-            await self.call(lambda: setter(rate), timeout_s=10.0)
-            log.info("link_rate_set", stream=what, rate_hz=rate)
-        except (MavsdkError, TimeoutError, RuntimeError) as err:
-            log.warning("link_rate_failed", stream=what, error=str(err))
+    # `Rates` for the keeper
+    def age_s(self, series: str) -> float | None:
+        latest = self._series()[series].latest()
+        return None if latest is None else self._clock() - latest[0]
+
+    def rate_hz(self, series: str, window_s: float) -> float:
+        """Samples per second, corrected for the packet loss measured on the link: what the
+        autopilot sends, so a lossy link does not read as a slow stream to be asked again."""
+        rate = self._series()[series].rate_hz(self._clock(), window_s)
+        lost = None if self.loss is None else self.loss.stats().window_loss
+        return rate / (1.0 - lost) if lost is not None and lost < 0.9 else rate
 
     def _set_connected(self, connected: bool, *, quiet: bool = False) -> None:
         if connected == self._connected:
@@ -396,7 +425,7 @@ class TelemetryHub:
         if connected:
             self._connects += 1
             self._connected_evt.set()
-            self._rates_at = -math.inf
+            self._reask = True
         if not quiet:
             log.info(
                 "link_up" if connected else "link_down",
@@ -421,6 +450,7 @@ class TelemetryHub:
             )
 
     def _on_attitude(self, t: float, q: Any) -> None:
+        self._quaternion_at = t
         if not self.buffer.add_attitude(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
             log.warning(
                 "telemetry_rejected",
@@ -471,6 +501,8 @@ class TelemetryHub:
         value = (float(e.roll_deg), float(e.pitch_deg), float(e.yaw_deg))
         if all(math.isfinite(v) for v in value):
             self._aux["euler"].append(t, value)
+            if t - self._quaternion_at > QUATERNION_GAP_S:  # ATTITUDE alone: REQUEST_DATA_STREAM
+                self.buffer.add_attitude(t, quat_from_euler_deg(value[2], value[1], value[0]))
         else:
             self._aux["euler"].reject()
 

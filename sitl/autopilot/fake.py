@@ -80,10 +80,13 @@ class FakeAutopilot:
         rate_scale: float = 1.0,
         gimbal_frame: Literal["earth", "vehicle"] = "earth",
         profile: Profile = "lab",
+        withheld: frozenset[int] = frozenset(),
     ) -> None:
         self.scenario = scenario or Scenario()
         self.profile = check_profile(profile, self.scenario.autopilot)
         """What streams unasked and which requests it honours (`sitl.autopilot.profiles`)."""
+        self.withheld = withheld
+        """Message ids never sent, whatever is asked (a router filtering them out)."""
         self.system_id = system_id
         self.mission_int = mission_int
         self.gimbal = gimbal
@@ -340,6 +343,8 @@ class FakeAutopilot:
             self._mission.tick(now)
             pose = pose_at_time(self.scenario, now - self.t0)
             for msg_id in self._schedule.due(now, connecting=not self._link.heard):
+                if msg_id in self.withheld:
+                    continue
                 msg = self._telemetry.encode(msg_id, pose, now)
                 if msg is not None:
                     self._link.send(msg)
