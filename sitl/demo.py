@@ -31,7 +31,7 @@ from sard.errors import ModelError
 from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
-from sitl.autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, realistic_profile
 from sitl.invariants import check_outgoing
 from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
@@ -215,12 +215,15 @@ async def run_demo(
     faults: DemoFaults | None = None,
     linger_s: float = DUPLICATE_GRACE_S,
     relay: tuple[int, int] | None = None,
+    profile: Profile | None = None,
 ) -> DemoSummary:
     """Run the scenario end to end; see the module docstring.
 
     ``relay = (vehicle_port, sard_port)``: the link goes through a router the caller runs (a
     ground station such as MAVProxy): the fake sends to ``vehicle_port`` on 127.0.0.1, sard
-    listens on ``sard_port``.
+    listens on ``sard_port``. ``profile``: how the fake autopilot streams (default: like a
+    stock autopilot of the scenario's flavour, `realistic_profile`: nothing until sard asks, on
+    ArduPilot).
     """
     t_start = time.monotonic()
     faults = faults or DemoFaults()
@@ -240,7 +243,8 @@ async def run_demo(
             hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,
         )  # fmt: skip
         fake_to = f"udpout://127.0.0.1:{vehicle if relay else link}"
-        with FakeAutopilot(fake_to, scenario=spec.scenario) as fake:
+        profile = profile or realistic_profile(spec.scenario.autopilot)
+        with FakeAutopilot(fake_to, scenario=spec.scenario, profile=profile) as fake:
             cut = None
             if faults.camera_cut_at_s is not None:
                 cut_at = time.monotonic() + faults.camera_cut_at_s

@@ -30,7 +30,7 @@ from sard.config import SardConfig, parse_config
 from sard.detect.store import resolve_model
 from sard.service.daemon import Service
 from sard.service.wiring import build_service
-from sitl.autopilot import FakeAutopilot, free_udp_port
+from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, realistic_profile
 from sitl.demo import DEFAULT_SCENARIO, demo_config, scenario_path
 from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
@@ -69,8 +69,10 @@ async def live_peers(
     scale: float = 0.5,
     model: str | None = None,
     overrides: dict[str, dict[str, Any]] | None = None,
+    profile: Profile | None = None,
 ) -> AsyncIterator[Peers]:
-    """The fake autopilot and the receiver, up; yields them with the daemon's config."""
+    """The fake autopilot (``profile``, default `realistic_profile`: it streams only what sard
+    asks for) and the receiver, up; yields them with the daemon's config."""
     spec = load_scene(scenario_path(scenario))
     # None: $SARD_MODEL, then the project's model, then the store (file checks: off the loop)
     model_path = await asyncio.to_thread(resolve_model, model)
@@ -85,7 +87,9 @@ async def live_peers(
             cfg = parse_config(
                 _merge(cfg.model_dump(mode="json", exclude_none=True), overrides), "live config"
             )
-        with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=spec.scenario) as fake:
+        profile = profile or realistic_profile(spec.scenario.autopilot)
+        url = f"udpout://127.0.0.1:{link}"
+        with FakeAutopilot(url, scenario=spec.scenario, profile=profile) as fake:
             yield Peers(fake, rx, spec, cfg, secret, workdir)
 
 

@@ -29,7 +29,7 @@ from sitl.autopilot.fake import FakeAutopilot, wait_for
 from sitl.autopilot.faults import Corruption, CorruptTarget
 from sitl.autopilot.link import free_udp_port
 from sitl.autopilot.mission import MISSION_ITEM_KEYS
-from sitl.autopilot.profiles import ARDUPILOT_GROUPS, PROFILES, Profile
+from sitl.autopilot.profiles import ARDUPILOT_GROUPS, PROFILES, Profile, realistic_profile
 from sitl.autopilot.statustext import StatusTextRecord
 from sitl.autopilot.streams import CAPABILITIES, GIMBAL_DEVICE_ID, MODES, STREAMS
 
@@ -50,5 +50,6 @@ __all__ = [
     "StreamRequest",
     "free_udp_port",
     "main",
+    "realistic_profile",
     "wait_for",
 ]

@@ -74,6 +74,12 @@ def boot_rates_hz(profile: Profile, lab_rates: dict[int, float]) -> dict[int, fl
     return {msg_id: PX4_ONBOARD_HZ.get(msg_id, hz) for msg_id, hz in lab_rates.items()}
 
 
+def realistic_profile(flavour: Flavour) -> Profile:
+    """The profile a stock autopilot of ``flavour`` behaves like on a companion port: what the
+    demo and the e2e tests fly by default."""
+    return "ardupilot" if flavour == "ardupilot" else "px4-onboard"
+
+
 def check_profile(profile: str, flavour: Flavour) -> Profile:
     """``profile`` as a `Profile`; ValueError for an unknown one or a mismatched flavour."""
     if profile not in PROFILES:
