@@ -4,15 +4,19 @@ MAVLink/UDP on 127.0.0.1."""
 
 from __future__ import annotations
 
+import json
 import time
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 
 import pytest
 from link_support import connected_hub
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from sard.config.link import TelemetryConfig
 from sard.service.health import link_health
 from sard.telemetry import PoseUnavailable, TelemetryHub
+from sard.telemetry.streams import StreamKeeper, wanted_streams
 from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, wait_for
 from sitl.scenario import Flight, Scenario
 
@@ -142,3 +146,68 @@ async def test_health_names_a_missing_gps_stream() -> None:
             with pytest.raises(PoseUnavailable):
                 hub.pose_at(time.monotonic() - 0.05)
             await wait_for(lambda: len(_asked(f, GPS)) >= 2, 6.0, "GPS_RAW_INT asked again")
+
+
+class _Rates:
+    """Series ages and rates set by the test."""
+
+    def __init__(self) -> None:
+        self.age: dict[str, float | None] = {}
+        self.rate: dict[str, float] = {}
+
+    def age_s(self, series: str) -> float | None:
+        return self.age.get(series)
+
+    def rate_hz(self, series: str, window_s: float) -> float:
+        return self.rate.get(series, 0.0)
+
+
+class _Direct:
+    """Records what the keeper sends; acks SET_MESSAGE_INTERVAL with ``result``."""
+
+    def __init__(self, result: int) -> None:
+        self.result = result
+        self.sent: list[tuple[str, dict[str, float]]] = []
+
+    async def send_command(self, cmd: MavlinkMessage) -> MavlinkMessage:
+        self.sent.append((cmd.message_name, json.loads(cmd.fields_json)))
+        return MavlinkMessage(fields_json=json.dumps({"result": self.result}))
+
+    async def send_message(self, msg: MavlinkMessage) -> None:
+        self.sent.append((msg.message_name, json.loads(msg.fields_json)))
+
+
+async def _direct_call(fn: Callable[[], Awaitable[MavlinkMessage | None]]) -> MavlinkMessage | None:
+    return await fn()
+
+
+def _keeper(result: int) -> tuple[StreamKeeper, _Rates, _Direct]:
+    rates, direct = _Rates(), _Direct(result)
+    wanted = wanted_streams(TelemetryConfig(connect="udpin://127.0.0.1:14540"))
+    keeper = StreamKeeper(wanted, rates, direct, _direct_call, 1)
+    return keeper, rates, direct
+
+
+async def test_keeper_leaves_fast_streams_alone_and_backs_off_on_missing_ones() -> None:
+    keeper, rates, direct = _keeper(mav2.MAV_RESULT_ACCEPTED)
+    for series in ("position", "attitude", "euler", "gps", "in_air", "home"):
+        rates.age[series], rates.rate[series] = 0.01, 50.0
+    await keeper.check(0.0)
+    asked = [int(f["param1"]) for _, f in direct.sent]
+    assert asked == [285, 1]  # the gimbal (never seen) and SYS_STATUS (not measured) only
+    direct.sent.clear()
+    for t in (1.0, 2.0, 3.5, 5.0, 8.0, 9.5, 15.0):
+        await keeper.check(t)
+    # the gimbal is asked for again after 3 s, then 6 s later (9.5), then 12 s later (21.5)
+    assert [int(f["param1"]) for _, f in direct.sent] == [285, 285]
+
+
+async def test_keeper_falls_back_to_one_request_per_group() -> None:
+    keeper, _rates, direct = _keeper(mav2.MAV_RESULT_DENIED)
+    await keeper.check(0.0)
+    streams = [(f["req_stream_id"], f["req_message_rate"]) for n, f in direct.sent
+               if n == "REQUEST_DATA_STREAM"]  # fmt: skip
+    assert streams == [(6, 10), (10, 20), (2, 5), (12, 10)]
+    direct.sent.clear()
+    await keeper.check(3.0)  # still missing: by group only, no more intervals
+    assert {n for n, _ in direct.sent} == {"REQUEST_DATA_STREAM"}

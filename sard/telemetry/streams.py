@@ -161,8 +161,8 @@ class StreamKeeper:
                     age_s=None if w.series is None else self._rates.age_s(w.series),
                     wanted_hz=w.rate_hz,
                 )
-            state.next_at = now + state.pause_s
             state.pause_s = min(RETRY_MAX_S, 2 * state.pause_s) if state.asked else RETRY_S
+            state.next_at = now + state.pause_s
             state.asked = True
             if not state.interval_rejected and await self._set_interval(w, state):
                 continue
