@@ -40,7 +40,9 @@ async def test_demo_passes_with_one_alert_near_the_person(model: str, tmp_path: 
 
 
 async def test_webhook_503_then_200_delivers_once(model: str, tmp_path: Path) -> None:
-    faults = DemoFaults(webhook_503_s=6.0)
+    # 10 s: the first alert comes 5-7 s after the start on a loaded machine, later than with
+    # the lab profile since the ardupilot profile streams only once sard has asked
+    faults = DemoFaults(webhook_503_s=10.0)
     summary = await run_demo(
         workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
     )

@@ -52,7 +52,8 @@ async def test_non_utf8_statustext_is_logged_not_printed_raw(
     writes loses lines (its read and truncate race the writer: CI failed on it); the file
     descriptors are read once, after the hub has stopped."""
     port = free_udp_port()
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}") as fake, capture_logs() as entries:
+    url = f"udpout://127.0.0.1:{port}"
+    with FakeAutopilot(url, profile="ardupilot") as fake, capture_logs() as entries:
         cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
         async with TelemetryHub(cfg) as hub:
             await hub.wait_connected(timeout_s=10.0)

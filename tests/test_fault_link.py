@@ -41,7 +41,9 @@ async def test_blackholed_relay_is_stale_then_resumes(
     port = free_udp_port()
     with (
         UdpProxy(port) as proxy,
-        FakeAutopilot(f"udpout://127.0.0.1:{proxy.port}", scenario=SURVEY, seed=3) as fake,
+        FakeAutopilot(
+            f"udpout://127.0.0.1:{proxy.port}", scenario=SURVEY, seed=3, profile="ardupilot"
+        ) as fake,
     ):
         cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
         async with TelemetryHub(cfg) as hub:
@@ -106,7 +108,7 @@ async def test_no_port_sard_holds_bridges_a_stranger_to_the_autopilot() -> None:
     cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{link}", connect_timeout_s=5.0)
     gcs = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
     ap = mav2.MAVLink(None, srcSystem=1, srcComponent=1)  # the autopilot's own ids, spoofed
-    with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=hover) as fake:
+    with FakeAutopilot(f"udpout://127.0.0.1:{link}", scenario=hover, profile="ardupilot") as fake:
         async with TelemetryHub(cfg) as hub:
             await hub.wait_connected(timeout_s=8.0)
             await wait_for(lambda: _pose(hub), 8.0, "a pose", retry_on=(PoseUnavailable,))

@@ -120,7 +120,8 @@ def run_service(
 
         async def __aenter__(self) -> Running:
             port = free_udp_port()
-            fake = FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER).start()
+            url = f"udpout://127.0.0.1:{port}"
+            fake = FakeAutopilot(url, scenario=HOVER, profile="ardupilot").start()
             fakes.append(fake)
             source = NoiseSource()
             slow: list[SlowDetector] = []
@@ -289,7 +290,7 @@ async def test_a_detector_too_slow_for_its_tile_plan_degrades_instead_of_running
         det.run = slow_run  # type: ignore[method-assign]
         return det
 
-    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER):
+    with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER, profile="ardupilot"):
         service = Service(cfg, camera_factory=lambda: FrameReader(source, fps=FPS).start(),
                           detector_factory=slow_passes, stuck_inference_s=1.5)  # fmt: skip
         task = asyncio.create_task(service.run(), name="service under test")

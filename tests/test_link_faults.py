@@ -61,7 +61,11 @@ async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: Fake
     # the rebooted autopilot forgot the quaternion rate: the hub asks again, streams resume
     await wait_for(lambda: hub.state().healthy, 6.0, "streams after reboot")
     await wait_for(lambda: _pose_now(hub), 1.0, "a pose after reboot", retry_on=(PoseUnavailable,))
-    assert sum(1 for c in fake.commands if c.command == 511) > interval_requests
+    await wait_for(
+        lambda: sum(1 for c in fake.commands if c.command == 511) > interval_requests,
+        3.0,
+        "the rates asked for again after the reconnection's grace",
+    )
 
 
 @pytest.mark.slow

@@ -403,7 +403,7 @@ class TelemetryHub:
                     self._reask = False
                     keeper.reset()
                 await keeper.check(now)
-            await asyncio.sleep(1.0)
+            await asyncio.sleep(1.0 if settled else 0.2)  # the first check soon after the grace
 
     # `Rates` for the keeper
     def age_s(self, series: str) -> float | None:

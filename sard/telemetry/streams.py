@@ -7,10 +7,11 @@ onboard mode streams faster than sard needs and other consumers rely on that. So
 measures before it asks: once a second it looks at each wanted stream's samples in the hub
 (`Rates`), leaves one that arrives at 80 % of its rate or more alone, and asks for the others
 with MAV_CMD_SET_MESSAGE_INTERVAL. A rejected interval (COMMAND_ACK ≠ ACCEPTED, or no ack)
-falls back to REQUEST_DATA_STREAM for the message's ArduPilot group. A stream that stops, or
-arrives at less than half its rate, is asked for again; the pause between tries doubles from
-`RETRY_S` to `RETRY_MAX_S` while it stays missing (a vehicle without a gimbal never sends one).
-sard never asks for a rate below what it measured, so it never slows a stream.
+falls back to REQUEST_DATA_STREAM for the message's ArduPilot group; after no ack the rest of
+the round waits for the next check (a silent link would cost a timeout per message). A stream
+that stops, or arrives at less than half its rate, is asked for again; the pause between tries
+doubles from `RETRY_S` to `RETRY_MAX_S` while it stays missing (a vehicle without a gimbal never
+sends one). sard never asks for a rate below what it measured, so it never slows a stream.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import json
 import math
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import structlog
 from mavsdk.asyncio import MavsdkError
@@ -104,6 +105,7 @@ class _Try:
     interval_rejected: bool = False
 
 
+Answer = Literal["accepted", "rejected", "unanswered"]
 Call = Callable[[Callable[[], Awaitable[MavlinkMessage | None]]], Awaitable[MavlinkMessage | None]]
 
 
@@ -164,16 +166,19 @@ class StreamKeeper:
             state.pause_s = min(RETRY_MAX_S, 2 * state.pause_s) if state.asked else RETRY_S
             state.next_at = now + state.pause_s
             state.asked = True
-            if not state.interval_rejected and await self._set_interval(w, state):
+            answer = "rejected" if state.interval_rejected else await self._set_interval(w, state)
+            if answer == "accepted":
                 continue
             if w.group is not None:
                 groups[w.group] = max(groups.get(w.group, 0.0), w.rate_hz)
+            if answer == "unanswered":
+                break  # the link may be gone: the rest waits for the next check, not a timeout each
         for group, rate in groups.items():
             await self._request_data_stream(group, rate)
 
-    async def _set_interval(self, w: Wanted, state: _Try) -> bool:
-        """SET_MESSAGE_INTERVAL for ``w``; False when the autopilot rejected it or never
-        answered (then its group is asked for instead)."""
+    async def _set_interval(self, w: Wanted, state: _Try) -> Answer:
+        """SET_MESSAGE_INTERVAL for ``w``, and the autopilot's answer (not accepted: its group
+        is asked for instead)."""
         fields = {
             "target_system": self._target,
             "target_component": AUTOPILOT_COMPONENT,
@@ -193,16 +198,16 @@ class StreamKeeper:
             result = int(json.loads(ack.fields_json)["result"]) if ack is not None else -1
         except (MavsdkError, RuntimeError, TimeoutError) as err:
             log.warning("link_stream_unanswered", message=w.message, error=str(err))
-            return False
+            return "unanswered"
         except (ValueError, KeyError, TypeError) as err:
             log.warning("link_stream_unanswered", message=w.message, error=f"bad ack: {err}")
-            return False
+            return "unanswered"
         if result != MAV_RESULT_ACCEPTED:
             state.interval_rejected = True
             log.warning("link_stream_rejected", message=w.message, result=result, fallback=w.group)
-            return False
+            return "rejected"
         log.info("link_stream_requested", message=w.message, rate_hz=w.rate_hz, via="interval")
-        return True
+        return "accepted"
 
     async def _request_data_stream(self, group: int, rate_hz: float) -> None:
         """REQUEST_DATA_STREAM: no acknowledgement exists; the next checks see if it worked."""

@@ -56,14 +56,6 @@ PX4_ONBOARD_HZ: dict[int, float] = {
 position for an offboard controller."""
 
 
-def group_of(msg_id: int) -> int | None:
-    """The REQUEST_DATA_STREAM group ``msg_id`` belongs to on ArduPilot, or None."""
-    for group, members in ARDUPILOT_GROUPS.items():
-        if msg_id in members:
-            return group
-    return None
-
-
 def boot_rates_hz(profile: Profile, lab_rates: dict[int, float]) -> dict[int, float]:
     """Each stream's rate from boot in ``profile``; ``lab_rates`` is the flavour's lab table."""
     heartbeat = mav2.MAVLINK_MSG_ID_HEARTBEAT
