@@ -40,7 +40,9 @@ async def test_demo_passes_with_one_alert_near_the_person(model: str, tmp_path: 
 
 
 async def test_webhook_503_then_200_delivers_once(model: str, tmp_path: Path) -> None:
-    faults = DemoFaults(webhook_503_s=20.0)  # the alert is raised ~12 s in (after the flight out)
+    # the alert is raised ~12 s in (after the flight out; the ardupilot profile streams only
+    # once sard has asked): the webhook answers 503 until it is
+    faults = DemoFaults(webhook_503_s=20.0)
     summary = await run_demo(
         workdir=tmp_path, scale=0.5, deadline_s=60, base=base(model), faults=faults
     )
