@@ -9,7 +9,6 @@ from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav2
 
 from sard.service.health import link_quality
-from sard.telemetry.hub import LinkState
 from sard.telemetry.seqloss import (
     LATE_WINDOW,
     OWN_SOURCE,
@@ -17,6 +16,7 @@ from sard.telemetry.seqloss import (
     SequenceLoss,
     frame_headers,
 )
+from sard.telemetry.state import LinkState
 from sard.telemetry.udplink import LinkCounters
 
 

@@ -26,7 +26,8 @@ from mavsdk.asyncio.plugins.mission_raw.mission_raw import MissionRawAsync
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem, MissionRawError
 
-from sard.telemetry.hub import LinkDown, TelemetryHub
+from sard.telemetry.hub import TelemetryHub
+from sard.telemetry.state import LinkDown
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_DO_SET_ROI_LOCATION = 195

@@ -25,7 +25,8 @@ from mavsdk.asyncio.plugins.server_utility.server_utility import ServerUtilityAs
 from sard.config.link import MavlinkConfig
 from sard.mavlink.marking import MarkOutcome, mark_roi, mark_waypoint
 from sard.mavlink.statustext import RateLimiter, clean, person_text, severity
-from sard.telemetry.hub import LinkDown, TelemetryHub
+from sard.telemetry.hub import TelemetryHub
+from sard.telemetry.state import LinkDown
 
 log = structlog.get_logger("sard.mavlink")
 

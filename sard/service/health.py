@@ -11,7 +11,7 @@ from collections.abc import Iterable
 
 from sard.camera import CameraState
 from sard.health import Check, HealthReport
-from sard.telemetry.hub import LinkState
+from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
 
 HIGH_LOSS = 0.5

@@ -22,7 +22,6 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
-from dataclasses import asdict, dataclass
 from typing import Any, TypeVar
 
 import structlog
@@ -38,7 +37,7 @@ from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAs
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
 from sard.config.link import TelemetryConfig
-from sard.errors import RuntimeFailure, UsageError
+from sard.errors import UsageError
 from sard.telemetry.buffer import (
     GpsSample,
     Pose,
@@ -48,9 +47,10 @@ from sard.telemetry.buffer import (
     quat_from_euler_deg,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
-from sard.telemetry.seqloss import LossStats, SequenceLoss
+from sard.telemetry.seqloss import SequenceLoss
+from sard.telemetry.state import LinkDown, LinkState, StreamState
 from sard.telemetry.streams import StreamKeeper, wanted_streams
-from sard.telemetry.udplink import LinkCounters, UdpLink, is_udp, open_udp_link
+from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
@@ -63,61 +63,6 @@ the quaternion only by SET_MESSAGE_INTERVAL, and MAVSDK derives none from ATTITU
 STREAM_GRACE_S = 1.2
 """After a (re)connection, watch what streams unasked this long before asking for anything:
 a stream already faster than sard needs (PX4 onboard) is left alone."""
-
-
-class LinkDown(RuntimeFailure):
-    """No autopilot is connected (yet, or any more)."""
-
-
-@dataclass(frozen=True, slots=True)
-class StreamState:
-    count: int
-    rejected: int
-    age_s: float | None
-    """Seconds since the newest sample; ``None`` before the first."""
-    rate_hz: float
-
-
-@dataclass(frozen=True, slots=True)
-class LinkState:
-    """A snapshot for health and metrics (`TelemetryHub.state`)."""
-
-    url: str
-    connected: bool
-    fresh: bool
-    """Every stream a pose needs has a sample within ``staleness_s`` of now (GPS_RAW_INT's
-    fix report: within ``gps_staleness_s``)."""
-    connects: int
-    """Times the autopilot (re)appeared; > 1 means the link dropped and came back."""
-    since_change_s: float | None
-    streams: dict[str, StreamState]
-    armed: bool | None
-    in_air: bool | None
-    flight_mode: str | None
-    fix_type: int | None
-    satellites: int | None
-    home: tuple[float, float, float] | None
-    """Home lat, lon (deg), AMSL altitude (m)."""
-    heading_deg: float | None
-    loss: LossStats | None = None
-    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off or
-    on a link sard does not own the socket of (TCP, serial)."""
-    socket: LinkCounters | None = None
-    """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
-    stale: tuple[str, ...] = ()
-    """The pose streams that are not arriving (none when `fresh`)."""
-
-    @property
-    def healthy(self) -> bool:
-        return self.connected and self.fresh
-
-    def as_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["healthy"] = self.healthy
-        if self.loss is not None:
-            d["loss"]["loss"] = self.loss.loss
-            d["loss"]["window_loss"] = self.loss.window_loss
-        return d
 
 
 class TelemetryHub:

@@ -1,0 +1,66 @@
+"""What the link looks like from outside: the snapshot `TelemetryHub.state` hands to health,
+metrics and the CLI, and the error a command on a down link raises."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from sard.errors import RuntimeFailure
+from sard.telemetry.seqloss import LossStats
+from sard.telemetry.udplink import LinkCounters
+
+
+class LinkDown(RuntimeFailure):
+    """No autopilot is connected (yet, or any more)."""
+
+
+@dataclass(frozen=True, slots=True)
+class StreamState:
+    count: int
+    rejected: int
+    age_s: float | None
+    """Seconds since the newest sample; ``None`` before the first."""
+    rate_hz: float
+
+
+@dataclass(frozen=True, slots=True)
+class LinkState:
+    """A snapshot for health and metrics (`TelemetryHub.state`)."""
+
+    url: str
+    connected: bool
+    fresh: bool
+    """Every stream a pose needs has a sample within ``staleness_s`` of now (GPS_RAW_INT's
+    fix report: within ``gps_staleness_s``)."""
+    connects: int
+    """Times the autopilot (re)appeared; > 1 means the link dropped and came back."""
+    since_change_s: float | None
+    streams: dict[str, StreamState]
+    armed: bool | None
+    in_air: bool | None
+    flight_mode: str | None
+    fix_type: int | None
+    satellites: int | None
+    home: tuple[float, float, float] | None
+    """Home lat, lon (deg), AMSL altitude (m)."""
+    heading_deg: float | None
+    loss: LossStats | None = None
+    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off or
+    on a link sard does not own the socket of (TCP, serial)."""
+    socket: LinkCounters | None = None
+    """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
+    stale: tuple[str, ...] = ()
+    """The pose streams that are not arriving (none when `fresh`)."""
+
+    @property
+    def healthy(self) -> bool:
+        return self.connected and self.fresh
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["healthy"] = self.healthy
+        if self.loss is not None:
+            d["loss"]["loss"] = self.loss.loss
+            d["loss"]["window_loss"] = self.loss.window_loss
+        return d
