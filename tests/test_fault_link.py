@@ -59,11 +59,11 @@ async def test_blackholed_relay_is_stale_then_resumes(
             await asyncio.sleep(max(0.0, 5.0 - (time.monotonic() - t0)))
             resumed_s = await wait_for(lambda: hub.state().healthy, 2.0, "resumed")
             await wait_for(lambda: _pose(hub), 1.0, "a pose", retry_on=(PoseUnavailable,))
-            # a moment ago, once every stream has a sample after it (GPS_RAW_INT may come last:
-            # until then the newest GPS report is from before the black hole, 5 s away)
+            # the pose a moment ago needs a GPS report from before that moment and after the
+            # black hole; GPS_RAW_INT (1 Hz or so) can be the last stream back, so wait for one
+            await wait_for(lambda: hub.pose_at(time.monotonic() - 0.15), 3.0,
+                           "the pose a moment ago", retry_on=(PoseUnavailable,))  # fmt: skip
             now = time.monotonic() - 0.15
-            await wait_for(lambda: hub.pose_at(now), 2.0, "the pose a moment ago",
-                           retry_on=(PoseUnavailable,))  # fmt: skip
             got, truth = hub.pose_at(now), fake.true_pose(now)
             zero = np.zeros((2, 2))
             err_m = ground_distance_m(
