@@ -129,3 +129,11 @@ def test_every_field_is_described() -> None:
         assert isinstance(section, type)
         for key, field in section.model_fields.items():
             assert field.description, f"{name}.{key} has no description"
+
+
+@pytest.mark.parametrize(
+    "url", ["serial:///dev/ttyAMA0", "serial://:921600", "serial:///dev/ttyS0:fast"]
+)
+def test_a_serial_link_needs_device_and_baud(url: str) -> None:
+    with pytest.raises(ConfigError, match=r"expected serial:///dev/DEVICE:BAUD"):
+        parse_config({"telemetry": {"connect": url}})

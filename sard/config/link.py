@@ -40,7 +40,11 @@ class TelemetryConfig(Section):
                 "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout:// "
                 "or serial:///dev/DEVICE:BAUD"
             )
-        if not url.startswith("serial://"):
+        if url.startswith("serial://"):
+            device, _, baud = url.removeprefix("serial://").rpartition(":")
+            if not device or not baud.isdigit():
+                raise ValueError(f"{url}: expected serial:///dev/DEVICE:BAUD")
+        else:
             parts = urlsplit(url)
             try:
                 port = parts.port

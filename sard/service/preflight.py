@@ -123,11 +123,9 @@ def _camera(config: SardConfig, error: Say, warn: Say) -> None:
 def _link(config: SardConfig, error: Say, warn: Say) -> None:
     url = config.telemetry.connect
     key = "telemetry.connect"
-    if url.startswith("serial://"):
-        device, _, baud = url.removeprefix("serial://").rpartition(":")
-        if not device or not baud.isdigit():
-            error(f"{key}: {url}: expected serial:///dev/DEVICE:BAUD")
-        elif not Path(device).exists():
+    if url.startswith("serial://"):  # its DEVICE:BAUD form is the config's to check
+        device = url.removeprefix("serial://").rpartition(":")[0]
+        if not Path(device).exists():
             warn(f"{key}: {device} is not present (yet): sard waits for the autopilot")
         return
     try:
