@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         emit_error(f"warning: {w}")
     if len(flight.warnings) > 20:
         emit_error(f"warning: … {len(flight.warnings) - 20} more bad telemetry lines")
-    detector = Detector.from_config(cfg.detect)
+    detector = Detector.from_config(cfg.detect, frame_size=(info.width, info.height))
     out = args.out or Path(f"replay-{args.video.stem}")
     total = info.frames or None
     tqdm.monitor_interval = 0  # no tqdm monitor thread: the replay owns every thread it starts

@@ -125,10 +125,12 @@ class Detector:
         settings: Settings | None = None,
         providers: Sequence[str] = DEFAULT_PROVIDERS,
         warm_up: bool = True,
+        frame_size: tuple[int, int] | None = None,
     ) -> Detector:
-        """Open ``path`` on ``providers`` (`sard.detect.session`) and warm it up; every failure
-        is a one-line `ModelError`. ``warm_up=False`` only opens it (manifest, providers,
-        input size): what `sard check` asks of a model without running it."""
+        """Open ``path`` on ``providers`` (`sard.detect.session`) and warm it up at the input
+        shapes frames of ``frame_size`` = (width, height) will have (default: the square);
+        every failure is a one-line `ModelError`. ``warm_up=False`` only opens it (manifest,
+        providers, input size): what `sard check` asks of a model without running it."""
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: no such model file")
@@ -149,7 +151,7 @@ class Detector:
                   free, uint8, opened.output_transposed)  # fmt: skip
         if not warm_up:
             return det
-        det._warm_up()
+        det._warm_up(frame_size)
         log.info(
             "detector_loaded",
             model=str(path),
@@ -164,7 +166,14 @@ class Detector:
         return det
 
     @classmethod
-    def from_config(cls, cfg: DetectConfig, kind: str = "rgb", *, warm_up: bool = True) -> Detector:
+    def from_config(
+        cls,
+        cfg: DetectConfig,
+        kind: str = "rgb",
+        *,
+        warm_up: bool = True,
+        frame_size: tuple[int, int] | None = None,
+    ) -> Detector:
         """The detector the `[detect]` section describes (model via `resolve_model`, whose
         last resort is the project's model for the camera ``kind``)."""
         return cls.load(
@@ -175,6 +184,7 @@ class Detector:
             settings=Settings.from_config(cfg),
             providers=cfg.providers,
             warm_up=warm_up,
+            frame_size=frame_size,
         )
 
     def blank(self, shape: tuple[int, int] | None = None) -> InputArray:
@@ -185,18 +195,32 @@ class Detector:
             return np.zeros((1, in_h, in_w, 3), np.uint8)
         return np.zeros((1, 3, in_h, in_w), np.float32)
 
-    def _warm_up(self) -> None:
-        blob = self.blank()
-        try:
-            out = self.run(blob)
-        except ModelError:
-            raise
-        except Exception as err:
-            reason = str(err).strip().splitlines()[0][:200]
-            raise ModelError(
-                f"{self.path}: input size {self.input_size} refused by the model: {reason}"
-            ) from err
-        self.decode(out, 2.0)  # checks the output layout against the head and classes
+    def warm_shapes(self, frame_size: tuple[int, int] | None) -> list[tuple[int, int]]:
+        """The distinct input shapes of a frame of ``frame_size``'s passes (the full frame and
+        a fixed grid's tiles; ``auto`` tiling decides in flight), the square without a size.
+        ONNX Runtime plans and allocates per shape: a warm-up at the square leaves that work
+        to the first rectangular frame."""
+        if frame_size is None:
+            return [(self.input_size, self.input_size)]
+        width, height = frame_size
+        s = self.settings
+        tp = plan(s.tiling, width, height, self.input_size, overlap=s.tile_overlap,
+                  full_frame=s.full_frame_pass, max_tiles=s.max_tiles)  # fmt: skip
+        windows = [(0, 0, width, height), *tp.tiles]
+        return list(dict.fromkeys(self.input_shape(x1 - x0, y1 - y0) for x0, y0, x1, y1 in windows))
+
+    def _warm_up(self, frame_size: tuple[int, int] | None = None) -> None:
+        for shape in self.warm_shapes(frame_size):
+            try:
+                out = self.run(self.blank(shape))
+            except ModelError:
+                raise
+            except Exception as err:
+                reason = str(err).strip().splitlines()[0][:200]
+                raise ModelError(
+                    f"{self.path}: input {shape[0]}x{shape[1]} refused by the model: {reason}"
+                ) from err
+            self.decode(out, 2.0, shape)  # checks the output layout against the head, classes
 
     @property
     def manifest_dict(self) -> dict[str, Any]:

@@ -5,7 +5,9 @@ are chosen in one place (`detect.providers`: CUDA or TensorRT on a Jetson, an NP
 the CPU by default). `open_model` reads the graph once and, in memory, drops the final transpose
 of a ``[1, N, 5+nc]`` head (`sard.detect.graph_output`) and, if asked, prepends the uint8 NHWC
 input (`sard.detect.graph_input`); a graph that cannot be adapted is opened as the file is (the
-reason is logged). Every failure is a one-line `ModelError`.
+reason is logged). A model that needs no adaptation (sard's own: a YOLOv8/11 head, float input)
+is read by ONNX Runtime alone: the `onnx` package (~0.9 s to import) is not loaded at all.
+Every failure is a one-line `ModelError`.
 """
 
 from __future__ import annotations
@@ -13,15 +15,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import onnx
 import onnxruntime as ort
 import structlog
 
 from sard.config.detect import DEFAULT_PROVIDERS
-from sard.detect import graph_input, graph_output
-from sard.detect.manifest import Manifest, find_manifest
+from sard.detect.manifest import Manifest, find_manifest, sidecar_paths
+
+if TYPE_CHECKING:
+    import onnx
 from sard.errors import ModelError
 
 log = structlog.get_logger("sard.detect")
@@ -87,8 +90,14 @@ class OpenedModel:
     output_transposed: bool
 
 
+_ADAPTED_HEADS = ("yolox", "yolov5")
+"""Heads whose final transpose `graph_output` drops."""
+
+
 def _read_graph(path: Path) -> onnx.ModelProto | None:
     """The model as a protobuf, or None where onnx cannot read it (ORT then says why)."""
+    import onnx
+
     try:
         return onnx.load(str(path))
     except Exception:  # DecodeError, OSError, ValueError…: reported by the session's load
@@ -107,16 +116,46 @@ def open_model(
     """The session on ``path``, read once and adapted in memory (see the module doc); the
     manifest is ``explicit`` or found by `find_manifest` (``digest`` picks a built-in one)."""
     check_providers(providers)
+    known: tuple[Manifest, str] | None = None
+    if explicit is not None or any(side.is_file() for side in sidecar_paths(path)):
+        known = find_manifest(path, {}, digest, explicit)  # these win over the metadata
+    if not uint8 and (known is None or known[0].head not in _ADAPTED_HEADS):
+        # nothing to adapt, or nothing known before the file's own metadata is read: ONNX
+        # Runtime reads the file; only a head that turns out to need adapting reads it again
+        session = file_session(path, opts, providers)
+        if known is None:
+            meta = dict(session.get_modelmeta().custom_metadata_map)
+            known = find_manifest(path, meta, digest, explicit)
+        if known[0].head not in _ADAPTED_HEADS:
+            return OpenedModel(session, known[0], known[1], False, False)
+        del session
+    return _adapted(path, opts, digest=digest, explicit=explicit, uint8=uint8,
+                    providers=providers, known=known)  # fmt: skip
+
+
+def _adapted(
+    path: Path,
+    opts: ort.SessionOptions,
+    *,
+    digest: str,
+    explicit: Path | None,
+    uint8: bool,
+    providers: Sequence[str],
+    known: tuple[Manifest, str] | None,
+) -> OpenedModel:
+    """`open_model` for a graph to adapt: read with onnx, changed in memory, opened from bytes."""
+    from sard.detect import graph_input, graph_output
+
     model = _read_graph(path)
     if model is None:  # onnx cannot parse it: ONNX Runtime's own load says why
         session = file_session(path, opts, providers)
         meta = dict(session.get_modelmeta().custom_metadata_map)
-        man, source = find_manifest(path, meta, digest, explicit)
+        man, source = known or find_manifest(path, meta, digest, explicit)
         return OpenedModel(session, man, source, False, False)
     meta = {p.key: p.value for p in model.metadata_props}
-    man, source = find_manifest(path, meta, digest, explicit)
+    man, source = known or find_manifest(path, meta, digest, explicit)
     transposed = False
-    if man.head in ("yolox", "yolov5"):
+    if man.head in _ADAPTED_HEADS:
         reason = graph_output.drop_final_transpose(model)
         transposed = reason is None
         if reason is not None:

@@ -19,7 +19,6 @@ import sys
 from pathlib import Path
 from urllib.parse import urlparse
 
-import aiohttp
 from tqdm import tqdm
 
 from sard.detect.manifest import sha256_file, sidecar_paths
@@ -148,6 +147,8 @@ async def download(
     The server's answer to ``Range`` decides: 206 appends, 200 restarts from zero, 416 means
     the part is already complete. The file gets its final name only after the hash matches.
     """
+    import aiohttp  # here: resolving a model (every run) needs no HTTP client
+
     name = _model_name(Path(urlparse(url).path).name, url)
     # every file operation on a thread: the loop also runs the transfer (and maybe more)
     target, have = await asyncio.to_thread(_resume_point, name, dest_dir)

@@ -6,16 +6,25 @@ from __future__ import annotations
 import html
 import math
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import pymap3d
-from matplotlib.patches import Circle
 
 from sard.replay.run import ReplayResult, nearest_error_m
+
+
+def _pyplot() -> tuple[ModuleType, Any]:
+    """matplotlib's pyplot on the Agg backend and its `Circle`, imported when a report is
+    drawn (~0.9 s): whatever imports this module without drawing does not pay for it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    return plt, Circle
 
 
 def _local(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:
@@ -24,6 +33,7 @@ def _local(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, flo
 
 
 def _figure_map(res: ReplayResult, path: Path, lat0: float, lon0: float) -> None:
+    plt, circle = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 7.5), dpi=100)
     if res.path:
         pts = np.array([_local(la, lo, lat0, lon0) for _, la, lo in res.path])
@@ -37,7 +47,7 @@ def _figure_map(res: ReplayResult, path: Path, lat0: float, lon0: float) -> None
         c = colour[r["track"]]
         ax.plot(e, n, ".", color=c, ms=3)
         if math.isfinite(r["sigma_m"]):
-            ax.add_patch(Circle((e, n), r["sigma_m"], fill=False, color=c, lw=0.4, alpha=0.35))
+            ax.add_patch(circle((e, n), r["sigma_m"], fill=False, color=c, lw=0.4, alpha=0.35))
     for t in res.confirmed:
         p = t.position
         if p is None:
@@ -46,7 +56,7 @@ def _figure_map(res: ReplayResult, path: Path, lat0: float, lon0: float) -> None
         c = colour.get(t.track_id, (0.0, 0.0, 0.0, 1.0))
         ax.plot(e, n, "*", color=c, ms=14, mec="k", label=f"track {t.track_id} (fused)")
         if math.isfinite(p.sigma_m):
-            ax.add_patch(Circle((e, n), p.sigma_m, fill=False, color=c, lw=1.5))
+            ax.add_patch(circle((e, n), p.sigma_m, fill=False, color=c, lw=1.5))
     for i, (la, lo) in enumerate(res.truth):
         e, n = _local(la, lo, lat0, lon0)
         ax.plot(e, n, "x", color="green", ms=12, mew=2.5, label="truth" if i == 0 else None)
@@ -62,6 +72,7 @@ def _figure_map(res: ReplayResult, path: Path, lat0: float, lon0: float) -> None
 
 
 def _figure_errors(res: ReplayResult, frame_png: Path, track_png: Path) -> None:
+    plt, _ = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.5), dpi=100)
     cmap = plt.get_cmap("tab10")
     tracks = sorted({r["track"] for r in res.fix_rows})

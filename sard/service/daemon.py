@@ -43,7 +43,7 @@ from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
-from sard.track import GroundPoint, Track
+from sard.track import GroundPoint, Track, preload_solver
 
 log = structlog.get_logger("sard.service")
 
@@ -170,7 +170,9 @@ class Service:
         self._alerts_factory = alerts_factory
         self._camera_factory = camera_factory or (lambda: open_source(config.camera))
         self._detector_factory = detector_factory or (
-            lambda d: Detector.from_config(d, kind=config.camera.kind)
+            lambda d: Detector.from_config(
+                d, kind=config.camera.kind, frame_size=(config.camera.width, config.camera.height)
+            )
         )
         self._stuck_inference_s = stuck_inference_s
         self._stop = asyncio.Event()
@@ -389,9 +391,14 @@ class Service:
                 self._ready.set()
                 self.notifier.ready(self._status_line())
                 log.info("service_ready")
+                # the tracker's solver for a contest of several people, loaded off the path
+                # to READY (a restart looks at its first frame ~0.4 s sooner)
+                await asyncio.to_thread(preload_solver)
             elif ready:
                 self.notifier.status(self._status_line())
-            await asyncio.sleep(1.0 if not ready else 5.0)
+            # before READY a short poll: the time from a restart to READY is what systemd,
+            # and the drone, wait for
+            await asyncio.sleep(0.1 if not ready else 5.0)
 
     async def _watchdog(self) -> None:
         """WATCHDOG=1 only after READY=1, and only while frames are being processed."""

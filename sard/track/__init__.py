@@ -10,6 +10,7 @@ from sard.track.tracker import (
     Tracker,
     ground_distance_m,
     iou,
+    preload_solver,
 )
 
 __all__ = [
@@ -22,4 +23,5 @@ __all__ = [
     "Tracker",
     "ground_distance_m",
     "iou",
+    "preload_solver",
 ]

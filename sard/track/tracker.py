@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
 
 from sard.config.track import TrackConfig
 
@@ -210,7 +209,27 @@ class Tracker:
                         candidates.append(dist / self._cfg.gate_m)
                 if candidates:
                     cost[ti, oi] = min(candidates)
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = _assign(cost)
         return [
             (int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < _INFEASIBLE
         ]
+
+
+def _assign(cost: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The minimum-cost assignment of rows to columns. One track or one detection — nearly
+    every frame of a search — is its row's (column's) cheapest entry; only a real contest of
+    several tracks and detections imports scipy's solver (its import costs ~0.4 s, not paid at
+    start-up: `sard.service` loads it in the background once the daemon is ready)."""
+    if cost.shape[0] == 1:
+        return np.zeros(1, np.intp), np.array([int(np.argmin(cost[0]))], np.intp)
+    if cost.shape[1] == 1:
+        return np.array([int(np.argmin(cost[:, 0]))], np.intp), np.zeros(1, np.intp)
+    from scipy.optimize import linear_sum_assignment
+
+    rows, cols = linear_sum_assignment(cost)
+    return rows, cols
+
+
+def preload_solver() -> None:
+    """Import the solver `_assign` needs for a contest (blocking: call it on a thread)."""
+    import scipy.optimize  # noqa: F401
