@@ -36,6 +36,8 @@ VARIANTS: dict[str, tuple[Mode, QuantOptions]] = {
     "int8-conv-qop": ("int8", QuantOptions(op_types=("Conv",), fmt="qoperator")),
     "int8-nosig": ("int8", QuantOptions(exclude_ops=("Sigmoid",))),
     "int8-ends": ("int8", QuantOptions(exclude_ends=True)),
+    "int8-fsilu": ("int8", QuantOptions(float_silu=True)),
+    "int8-fsilu-pt": ("int8", QuantOptions(float_silu=True, per_channel=False)),
     "w8a16": ("w8a16", QuantOptions()),
 }
 

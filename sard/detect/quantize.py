@@ -62,6 +62,10 @@ class QuantOptions:
     """Only quantize these op types (None = onnxruntime's defaults)."""
     exclude_ends: bool = False
     """Also keep float the stem (first) Conv and the convs that feed the tail directly."""
+    float_silu: bool = False
+    """Keep every SiLU (``Mul(x, Sigmoid(x))``) float: ONNX Runtime then fuses it into one
+    float kernel between the int8 convolutions' DequantizeLinear and QuantizeLinear, instead
+    of two unfused int8 passes (`QLinearSigmoid` + `QLinearMul`)."""
 
 
 def calibration_images(directory: Path, limit: int) -> list[Path]:
@@ -130,6 +134,21 @@ def tail_nodes(model: onnx.ModelProto) -> list[str]:
             for j in consumers.get(out, [])
         )
     return [n.name for i, n in enumerate(nodes) if not reaches_conv[i] and not _learned(n, fixed)]
+
+
+def silu_nodes(model: onnx.ModelProto) -> list[str]:
+    """Names of the Sigmoid and Mul nodes of every SiLU, ``Mul(x, Sigmoid(x))``."""
+    producer = {out: n for n in model.graph.node for out in n.output}
+    names: list[str] = []
+    for node in model.graph.node:
+        if node.op_type != "Mul" or len(node.input) != 2:
+            continue
+        for x, y in (node.input, node.input[::-1]):
+            sig = producer.get(y)
+            if sig is not None and sig.op_type == "Sigmoid" and sig.input[0] == x:
+                names += [sig.name, node.name]
+                break
+    return names
 
 
 def end_convs(model: onnx.ModelProto, tail: set[str]) -> list[str]:
@@ -238,6 +257,8 @@ def quantize(
         exclude += [n.name for n in prepped.graph.node if n.op_type in opts.exclude_ops]
         if opts.exclude_ends:
             exclude += end_convs(prepped, set(tail_nodes(prepped)))
+        if opts.float_silu:
+            exclude += silu_nodes(prepped)
         input_name = manifest.input_name or prepped.graph.input[0].name
         reader = _Reader(images, manifest, size, input_name)
         quantize_static(
