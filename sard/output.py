@@ -39,18 +39,24 @@ def emit_progress(text: str, *, end: str = "\n") -> None:
     print(text, end=end, file=sys.stderr, flush=True)
 
 
+COORDINATE_COLUMNS = frozenset({"lat", "lon", "lat_deg", "lon_deg"})
+"""Columns printed to 7 decimals (~1 cm): at 3 (~100 m) a fix is useless to a search team."""
+
+
 def emit_table(
     rows: Sequence[Mapping[str, Any]],
     columns: Sequence[str] | None = None,
     *,
     stream: TextIO | None = None,
 ) -> None:
-    """Write ``rows`` as an aligned plain-text table (floats to 3 decimals)."""
+    """Write ``rows`` as an aligned plain-text table (floats to 3 decimals; latitude and
+    longitude columns, `COORDINATE_COLUMNS`, to 7)."""
     if not rows:
         emit_line("(no rows)", stream=stream)
         return
     cols = list(columns or rows[0].keys())
-    cells = [[_cell(row.get(c)) for c in cols] for row in rows]
+    places = [7 if c in COORDINATE_COLUMNS else 3 for c in cols]
+    cells = [[_cell(row.get(c), n) for c, n in zip(cols, places, strict=True)] for row in rows]
     widths = [max(len(c), *(len(r[i]) for r in cells)) for i, c in enumerate(cols)]
     emit_line("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)), stream=stream)
     emit_line("  ".join("-" * w for w in widths), stream=stream)
@@ -58,11 +64,11 @@ def emit_table(
         emit_line("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)), stream=stream)
 
 
-def _cell(value: Any) -> str:
+def _cell(value: Any, places: int) -> str:
     if value is None:
         return "-"
     if isinstance(value, float):
-        return f"{value:.3f}"
+        return f"{value:.{places}f}"
     return str(value)
 
 

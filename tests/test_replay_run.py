@@ -95,6 +95,23 @@ def test_replay_from_a_csv_log_agrees(
     assert track["error_m"] < 1.0
 
 
+def test_the_console_table_gives_positions_to_the_centimetre(
+    clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """Issue 16: the table rounded lat/lon to 3 decimals (~100 m): a search team walks there."""
+    video, srt = str(clip["video"]), str(clip["srt"])
+    code = main(["replay", "--model", str(MODEL), "--no-progress", "--video", video, "--srt", srt,
+                 "--truth", clip["truth"], "--out", str(tmp_path), "--no-annotate"])  # fmt: skip
+    out = capsys.readouterr().out.splitlines()
+    assert code == 0
+    header = out[1].split()
+    (row,) = [line.split() for line in out[3:] if line and line.split()[0].isdigit()]
+    lat, lon = row[header.index("lat")], row[header.index("lon")]
+    assert len(lat.split(".")[1]) == 7 and len(lon.split(".")[1]) == 7, (lat, lon)
+    true_lat, true_lon = (float(v) for v in clip["truth"].split(","))
+    assert abs(float(lat) - true_lat) < 2e-5 and abs(float(lon) - true_lon) < 2e-5
+
+
 def test_bad_inputs_exit_2_with_one_line(
     clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
