@@ -98,3 +98,23 @@ def test_cli_quantize_converts_opset11(tmp_path: Path, calib: Path,
     assert code == 0, capsys.readouterr().err
     opset = {o.domain: o.version for o in onnx.load(str(out)).opset_import}
     assert opset[""] >= 13
+
+
+def test_cli_quantize_checks_its_output_before_any_work(
+    tmp_path: Path, calib: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: `--out q/x.onnx` with no `q/` calibrated for 7 s, then "internal error:
+    FileNotFoundError"; now one line, exit 2, and nothing written."""
+    src = constant_head_model(tmp_path / "m.onnx", ROWS, manifest=tiny_manifest())
+    before = sorted(tmp_path.iterdir())
+    for out, why in (
+        (tmp_path / "q" / "x.onnx", f"no such folder {tmp_path / 'q'}"),
+        (src, "is the input model"),
+        (tmp_path / "x.json", "must end in .onnx"),
+        (calib, "must end in .onnx"),
+    ):
+        code = main(["model", "quantize", str(src), "--mode", "int8", "--calib", str(calib),
+                     "--out", str(out)])  # fmt: skip
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and why in err[0], (out, err)
+    assert sorted(tmp_path.iterdir()) == before

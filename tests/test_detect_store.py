@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -12,8 +13,19 @@ from aiohttp import web
 
 import sard.detect.store as store_module
 from sard.cli.main import main
-from sard.detect.store import DEFAULT_MODEL, download, install_file, resolve_model, store_dir
+from sard.detect.store import (
+    BUNDLED_MODELS,
+    DEFAULT_MODEL,
+    download,
+    install_file,
+    resolve_model,
+    store_dir,
+)
+from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.errors import ModelError
+
+RGB_MODEL = BUNDLED_MODELS["rgb"]
+ROWS = [[32, 32, 16, 16, 0.9, 0.8, 0.1]]
 
 PAYLOAD = bytes(range(256)) * 4096  # 1 MiB
 SHA = hashlib.sha256(PAYLOAD).hexdigest()
@@ -164,3 +176,59 @@ def test_a_url_that_names_no_model_file_is_refused_before_anything_is_written(
     err = capsys.readouterr().err
     assert code == 2 and "names no model file" in err and len(err.strip().splitlines()) == 1
     assert not store.exists() or not list(store.iterdir())
+
+
+def test_a_store_name_resolves_with_or_without_onnx_and_a_path_is_no_such_file(
+    clean_env: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: `--model yolox_nano_coco_dyn` (a store name without `.onnx`) and
+    `--model /nonexistent.onnx` both said "download YOLOX…"."""
+    store = store_dir()
+    store.mkdir(parents=True)
+    model = constant_head_model(store / "yolox_nano_coco_dyn.onnx", ROWS, manifest=tiny_manifest())
+    assert resolve_model("yolox_nano_coco_dyn") == model
+    assert resolve_model("yolox_nano_coco_dyn.onnx") == model
+    absent = clean_env / "nonexistent.onnx"
+    with pytest.raises(ModelError) as info:
+        resolve_model(str(absent))
+    assert str(info.value) == f"no such file: {absent}"
+    with pytest.raises(ModelError) as info:
+        resolve_model("other")
+    said = str(info.value)
+    assert "download" not in said and "yolox_nano_coco_dyn.onnx" in said and str(store) in said
+    # the CLI, the way `detect.model` resolves: a store name runs, a path that is not there
+    assert main(["model", "inspect", "yolox_nano_coco_dyn", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["path"] == str(model)
+    assert main(["detect", "x.png", "--model", str(absent)]) == 2
+    assert capsys.readouterr().err.strip() == f"sard: error: no such file: {absent}"
+
+
+def test_model_list_shows_store_and_project_models_and_the_default(
+    clean_env: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: there was no way to see which models a machine has and which one runs."""
+    store = store_dir()
+    store.mkdir(parents=True)
+    constant_head_model(store / "tiny.onnx", ROWS, manifest=tiny_manifest(licence="MIT"))
+    (store / "broken.onnx").write_bytes(b"not onnx")
+    monkeypatch.setattr(store_module, "BUNDLED_MODELS", {"rgb": RGB_MODEL})
+    assert main(["model", "list", "--json"]) == 0
+    rows = {r["name"]: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
+    assert set(rows) == {"tiny.onnx", "broken.onnx", RGB_MODEL.name}
+    tiny, broken, rgb = rows["tiny.onnx"], rows["broken.onnx"], rows[RGB_MODEL.name]
+    want = {"where": "store", "head": "yolov5", "input_size": 64, "licence": "MIT"}
+    assert {k: tiny[k] for k in want} == want
+    assert tiny["bytes"] == (store / "tiny.onnx").stat().st_size and not tiny["default"]
+    assert broken["error"] and broken["head"] is None
+    want = {"where": "project", "camera_kind": "rgb", "head": "ultralytics", "input_size": 960}
+    assert {k: rgb[k] for k in want} == want
+    assert rgb["licence"] == "AGPL-3.0" and rgb["card"].endswith(".md") and rgb["default"]
+    config = clean_env / "c.toml"
+    config.write_text('[detect]\nmodel = "tiny"\n')
+    assert main(["model", "list", "--config", str(config)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    header = out[0].split()
+    assert header[:3] == ["default", "name", "where"] and "licence" in header
+    (chosen,) = [line for line in out[2:] if line.startswith("*")]
+    assert "tiny.onnx" in chosen and "yolov5" in chosen and "MIT" in chosen
+    assert out[-1] == f"default (*): {store / 'tiny.onnx'}"

@@ -1,10 +1,15 @@
-"""`sard model inspect|install|quantize` (and `train`, when the training recipe is installed).
+"""`sard model list|inspect|install|quantize` (and `train`, when the training recipe is installed).
 
-- ``inspect PATH`` prints the manifest sard would use, where it came from, the hash, and the
+A MODEL is a path or the name of a store or project model, with or without ``.onnx`` (the
+rule `detect.model` follows).
+
+- ``list`` shows the store's and the project's models: size, head, input size, licence, and
+  which one `sard run` would load;
+- ``inspect MODEL`` prints the manifest sard would use, where it came from, the hash, and the
   model's inputs and outputs;
 - ``install PATH|URL --sha256 H`` copies or downloads (resumable) into the model store and
   refuses a file whose hash differs;
-- ``quantize IN --mode int8|w8a16 --calib DIR --out OUT`` (static QDQ, see docs/detection.md).
+- ``quantize MODEL --mode int8|w8a16 --calib DIR --out OUT`` (static QDQ, see docs/detection.md).
 """
 
 from __future__ import annotations
@@ -14,12 +19,14 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+from sard.cli.args import add_config, config_of
+from sard.detect.catalog import list_models
 from sard.detect.manifest import find_manifest, sha256_file
 from sard.detect.quantize import QuantOptions, quantize
 from sard.detect.session import file_session
-from sard.detect.store import download, install_file
+from sard.detect.store import download, install_file, resolve_model
 from sard.errors import EXIT_OK, ModelError, UsageError
-from sard.output import emit_json, emit_line
+from sard.output import emit_json, emit_line, emit_table, emit_warning
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -30,8 +37,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     msub = parser.add_subparsers(dest="model_command", metavar="ACTION", parser_class=type(parser))
+    p = msub.add_parser("list", help="the store's and the project's models, and the default")
+    add_config(p, "sard TOML config whose detect.model and camera.kind pick the default")
+    p.add_argument("--json", action="store_true", help="one JSON object per model")
+    p.set_defaults(handler=_list)
+
     p = msub.add_parser("inspect", help="print a model's manifest and tensors")
-    p.add_argument("path", help="ONNX model")
+    p.add_argument("path", metavar="MODEL", help="ONNX model: a path or a store/project name")
     p.add_argument("--manifest", help="manifest JSON to use instead of the found one")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_inspect)
@@ -49,7 +61,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(handler=_install)
 
     p = msub.add_parser("quantize", help="static int8 / w8a16 quantization")
-    p.add_argument("input", help="fp32 ONNX model")
+    p.add_argument("input", metavar="MODEL", help="fp32 ONNX model: a path or a store name")
     p.add_argument("--mode", choices=("int8", "w8a16"), required=True)
     p.add_argument("--calib", required=True, help="folder of calibration images (≥ 50)")
     p.add_argument("--out", required=True, help="output ONNX (a .json manifest is written too)")
@@ -74,13 +86,39 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _usage(args: argparse.Namespace) -> int:
-    raise UsageError("sard model: choose an action: inspect, install, quantize")
+    raise UsageError("sard model: choose an action: list, inspect, install, quantize")
+
+
+def _list(args: argparse.Namespace) -> int:
+    cfg = config_of(args)
+    try:
+        default: Path | None = resolve_model(cfg.detect.model, cfg.camera.kind)
+    except ModelError as err:
+        default = None
+        emit_warning(f"no default model: {err}")
+    entries = list_models(default)
+    if args.json:
+        for entry in entries:
+            emit_json(entry.to_json())
+        return EXIT_OK
+    rows = []
+    for e in entries:
+        m = e.manifest
+        size = f"{m.input_size}{' dyn' if m.dynamic else ''}" if m else None
+        rows.append({
+            "default": "*" if e.default else "", "name": e.path.name, "where": e.where,
+            "for": e.camera_kind, "MB": f"{e.bytes / 1e6:.1f}", "head": m.head if m else None,
+            "input": size, "licence": e.licence, "sha256": e.sha256[:12],
+            "note": e.error or (m.name if m else None),
+        })  # fmt: skip
+    emit_table(rows)
+    if default is not None:
+        emit_line(f"default (*): {default}")
+    return EXIT_OK
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    path = Path(args.path)
-    if not path.is_file():
-        raise ModelError(f"{path}: no such model file")
+    path = resolve_model(args.path)
     digest = sha256_file(path)
     session = file_session(path)
     meta = dict(session.get_modelmeta().custom_metadata_map)
@@ -133,7 +171,7 @@ def _install(args: argparse.Namespace) -> int:
 def _quantize(args: argparse.Namespace) -> int:
     opts = QuantOptions(per_channel=not args.per_tensor, fmt=args.format, method=args.method,
                         exclude_tail=not args.keep_tail)  # fmt: skip
-    src, out = Path(args.input), Path(args.out)
+    src, out = resolve_model(args.input), Path(args.out)
     manifest = quantize(src, out, args.mode, Path(args.calib), input_size=args.size,
                         n_calib=args.count, options=opts,
                         manifest_path=Path(args.manifest) if args.manifest else None)  # fmt: skip

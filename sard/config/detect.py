@@ -26,8 +26,9 @@ class DetectConfig(Section):
         None,
         max_length=4096,
         description="Path of the ONNX model (a `<model>.json` manifest beside it), or the name "
-        "of one in the model store; none = `$SARD_MODEL`, then the project's model for "
-        "`camera.kind` (a source checkout), then the model store.",
+        "of one in the model store or the project's `models/`, with or without `.onnx` (`sard "
+        "model list`); none = `$SARD_MODEL`, then the project's model for `camera.kind` (a "
+        "source checkout), then the model store.",
     )
     conf: float = Field(0.25, gt=0, le=1, description="Score threshold for a detection.")
     iou: float = Field(0.45, gt=0, le=1, description="IoU threshold of non-max suppression.")

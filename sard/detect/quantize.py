@@ -16,6 +16,7 @@ Calibration feeds real images through the detector's own letterbox.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -197,6 +198,26 @@ def _ensure_names(model: onnx.ModelProto) -> None:
             node.name = f"{node.op_type}_{i}"
 
 
+def check_output(src: Path, out: Path) -> None:
+    """Refuse an output that cannot be written before any work (calibration takes seconds to
+    minutes; a missing folder used to fail only at the end): ``out`` must be an ``.onnx`` file
+    in a writable folder that exists, and neither it nor its ``.json`` manifest the input."""
+    folder = out.parent
+    if out.suffix.lower() != ".onnx":
+        raise InputError(f"output {out}: must end in .onnx (its manifest is written beside it)")
+    if not folder.is_dir():
+        raise InputError(f"output {out}: no such folder {folder}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"output {out}: folder {folder} is not writable")
+    for target in (out, out.with_suffix(".json")):
+        if target.is_dir():
+            raise InputError(f"output {out}: {target} is a folder")
+        if target.exists() and src.exists() and os.path.samefile(target, src):
+            raise InputError(f"output {out}: {target} is the input model; name another file")
+        if target.exists() and not os.access(target, os.W_OK):
+            raise InputError(f"output {out}: {target} is not writable")
+
+
 def quantize(
     src: Path,
     out: Path,
@@ -212,6 +233,7 @@ def quantize(
     opts = options or QuantOptions()
     if not src.is_file():
         raise ModelError(f"{src}: no such model file")
+    check_output(src, out)
     try:
         model = onnx.load(str(src))
     except Exception as err:  # onnx raises DecodeError/ValueError on a damaged file

@@ -1,6 +1,7 @@
 """The model store and how a model path is resolved.
 
-Order: the configured value (a path, or a bare file name looked up in the store), then
+Order: the configured value (a path, or a bare name, with or without ``.onnx``, looked up in the
+store and then among the project's own models), then
 ``$SARD_MODEL``, then the project's own model for the camera kind (`BUNDLED_MODELS`, in a
 source checkout), then the store itself: ``$STATE_DIRECTORY/models`` under systemd, else
 ``$XDG_DATA_HOME/sard/models`` (default ``~/.local/share/sard/models``). ``install_model`` copies
@@ -62,12 +63,7 @@ def resolve_model(configured: str | None, kind: str = "rgb") -> Path:
     """The model file to load: config value, then ``$SARD_MODEL``, then the project's own model
     for this camera ``kind`` when the checkout has one, then the store."""
     if configured:
-        path = Path(configured).expanduser()
-        if path.is_file():
-            return path
-        if path.name == configured and (store_dir() / configured).is_file():
-            return store_dir() / configured
-        raise _missing(f"model {configured} not found")
+        return _named(configured)
     env = os.environ.get("SARD_MODEL")
     if env:
         path = Path(env).expanduser()
@@ -80,13 +76,40 @@ def resolve_model(configured: str | None, kind: str = "rgb") -> Path:
         return bundled
     if (store / DEFAULT_MODEL).is_file():
         return store / DEFAULT_MODEL
-    found = sorted(store.glob("*.onnx")) if store.is_dir() else []
+    found = store_models()
     if len(found) == 1:
         return found[0]
     if len(found) > 1:
         names = ", ".join(p.name for p in found)
         raise ModelError(f"several models in {store} ({names}): set detect.model or SARD_MODEL")
     raise _missing(f"no detector model in {store}")
+
+
+def _named(value: str) -> Path:
+    """A configured model: a file path, or the name of a store or project model with or without
+    its ``.onnx`` (``yolox_nano_coco_dyn``). A path that is not there is "no such file", not a
+    prompt to download the default model."""
+    path = Path(value).expanduser()
+    if path.is_file():
+        return path
+    if path.name != value:  # a path (it has a folder part): no store name to look up
+        raise ModelError(f"no such file: {path}")
+    names = (value,) if value.endswith(".onnx") else (value, f"{value}.onnx")
+    for known in (*(store_dir() / n for n in names), *BUNDLED_MODELS.values()):
+        if known.name in names and known.is_file():
+            return known
+    installed = ", ".join(p.name for p in store_models()) or "none"
+    raise ModelError(
+        f"model {value}: no such file here, nor in the model store {store_dir()} (installed: "
+        f"{installed}; see `sard model list`); install it with "
+        "`sard model install PATH|URL --sha256 H`"
+    )
+
+
+def store_models() -> list[Path]:
+    """The ``*.onnx`` files in the store, by name (none when it does not exist yet)."""
+    store = store_dir()
+    return sorted(store.glob("*.onnx")) if store.is_dir() else []
 
 
 def _verify(path: Path, sha256: str) -> None:
