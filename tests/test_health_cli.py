@@ -18,7 +18,8 @@ from sard.cli import health as health_cmd
 from sard.cli.main import main
 from sard.config import SardConfig, parse_config
 from sard.health import Check, HealthReport, Metrics, serve_health
-from sard.health.standalone import standalone_report
+from sard.health.addr import advertised, read_addr, write_addr
+from sard.health.standalone import check_camera, standalone_report
 from sitl.autopilot import FakeAutopilot, free_udp_port
 
 
@@ -126,6 +127,61 @@ def test_without_config_the_deployed_config_names_the_port(
 
     assert asyncio.run(scenario()) == 0
     assert capsys.readouterr().out.strip().endswith("status: ok")
+
+
+def test_without_config_the_running_daemon_s_state_dir_names_its_address(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 16: `sard health` without `--config` asked 8787 while the daemon listened on the
+    port it bound; the daemon tells it now through `health.addr` in its state directory."""
+    monkeypatch.setattr(health_cmd, "DEFAULT_CONFIG", tmp_path / "absent.toml")
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))  # this user's: nothing there
+    state = tmp_path / "state"  # the unit's StateDirectory, as `sudo sard health` reads it
+    state.mkdir()
+    monkeypatch.setattr(health_cmd, "UNIT_STATE_DIR", state)
+    report = HealthReport((Check.ok("camera"),))
+
+    async def scenario() -> int:
+        async with (
+            serve_health(lambda: report, Metrics(), "127.0.0.1", 0) as port,
+            advertised(state, "127.0.0.1", port),
+        ):
+            assert read_addr(state) == ("127.0.0.1", port)
+            return await asyncio.to_thread(main, ["health"])
+
+    assert asyncio.run(scenario()) == 0
+    assert capsys.readouterr().out.strip().endswith("status: ok")
+    assert not (state / "health.addr").exists()  # removed when the daemon stops
+    stale = free_tcp_port()  # a daemon killed -9 leaves its file: nobody answers there
+    write_addr(state, "127.0.0.1", stale)
+    assert main(["health", "--json", "--timeout", "2"]) == 3
+    [check] = json.loads(capsys.readouterr().out)["checks"]
+    assert check["reason"] == (
+        f"no daemon answering on 127.0.0.1:{stale} (port from {state / 'health.addr'}; "
+        "--config FILE names another)"
+    )
+    for junk in ("10.0.0.1:80\n", "127.0.0.1:0\n", "127.0.0.1\n", "x" * 500):
+        (state / "health.addr").write_text(junk)
+        assert read_addr(state) is None, junk  # never trusted to name another host
+
+
+async def test_standalone_reports_an_absent_camera_device_at_once(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Issue 16: `--standalone` waited 10 s for a frame from a /dev/video device that is not
+    there (preflight already warned): a stat says so at once, no reader is started."""
+    started: list[str] = []
+
+    def reader(cfg: object) -> None:
+        started.append("reader")
+        raise AssertionError("a camera reader was started for an absent device")
+
+    monkeypatch.setattr("sard.health.standalone.open_source", reader)
+    check = await check_camera(parse_config({"camera": {"source": "/dev/video97"}}))
+    assert check.level == "failed"
+    assert check.reason == "/dev/video97: no such device (not plugged in?)"
+    assert started == []
 
 
 def test_standalone_says_what_run_would_refuse_and_shows_its_progress(

@@ -81,6 +81,9 @@ async def test_ready_health_watchdog_and_graceful_stop(
         try:
             ready = await next_message(notify_socket, within_s=30)
             assert ready.startswith("READY=1\nSTATUS=")
+            # where `sard health` finds the port it bound (issue 16), until the clean stop
+            advertised = tmp_path / "state" / "health.addr"
+            assert advertised.read_text() == f"127.0.0.1:{service.health_port}\n"
             async with (
                 aiohttp.ClientSession() as http,
                 http.get(f"http://127.0.0.1:{service.health_port}/healthz") as resp,
@@ -105,6 +108,7 @@ async def test_ready_health_watchdog_and_graceful_stop(
         finally:
             service.stop()
             await asyncio.wait_for(task, timeout=10)
+        assert not advertised.exists()
         stop_messages: list[str] = []
         while not any(m.startswith("STOPPING=1") for m in stop_messages):
             stop_messages.append(await next_message(notify_socket, within_s=2))

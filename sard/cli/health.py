@@ -1,7 +1,9 @@
 """`sard health` — ask the running daemon (127.0.0.1), or check everything here with --standalone.
 
 Without ``--config`` the daemon's config is the deployed one, /etc/sard/sard.toml (docs/deploy.md),
-when it exists, else the built-in defaults: the port asked is the one the daemon listens on.
+when it exists, else the built-in defaults. The address asked is the one a running daemon wrote
+to ``health.addr`` in that config's state directory (the port it really bound), else the
+config's ``[health]`` port.
 Exit 0 healthy (degraded counts as healthy, with its reason shown), 3 unhealthy, 2 bad config.
 """
 
@@ -15,9 +17,11 @@ from pathlib import Path
 
 import aiohttp
 
+from sard.alerts.state import resolve_state_dir
 from sard.cli.args import add_config, finite
 from sard.config import SardConfig, load_config
 from sard.errors import EXIT_OK, EXIT_UNHEALTHY
+from sard.health.addr import addr_path, read_addr
 from sard.health.report import Check, HealthReport
 from sard.logs import configure_logging
 from sard.output import emit_json, emit_line, emit_progress, emit_table
@@ -25,6 +29,8 @@ from sard.output import emit_json, emit_line, emit_progress, emit_table
 CHECKS = ("model", "camera", "autopilot", "webhook", "outbox")
 DEFAULT_CONFIG = Path("/etc/sard/sard.toml")
 """Where the systemd unit's daemon reads its config (`systemd/sard.service`, docs/deploy.md)."""
+UNIT_STATE_DIR = Path("/var/lib/sard")
+"""The unit's ``StateDirectory=sard`` (its ``$STATE_DIRECTORY``; private: readable by root)."""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -54,8 +60,22 @@ def config_of(args: argparse.Namespace) -> tuple[SardConfig, str]:
     return SardConfig(), "the built-in defaults"
 
 
-async def ask_daemon(cfg: SardConfig, timeout_s: float, source: str = "") -> HealthReport:
-    where = f"{cfg.health.host}:{cfg.health.port}"
+def daemon_address(cfg: SardConfig, source: str) -> tuple[str, int, str]:
+    """``(host, port, where it came from)``: the running daemon's ``health.addr`` in its state
+    directory when there is one (the config's, else the unit's `UNIT_STATE_DIR`), else the
+    config's ``[health]``."""
+    states = [resolve_state_dir(cfg.service.state_dir)]
+    if cfg.service.state_dir is None:
+        states.append(UNIT_STATE_DIR)
+    for state in states:
+        found = read_addr(state)
+        if found is not None:
+            return found[0], found[1], str(addr_path(state))
+    return cfg.health.host, cfg.health.port, source
+
+
+async def ask_daemon(host: str, port: int, timeout_s: float, source: str = "") -> HealthReport:
+    where = f"{host}:{port}"
     url = f"http://{where}/healthz"
     port_from = f" (port from {source}; --config FILE names another)" if source else ""
     try:
@@ -79,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     if args.standalone:
         report = _standalone(args, cfg)
     else:
-        report = asyncio.run(ask_daemon(cfg, args.timeout, source))
+        host, port, source = daemon_address(cfg, source)
+        report = asyncio.run(ask_daemon(host, port, args.timeout, source))
     if args.json:
         emit_json(report.to_json())
     else:

@@ -9,6 +9,7 @@ and is the outbox directory writable with enough free space.
 from __future__ import annotations
 
 import asyncio
+import os
 import shutil
 import tempfile
 from collections.abc import Awaitable, Callable
@@ -41,6 +42,10 @@ async def check_model(cfg: SardConfig) -> Check:
 
 
 async def check_camera(cfg: SardConfig, within_s: float = 10.0) -> Check:
+    device = cfg.camera.source
+    if device.startswith("/dev/") and not await asyncio.to_thread(os.path.exists, device):
+        # at once: the reader would retry for `within_s` to report what a stat says now
+        return Check.failed("camera", f"{device}: no such device (not plugged in?)")
     try:
         async with opened(lambda: open_source(cfg.camera)) as camera:
             frame = await camera.latest(timeout=within_s)

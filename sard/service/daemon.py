@@ -34,6 +34,7 @@ from sard.detect.detector import Detector, DetectResult
 from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
+from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
 from sard.service.health import daemon_health
 from sard.service.inference import STUCK_INFERENCE_S, Inference
@@ -215,13 +216,15 @@ class Service:
         hub = TelemetryHub(cfg.telemetry)
         self._hub = hub
         self.metrics.watch_link(hub.state)
+        state_dir = resolve_state_dir(cfg.service.state_dir)
         async with (
-            lock_held(resolve_state_dir(cfg.service.state_dir)) as lock,
+            lock_held(state_dir) as lock,
             opened(self._camera_factory) as camera,
             Inference(
                 detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
             ) as executor,
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
+            advertised(state_dir, cfg.health.host, port),  # for `sard health` without --config
         ):
             self._camera, self.health_port, self._inference = camera, port, executor
             reporter = self._reporter_factory(hub) if self._reporter_factory else None
