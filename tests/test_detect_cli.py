@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
+from typing import Any
 
+import cv2
+import numpy as np
 import pytest
+from camera_support import GST_APT, SYSTEM_PYTHON, gst_rtsp_available, rtsp_server
 from data_support import TEST_DATA, rendered_dataset
 from model_support import bundled_model
 
 from sard.cli.main import main
+from sard.detect.manifest import sha256_file
 from sard.detect.synthetic import constant_head_model, tiny_manifest
+
+needs_gst = pytest.mark.skipif(
+    not gst_rtsp_available(),
+    reason=f"needs Debian's GStreamer RTSP server for {SYSTEM_PYTHON}: {GST_APT}",
+)
 
 
 def _real_model() -> Path:
@@ -27,6 +38,17 @@ def _lines(text: str) -> list[dict[str, object]]:
     return [json.loads(line) for line in text.splitlines() if line.strip()]
 
 
+def _records(text: str) -> list[dict[str, Any]]:
+    """`_lines` for the tests that index into the nested records."""
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def _read(image: Path) -> np.ndarray[Any, Any]:
+    frame = cv2.imread(str(image))
+    assert frame is not None, image
+    return np.asarray(frame)
+
+
 def test_detect_json_lines_and_bad_image(
     labelled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -40,8 +62,9 @@ def test_detect_json_lines_and_bad_image(
     ]
     code = main(["detect", *images, "--model", str(model), "--json", "--save",
                  str(tmp_path / "out")])  # fmt: skip
-    out = _lines(capsys.readouterr().out)
+    lines = _lines(capsys.readouterr().out)
     assert code == 2  # one image was unreadable; the others still ran
+    out = [o for o in lines if "image" in o]
     assert [o["image"] for o in out] == images
     assert out[1] == {"image": str(broken), "error": "unreadable image"}
     first = out[0]
@@ -52,11 +75,71 @@ def test_detect_json_lines_and_bad_image(
     assert (tmp_path / "out" / "orbit_00.jpg").is_file()
 
 
+def test_detect_reads_folders_videos_and_cameras_and_sums_up_each(
+    labelled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: `sard detect` took image files only, did not say which model it ran, and gave
+    no summary; it reads what `yolo predict` reads, through sard's own camera sources."""
+    model = _real_model()
+    folder = labelled / "images"
+    frames = sorted(folder.glob("*.png"))
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 5.0, (640, 360))
+    for image in frames:
+        writer.write(_read(image))
+    writer.release()
+    sources = [str(folder), str(video), "/dev/video97"]
+    code = main(["detect", *sources, "--model", str(model), "--json", "--max-frames", "3"])
+    lines = _records(capsys.readouterr().out)
+    assert code == 2  # the absent camera; the others still ran
+    assert lines[0]["model"] == {
+        "path": str(model), "name": lines[0]["model"]["name"], "head": "ultralytics",
+        "input_size": 960, "sha256": sha256_file(model)[:12],
+    }  # fmt: skip
+    summaries = {o["summary"]["source"]: o["summary"] for o in lines if "summary" in o}
+    assert list(summaries) == sources
+    of_folder, of_video, of_camera = (summaries[s] for s in sources)
+    assert (of_folder["kind"], of_folder["frames"]) == ("folder", len(frames))  # no frame limit
+    assert of_folder["persons"] >= len(frames) and of_folder["model"] == model.name
+    assert (of_video["kind"], of_video["frames"], of_video["error"]) == ("video", 3, None)
+    assert of_video["frames_with_persons"] == 3
+    assert [o["frame"] for o in lines if o.get("source") == str(video)] == [0, 1, 2]
+    assert (of_camera["kind"], of_camera["frames"]) == ("camera", 0)
+    assert of_camera["error"] == "/dev/video97: no such device"
+    assert [o["image"] for o in lines if "image" in o] == [str(f) for f in frames]
+    code = main(["detect", str(video), "--model", str(model)])  # the human form
+    out = capsys.readouterr().out.splitlines()
+    assert code == 0 and out[0].startswith(f"model: {model} (") and len(out) == len(frames) + 2
+    assert out[1].startswith(f"{video} frame 0: 640x360 ")
+    assert re.fullmatch(
+        rf"summary {re.escape(str(video))} \(video\): {len(frames)} frame\(s\), \d+ person\(s\) "
+        rf"in {len(frames)} frame\(s\), \d+\.\d s",
+        out[-1],
+    ), out[-1]
+
+
+@needs_gst
+def test_detect_reads_an_rtsp_camera_for_max_frames(
+    labelled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for image in sorted((labelled / "images").glob("*.png"))[:3]:  # the server sends JPEGs
+        cv2.imwrite(str(tmp_path / f"{image.stem}.jpg"), _read(image))
+    with rtsp_server("--source", f"folder:{tmp_path}", "--fps", "10") as server:
+        url = server.start()
+        code = main(["detect", url, "--model", str(_real_model()), "--json",
+                     "--max-frames", "2"])  # fmt: skip
+    lines = _records(capsys.readouterr().out)
+    (summary,) = [o["summary"] for o in lines if "summary" in o]
+    assert code == 0, summary
+    assert (summary["kind"], summary["frames"], summary["error"]) == ("stream", 2, None)
+    assert [o["frame"] for o in lines if o.get("source") == url] == [0, 1]
+
+
 def test_detect_missing_model_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["detect", "x.png", "--model", str(tmp_path / "nope.onnx")])
     assert code == 2
     err = capsys.readouterr().err
-    assert "nope.onnx not found" in err and len(err.strip().splitlines()) == 1
+    assert f"no such file: {tmp_path / 'nope.onnx'}" in err and len(err.strip().splitlines()) == 1
 
 
 def test_detect_bad_tiling_exits_2(capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,12 +1,22 @@
-"""`sard detect IMAGES…` — run the person detector on image files, one JSON line per image.
+"""`sard detect SOURCE…` — run the person detector on images, folders, videos and cameras.
 
-Exit code 0 when every image was read, 2 when any was unreadable (its line carries ``error``;
-the others still run) or the model is missing, damaged or refused.
+A SOURCE is an image file, a folder of images (name order), a video file, an ``rtsp://`` URL or
+a ``/dev/videoN`` camera (read as `camera.source` is, with `[camera]`'s mode). One line per
+image or frame, then one summary line per source (frames, persons, seconds); the first line
+names the model. A camera or stream stops after ``--max-frames`` (default 100), a video at its
+end or after ``--max-frames``.
+
+Exit code 0 when every source was read, 2 when any image or source was unreadable (its line
+carries ``error``; the others still run) or the model is missing, damaged or refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,12 +24,15 @@ import cv2
 import numpy as np
 from pydantic import ValidationError
 
+from sard.camera import CameraUnavailable, make_source
+from sard.camera.files import IMAGE_SUFFIXES
 from sard.cli.args import add_config, config_of, finite
 from sard.config import format_validation_errors
+from sard.config.camera import CameraConfig
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult, Settings
 from sard.detect.store import resolve_model
-from sard.errors import EXIT_OK, EXIT_USAGE, UsageError
+from sard.errors import EXIT_OK, EXIT_USAGE, SardError, UsageError
 from sard.output import emit_json, emit_line
 
 
@@ -64,18 +77,45 @@ def load_detector(cfg: DetectConfig, *, settings: Settings | None = None) -> Det
     )
 
 
+LIVE_FRAMES = 100
+"""Frames read from a camera or stream when ``--max-frames`` does not say: it never ends."""
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = sub.add_parser("detect", help="detect people in images", description=__doc__)
-    parser.add_argument("images", nargs="+", help="image files")
+    parser = sub.add_parser(
+        "detect",
+        help="detect people in images",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "sources", nargs="+", metavar="SOURCE",
+        help="image file, folder of images, video file, rtsp:// URL or /dev/videoN",
+    )  # fmt: skip
     add_model_args(parser)
+    parser.add_argument(
+        "--max-frames", type=_positive, metavar="N",
+        help=f"frames per video or camera (default: a whole video; {LIVE_FRAMES} from a camera "
+        "or stream)",
+    )  # fmt: skip
     parser.add_argument("--save", help="write annotated JPEGs into this folder")
-    parser.add_argument("--json", action="store_true", help="one JSON object per image")
+    parser.add_argument("--json", action="store_true", help="one JSON object per line")
     parser.set_defaults(handler=run)
 
 
-def result_json(image: str, result: DetectResult, names: tuple[str, ...]) -> dict[str, Any]:
+def detections_json(result: DetectResult, names: tuple[str, ...]) -> dict[str, Any]:
+    """One image's or frame's result (size, time, tiles, boxes) as a JSON object."""
     return {
-        "image": image,
         "width": result.width,
         "height": result.height,
         "ms": round(result.ms, 2),
@@ -112,38 +152,171 @@ def annotate(frame: np.ndarray[Any, Any], result: DetectResult) -> np.ndarray[An
     return out
 
 
-def run(args: argparse.Namespace) -> int:
-    cfg = detect_config(args)
-    detector = load_detector(cfg)
-    save = Path(args.save) if args.save else None
-    if save is not None:
-        save.mkdir(parents=True, exist_ok=True)
-    failed = 0
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # we report bad images
-    for image in args.images:
+@dataclass(slots=True)
+class _Tally:
+    """One source's summary line."""
+
+    source: str
+    kind: str
+    frames: int = 0
+    persons: int = 0
+    with_persons: int = 0
+    unreadable: int = 0
+    error: str | None = None
+
+    def add(self, persons: int) -> None:
+        self.frames += 1
+        self.persons += persons
+        self.with_persons += persons > 0
+
+
+def _kind(source: str) -> str:
+    if "://" in source:
+        return "stream"  # rtsp(s)://; `sard.camera` names any other scheme it refuses
+    if source.startswith("/dev/"):
+        return "camera"
+    path = Path(source)
+    if path.is_dir():
+        return "folder"
+    if path.suffix.lower() in IMAGE_SUFFIXES or not path.is_file():
+        return "image"
+    return "video"
+
+
+def _frames(source: str, camera: CameraConfig, limit: int | None) -> Iterator[np.ndarray[Any, Any]]:
+    """The frames of a video, stream or camera through `sard.camera`'s own source for it (not
+    paced, not looped), up to ``limit``; `CameraUnavailable` when it cannot be opened or is
+    lost."""
+    try:
+        cfg = CameraConfig.model_validate(
+            {**camera.model_dump(), "source": source, "realtime": False, "loop": False}
+        )
+    except ValidationError as err:
+        raise UsageError(f"{source}: {'; '.join(format_validation_errors(err))}") from err
+    src = make_source(cfg)
+    src.open()
+    try:
+        count = 0
+        while limit is None or count < limit:
+            got = src.read()
+            if got is None:
+                return
+            count += 1
+            yield got.image
+    finally:
+        src.close()
+
+
+def _stem(source: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", Path(source.rstrip("/")).stem) or "stream"
+
+
+class _Run:
+    """Detect on every source, one output line per image or frame and a summary per source."""
+
+    def __init__(self, args: argparse.Namespace, detector: Detector, camera: CameraConfig) -> None:
+        self.args, self.detector, self.camera = args, detector, camera
+        self.save = Path(args.save) if args.save else None
+
+    def model(self) -> None:
+        d = self.detector
+        record = {"path": str(d.path), "name": d.manifest.name, "head": d.manifest.head,
+                  "input_size": d.input_size, "sha256": d.sha256[:12]}  # fmt: skip
+        if self.args.json:
+            emit_json({"model": record})
+        else:
+            emit_line(f"model: {d.path} ({d.manifest.name or d.manifest.head}, "
+                      f"{d.input_size} px, sha256 {d.sha256[:12]})")  # fmt: skip
+
+    def frame(self, tally: _Tally, name: dict[str, Any], frame: np.ndarray[Any, Any],
+              save_as: str) -> None:  # fmt: skip
+        result = self.detector.detect(np.asarray(frame, np.uint8), self.args.alt, self.args.hfov)
+        record = {**name, **detections_json(result, self.detector.manifest.classes)}
+        tally.add(len(result.detections))
+        if self.save is not None:
+            cv2.imwrite(str(self.save / f"{save_as}.jpg"), annotate(frame, result))
+        if self.args.json:
+            emit_json(record)
+            return
+        boxes = " ".join(
+            f"[{d['box'][0]:.0f},{d['box'][1]:.0f},{d['box'][2]:.0f},{d['box'][3]:.0f}"
+            f" {d['score']:.2f}]"
+            for d in record["detections"]
+        )
+        label = name.get("image") or f"{name['source']} frame {name['frame']}"
+        emit_line(
+            f"{label}: {record['width']}x{record['height']} {record['ms']:.1f} ms "
+            f"{record['tiles']} pass(es) {len(record['detections'])} person(s) {boxes}"
+        )
+
+    def image(self, tally: _Tally, image: str) -> None:
         frame = cv2.imread(image, cv2.IMREAD_COLOR) if Path(image).is_file() else None
         if frame is None:
-            failed += 1
+            tally.unreadable += 1
             reason = "no such file" if not Path(image).exists() else "unreadable image"
-            if args.json:
+            if self.args.json:
                 emit_json({"image": image, "error": reason})
             else:
                 emit_line(f"{image}: error: {reason}")
-            continue
-        result = detector.detect(np.asarray(frame, np.uint8), args.alt, args.hfov)
-        record = result_json(image, result, detector.manifest.classes)
-        if save is not None:
-            cv2.imwrite(str(save / (Path(image).stem + ".jpg")), annotate(frame, result))
-        if args.json:
-            emit_json(record)
+            return
+        self.frame(tally, {"image": image}, frame, Path(image).stem)
+
+    def source(self, source: str) -> _Tally:
+        kind = _kind(source)
+        tally = _Tally(source, kind)
+        if kind == "image":
+            self.image(tally, source)
+        elif kind == "folder":
+            images = sorted(p for p in Path(source).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if not images:
+                tally.error = "no images"
+            for image in images:
+                self.image(tally, str(image))
         else:
-            boxes = " ".join(
-                f"[{d['box'][0]:.0f},{d['box'][1]:.0f},{d['box'][2]:.0f},{d['box'][3]:.0f}"
-                f" {d['score']:.2f}]"
-                for d in record["detections"]
-            )
-            emit_line(
-                f"{image}: {record['width']}x{record['height']} {record['ms']:.1f} ms "
-                f"{record['tiles']} pass(es) {len(record['detections'])} person(s) {boxes}"
-            )
+            live = kind in ("stream", "camera")
+            limit = self.args.max_frames or (LIVE_FRAMES if live else None)
+            try:
+                for k, frame in enumerate(_frames(source, self.camera, limit)):
+                    self.frame(tally, {"source": source, "frame": k}, frame,
+                               f"{_stem(source)}_{k:06d}")  # fmt: skip
+            except CameraUnavailable as err:
+                tally.error = str(err)
+            if tally.frames == 0 and tally.error is None:
+                tally.error = "no frame"
+        return tally
+
+    def summary(self, tally: _Tally, seconds: float) -> None:
+        record = {"source": tally.source, "kind": tally.kind, "frames": tally.frames,
+                  "persons": tally.persons, "frames_with_persons": tally.with_persons,
+                  "unreadable": tally.unreadable, "seconds": round(seconds, 3),
+                  "model": self.detector.path.name, "error": tally.error}  # fmt: skip
+        if self.args.json:
+            emit_json({"summary": record})
+            return
+        problems = f", {tally.unreadable} unreadable" if tally.unreadable else ""
+        problems += f", error: {tally.error}" if tally.error else ""
+        emit_line(
+            f"summary {tally.source} ({tally.kind}): {tally.frames} frame(s), {tally.persons} "
+            f"person(s) in {tally.with_persons} frame(s), {seconds:.1f} s{problems}"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = detect_config(args)
+    camera = config_of(args).camera
+    detector = load_detector(cfg)
+    job = _Run(args, detector, camera)
+    if job.save is not None:
+        job.save.mkdir(parents=True, exist_ok=True)
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # we report bad images
+    job.model()
+    failed = 0
+    for source in args.sources:
+        started = time.monotonic()
+        try:
+            tally = job.source(source)
+        except SardError as err:  # a source sard.camera refuses (an unknown scheme…)
+            tally = _Tally(source, _kind(source), error=str(err))
+        job.summary(tally, time.monotonic() - started)
+        failed += bool(tally.unreadable or tally.error)
     return EXIT_USAGE if failed else EXIT_OK
