@@ -61,7 +61,7 @@ def _issue_configs(tmp_path: Path, images: Path) -> dict[str, tuple[Path, str]]:
         ),
         "model": (
             _config(tmp_path, "model", camera + '[detect]\nmodel = "/nonexistent/model.onnx"\n'),
-            "detect.model: model /nonexistent/model.onnx not found",
+            "detect.model: no such file: /nonexistent/model.onnx",
         ),
         "video": (
             _config(tmp_path, "video", f'[camera]\nsource = "{tmp_path / "missing.mp4"}"\n'),
