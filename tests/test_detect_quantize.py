@@ -12,7 +12,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from sard.cli.main import main
 from sard.detect.detector import Detector, Settings
-from sard.detect.quantize import end_convs, quantize, tail_nodes
+from sard.detect.quantize import end_convs, quantize, silu_nodes, tail_nodes
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.errors import InputError
 
@@ -53,6 +53,19 @@ def test_tail_is_everything_after_the_last_learned_conv() -> None:
 def test_end_convs_are_the_stem_and_the_last_head_convs() -> None:
     g = _graph(dfl=True)
     assert sorted(end_convs(g, set(tail_nodes(g)))) == ["c1", "c2"]
+
+
+def test_silu_nodes_are_the_sigmoid_and_mul_of_each_silu_only() -> None:
+    nodes = [
+        helper.make_node("Sigmoid", ["x"], ["s"], name="sig"),
+        helper.make_node("Mul", ["s", "x"], ["silu"], name="mul"),  # SiLU, operands swapped
+        helper.make_node("Sigmoid", ["silu"], ["t"], name="sig2"),
+        helper.make_node("Mul", ["t", "x"], ["gate"], name="gate"),  # x · σ(other): no SiLU
+    ]
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 2])
+    y = helper.make_tensor_value_info("gate", TensorProto.FLOAT, None)
+    g = helper.make_model(helper.make_graph(nodes, "g", [x], [y]))
+    assert silu_nodes(g) == ["sig", "mul"]
 
 
 @pytest.fixture
