@@ -11,6 +11,9 @@ ways over the same frames, interleaved for ``--rounds`` rounds (best round of ea
 * ``replay``: `sard.replay.run.replay` (decode thread, detect, `FrameProcessor` geolocate +
   track, detections.csv, annotated frames) — the report's figures are not included;
 * ``sequential``: one thread: ``VideoCapture.read`` → ``detect`` → ``FrameProcessor.geolocate``;
+* ``sard replay, exec→exit``: the command itself in a child process (``python -m sard replay
+  --no-annotate``), frames ÷ the seconds from exec to exit — interpreter start-up, imports,
+  model load and warm-up, the report's figures: the end-to-end figure a user sees;
 * ``decode alone`` and ``core alone`` (``FrameProcessor.process``: geolocate + track + fuse, on
   the detections found beforehand): what the replay adds to the detector.
 
@@ -22,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -54,6 +59,12 @@ def _read(video: Path) -> Iterator[Any]:
             yield frame
     finally:
         cap.release()
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the end-to-end command's)."""
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
 
 
 def main() -> int:
@@ -134,24 +145,36 @@ def main() -> int:
     def decode_alone() -> int:
         return sum(1 for _ in _read(clip.video))
 
+    command = [sys.executable, "-m", "sard", "replay", "--video", str(clip.video), "--srt",
+               str(srt), "--model", args.model, "--out", str(tmp / "cli"), "--no-progress",
+               "--no-annotate", "--json"]  # fmt: skip
+    if args.threads:
+        (tmp / "bench.toml").write_text(f"[detect]\nthreads = {args.threads}\n", "utf-8")
+        command += ["--config", str(tmp / "bench.toml")]
+
+    def end_to_end() -> int:
+        subprocess.run(command, check=True, capture_output=True, cwd=ROOT, timeout=600)
+        return n
+
     modes = {"detector alone": detector_alone, "read + detect": read_detect,
-             "replay": full_replay, "sequential": sequential,
+             "replay": full_replay, "sard replay, exec→exit": end_to_end,
+             "sequential": sequential,
              "decode alone": decode_alone, "core alone": core_alone}  # fmt: skip
     wall: dict[str, list[float]] = {k: [] for k in modes}
     cpu: dict[str, list[float]] = {k: [] for k in modes}
     for _ in range(args.rounds):
         for name, fn in modes.items():
-            w0, c0 = time.perf_counter(), time.process_time()
+            w0, c0 = time.perf_counter(), _cpu_s()
             count = fn()
             wall[name].append(count / (time.perf_counter() - w0))
-            cpu[name].append(1e3 * (time.process_time() - c0) / count)
+            cpu[name].append(1e3 * (_cpu_s() - c0) / count)
     print(f"clip: {n} frames {w}x{h}, model {Path(args.model).name}, {os.cpu_count()} CPUs, "
           f"{cfg.detect.threads} onnxruntime threads, "
           f"median of {args.rounds} interleaved rounds")  # fmt: skip
     med = {k: statistics.median(v) for k, v in wall.items()}
     mcpu = {k: statistics.median(v) for k, v in cpu.items()}
     for k in modes:
-        print(f"  {k:15s} {med[k]:6.2f} frames/s wall   {mcpu[k]:7.1f} CPU-ms/frame")
+        print(f"  {k:24s} {med[k]:6.2f} frames/s wall   {mcpu[k]:7.1f} CPU-ms/frame")
     d, rp, sq = med["detector alone"], med["replay"], med["sequential"]
     print(f"  wall: replay / detector alone = {rp / d:.3f} (overhead {100 * (1 - rp / d):+.1f} %)")
     rd = med["read + detect"]
@@ -159,6 +182,9 @@ def main() -> int:
         f"  wall: replay / read + detect  = {rp / rd:.3f} (overhead {100 * (1 - rp / rd):+.1f} %)"
     )
     print(f"  wall: replay / sequential     = {rp / sq:.3f}")
+    e2e = med["sard replay, exec→exit"]
+    print(f"  wall: end to end / replay loop = {e2e / rp:.3f} ({n} frames: the fixed start-up "
+          "cost spread over the clip)")  # fmt: skip
     dc, rc = mcpu["detector alone"], mcpu["replay"]
     print(f"  CPU:  replay / detector alone = {rc / dc:.3f} (decode + geolocate + track + CSV)")
     return 0

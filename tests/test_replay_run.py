@@ -63,6 +63,10 @@ def test_replay_finds_the_person_within_a_metre(
     assert code == 0
     assert summary["frames"] == summary["frames_with_pose"] == 8
     assert summary["bad_telemetry_lines"] == 0
+    # both throughputs, named: the loop's, and the command's (model load and report included)
+    assert summary["command_s"] > summary["wall_s"] > 0
+    assert summary["fps_end_to_end"] == pytest.approx(8 / summary["command_s"])
+    assert 0 < summary["fps_end_to_end"] < summary["fps"]
     (track,) = summary["tracks"]
     assert track["error_m"] < 1.0  # box bottom vs feet: decimetres, not metres
     assert track["sigma_m"] > 0

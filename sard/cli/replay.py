@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -80,6 +81,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    started = time.perf_counter()
     cfg = config_of(args)
     if args.model:
         cfg = cfg.model_copy(update={"detect": cfg.detect.model_copy(update={"model": args.model})})
@@ -104,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
             annotate_frames=not args.no_annotate, progress=bar.update,
         )  # fmt: skip
     report = write_report(res, args.video.name)
+    command_s = time.perf_counter() - started  # config to report: the model's load included
     tracks = []
     for t in res.confirmed:
         pos = t.position
@@ -119,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
         "frames": res.frames_read, "frames_with_pose": res.frames_posed,
         "frames_without_pose": res.frames_without_pose, "bad_telemetry_lines": len(flight.warnings),
         "detections": res.detections, "fixes": res.fixes, "fps": res.fps,
-        "detect_s": res.detect_s, "wall_s": res.wall_s, "tracks": tracks,
+        "fps_end_to_end": res.frames_read / command_s if command_s > 0 else 0.0,
+        "detect_s": res.detect_s, "wall_s": res.wall_s, "command_s": command_s, "tracks": tracks,
         "out": str(out), "report": str(report),
         "annotated_frames": [str(p) for p in res.annotated],
     }  # fmt: skip
@@ -128,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_OK
     emit_line(
         f"{res.frames_read} frames ({res.frames_posed} with telemetry), "
-        f"{res.detections} detections, {res.fixes} fixes, {res.fps:.2f} frames/s"
+        f"{res.detections} detections, {res.fixes} fixes, {res.fps:.2f} frames/s in the loop, "
+        f"{summary['fps_end_to_end']:.2f} end to end"
     )
     emit_table(tracks, ["track", "hits", "fixes", "lat", "lon", "sigma_m", "error_m"])
     emit_line(f"report: {report}")
