@@ -17,12 +17,14 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sitl.autopilot.link import Handler
+from sitl.autopilot.mission import MissionServer
 from sitl.autopilot.profiles import ARDUPILOT_GROUPS
 from sitl.autopilot.streams import Schedule, Telemetry
 
 ACCEPTED_COMMANDS = frozenset(
     {
         mav2.MAV_CMD_DO_SET_ROI_LOCATION,
+        mav2.MAV_CMD_DO_SET_ROI_NONE,
         mav2.MAV_CMD_COMPONENT_ARM_DISARM,
         mav2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
         mav2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
@@ -44,6 +46,15 @@ class CommandRecord:
     frame: int
     source: tuple[int, int]
     result: int
+
+
+@dataclass
+class ParamValueRecord:
+    t: float
+    source: tuple[int, int]
+    name: str
+    value: float
+    param_type: int
 
 
 @dataclass
@@ -69,8 +80,10 @@ class CommandServer:
         telemetry: Telemetry,
         system_id: int,
         data_streams: bool = False,
+        mission: MissionServer | None = None,
     ) -> None:
         self._mav = mav
+        self._mission = mission
         self._send = send
         self._schedule = schedule
         self._telemetry = telemetry
@@ -81,6 +94,8 @@ class CommandServer:
         self.results: dict[int, int] = {}
         """Force a MAV_RESULT for a command id (e.g. DENIED for an ROI)."""
         self.params: dict[str, float] = {"SYSID_THISMAV": float(system_id), "MNT1_TYPE": 6.0}
+        self.param_values: list[ParamValueRecord] = []
+        """PARAM_VALUEs received: another component's parameters (sard's), as a GCS sees them."""
 
     def handlers(self) -> dict[str, Handler]:
         return {
@@ -89,6 +104,7 @@ class CommandServer:
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
+            "PARAM_VALUE": self._on_param_value,
             "TIMESYNC": self._on_timesync,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
         }
@@ -124,7 +140,12 @@ class CommandServer:
         result = mav2.MAV_RESULT_ACCEPTED
         replies: list[Any] = []
         if cmd == mav2.MAV_CMD_REQUEST_MESSAGE:
-            reply = self._telemetry.requested(int(params[0]), now)
+            msg_id = int(params[0])
+            reply = (
+                self._mission.mission_current()
+                if msg_id == mav2.MAVLINK_MSG_ID_MISSION_CURRENT and self._mission is not None
+                else self._telemetry.requested(msg_id, now)
+            )
             if reply is None:
                 result = mav2.MAV_RESULT_UNSUPPORTED
             else:
@@ -137,6 +158,9 @@ class CommandServer:
                 result = forced  # rejected: the rate stays as it was
             elif not self._schedule.set_interval(int(params[0]), params[1]):
                 result = mav2.MAV_RESULT_UNSUPPORTED
+        elif cmd == mav2.MAV_CMD_DO_SET_MISSION_CURRENT and self._mission is not None:
+            if not self._mission.set_current(int(params[0])):
+                result = mav2.MAV_RESULT_DENIED
         elif cmd not in ACCEPTED_COMMANDS:
             result = mav2.MAV_RESULT_UNSUPPORTED
         result = self.results.get(cmd, result)
@@ -192,8 +216,16 @@ class CommandServer:
         if name in self.params:
             self._send(self._param_value(name))
 
+    def _on_param_value(self, msg: Any, now: float, src: tuple[int, int]) -> None:
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        self.param_values.append(
+            ParamValueRecord(now, src, name, float(msg.param_value), int(msg.param_type))
+        )
+
     def _on_param_set(self, msg: Any, now: float, src: tuple[int, int]) -> None:
         name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        if getattr(msg, "target_component", 0) not in (0, 1):
+            return  # addressed to another component (sard's, say), not to the autopilot
         if name:
             self.params[name] = float(msg.param_value)
             self._send(self._param_value(name))

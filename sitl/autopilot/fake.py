@@ -18,7 +18,12 @@ from typing import Any, Literal
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from sitl.autopilot.commands import CommandRecord, CommandServer, StreamRequest
+from sitl.autopilot.commands import (
+    CommandRecord,
+    CommandServer,
+    ParamValueRecord,
+    StreamRequest,
+)
 from sitl.autopilot.faults import Corruption, CorruptTarget, Faults
 from sitl.autopilot.link import Handler, Link
 from sitl.autopilot.mission import MissionServer
@@ -65,7 +70,8 @@ class FakeAutopilot:
     (what streams unasked: ``lab``, everything; ``ardupilot``, nothing until asked;
     ``px4-onboard``, fast and never slowed) describe the vehicle and are read at construction;
     the fault hooks and test settings (`drop_fraction`, `fail_mission_download`,
-    `mission_item_delay_s`, `command_results`, `gcs_request_data_stream`) take effect at once.
+    `mission_item_delay_s`, `command_results`, `gcs_request_data_stream`,
+    `gcs_upload_on_download`, `custom_mode`) take effect at once.
     """
 
     def __init__(
@@ -115,7 +121,7 @@ class FakeAutopilot:
             mission_int=mission_int,
         )
         self._texts = StatusTextLog()
-        self._mission = MissionServer(mav, self._link.send)
+        self._mission = MissionServer(mav, self._link.send, self.scenario.autopilot)
         self._commands = CommandServer(
             mav,
             self._link.send,
@@ -123,6 +129,7 @@ class FakeAutopilot:
             telemetry=self._telemetry,
             system_id=system_id,
             data_streams=profile == "ardupilot",
+            mission=self._mission,
         )
         self._handlers: dict[str, Handler] = {
             **self._texts.handlers(),
@@ -130,6 +137,7 @@ class FakeAutopilot:
             **self._commands.handlers(),
         }
         self._lock = threading.Lock()
+        self._gcs_seq = 0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
 
@@ -272,10 +280,53 @@ class FakeAutopilot:
         with self._lock:
             self._commands.request_data_stream(stream_id, rate_hz, start, time.monotonic(), (0, 0))
 
-    def set_mission(self, items: list[dict[str, Any]]) -> None:
-        """Replace the stored mission (dicts with MISSION_ITEM_INT field names)."""
+    def set_mission(self, items: list[dict[str, Any]], current: int = 0) -> None:
+        """Replace the stored mission (dicts with MISSION_ITEM_INT field names); the vehicle
+        flies to item ``current`` now."""
         with self._lock:
-            self._mission.set(items)
+            self._mission.set(items, current)
+
+    @property
+    def mission_current(self) -> int:
+        """The mission item the vehicle flies to now (MISSION_CURRENT's ``seq``)."""
+        with self._lock:
+            return self._mission.current_seq
+
+    def gcs_upload_on_download(self, items: list[dict[str, Any]]) -> None:
+        """When sard's next mission download ends, a ground station on another link uploads
+        ``items`` (no ack reaches sard): what sard must not overwrite."""
+        with self._lock:
+            self._mission.gcs_upload_on_download = items
+
+    @property
+    def gcs_uploads(self) -> list[list[dict[str, Any]]]:
+        with self._lock:
+            return [list(u) for u in self._mission.gcs_uploads]
+
+    def gcs_send(self, msg: Any) -> bool:
+        """Send ``msg`` to sard as a ground station (system 255, component 190) on another
+        link would, through this autopilot's routing: how a GCS sets sard's parameters."""
+        gcs = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+        with self._lock:
+            self._gcs_seq = (self._gcs_seq + 1) % 256
+            gcs.seq = self._gcs_seq
+        return self._link.send_raw(msg.pack(gcs))
+
+    @property
+    def param_values(self) -> list[ParamValueRecord]:
+        """PARAM_VALUEs received from sard's components (what a ground station would see)."""
+        with self._lock:
+            return list(self._commands.param_values)
+
+    @property
+    def custom_mode(self) -> int | None:
+        """HEARTBEAT ``custom_mode`` forced by a test (a pilot's mode switch); None: the
+        scenario's own (`sitl.autopilot.streams.MODES`)."""
+        return self._telemetry.custom_mode
+
+    @custom_mode.setter
+    def custom_mode(self, mode: int | None) -> None:
+        self._telemetry.custom_mode = mode
 
     # ---------------------------------------------------------------- records
     @property

@@ -182,6 +182,8 @@ class Telemetry:
         self._mission_int = mission_int
         self.boot = t0
         """When the autopilot (last) booted: ``time_boot_ms`` counts from here."""
+        self.custom_mode: int | None = None
+        """HEARTBEAT ``custom_mode`` forced by a test; None: the scenario's (`MODES`)."""
         self._encoders: dict[int, Encoder] = {
             HEARTBEAT: self._heartbeat,
             mav2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
@@ -215,6 +217,8 @@ class Telemetry:
             if not p.armed
             else (hover if self._scenario.flight.pattern == "hover" else survey)
         )
+        if self.custom_mode is not None:
+            custom = self.custom_mode
         base = mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if p.armed:
             base |= mav2.MAV_MODE_FLAG_SAFETY_ARMED
