@@ -37,6 +37,16 @@ class Ready:
 
 POSITION = Ready(lambda hub: hub.latest_position() is not None, 5.0, "a position")
 HEALTHY = Ready(lambda hub: hub.state().healthy, 8.0, "a healthy link")
+MARKABLE = Ready(
+    lambda hub: (
+        hub.latest_position() is not None
+        and hub.armed is True
+        and hub.state().flight_mode is not None
+    ),
+    5.0,
+    "a position, armed, a flight mode",
+)
+"""What the marking gate reads (`sard.mavlink.out`) is known."""
 
 
 def fake_fixture(*, scenario: Scenario | None = None, seed: int = 0) -> Fixture:

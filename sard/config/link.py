@@ -9,6 +9,16 @@ from pydantic import Field, field_validator
 
 from sard.config.base import Section
 
+FlightModeName = Literal[
+    "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD", "FOLLOW_ME",
+    "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE",
+]  # fmt: skip
+"""MAVSDK's `FlightMode` names (what the hub reports as ``flight_mode``)."""
+
+
+def _default_mark_modes() -> list[FlightModeName]:
+    return ["MISSION", "HOLD", "OFFBOARD"]
+
 
 class TelemetryConfig(Section):
     """How sard connects to the autopilot (MAVSDK 4) and when a pose is too old to use."""
@@ -78,7 +88,35 @@ class MavlinkConfig(Section):
     """What sard tells the autopilot and ground station about a confirmed person."""
 
     mark: Literal["none", "roi", "waypoint"] = Field(
-        "none", description="Besides STATUSTEXT: set an ROI or append a waypoint at the fix."
+        "none",
+        description="Besides STATUSTEXT: set an ROI or insert a waypoint at the fix (only while "
+        "armed, in a `mark_modes` mode, with the operator's `SARD_MARK` parameter at 1).",
+    )
+    mark_enabled: bool = Field(
+        False,
+        description="`SARD_MARK` at start-up: the operator's marking switch, a parameter of "
+        "sard's MAVLink component that a ground station sets (docs/link.md). Off: nothing is "
+        "marked until the operator sets it to 1.",
+    )
+    mark_modes: list[FlightModeName] = Field(
+        default_factory=_default_mark_modes,
+        max_length=16,
+        description="Flight modes (MAVSDK's names) in which sard may mark: MISSION (ArduPilot "
+        "AUTO, PX4 Mission), HOLD (ArduPilot LOITER, PX4 Hold), OFFBOARD (ArduPilot GUIDED, "
+        "PX4 Offboard).",
+    )
+    mark_roi_clear_s: float = Field(
+        60.0,
+        ge=0,
+        le=3600,
+        description="Clear the ROI (MAV_CMD_DO_SET_ROI_NONE) this long after it was set (s); "
+        "0 = never.",
+    )
+    waypoint_height_m: float = Field(
+        20.0,
+        ge=2,
+        le=500,
+        description="Height of the inserted waypoint above the target's ground (m).",
     )
     statustext_interval_s: float = Field(
         10.0, ge=0, le=3600, description="Minimum seconds between STATUSTEXTs about one target."
@@ -87,7 +125,7 @@ class MavlinkConfig(Section):
         Field("alert", description="STATUSTEXT severity of a person report.")
     )
     waypoint_hold_s: float = Field(
-        30.0, ge=0, le=3600, description="Hold time (s) of the waypoint appended at a fix."
+        30.0, ge=0, le=3600, description="Hold time (s) of the waypoint inserted at a fix."
     )
     command_timeout_s: float = Field(
         5.0, gt=0, le=60, description="Stop waiting for a STATUSTEXT send after (s)."

@@ -118,6 +118,26 @@ class Metrics:
             ["outcome"],
             registry=r,
         )
+        self.marks = Counter(
+            "sard_marks",
+            "Target marks (ROI or waypoint) by outcome: ok, failed (the autopilot or the link), "
+            "aborted (the mission changed during the transfer; nothing uploaded).",
+            ["outcome"],
+            registry=r,
+        )
+        self.marks_refused = Counter(
+            "sard_marks_refused",
+            "Marks refused (each track once per reason): switch_off (SARD_MARK 0), disarmed, "
+            "mode (not in mavlink.mark_modes), mission_changed.",
+            ["reason"],
+            registry=r,
+        )
+        self.params_refused = Counter(
+            "sard_params_refused",
+            "PARAM_SETs to sard's component refused (out of bounds), by parameter.",
+            ["param"],
+            registry=r,
+        )
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r

@@ -1,17 +1,23 @@
 """`MavlinkOut`: tell the autopilot and the ground station about a person.
 
-Every report sends a STATUSTEXT (rate-limited per target, `statustext`); the first report of a
-track also does the configured marking (`marking`: ROI or waypoint) and reports its outcome by a
-second STATUSTEXT. The daemon defers the marking (``mark_now=False``) to `run_marks`, its own
-task: a mission transfer can take a minute on a slow link, and the text to the ground station
-must never wait on it. Nothing here raises on link loss: each call returns what happened, and
-the counters in `stats` feed health and metrics; a text is not "sent" while the hub says the
-link is down.
+Every report sends a STATUSTEXT (rate-limited per target, `statustext`; none while the
+operator's ``SARD_STXT`` is 0); the first report of a track also does the configured marking
+(`marking`: ROI or waypoint) and reports its outcome by a second STATUSTEXT. The daemon defers
+the marking (``mark_now=False``) to `run_marks`, its own task: a mission transfer can take a
+minute on a slow link, and the text to the ground station must never wait on it.
+
+Marking never surprises a pilot: it is refused unless the operator's switch (``SARD_MARK``,
+`sard.mavlink.params`) is 1, the vehicle is armed and in one of ``mark_modes``; a refusal is
+logged and counted once per track and reason, and a later report of the track tries again.
+An ROI is cleared ``mark_roi_clear_s`` after the last one was set (`run_marks` does it).
+Nothing here raises on link loss: each call returns what happened, and the counters in `stats`
+feed health and metrics; a text is not "sent" while the hub says the link is down.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
@@ -23,7 +29,8 @@ from mavsdk.asyncio.plugins.mission_raw.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.server_utility.server_utility import ServerUtilityAsync
 
 from sard.config.link import MavlinkConfig
-from sard.mavlink.marking import MarkOutcome, mark_roi, mark_waypoint
+from sard.mavlink.marking import MarkOutcome, clear_roi, mark_roi, mark_waypoint
+from sard.mavlink.params import RuntimeSettings
 from sard.mavlink.statustext import RateLimiter, clean, person_text, severity
 from sard.telemetry.hub import TelemetryHub
 from sard.telemetry.state import LinkDown
@@ -32,6 +39,8 @@ log = structlog.get_logger("sard.mavlink")
 
 RATE_LIMITED = "rate-limited"
 """`ReportOutcome.skipped` of a report held back by ``statustext_interval_s``."""
+OFF = "statustext off"
+"""`ReportOutcome.skipped` while the operator's ``SARD_STXT`` is 0."""
 
 MAX_PENDING_MARKS = 16
 """Targets waiting for their ROI or waypoint; beyond that a report waits for the next one."""
@@ -54,6 +63,8 @@ class OutStats:
     rate_limited: int = 0
     marks_ok: int = 0
     marks_failed: int = 0
+    marks_refused: int = 0
+    """Refusals by the gate (switch, armed, mode) and aborts (a changed mission)."""
     last_error: str | None = None
 
 
@@ -74,9 +85,18 @@ class MavlinkOut:
         config: MavlinkConfig,
         *,
         clock: Callable[[], float] = time.monotonic,
+        settings: RuntimeSettings | None = None,
+        on_mark: Callable[[MarkOutcome], None] = lambda _outcome: None,
     ) -> None:
         self.hub = hub
         self.config = config
+        self.settings = settings or RuntimeSettings(
+            mark=config.mark_enabled, statustext=True, threshold=0.25
+        )
+        """What the operator switched (`sard.mavlink.params`): read at every report."""
+        self._on_mark = on_mark
+        """Every outcome once it is known (refusals once per track and reason): the metrics."""
+        self._clock = clock
         self.stats = OutStats()
         self._limiter = RateLimiter(config.statustext_interval_s, clock=clock)
         self._plugins: _Plugins | None = None
@@ -86,6 +106,9 @@ class MavlinkOut:
             maxsize=MAX_PENDING_MARKS
         )
         self._pending: set[Hashable] = set()
+        self._refusals: set[tuple[Hashable, str]] = set()
+        self._roi_clear_at: float | None = None
+        self._roi_set = asyncio.Event()
 
     def _get_plugins(self) -> _Plugins:
         # Plugins live as long as the hub's System: MAVSDK destroys them with it, after the
@@ -153,7 +176,7 @@ class MavlinkOut:
         if not self._limiter.allow(key):
             self.stats.rate_limited += 1
             return ReportOutcome(False, text, skipped=RATE_LIMITED)
-        sent = await self.send_text(text, self.config.severity)
+        sent = self.settings.statustext and await self.send_text(text, self.config.severity)
         log.info(
             "person_reported",
             lat=lat_deg,
@@ -170,41 +193,84 @@ class MavlinkOut:
             elif key not in self._pending and not self._marks.full():
                 self._pending.add(key)
                 self._marks.put_nowait((key, lat_deg, lon_deg, alt_m))
-        return ReportOutcome(sent, text, None if sent else self.stats.last_error, marked)
+        skipped = None if sent else (self.stats.last_error if self.settings.statustext else OFF)
+        return ReportOutcome(sent, text, skipped, marked)
 
     async def run_marks(self) -> None:
-        """Mark the queued targets one at a time, for as long as the service runs."""
+        """Mark the queued targets one at a time, and clear the ROI when due, for as long as
+        the service runs."""
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._clear_roi_when_due(), name="mavlink roi clear")
+            while True:
+                key, lat, lon, alt_m = await self._marks.get()
+                try:
+                    await self._mark(key, lat, lon, alt_m)
+                finally:
+                    self._pending.discard(key)
+
+    def _refusal(self) -> tuple[str, str] | None:
+        """(reason, detail) when the marking may not act now."""
+        if not self.settings.mark:
+            return "switch_off", "the operator's switch SARD_MARK is 0"
+        if self.hub.armed is not True:
+            return "disarmed", "the vehicle is not armed"
+        mode = self.hub.state().flight_mode
+        if mode not in self.config.mark_modes:
+            return "mode", f"flight mode {mode} is not in mark_modes"
+        return None
+
+    async def _clear_roi_when_due(self) -> None:
         while True:
-            key, lat, lon, alt_m = await self._marks.get()
-            try:
-                await self._mark(key, lat, lon, alt_m)
-            finally:
-                self._pending.discard(key)
+            due = self._roi_clear_at
+            wait = None if due is None else due - self._clock()
+            if wait is None or wait > 0:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(wait):
+                        await self._roi_set.wait()
+                self._roi_set.clear()
+                continue
+            self._roi_clear_at = None
+            async with self._mark_lock:
+                try:
+                    outcome = await clear_roi(self.hub, self._get_plugins().direct)
+                except LinkDown as err:
+                    outcome = MarkOutcome("roi", False, str(err))
+            if outcome.ok:
+                log.info("roi_cleared", detail=outcome.detail)
+            else:
+                log.warning("roi_clear_failed", detail=outcome.detail)
 
     async def _mark(self, key: Hashable, lat: float, lon: float, alt_m: float) -> MarkOutcome:
         async with self._mark_lock:  # mission transfers must never overlap
             if key in self._marked:
                 return MarkOutcome(self.config.mark, True, "already marked")
-            try:
-                plugins = self._get_plugins()
-            except LinkDown as err:
-                outcome = MarkOutcome(self.config.mark, False, str(err))
-            else:
-                if self.config.mark == "roi":
-                    outcome = await mark_roi(self.hub, plugins.direct, lat, lon, alt_m)
-                else:
-                    outcome = await mark_waypoint(
-                        self.hub, plugins.mission, lat, lon, hold_s=self.config.waypoint_hold_s
-                    )
+            refused = self._refusal()
+            if refused is not None:
+                outcome = MarkOutcome(self.config.mark, False, refused[1], reason=refused[0])
+                if (key, refused[0]) not in self._refusals:
+                    self._refusals.add((key, refused[0]))
+                    self.stats.marks_refused += 1
+                    self._on_mark(outcome)
+                    log.info("target_mark_refused", reason=refused[0], detail=refused[1],
+                             track=key)  # fmt: skip
+                return outcome
+            outcome = await self._do_mark(lat, lon, alt_m)
+            self._on_mark(outcome)
             if outcome.ok:
                 self._marked.add(key)
                 self.stats.marks_ok += 1
                 log.info("target_marked", mode=outcome.mode, detail=outcome.detail, track=key)
+            elif outcome.reason is not None:
+                self.stats.marks_refused += 1
+                log.warning("target_mark_aborted", mode=outcome.mode, reason=outcome.reason,
+                            detail=outcome.detail, track=key)  # fmt: skip
             else:
                 self.stats.marks_failed += 1
                 log.warning(
                     "target_mark_failed", mode=outcome.mode, detail=outcome.detail, track=key
                 )
+        if not self.settings.statustext:
+            return outcome
         label = f"trk {key}" if not isinstance(key, tuple) else "fix"
         if outcome.ok:
             await self.send_text(f"SAR MARK {outcome.mode} ok {label}: {outcome.detail}", "notice")
@@ -212,4 +278,21 @@ class MavlinkOut:
             await self.send_text(
                 f"SAR MARK {outcome.mode} FAILED {label}: {outcome.detail}", "warning"
             )
+        return outcome
+
+    async def _do_mark(self, lat: float, lon: float, alt_m: float) -> MarkOutcome:
+        cfg = self.config
+        try:
+            plugins = self._get_plugins()
+        except LinkDown as err:
+            return MarkOutcome(cfg.mark, False, str(err))
+        if cfg.mark == "waypoint":
+            return await mark_waypoint(
+                self.hub, plugins.mission, plugins.direct, (lat, lon, alt_m),
+                height_m=cfg.waypoint_height_m, hold_s=cfg.waypoint_hold_s,
+            )  # fmt: skip
+        outcome = await mark_roi(self.hub, plugins.direct, lat, lon, alt_m)
+        if outcome.ok and cfg.mark_roi_clear_s > 0:
+            self._roi_clear_at = self._clock() + cfg.mark_roi_clear_s
+            self._roi_set.set()
         return outcome

@@ -114,6 +114,11 @@ class Reporter(Protocol):
 
     async def report(self, person: PersonReport) -> Reported: ...
 
+    def score_threshold(self) -> float | None:
+        """The detector's score threshold in force (a ground station may change it), or None
+        for the configured one."""
+        ...
+
     async def run(self) -> None:
         """Work that must not hold up `report` (the marking), for as long as the service runs."""
         ...
@@ -156,7 +161,7 @@ class Service:
         self,
         config: SardConfig,
         *,
-        reporter_factory: Callable[[TelemetryHub], Reporter] | None = None,
+        reporter_factory: Callable[[TelemetryHub, Metrics], Reporter] | None = None,
         alerts_factory: Callable[[TelemetryHub, Metrics], AlertSink] | None = None,
         camera_factory: Callable[[], FrameReader] | None = None,
         detector_factory: Callable[[DetectConfig], Detector] | None = None,
@@ -224,7 +229,7 @@ class Service:
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
         ):
             self._camera, self.health_port, self._inference = camera, port, executor
-            reporter = self._reporter_factory(hub) if self._reporter_factory else None
+            reporter = self._reporter_factory(hub, self.metrics) if self._reporter_factory else None
             self.reporter = reporter
             alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
             self._alerts = alerts
@@ -296,8 +301,9 @@ class Service:
             pose, refusal = self._pose(hub, geolocator, frame.t_capture)
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
-                    frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
-                )
+                    frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg,
+                    conf=None if self.reporter is None else self.reporter.score_threshold(),
+                )  # fmt: skip
             if result is None:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue

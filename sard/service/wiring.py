@@ -28,10 +28,12 @@ from sard.alerts.state import resolve_state_dir
 from sard.camera import FrameReader
 from sard.config import SardConfig
 from sard.config.detect import DetectConfig
+from sard.config.geo import GeoConfig
 from sard.detect.detector import Detector
 from sard.health import Check, Metrics, Notifier
-from sard.mavlink import MavlinkOut
+from sard.mavlink import MarkOutcome, MavlinkOut
 from sard.mavlink.out import RATE_LIMITED
+from sard.mavlink.params import ParamService, RuntimeSettings
 from sard.service.daemon import PersonReport, Reported, Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
@@ -52,16 +54,35 @@ class MavlinkReporter:
     ground station sees sard working on the ground, and a text costs nothing the search needs.
     """
 
-    def __init__(self, hub: TelemetryHub, config: SardConfig, guard: LaunchGuard) -> None:
-        self._out = MavlinkOut(hub, config.mavlink)
+    def __init__(
+        self,
+        hub: TelemetryHub,
+        config: SardConfig,
+        guard: LaunchGuard,
+        metrics: Metrics | None = None,
+    ) -> None:
+        self._hub = hub
+        self._geo = config.geo
+        self.settings = RuntimeSettings(
+            mark=config.mavlink.mark_enabled, statustext=True, threshold=config.detect.conf
+        )
+        self._metrics = metrics or Metrics()
+        self._out = MavlinkOut(hub, config.mavlink, settings=self.settings, on_mark=self._counted)
+        self.params = ParamService(
+            hub,
+            self.settings,
+            on_refused=lambda name: self._metrics.params_refused.labels(param=name).inc(),
+        )
         self._guard = guard
         self.sent: deque[tuple[str, float]] = deque(maxlen=1000)
         """(text, capture time of the frame it reports) of recent STATUSTEXTs, for latency."""
 
     async def report(self, person: PersonReport) -> Reported:
         where = person.where
+        home = self._hub.state().home
         outcome = await self._out.report_person(
             where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
+            alt_m=ground_alt_above_home(self._geo, None if home is None else home[2]),
             mark_now=False, mark=self._guard.check(where) is None,
         )  # fmt: skip
         if outcome.sent:
@@ -69,9 +90,36 @@ class MavlinkReporter:
             return "sent"
         return "rate_limited" if outcome.skipped == RATE_LIMITED else "failed"
 
+    def score_threshold(self) -> float:
+        """The detector's score threshold in force (the operator's ``SARD_THRESH``)."""
+        return self.settings.threshold
+
     async def run(self) -> None:
-        """The ROI/waypoint marking, apart from the STATUSTEXTs (a mission upload is slow)."""
-        await self._out.run_marks()
+        """The ROI/waypoint marking, apart from the STATUSTEXTs (a mission upload is slow), and
+        the parameters a ground station sets."""
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._out.run_marks(), name="mavlink marks")
+            tg.create_task(self.params.run(), name="mavlink params")
+
+    def _counted(self, outcome: MarkOutcome) -> None:
+        if outcome.ok:
+            self._metrics.marks.labels(outcome="ok").inc()
+        elif outcome.reason == "mission_changed":
+            self._metrics.marks.labels(outcome="aborted").inc()
+            self._metrics.marks_refused.labels(reason=outcome.reason).inc()
+        elif outcome.reason is not None:
+            self._metrics.marks_refused.labels(reason=outcome.reason).inc()
+        else:
+            self._metrics.marks.labels(outcome="failed").inc()
+
+
+def ground_alt_above_home(geo: GeoConfig, home_amsl_m: float | None) -> float:
+    """The target's ground, in metres above home: where geolocation put the ground. The
+    ``relative`` datum puts it at home's height (0); ``amsl`` at ``ground_elevation_m``, which
+    needs home's AMSL altitude (none yet: 0, as the relative datum)."""
+    if geo.datum == "amsl" and home_amsl_m is not None and math.isfinite(home_amsl_m):
+        return geo.ground_elevation_m - home_amsl_m
+    return 0.0
 
 
 class SessionAlerts:
@@ -258,7 +306,7 @@ def build_service(
     guards = _Guards(config)
     return Service(
         config,
-        reporter_factory=lambda hub: MavlinkReporter(hub, config, guards.of(hub)),
+        reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
         alerts_factory=lambda hub, metrics: SessionAlerts(
             hub, metrics, config, secret, guards.of(hub)
         ),

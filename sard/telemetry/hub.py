@@ -22,7 +22,7 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import structlog
 from mavsdk.asyncio import (
@@ -35,6 +35,7 @@ from mavsdk.asyncio import (
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
+from mavsdk.server_component import ServerComponent
 
 from sard.config.link import TelemetryConfig
 from sard.errors import UsageError
@@ -54,6 +55,12 @@ from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
+P = TypeVar("P", bound="_Destroyable")
+
+
+class _Destroyable(Protocol):
+    def destroy(self) -> None: ...
+
 
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
@@ -96,6 +103,8 @@ class TelemetryHub:
         udp = is_udp(config.connect)
         self.loss = SequenceLoss(clock=clock) if config.measure_loss and udp else None
         self._link: UdpLink | None = None
+        self._mavsdk: Mavsdk | None = None
+        self._server_plugins: list[_Destroyable] = []
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -121,6 +130,18 @@ class TelemetryHub:
         if self._system is None or self._done:
             raise LinkDown("no autopilot connected")
         return self._system
+
+    def server_plugin(self, make: Callable[[ServerComponent], P]) -> P:
+        """A MAVSDK server plugin (``ParamServerAsync``…) on sard's own component, destroyed
+        with MAVSDK; `LinkDown` until `run` has created MAVSDK."""
+        if self._mavsdk is None or self._done:
+            raise LinkDown("MAVSDK not started")
+        component = self._mavsdk._mavsdk.server_component(0)  # sync: the wrapper's is async
+        if component is None:
+            raise LinkDown("MAVSDK has no server component")
+        plugin = make(component)
+        self._server_plugins.append(plugin)
+        return plugin
 
     def latest_position(self) -> PositionSample | None:
         latest = self.buffer.position.latest()
@@ -251,6 +272,7 @@ class TelemetryHub:
         route_mavsdk_logs()
         url = self.config.connect
         mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        self._mavsdk = mavsdk
         try:
             await self._connect(mavsdk, url)
             log.info("link_listening", url=url, loss_counter=self.loss is not None)
@@ -270,6 +292,10 @@ class TelemetryHub:
             finally:
                 if self._link is not None:
                     self._link.close()  # no more bytes into MAVSDK once it is gone
+                plugins, self._server_plugins = self._server_plugins, []
+                for plugin in plugins:
+                    plugin.destroy()
+                self._mavsdk = None
                 mavsdk.destroy()
 
     async def _connect(self, mavsdk: Mavsdk, url: str) -> None:
