@@ -106,9 +106,10 @@ class ParamService:
     async def run(self) -> None:
         server = await self._server()
         try:
-            await server.set_protocol(False)  # the plain PARAM protocol of ground stations
+            # the plain PARAM protocol of ground stations, not the extended one of cameras
+            await self.hub.call(lambda: server.set_protocol(False))
             for name, value in self.settings.values.items():
-                await server.provide_param_float(name, value)
+                await self._provide(server, name, value)
             self.ready.set()
             log.info("params_served", params=dict(self.settings.values))
             async with contextlib.aclosing(server.subscribe_changed_param_float()) as changes:
@@ -139,4 +140,9 @@ class ParamService:
         self.refused += 1
         self._on_refused(name)
         log.warning("param_set_refused", param=name, value=value, kept=old, reason=why)
-        await server.provide_param_float(name, old)  # tells the ground station what holds
+        await self._provide(server, name, old)  # tells the ground station what holds
+
+    async def _provide(self, server: ParamServerAsync, name: str, value: float) -> None:
+        """Provide (or change) one parameter; MAVSDK sends its PARAM_VALUE. Through the hub,
+        which waits for the call before it destroys MAVSDK."""
+        await self.hub.call(lambda: server.provide_param_float(name, value))

@@ -1,0 +1,165 @@
+"""The marking gate (the operator's switch, armed, the flight mode) and sard's parameters
+through the PARAM protocol, against the fake autopilot; a ground station's messages go to
+sard's component through the fake's routing (`FakeAutopilot.gcs_send`)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator
+
+import pytest
+from link_support import MARKABLE, connected_hub, fake_fixture, hub_fixture
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from sard.config import SardConfig
+from sard.config.geo import GeoConfig
+from sard.config.link import MavlinkConfig
+from sard.mavlink import MavlinkOut
+from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION
+from sard.mavlink.params import PARAMS, ParamService, RuntimeSettings, refusal
+from sard.service.wiring import ground_alt_above_home
+from sard.telemetry import TelemetryHub
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.scenario import Scenario
+
+FIX = (50.2950123, 18.6741234)
+SARD = (1, 191)
+"""sard's parameters' component (MAVSDK's server component for a companion computer)."""
+ALT_HOLD = 2
+"""ArduCopter's ALT_HOLD custom mode (MAVSDK: ALTCTL): a pilot flying by hand."""
+
+fake = fake_fixture(scenario=Scenario(arm_at_s=0.0))
+hub = hub_fixture(ready=MARKABLE)
+
+
+def roi_commands(fake: FakeAutopilot) -> int:
+    return sum(1 for c in fake.commands if c.command == MAV_CMD_DO_SET_ROI_LOCATION)
+
+
+@contextlib.asynccontextmanager
+async def served(hub: TelemetryHub, settings: RuntimeSettings) -> AsyncIterator[ParamService]:
+    params = ParamService(hub, settings)
+    task = asyncio.create_task(params.run(), name="mavlink params")
+    try:
+        await asyncio.wait_for(params.ready.wait(), 5.0)
+        yield params
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+def param_set(fake: FakeAutopilot, name: str, value: float) -> None:
+    fake.gcs_send(
+        mav2.MAVLink_param_set_message(*SARD, name.encode(), value, mav2.MAV_PARAM_TYPE_REAL32)
+    )
+
+
+def last_value(fake: FakeAutopilot, name: str) -> float | None:
+    values = [p.value for p in fake.param_values if p.name == name and p.source == SARD]
+    return values[-1] if values else None
+
+
+@pytest.mark.e2e
+async def test_marking_waits_for_the_operators_switch(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    """Issue 24: marking acted as soon as it was configured. Now `SARD_MARK` (0 by default), a
+    parameter of sard's component that a ground station lists and sets, must be 1."""
+    settings = RuntimeSettings(mark=False, statustext=True, threshold=0.25)
+    refused: list[str] = []
+    out = MavlinkOut(
+        hub,
+        MavlinkConfig(mark="roi", statustext_interval_s=0.0),
+        settings=settings,
+        on_mark=lambda o: refused.append(str(o.reason)),
+    )
+    async with served(hub, settings):
+        first = await out.report_person(*FIX, 0.9, track_id=1)
+        again = await out.report_person(*FIX, 0.9, track_id=1)
+        assert first.mark is not None and first.mark.reason == "switch_off"
+        assert again.mark is not None and again.mark.reason == "switch_off"
+        assert refused == ["switch_off"]  # once per track and reason
+        assert out.stats.marks_refused == 1 and roi_commands(fake) == 0
+
+        fake.gcs_send(mav2.MAVLink_param_request_list_message(*SARD))
+        names = {p.name for p in PARAMS}
+        await wait_for(
+            lambda: names <= {p.name for p in fake.param_values if p.source == SARD},
+            5.0,
+            "sard's parameters listed",
+        )
+        assert last_value(fake, "SARD_MARK") == 0.0
+        param_set(fake, "SARD_MARK", 1.0)
+        await wait_for(lambda: settings.mark, 5.0, "SARD_MARK set by the ground station")
+        await wait_for(lambda: last_value(fake, "SARD_MARK") == 1.0, 5.0, "the new value echoed")
+        marked = await out.report_person(*FIX, 0.9, track_id=1)
+    assert marked.mark is not None and marked.mark.ok, marked.mark
+    assert roi_commands(fake) == 1
+
+
+@pytest.mark.e2e
+async def test_a_param_set_out_of_bounds_is_refused(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    settings = RuntimeSettings(mark=False, statustext=True, threshold=0.25)
+    async with served(hub, settings) as params:
+        param_set(fake, "SARD_THRESH", 5.0)
+        param_set(fake, "SARD_MARK", 0.5)
+        await wait_for(lambda: params.refused == 2, 5.0, "two refusals")
+        await wait_for(
+            lambda: last_value(fake, "SARD_THRESH") == 0.25, 5.0, "the old threshold echoed"
+        )
+        assert (settings.threshold, settings.mark) == (0.25, False)
+        param_set(fake, "SARD_THRESH", 0.5)
+        await wait_for(lambda: settings.threshold == 0.5, 5.0, "a threshold within bounds")
+        param_set(fake, "SARD_STXT", 0.0)
+        await wait_for(lambda: not settings.statustext, 5.0, "STATUSTEXT off")
+    out = MavlinkOut(hub, MavlinkConfig(), settings=settings)
+    quiet = await out.report_person(*FIX, 0.9, track_id=2)
+    assert not quiet.sent and quiet.skipped == "statustext off"
+
+
+@pytest.mark.e2e
+async def test_marking_refused_when_disarmed() -> None:
+    grounded = Scenario(arm_at_s=1e6)
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=grounded) as fake:
+        async with connected_hub(fake) as hub:
+            await wait_for(lambda: hub.armed is False, 5.0, "the disarmed state")
+            out = MavlinkOut(hub, MavlinkConfig(mark="waypoint", mark_enabled=True))
+            outcome = await out.report_person(*FIX, 0.9, track_id=3)
+    assert outcome.mark is not None and outcome.mark.reason == "disarmed"
+    assert fake.uploads == [] and out.stats.marks_refused == 1
+
+
+@pytest.mark.e2e
+async def test_marking_refused_in_a_mode_not_whitelisted(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    fake.custom_mode = ALT_HOLD
+    await wait_for(lambda: hub.state().flight_mode == "ALTCTL", 5.0, "ALT_HOLD at the hub")
+    out = MavlinkOut(hub, MavlinkConfig(mark="roi", mark_enabled=True, statustext_interval_s=0))
+    refused = await out.report_person(*FIX, 0.9, track_id=4)
+    assert refused.mark is not None and refused.mark.reason == "mode"
+    assert "ALTCTL" in refused.mark.detail and roi_commands(fake) == 0
+    fake.custom_mode = None  # back to LOITER (MAVSDK: HOLD)
+    await wait_for(lambda: hub.state().flight_mode == "HOLD", 5.0, "LOITER at the hub")
+    marked = await out.report_person(*FIX, 0.9, track_id=4)
+    assert marked.mark is not None and marked.mark.ok and roi_commands(fake) == 1
+
+
+def test_the_mark_altitude_is_the_targets_ground_above_home() -> None:
+    assert ground_alt_above_home(GeoConfig(), 312.0) == 0.0  # relative: ground at home's
+    amsl = GeoConfig(datum="amsl", ground_elevation_m=300.0)
+    assert ground_alt_above_home(amsl, 312.0) == pytest.approx(-12.0)
+    assert ground_alt_above_home(amsl, None) == 0.0
+
+
+def test_bounds() -> None:
+    spec = {p.name: p for p in PARAMS}
+    assert refusal(spec["SARD_THRESH"], 0.3) is None
+    assert refusal(spec["SARD_THRESH"], 0.0) is not None
+    assert refusal(spec["SARD_THRESH"], float("nan")) is not None
+    assert refusal(spec["SARD_MARK"], 1.0) is None and refusal(spec["SARD_MARK"], 2.0)
+    assert all(len(p.name) <= 16 for p in PARAMS)
+    cfg = SardConfig()
+    assert cfg.mavlink.mark == "none" and not cfg.mavlink.mark_enabled  # off, twice, by default
