@@ -9,7 +9,7 @@ import contextlib
 from collections.abc import AsyncIterator
 
 import pytest
-from link_support import MARKABLE, connected_hub, fake_fixture, hub_fixture
+from link_support import MARKABLE, POSITION, connected_hub, fake_fixture, hub_fixture
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sard.config import SardConfig
@@ -123,7 +123,7 @@ async def test_a_param_set_out_of_bounds_is_refused(hub: TelemetryHub, fake: Fak
 async def test_marking_refused_when_disarmed() -> None:
     grounded = Scenario(arm_at_s=1e6)
     with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=grounded) as fake:
-        async with connected_hub(fake) as hub:
+        async with connected_hub(fake, ready=POSITION) as hub:
             await wait_for(lambda: hub.armed is False, 5.0, "the disarmed state")
             out = MavlinkOut(hub, MavlinkConfig(mark="waypoint", mark_enabled=True))
             outcome = await out.report_person(*FIX, 0.9, track_id=3)
