@@ -114,7 +114,8 @@ class Metrics:
         self.statustext_reports = Counter(
             "sard_statustext_reports",
             "Confirmed-person reports by what became of their STATUSTEXT: sent, rate_limited "
-            "(the same track within mavlink.statustext_interval_s) or failed (link down, timeout).",
+            "(the same track within mavlink.statustext_interval_s), off (the operator's "
+            "SARD_STXT is 0) or failed (link down, timeout).",
             ["outcome"],
             registry=r,
         )

@@ -104,7 +104,7 @@ class PersonReport:
     confidence: float
 
 
-Reported = Literal["sent", "rate_limited", "failed"]
+Reported = Literal["sent", "rate_limited", "off", "failed"]
 """What became of one person report's STATUSTEXT: sent with the link up, held back by
 ``mavlink.statustext_interval_s`` (the same track reported too recently), or failed."""
 

@@ -32,6 +32,7 @@ from sard.config.geo import GeoConfig
 from sard.detect.detector import Detector
 from sard.health import Check, Metrics, Notifier
 from sard.mavlink import MarkOutcome, MavlinkOut
+from sard.mavlink.out import OFF as STATUSTEXT_OFF
 from sard.mavlink.out import RATE_LIMITED
 from sard.mavlink.params import ParamService, RuntimeSettings
 from sard.service.daemon import PersonReport, Reported, Service
@@ -88,7 +89,9 @@ class MavlinkReporter:
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
             return "sent"
-        return "rate_limited" if outcome.skipped == RATE_LIMITED else "failed"
+        if outcome.skipped == RATE_LIMITED:
+            return "rate_limited"
+        return "off" if outcome.skipped == STATUSTEXT_OFF else "failed"
 
     def score_threshold(self) -> float:
         """The detector's score threshold in force (the operator's ``SARD_THRESH``)."""
