@@ -16,7 +16,7 @@ from sard.config import SardConfig
 from sard.config.geo import GeoConfig
 from sard.config.link import MavlinkConfig
 from sard.mavlink import MavlinkOut
-from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION
+from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, MAV_CMD_DO_SET_ROI_NONE
 from sard.mavlink.params import PARAMS, ParamService, RuntimeSettings, refusal
 from sard.service.wiring import ground_alt_above_home
 from sard.telemetry import TelemetryHub
@@ -145,6 +145,26 @@ async def test_marking_refused_in_a_mode_not_whitelisted(
     await wait_for(lambda: hub.state().flight_mode == "HOLD", 5.0, "LOITER at the hub")
     marked = await out.report_person(*FIX, 0.9, track_id=4)
     assert marked.mark is not None and marked.mark.ok and roi_commands(fake) == 1
+
+
+@pytest.mark.e2e
+async def test_switching_marking_off_clears_the_roi(hub: TelemetryHub, fake: FakeAutopilot) -> None:
+    settings = RuntimeSettings(mark=True, statustext=True, threshold=0.25)
+    out = MavlinkOut(hub, MavlinkConfig(mark="roi", mark_roi_clear_s=3600), settings=settings)
+    marks = asyncio.create_task(out.run_marks(), name="mavlink marks")
+    try:
+        marked = await out.report_person(*FIX, 0.9, track_id=5)
+        assert marked.mark is not None and marked.mark.ok and roi_commands(fake) == 1
+        settings.values["SARD_MARK"] = 0.0  # what a ground station's PARAM_SET does
+        await wait_for(
+            lambda: any(c.command == MAV_CMD_DO_SET_ROI_NONE for c in fake.commands),
+            5.0,
+            "the ROI cleared when the operator switched marking off",
+        )
+    finally:
+        marks.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await marks
 
 
 def test_the_mark_altitude_is_the_targets_ground_above_home() -> None:

@@ -9,7 +9,8 @@ minute on a slow link, and the text to the ground station must never wait on it.
 Marking never surprises a pilot: it is refused unless the operator's switch (``SARD_MARK``,
 `sard.mavlink.params`) is 1, the vehicle is armed and in one of ``mark_modes``; a refusal is
 logged and counted once per track and reason, and a later report of the track tries again.
-An ROI is cleared ``mark_roi_clear_s`` after the last one was set (`run_marks` does it).
+An ROI is cleared ``mark_roi_clear_s`` after the last one was set, or as soon as the operator
+switches marking off (`run_marks` does it).
 Nothing here raises on link loss: each call returns what happened, and the counters in `stats`
 feed health and metrics; a text is not "sent" while the hub says the link is down.
 """
@@ -42,6 +43,8 @@ RATE_LIMITED = "rate-limited"
 OFF = "statustext off"
 """`ReportOutcome.skipped` while the operator's ``SARD_STXT`` is 0."""
 
+SWITCH_POLL_S = 0.5
+"""While an ROI is set, how often the operator's switch is looked at (off: the ROI is cleared)."""
 MAX_PENDING_MARKS = 16
 """Targets waiting for their ROI or waypoint; beyond that a report waits for the next one."""
 
@@ -220,9 +223,13 @@ class MavlinkOut:
         return None
 
     async def _clear_roi_when_due(self) -> None:
+        """``mark_roi_clear_s`` after the last ROI, or at once when the operator switches
+        marking off (``SARD_MARK`` 0, looked at every `SWITCH_POLL_S` while an ROI is set)."""
         while True:
             due = self._roi_clear_at
-            wait = None if due is None else due - self._clock()
+            if due is not None and not self.settings.mark:
+                due = self._clock()
+            wait = None if due is None else min(due - self._clock(), SWITCH_POLL_S)
             if wait is None or wait > 0:
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout(wait):
