@@ -104,8 +104,10 @@ class ParamService:
         """Set once every parameter is provided (a ground station can read them)."""
 
     async def run(self) -> None:
-        server = await self._server()
+        """Serve until cancelled. A failure of MAVSDK's parameter server is logged and ends
+        this task only: the settings keep their values, the rest of sard runs on."""
         try:
+            server = await self._server()
             # the plain PARAM protocol of ground stations, not the extended one of cameras
             await self.hub.call(lambda: server.set_protocol(False))
             for name, value in self.settings.values.items():
@@ -115,8 +117,8 @@ class ParamService:
             async with contextlib.aclosing(server.subscribe_changed_param_float()) as changes:
                 async for param in changes:
                     await self._changed(server, str(param.name), float(param.value))
-        except ParamServerError as err:
-            log.warning("params_failed", error=str(err))
+        except (ParamServerError, ValueError, RuntimeError) as err:
+            log.warning("params_failed", error=f"{type(err).__name__}: {err}")
 
     async def _server(self) -> ParamServerAsync:
         while True:
