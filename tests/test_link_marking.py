@@ -91,9 +91,10 @@ def test_insert_keeps_every_item_in_order_and_the_current_one(
     assert [it.seq for it in new] == list(range(len(new)))
     wp = new[out.seq]
     assert (wp.x, wp.y, wp.z, wp.command) == (degE7(lat), degE7(lon), 30.0, 16)
-    # never after the landing: everything behind the waypoint is the landing sequence
-    assert all(it.command in TERMINAL | {189} or 189 in [i.command for i in new[out.seq :]]
-               for it in new[out.seq + 1 :])  # fmt: skip
+    # never after the landing: what follows is the landing sequence (RTL/LAND, or the mission's
+    # last DO_LAND_START and what comes after it), or nothing
+    tail = new[out.seq + 1 :]
+    assert all(it.command in TERMINAL for it in tail) or tail[0].command == 189
     # exactly one item flagged current, and it is the item the vehicle was flying to
     assert [i for i, it in enumerate(new) if it.current] == [out.current]
     if items:
