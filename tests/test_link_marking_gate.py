@@ -15,10 +15,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from sard.config import SardConfig
 from sard.config.geo import GeoConfig
 from sard.config.link import MavlinkConfig
+from sard.health import Metrics
 from sard.mavlink import MavlinkOut
 from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, MAV_CMD_DO_SET_ROI_NONE
 from sard.mavlink.params import PARAMS, ParamService, RuntimeSettings, refusal
-from sard.service.wiring import ground_alt_above_home
+from sard.service.launch import LaunchGuard
+from sard.service.wiring import MavlinkReporter, ground_alt_above_home
 from sard.telemetry import TelemetryHub
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Scenario
@@ -165,6 +167,35 @@ async def test_switching_marking_off_clears_the_roi(hub: TelemetryHub, fake: Fak
         marks.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await marks
+
+
+@pytest.mark.e2e
+async def test_the_daemons_reporter_serves_the_threshold(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    """`sard run`'s reporter serves the parameters; the detector reads SARD_THRESH per frame."""
+    cfg = SardConfig()
+    metrics = Metrics()
+    reporter = MavlinkReporter(hub, cfg, LaunchGuard(hub, cfg.alerts), metrics)
+    task = asyncio.create_task(reporter.run(), name="mavlink marks")
+    try:
+        await asyncio.wait_for(reporter.params.ready.wait(), 5.0)
+        assert reporter.score_threshold() == cfg.detect.conf
+        param_set(fake, "SARD_THRESH", 0.6)
+        await wait_for(
+            lambda: reporter.score_threshold() == pytest.approx(0.6), 5.0, "the new threshold"
+        )
+        param_set(fake, "SARD_THRESH", 0.0)
+        await wait_for(
+            lambda: metrics.value("sard_params_refused_total", param="SARD_THRESH") == 1,
+            5.0,
+            "the refusal counted",
+        )
+        assert reporter.score_threshold() == pytest.approx(0.6)
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
 
 
 def test_the_mark_altitude_is_the_targets_ground_above_home() -> None:
