@@ -167,10 +167,11 @@ class MavlinkOut:
         """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track) and mark it once.
 
         ``alt_m`` is the target's ground in metres above home (0 where the ground is at home's
-        height): the ROI's z, and the waypoint's ground under ``waypoint_height_m``. With ``mark_now=False`` the marking is queued for `run_marks` and the outcome's
-        ``mark`` is None. ``mark=False`` sends the text but does not mark (the launch gate holds
-        this person back: `sard.alerts.gate`); a later report may mark it. Invalid coordinates
-        raise `InputError`; link problems never raise.
+        height): the ROI's z, and the waypoint's ground under ``waypoint_height_m``. With
+        ``mark_now=False`` the marking is queued for `run_marks` and the outcome's ``mark`` is
+        None. ``mark=False`` sends the text but does not mark (the launch gate holds this
+        person back: `sard.alerts.gate`); a later report may mark it. Invalid coordinates raise
+        `InputError`; link problems never raise.
         """
         text = person_text(lat_deg, lon_deg, confidence, sigma_m=sigma_m, track_id=track_id)
         key: Hashable = (
