@@ -19,7 +19,7 @@ from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.errors import EXIT_OK, EXIT_RUNTIME, RuntimeFailure, UsageError
 from sard.mavlink.out import MavlinkOut
 from sard.mavlink.statustext import SEVERITY
-from sard.output import emit_json, emit_line, emit_table
+from sard.output import emit_json, emit_line, emit_table, emit_warning
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import POSE_STREAMS, STATE_STREAMS, TelemetryHub
 
@@ -69,10 +69,13 @@ def _config(url: str, timeout: float) -> TelemetryConfig:
     if not 0 < timeout <= 600:
         raise UsageError(f"--timeout {timeout:g}: must be in (0, 600]")
     try:
-        return TelemetryConfig(connect=url, connect_timeout_s=timeout)
+        config = TelemetryConfig(connect=url, connect_timeout_s=timeout)
     except ValidationError as err:
         first = err.errors()[0]
         raise UsageError(f"--connect {url!r}: {first['msg']}") from None
+    if config.connect_note is not None:
+        emit_warning(f"--connect {config.connect_note}")
+    return config
 
 
 def run_probe(args: argparse.Namespace) -> int:

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Literal
-from urllib.parse import urlsplit
+from typing import Any, Literal
 
-from pydantic import Field, field_validator
+from pydantic import (
+    Field,
+    ModelWrapValidatorHandler,
+    PrivateAttr,
+    field_validator,
+    model_validator,
+)
 
 from sard.config.base import Section
+from sard.config.linkurl import read_link_url
 
 
 class TelemetryConfig(Section):
@@ -17,8 +23,11 @@ class TelemetryConfig(Section):
         "udpin://127.0.0.1:14540",
         min_length=1,
         max_length=512,
-        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`…",
+        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`… "
+        "MAVProxy's spellings are read as these, with a note (`udp:HOST:PORT` listens = "
+        "`udpin://`, `tcp:` = `tcpout://`, `/dev/ttyAMA0,921600`; docs/link.md).",
     )
+    _connect_note: str | None = PrivateAttr(None)
     connect_timeout_s: float = Field(
         10.0, gt=0, le=600, description="Wait this long for the first autopilot heartbeat."
     )
@@ -30,29 +39,32 @@ class TelemetryConfig(Section):
     )
     buffer_s: float = Field(10.0, gt=0, le=600, description="Seconds of telemetry history kept.")
 
+    @model_validator(mode="wrap")
+    @classmethod
+    def _mavsdk_url(cls, data: Any, handler: ModelWrapValidatorHandler[TelemetryConfig]) -> Any:
+        """A MAVProxy spelling becomes the MAVSDK URL; the note saying so is kept for preflight
+        (`connect_note`), which prints it where `sard check` and `sard run` print warnings."""
+        note = None
+        if isinstance(data, dict) and isinstance(data.get("connect"), str):
+            try:
+                url, note = read_link_url(data["connect"].strip())
+            except ValueError:
+                pass  # the field validator reports it, with its dotted path
+            else:
+                data = {**data, "connect": url}
+        config = handler(data)
+        config._connect_note = note
+        return config
+
     @field_validator("connect")
     @classmethod
     def _known_scheme(cls, url: str) -> str:
-        # MAVSDK 4 accepts `udp://` but a host-bound `udp://127.0.0.1:P` never connects.
-        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
-        if not url.startswith(schemes):
-            raise ValueError(
-                "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout:// "
-                "or serial:///dev/DEVICE:BAUD"
-            )
-        if url.startswith("serial://"):
-            device, _, baud = url.removeprefix("serial://").rpartition(":")
-            if not device or not baud.isdigit():
-                raise ValueError(f"{url}: expected serial:///dev/DEVICE:BAUD")
-        else:
-            parts = urlsplit(url)
-            try:
-                port = parts.port
-            except ValueError:
-                port = None
-            if not parts.hostname or port is None or port == 0:
-                raise ValueError(f"{url}: expected HOST:PORT with a port in 1…65535")
-        return url
+        return read_link_url(url)[0]
+
+    @property
+    def connect_note(self) -> str | None:
+        """What a MAVProxy/pymavlink spelling of `connect` was read as (None: MAVSDK's own)."""
+        return self._connect_note
 
     position_rate_hz: float = Field(
         10.0, gt=0, le=200, description="Requested GLOBAL_POSITION_INT rate (Hz)."

@@ -3,7 +3,8 @@
 `preflight` answers, without starting anything (no socket kept, no thread, no state lock):
 is the webhook's signing secret there and well-formed, does the model resolve and open in
 ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
-(and a ``udpin`` host belong to this machine). `sard run` calls it before loading the model,
+(and a ``udpin`` host belong to this machine; a MAVProxy spelling is a warning saying the
+MAVSDK URL it was read as). `sard run` calls it before loading the model,
 so a config `sard check` passes is one the daemon starts with, and the reverse.
 
 A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
@@ -123,6 +124,8 @@ def _camera(config: SardConfig, error: Say, warn: Say) -> None:
 def _link(config: SardConfig, error: Say, warn: Say) -> None:
     url = config.telemetry.connect
     key = "telemetry.connect"
+    if config.telemetry.connect_note is not None:  # a MAVProxy spelling: say what it became
+        warn(f"{key}: {config.telemetry.connect_note}")
     if url.startswith("serial://"):  # its DEVICE:BAUD form is the config's to check
         device = url.removeprefix("serial://").rpartition(":")[0]
         if not Path(device).exists():
