@@ -4,11 +4,21 @@ from __future__ import annotations
 
 import ast
 import io
+import json
 import logging
+import os
+import pty
 import re
+import select
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from sard.logs import BURST, BURST_WINDOW_S, RepeatFilter, SafeStream
+from sitl.autopilot import free_udp_port
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -77,3 +87,95 @@ def test_every_log_event_has_one_naming_scheme() -> None:
     assert len(events) > 50  # the scan finds the calls (it would pass vacuously otherwise)
     bad = [f"{where}: {name!r}" for where, name in events if not _EVENT.fullmatch(name)]
     assert not bad, bad
+
+
+def _run_config(tmp_path: Path) -> Path:
+    import cv2
+    import numpy as np
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "0001.png"), np.zeros((48, 64, 3), np.uint8))
+    config = tmp_path / "sard.toml"
+    config.write_text(
+        f'[camera]\nsource = "{frames}"\n[service]\nstate_dir = "{tmp_path / "state"}"\n'
+        f'[health]\nport = 0\n[telemetry]\nconnect = "udpin://127.0.0.1:{free_udp_port()}"\n',
+        encoding="utf-8",
+    )
+    return config
+
+
+def _sard_run_until_started(config: Path, stdout: int) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "sard", "run", "--config", str(config)],
+        stdout=stdout, stderr=subprocess.STDOUT, env={**os.environ, "TERM": "dumb"},
+    )  # fmt: skip
+
+
+def _read_until(read: Callable[[], bytes], marker: bytes, within_s: float) -> bytes:
+    """Bytes read until ``marker`` appeared (or the child's output ended, or the time ran out)."""
+    got = b""
+    end = time.monotonic() + within_s
+    while marker not in got and time.monotonic() < end:
+        chunk = read()
+        if not chunk:
+            break
+        got += chunk
+    return got
+
+
+def test_sard_run_on_a_terminal_logs_for_people_and_names_the_stop_signal(tmp_path: Path) -> None:
+    """Issue 16 §5: on a TTY the console renderer, not JSON; the stop says which signal
+    (`stop_requested reason=SIGTERM`), not ``_StopRequested()``."""
+    main_fd, child_fd = pty.openpty()
+    proc = _sard_run_until_started(_run_config(tmp_path), child_fd)
+    os.close(child_fd)
+
+    def read() -> bytes:
+        if not select.select([main_fd], [], [], 1.0)[0]:
+            return b"" if proc.poll() is not None else b" "  # nothing yet: keep waiting
+        try:
+            return os.read(main_fd, 65536)
+        except OSError:  # the child closed the terminal
+            return b""
+
+    try:
+        out = _read_until(read, b"service_started", 60)
+        assert b"service_started" in out, out[-2000:]
+        proc.send_signal(signal.SIGTERM)
+        out += _read_until(read, b"service_stopping", 20)
+        assert proc.wait(timeout=20) == 0
+        out += _read_until(read, b"\0", 2)  # the rest, until the terminal closes
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(main_fd)
+    text = re.sub(r"\x1b\[[0-9;]*m", "", out.decode(errors="replace"))
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert not any(ln.lstrip().startswith("{") for ln in lines), lines[:3]  # no JSON
+    stop = [ln for ln in lines if "stop_requested" in ln]
+    assert len(stop) == 1 and "[info" in stop[0] and "reason=SIGTERM" in stop[0], stop
+    stopping = [ln for ln in lines if "service_stopping" in ln]
+    assert stopping and "reason=SIGTERM" in stopping[0] and "_StopRequested" not in text
+
+
+def test_sard_run_into_a_pipe_logs_json_lines_with_the_stop_reason(tmp_path: Path) -> None:
+    proc = _sard_run_until_started(_run_config(tmp_path), subprocess.PIPE)
+    assert proc.stdout is not None
+    stdout = proc.stdout
+    try:
+        out = _read_until(stdout.readline, b'"service_started"', 60)
+        proc.send_signal(signal.SIGTERM)
+        out += stdout.read()
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        stdout.close()
+    events = [json.loads(ln) for ln in out.decode().splitlines() if ln.startswith("{")]
+    assert len(events) == len([ln for ln in out.decode().splitlines() if ln.strip()])
+    stop = [e for e in events if e["event"] in ("stop_requested", "service_stopping")]
+    assert [(e["event"], e["reason"]) for e in stop] == [
+        ("stop_requested", "SIGTERM"), ("service_stopping", "SIGTERM")]  # fmt: skip

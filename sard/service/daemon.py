@@ -181,6 +181,7 @@ class Service:
         self._inference: Inference | None = None
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
+        self._stop_reason = "requested"
         self.reporter: Reporter | None = None
         self.processor: FrameProcessor | None = None
         """The per-frame core of the running service (its tracker holds the tracks)."""
@@ -188,9 +189,12 @@ class Service:
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
-    def stop(self) -> None:
-        """Ask for a graceful stop (safe to call from a signal handler)."""
-        log.info("stop_requested")
+    def stop(self, reason: str = "requested") -> None:
+        """Ask for a graceful stop (safe to call from a signal handler); ``reason`` is logged
+        (`run_until_signalled` passes the signal's name)."""
+        if not self._stop.is_set():
+            self._stop_reason = reason
+            log.info("stop_requested", reason=reason)
         self._stop.set()
 
     async def stopped(self) -> None:
@@ -248,8 +252,8 @@ class Service:
                 async with asyncio.TaskGroup() as tg:
                     for name, coro in tasks.items():
                         tg.create_task(_supervised(name, coro), name=name)
-            except* _StopRequested as group:
-                log.info("service_stopping", why=[repr(e) for e in group.exceptions])
+            except* _StopRequested:
+                log.info("service_stopping", reason=self._stop_reason)
             except* TaskFailed as group:
                 raise _first_failure(group) from group
             finally:
@@ -435,7 +439,7 @@ async def run_until_signalled(service: Service) -> None:
     """
     loop = asyncio.get_running_loop()
     for sig in STOP_SIGNALS:
-        loop.add_signal_handler(sig, service.stop)
+        loop.add_signal_handler(sig, service.stop, sig.name)
     task = asyncio.create_task(service.run(), name="service")
     stopping = asyncio.create_task(service.stopped(), name="stop signal")
     try:
