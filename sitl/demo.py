@@ -91,6 +91,8 @@ class DemoSummary:
     alerts_delivered: int
     alert_ids: list[str]
     alert_error_m: float | None
+    alert_model: str | None
+    """The delivered alert's ``model``: the detector's name and sha256 prefix."""
     annotated_frame: str | None
     webhook_attempts: int
     camera_restarts: int
@@ -124,6 +126,7 @@ class DemoSummary:
             "alerts_delivered": self.alerts_delivered,
             "alert_ids": self.alert_ids,
             "alert_error_m": self.alert_error_m,
+            "alert_model": self.alert_model,
             "annotated_frame": self.annotated_frame,
             "webhook_attempts": self.webhook_attempts,
             "camera_restarts": self.camera_restarts,
@@ -339,6 +342,7 @@ async def run_demo(
         alerts_delivered=len(deliveries),
         alert_ids=ids,
         alert_error_m=alert_error,
+        alert_model=deliveries[0].payload["model"] if deliveries else None,
         annotated_frame=frame,
         webhook_attempts=attempts,
         camera_restarts=restarts,

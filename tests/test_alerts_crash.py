@@ -45,7 +45,7 @@ async def main():
             track_id=1, fix=pl.Fix(46.5, 6.6, 3.0),
             confidence=0.8, detected_at=time.time(), drone=pl.DronePose(46.5, 6.6, 400.0),
             detections=[Box(10, 10, 50, 90, 0.8, 1)], frame=np.zeros((120, 160, 3), np.uint8),
-            model="yolox_nano",
+            model="yolox_nano sha256:5d9e2fc4a0b1",
         ))
         sys.stdout.write(f"QUEUED {alert_id}\n")
         sys.stdout.flush()

@@ -108,7 +108,7 @@ def sighting(track: int = 1) -> Sighting:
         drone=pl.DronePose(46.5196, 6.6320, 420.0, 30.0, 90.0),
         detections=[Box(100, 100, 140, 200, 0.9, track), Box(300, 120, 330, 190, 0.7, 99)],
         frame=FRAME,
-        model="yolox_nano",
+        model="yolox_nano sha256:5d9e2fc4a0b1",
         gsd_m=0.02,
     )
 
@@ -682,7 +682,7 @@ async def test_an_invalid_fix_is_refused_without_crashing(secret: str, tmp_path:
                 drone=pl.DronePose(math.nan, math.nan),
                 detections=[],
                 frame=None,
-                model="m",
+                model="m sha256:0123456789ab",
             ),
         )
         assert refused is None
@@ -720,7 +720,7 @@ async def test_a_bad_frame_still_alerts_without_the_image(
                 drone=pl.DronePose(46.5, 6.6),
                 detections=[],
                 frame=np.zeros((4, 4, 4), np.uint8),
-                model="m",
+                model="m sha256:0123456789ab",
             ),
         )
         await rx.wait_for(1)
@@ -744,7 +744,9 @@ async def test_an_alert_the_webhook_does_not_take_makes_health_degraded(
                        "geocode": False},
         }
     )  # fmt: skip
-    alerts = SessionAlerts(cast(TelemetryHub, None), Metrics(), cfg, SecretStr(secret))
+    alerts = SessionAlerts(
+        cast(TelemetryHub, None), Metrics(), cfg, SecretStr(secret), model="m sha256:0123456789ab"
+    )
     async with alerts.service as svc, sending(svc):
         await raise_one(svc, session_id())
         await wait_for(lambda: len(rx.attempts) >= UNDELIVERED_AFTER_ATTEMPTS, 10, "attempts")

@@ -32,6 +32,7 @@ from sard.alerts.geocode import (
 )
 from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import resolve_state_dir
+from sard.detect.detector import model_label
 from sitl.receiver import parse_body
 
 SCHEMA: dict[str, Any] = json.loads(pl.SCHEMA_PATH.read_text(encoding="utf-8"))
@@ -51,7 +52,7 @@ PAYLOAD_ARGS: dict[str, Any] = {
     "detected_at": 1_765_000_000.25,
     "drone": pl.DronePose(47.3840, 8.5600, 512.3, 30.1, -10.0),
     "persons_in_view": 2,
-    "model": "yolox_nano_coco_dyn",
+    "model": "yolox_nano_coco_dyn sha256:5d9e2fc4a0b1",
     "place": ZURICH_PLACE,
 }
 
@@ -103,7 +104,7 @@ def sighting(**kw: Any) -> pl.Sighting:
         "drone": PAYLOAD_ARGS["drone"],
         "detections": [Box(100, 100, 140, 200, 0.87, 7), Box(400, 150, 430, 220, 0.5, 8)],
         "frame": frame(),
-        "model": "m",
+        "model": "m sha256:0123456789ab",
         "gsd_m": 0.05,
     }
     return pl.Sighting(**{**fields, **kw})
@@ -139,6 +140,20 @@ def test_operator_copy_is_schema_valid_and_names_the_jpeg() -> None:
     VALIDATOR.validate(doc)
     assert doc["image"]["file"] == f"{doc['alert_id']}.jpg"
     assert doc["nearest_place"] is None
+
+
+@pytest.mark.parametrize("model", ["default", "/opt/sard/models/yolo11n.onnx", "m sha256:XYZ"])
+def test_the_schema_wants_the_models_name_and_hash(model: str) -> None:
+    """Issue 16 §5: the daemon sent ``"default"``, the demo a path."""
+    assert not VALIDATOR.is_valid({**sample_payload(), "model": model})
+
+
+def test_the_model_label_is_the_file_stem_and_the_sha256_prefix() -> None:
+    digest = "7265e141ffdebd0b2e49aeb14af054510c546e54e7610c7fc4ff4f23221d8465"
+    label = model_label(Path("/x/models/rgb/yolo11n-wise-rgb.onnx"), digest)
+    assert label == "yolo11n-wise-rgb sha256:7265e141ffde"
+    assert model_label(Path("my model v2.onnx"), digest) == "my_model_v2 sha256:7265e141ffde"
+    VALIDATOR.validate({**sample_payload(), "model": label})
 
 
 def test_schema_rejects_a_broken_payload() -> None:

@@ -14,6 +14,7 @@ import pytest
 from model_support import bundled_model
 
 from sard.config import SardConfig, parse_config
+from sard.detect.manifest import sha256_file
 from sard.detect.store import BUNDLED_MODELS
 from sitl.demo import MAX_FIX_ERROR_M, DemoFaults, default_scenario, run_demo
 
@@ -89,6 +90,10 @@ async def test_rgb_demo_runs_on_the_projects_own_model(tmp_path: Path) -> None:
     assert summary.passed, summary.reasons
     assert summary.alerts_delivered == 1
     assert summary.alert_error_m is not None and summary.alert_error_m < 3.0
+    # the model by name and hash, not the path the demo's config holds (issue 16 §5)
+    model = BUNDLED_MODELS["rgb"]
+    digest = await asyncio.to_thread(sha256_file, model)
+    assert summary.alert_model == f"{model.stem} sha256:{digest[:12]}"
 
 
 @pytest.mark.usefixtures("fresh_machine")

@@ -44,7 +44,7 @@ async def _raise(svc: AlertService) -> str:
     alert_id = await svc.raise_alert(new_id("ses", time.time()), Sighting(
         track_id=1, fix=pl.Fix(50.2944, 18.6735, 3.0), confidence=0.8, detected_at=time.time(),
         drone=pl.DronePose(50.2943, 18.6733, 275.0), detections=[Box(10, 10, 50, 90, 0.8, 1)],
-        frame=np.zeros((48, 64, 3), np.uint8), model="yolox_nano",
+        frame=np.zeros((48, 64, 3), np.uint8), model="yolox_nano sha256:5d9e2fc4a0b1",
     ))  # fmt: skip
     assert alert_id is not None
     return alert_id

@@ -15,6 +15,7 @@ from structlog.contextvars import merge_contextvars
 from structlog.testing import capture_logs
 
 from sard.config import parse_config
+from sard.detect.manifest import sha256_file
 from sard.service.wiring import build_service
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.demo import scenario_path
@@ -99,6 +100,9 @@ async def test_one_alert_per_session_and_statustext(
         assert (line["alert"], line["session"], line["track"]) == (
             payload["alert_id"], payload["session_id"], payload["track_id"])  # fmt: skip
         assert line["seen_at"] == payload["timestamp"] and line["model"] == payload["model"]
+        # the model by name and hash, never "default" (issue 16 §5): the file config named
+        digest = await asyncio.to_thread(sha256_file, Path(model))
+        assert payload["model"] == f"{Path(model).stem} sha256:{digest[:12]}"
         delivered = [e for e in logs if e["event"] == "alert_delivered"]
         assert [(e["alert"], e["session"]) for e in delivered] == [
             (payload["alert_id"], payload["session_id"])]  # fmt: skip

@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
             emit_line(f"alerts withheld by the launch gate (tracks): {held}")
         if summary.alert_error_m is not None:
             emit_line(f"alert fix error: {summary.alert_error_m:.2f} m")
+        emit_line(f"alert model: {summary.alert_model or '-'}")
         emit_line(f"annotated frame: {summary.annotated_frame or '-'}")
         emit_line("PASS" if summary.passed else "FAIL: " + "; ".join(summary.reasons))
     return EXIT_OK if summary.passed else EXIT_RUNTIME

@@ -92,6 +92,11 @@ class Settings:
         return cls(**{f.name: getattr(cfg, f.name) for f in fields(cls)})
 
 
+def model_label(path: Path, sha256: str) -> str:
+    """See `Detector.label` (whitespace in the stem becomes ``_``: the label is two words)."""
+    return f"{'_'.join(path.stem.split())} sha256:{sha256[:12]}"
+
+
 @dataclass
 class Detector:
     """A loaded model; build with `Detector.load` or `Detector.from_config`."""
@@ -197,6 +202,12 @@ class Detector:
                 f"{self.path}: input size {self.input_size} refused by the model: {reason}"
             ) from err
         self.decode(out, 2.0)  # checks the output layout against the head and classes
+
+    @property
+    def label(self) -> str:
+        """``NAME sha256:PREFIX`` (file stem, first 12 hex digits): which model an alert came
+        from, short enough for a log line and exact enough to find the file (`sard model`)."""
+        return model_label(self.path, self.sha256)
 
     @property
     def manifest_dict(self) -> dict[str, Any]:

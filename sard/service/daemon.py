@@ -189,6 +189,11 @@ class Service:
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
+    @property
+    def model(self) -> str:
+        """The loaded model's `Detector.label` (what alerts name); empty until it is loaded."""
+        return "" if self._detector is None else self._detector.label
+
     def stop(self, reason: str = "requested") -> None:
         """Ask for a graceful stop (safe to call from a signal handler); ``reason`` is logged
         (`run_until_signalled` passes the signal's name)."""

@@ -88,6 +88,8 @@ class SessionAlerts:
         config: SardConfig,
         secret: SecretStr | None = None,
         guard: LaunchGuard | None = None,
+        *,
+        model: str,
     ) -> None:
         self._hub = hub
         self.guard = guard or LaunchGuard(hub, config.alerts)
@@ -96,7 +98,8 @@ class SessionAlerts:
         state_dir = resolve_state_dir(config.service.state_dir)
         self.service = AlertService(config.alerts, state_dir, secret=secret)
         self._sessions = SessionTracker(resume_s=config.alerts.session_resume_s)
-        self._model = config.detect.model or "default"
+        self._model = model
+        """The loaded detector's `Detector.label`: the payload's ``model``."""
         self._reported = {"delivered": 0, "failed": 0}
         self._withheld: Counter[Reason] = Counter()
         """Withheld counts already exported to the metric."""
@@ -256,14 +259,18 @@ def build_service(
     ``detector_factory``, ``notifier`` and ``stuck_inference_s`` are for fault injection.
     """
     guards = _Guards(config)
-    return Service(
+
+    def alerts(hub: TelemetryHub, metrics: Metrics) -> SessionAlerts:
+        # called by `Service.run` once the detector is loaded: the alerts name that model
+        return SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+
+    service = Service(
         config,
         reporter_factory=lambda hub: MavlinkReporter(hub, config, guards.of(hub)),
-        alerts_factory=lambda hub, metrics: SessionAlerts(
-            hub, metrics, config, secret, guards.of(hub)
-        ),
+        alerts_factory=alerts,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,
         stuck_inference_s=stuck_inference_s,
     )
+    return service
