@@ -33,6 +33,7 @@ from sard.alerts.geocode import (
 from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import resolve_state_dir
 from sard.detect.detector import model_label
+from sard.geo.engine import box_anchor
 from sitl.receiver import parse_body
 
 SCHEMA: dict[str, Any] = json.loads(pl.SCHEMA_PATH.read_text(encoding="utf-8"))
@@ -108,6 +109,9 @@ def sighting(**kw: Any) -> pl.Sighting:
         "gsd_m": 0.05,
     }
     return pl.Sighting(**{**fields, **kw})
+
+
+IDS = PAYLOAD_ARGS["alert_id"], PAYLOAD_ARGS["session_id"]
 
 
 def test_build_alert_makes_the_payload_and_the_annotated_jpeg() -> None:
@@ -345,7 +349,15 @@ def test_scale_bar_length_is_a_round_number_just_below_the_space(max_m: float) -
     assert round(mantissa, 6) in (1.0, 2.0, 5.0)
 
 
-def test_annotate_draws_target_circle_boxes_and_scale_bar() -> None:
+def _red(img: np.ndarray[Any, np.dtype[np.uint8]]) -> np.ndarray[Any, np.dtype[np.bool_]]:
+    return (img[:, :, 2] > 200) & (img[:, :, 1] < 60) & (img[:, :, 0] < 60)
+
+
+def _white(img: np.ndarray[Any, np.dtype[np.uint8]]) -> np.ndarray[Any, np.dtype[np.bool_]]:
+    return (img > 240).all(axis=2)
+
+
+def test_annotate_draws_boxes_and_leaves_the_callers_frame() -> None:
     src = frame()
     boxes = [Box(100, 100, 140, 200, 0.91, 7), Box(400, 150, 430, 220, 0.55, 8)]
     img = annotate(
@@ -353,15 +365,116 @@ def test_annotate_draws_target_circle_boxes_and_scale_bar() -> None:
     )
     assert img.shape == src.shape
     assert np.array_equal(src, frame())  # the caller's frame is untouched
-    red = (img[:, :, 2] > 200) & (img[:, :, 1] < 60) & (img[:, :, 0] < 60)
-    # the 1-σ circle (radius 40 px) around the target's centre (120, 150)
-    assert red[150, 80 - 3 : 80 + 3].any()
     amber = (img[:, :, 2] > 200) & (img[:, :, 1] > 150) & (img[:, :, 0] < 60)
     assert amber[150:220, 398:402].any()  # the other person's box edge
-    white_bottom = (img[-30:, :, :] > 240).all(axis=2)
-    assert white_bottom.sum() > 100  # the scale bar and its label
-    no_scale = annotate(src, boxes, target_track_id=7, fix_text="x", sigma_m=2.0, gsd_m=None)
-    assert (no_scale[-30:, :, :] > 240).all(axis=2).sum() < white_bottom.sum()
+
+
+def test_the_uncertainty_circle_is_centred_on_the_feet_the_fix_locates() -> None:
+    """Issue 16 §5: the circle was drawn at the box centre; the fix is the box's bottom-centre
+    (`box_anchor(..., "bottom")`). Read back from the pixels: the circle's left and right
+    extremes give its centre's x, the row of its leftmost pixels its centre's y."""
+    box = Box(300, 200, 340, 300, 0.8, 7)
+    (u,), (v,), _ = box_anchor([[box.x1, box.y1, box.x2, box.y2]], "bottom")
+    img = annotate(np.zeros((480, 640, 3), np.uint8), [box], target_track_id=7, fix_text="",
+                   sigma_m=5.0, gsd_m=0.05)  # fmt: skip  # radius 100 px
+    ys, xs = np.nonzero(_red(img))
+    left = xs.min()
+    centre = ((xs.min() + xs.max()) / 2, ys[xs == left].mean())
+    assert centre == pytest.approx((u, v), abs=2.0)
+    assert (xs.max() - xs.min()) / 2 == pytest.approx(100, abs=3)  # sigma / gsd
+
+
+def _bar(img: np.ndarray[Any, np.dtype[np.uint8]]) -> tuple[int, int, int]:
+    """(row, first column, length) of the longest horizontal run of white pixels."""
+    best = (0, 0, 0)
+    for row, line in enumerate(_white(img)):
+        padded = np.concatenate([[False], line, [False]]).astype(np.int8)
+        starts, ends = np.nonzero(np.diff(padded) == 1)[0], np.nonzero(np.diff(padded) == -1)[0]
+        for x0, x1 in zip(starts, ends, strict=True):
+            if x1 - x0 > best[2]:
+                best = (row, int(x0), int(x1 - x0))
+    return best
+
+
+@pytest.mark.parametrize("feet", [(450, 200), (150, 350), (600, 470)])
+def test_the_scale_bar_is_drawn_at_the_person_whose_scale_it_is(feet: tuple[int, int]) -> None:
+    """The GSD holds at the person, so the bar is there (it was in the bottom-left corner,
+    where an oblique frame's scale is another): a 1/2/5 × 10^k m run of white pixels just
+    under the feet (above the box when the feet are at the frame's bottom edge)."""
+    x, y = feet
+    box = Box(x - 15, y - 80, x + 15, y, 0.8, 7)
+    gsd = 0.05
+    img = annotate(np.zeros((480, 640, 3), np.uint8), [box], target_track_id=7, fix_text="",
+                   sigma_m=1.0, gsd_m=gsd)  # fmt: skip
+    row, x0, length = _bar(img)
+    assert length > 20
+    assert x0 + length / 2 == pytest.approx(min(x, 640 - length / 2 - 4), abs=3)
+    if y + 30 < 480:
+        assert y < row < y + 30
+    else:
+        assert y - 80 - 40 < row < y - 80
+    metres = length * gsd  # the bar's ends are line caps and ticks: a few pixels over
+    assert any(0 <= metres - m <= 5 * gsd for m in (1, 2, 5, 10, 20)), metres
+    no_scale = annotate(np.zeros((480, 640, 3), np.uint8), [box], target_track_id=7,
+                        fix_text="", sigma_m=1.0, gsd_m=None)  # fmt: skip
+    assert _bar(no_scale)[2] < 20
+
+
+def test_the_target_label_shows_the_payloads_confidence_not_the_box_score() -> None:
+    """The label read 0.61 (this frame's box) while the payload said 0.83 (the track's)."""
+
+    def drawn(score: float, confidence: float) -> np.ndarray[Any, np.dtype[np.uint8]]:
+        return annotate(frame(), [Box(100, 100, 140, 200, score, 7)], target_track_id=7,
+                        fix_text="x", sigma_m=1.0, gsd_m=0.05, confidence=confidence)  # fmt: skip
+
+    assert np.array_equal(drawn(0.61, 0.83), drawn(0.83, 0.83))
+    assert not np.array_equal(drawn(0.61, 0.83), drawn(0.61, 0.61))
+    payload, _ = pl.build_alert(*IDS, sighting(), place=None, max_width=640, jpeg_quality=95)
+    assert payload["confidence"] == 0.87  # what the label of build_alert's JPEG shows
+
+
+@pytest.mark.parametrize(("up_deg", "north"), [(0, (0, -1)), (90, (-1, 0)), (180, (0, 1)),
+                                               (270, (1, 0)), (45, (-0.707, -0.707))])  # fmt: skip
+def test_the_north_arrow_points_north(up_deg: float, north: tuple[float, float]) -> None:
+    """Image-up on the ground bears ``up_deg``: north is that angle anticlockwise from up. Read
+    from the needle: its red (north) half lies that way from its white half."""
+    grey = np.full((480, 640, 3), 90, np.uint8)
+    img = annotate(grey, [], target_track_id=None, fix_text="", sigma_m=1.0, gsd_m=None,
+                   image_up_deg=up_deg)  # fmt: skip
+    corner = img[:120, 480:]
+    drawn = (corner != 90).any(axis=2).astype(np.uint8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(drawn)
+    needle = labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA])  # the disc, not the "N"
+    red_y, red_x = np.nonzero(_red(corner) & needle)  # not the red "N" beside the disc
+    white_y, white_x = np.nonzero(_white(corner) & needle)
+    direction = np.array([red_x.mean() - white_x.mean(), red_y.mean() - white_y.mean()])
+    direction /= np.linalg.norm(direction)
+    assert direction == pytest.approx(north, abs=0.1)
+    none = annotate(grey, [], target_track_id=None, fix_text="", sigma_m=1.0, gsd_m=None)
+    assert not _white(none[:120, 480:]).any()
+
+
+def test_the_jpeg_carries_the_utc_time_and_the_altitude() -> None:
+    """A second line under the fix: two alerts a minute apart, or 30 m apart in height, differ
+    there and only there."""
+    assert pl.image_info(1_765_000_000.25, pl.DronePose(1, 1, 512.3, 30.1)) == (
+        "2025-12-06 05:46:40 UTC  alt 30 m above take-off, 512 m AMSL"
+    )
+    assert pl.image_info(1_765_000_000.25, pl.DronePose(1, 1)) == "2025-12-06 05:46:40 UTC"
+
+    def jpeg_of(**kw: Any) -> np.ndarray[Any, np.dtype[np.uint8]]:
+        _, jpeg = pl.build_alert(*IDS, sighting(**kw), place=None, max_width=640,
+                                 jpeg_quality=100)  # fmt: skip
+        assert jpeg is not None
+        return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+
+    base = jpeg_of()
+    for other in (
+        jpeg_of(detected_at=PAYLOAD_ARGS["detected_at"] + 60),
+        jpeg_of(drone=pl.DronePose(47.3840, 8.5600, 542.3, 60.1, -10.0)),
+    ):
+        rows = np.nonzero((np.abs(base.astype(int) - other).max(axis=2) > 40).any(axis=1))[0]
+        assert rows.size and rows.min() > 30 and rows.max() < 70, rows
 
 
 def test_annotate_shrinks_wide_frames_and_accepts_grey() -> None:

@@ -70,6 +70,8 @@ class Sighting:
     model: str
     gsd_m: float | None = None
     """Metres per pixel at the person (the 1-σ circle and the scale bar)."""
+    image_up_deg: float | None = None
+    """Bearing of image-up on the ground (0 = north, clockwise): the JPEG's north arrow."""
 
 
 def _r(value: float | None, digits: int) -> float | None:
@@ -214,12 +216,24 @@ def build_alert(
             sigma_m=fix.sigma_m,
             gsd_m=seen.gsd_m,
             max_width=max_width,
+            confidence=payload["confidence"],
+            info_text=image_info(seen.detected_at, seen.drone),
+            image_up_deg=seen.image_up_deg,
         )
         return payload, encode_jpeg(img, jpeg_quality)
     except (ValueError, TypeError, cv2.error) as err:
         log.error("alert_image_failed", alert=alert_id, error=str(err),
                   shape=getattr(frame, "shape", None))  # fmt: skip
         return payload, None
+
+
+def image_info(detected_at: float, drone: DronePose) -> str:
+    """The JPEG's second line: capture time (UTC, to the second) and the drone's altitude."""
+    when = datetime.fromtimestamp(detected_at, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+    rel, amsl = _r(drone.rel_alt_m, 0), _r(drone.alt_m, 0)
+    alt = [f"{rel:g} m above take-off"] if rel is not None else []
+    alt += [f"{amsl:g} m AMSL"] if amsl is not None else []
+    return f"{when}  alt {', '.join(alt)}" if alt else when
 
 
 def _dumps(doc: dict[str, Any]) -> bytes:

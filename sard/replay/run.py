@@ -379,8 +379,9 @@ def _annotate(folder: Path, index: int, image: Image, out: FrameOutcome, track: 
             k = idx[0]
             slant = math.sqrt(fixes.north_m[k] ** 2 + fixes.east_m[k] ** 2 + pose.alt_m**2)
             gsd = float(slant / fx)  # metres per pixel at the target
+    up = None if pose is None else float(pose.orientation.heading_deg[0])
     img = annotate(image, boxes, target_track_id=track.track_id, fix_text=text,
-                   sigma_m=p.sigma_m if p else 0.0, gsd_m=gsd)  # fmt: skip
+                   sigma_m=p.sigma_m if p else 0.0, gsd_m=gsd, image_up_deg=up)  # fmt: skip
     path = folder / f"track{track.track_id:03d}_frame{index:06d}.jpg"
     if not cv2.imwrite(str(path), img):
         raise RuntimeFailure(f"{path}: cannot write the annotated frame")

@@ -180,6 +180,7 @@ class SessionAlerts:
             frame=person.frame.image,
             model=self._model,
             gsd_m=self._gsd_m(person),
+            image_up_deg=None if pose is None else float(pose.orientation.heading_deg[0]),
         )
         with bound_contextvars(session=session.id):  # on every line the alert logs
             alert_id = await self.service.raise_alert(
