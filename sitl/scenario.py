@@ -75,6 +75,8 @@ class Flight:
 @dataclass(frozen=True)
 class Scenario:
     name: str = "hover"
+    summary: str = ""
+    """One line for `sard demo --help` (`sitl.catalog`)."""
     autopilot: Flavour = "ardupilot"
     arm_at_s: float = 0.0
     disarm_at_s: float = 1e9

@@ -3,7 +3,8 @@
 The fake autopilot flies the scenario, a scene camera renders what its camera sees, the real
 sard service detects, geolocates, tracks and reports, and a local webhook receiver checks the
 signature. Exit 0 only if exactly one alert was delivered, its fix is within 3 m of a planted
-person, and the autopilot received the STATUSTEXT; else 1 (2 for bad input or no model).
+person, and the autopilot received the STATUSTEXT; else 1 (2 for bad input, no model, or a
+scenario that plants no one).
 """
 
 from __future__ import annotations
@@ -20,10 +21,13 @@ from sard.output import emit_json, emit_line, emit_table
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from sitl.catalog import demos_help  # TOML only: the heavy sitl.demo only for a run
+
     parser = sub.add_parser("demo", help="run the whole system against a SITL scenario",
-                            description=__doc__)  # fmt: skip
+                            description=__doc__, epilog=demos_help(),
+                            formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     parser.add_argument("--scenario",
-                        help="a scenario of sitl/scenarios or a TOML path (default: demo; "
+                        help="a scenario below or a TOML path (default: demo; "
                         "thermal when no RGB model is found and the project's thermal model "
                         "is)")  # fmt: skip
     add_config(parser, "base config (model, detector, tracker settings)")
@@ -36,11 +40,31 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.set_defaults(handler=run)
 
 
+def _offered(name: str, path: Path) -> None:
+    """InputError unless ``path`` is a scenario that plants someone to find (`sitl.catalog`)."""
+    import tomllib
+
+    from sitl.catalog import demos, entry
+
+    if not path.is_file():
+        raise InputError(f"scenario {name}: no such scenario file")
+    try:
+        planted = entry(path).planted
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return  # the scene loader names what is wrong with it
+    if planted == 0:
+        offered = ", ".join(e.name for e in demos())
+        raise InputError(
+            f"scenario {name}: plants no person to find (a flight pattern for the fake "
+            f"autopilot): not a demo; demo scenarios: {offered}"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from sitl.demo import default_scenario, run_demo, scenario_path
 
-    if args.scenario is not None and not scenario_path(args.scenario).is_file():
-        raise InputError(f"scenario {args.scenario}: no such scenario file")
+    if args.scenario is not None:
+        _offered(args.scenario, scenario_path(args.scenario))
     if not (0.1 <= args.scale <= 1.0) or not (1.0 <= args.deadline <= 3600.0):
         raise InputError("--scale must be in [0.1, 1] and --deadline in [1, 3600] s")
     base = config_of(args) if args.config else None
