@@ -354,7 +354,7 @@ def _red(img: np.ndarray[Any, np.dtype[np.uint8]]) -> np.ndarray[Any, np.dtype[n
 
 
 def _white(img: np.ndarray[Any, np.dtype[np.uint8]]) -> np.ndarray[Any, np.dtype[np.bool_]]:
-    return (img > 240).all(axis=2)
+    return np.asarray((img > 240).all(axis=2), dtype=np.bool_)
 
 
 def test_annotate_draws_boxes_and_leaves_the_callers_frame() -> None:
@@ -466,7 +466,7 @@ def test_the_jpeg_carries_the_utc_time_and_the_altitude() -> None:
         _, jpeg = pl.build_alert(*IDS, sighting(**kw), place=None, max_width=640,
                                  jpeg_quality=100)  # fmt: skip
         assert jpeg is not None
-        return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        return np.asarray(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), np.uint8)
 
     base = jpeg_of()
     for other in (
