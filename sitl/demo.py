@@ -285,7 +285,7 @@ async def run_demo(
             finally:
                 if blackhole is not None:
                     blackhole.cancel()
-                service.stop()
+                service.stop("demo finished")
                 await asyncio.wait_for(task, timeout=15)
             texts = [s.text for s in fake.statustexts]
             bad_mavlink = check_outgoing(fake)  # the SITL invariant: sane lat/lon, sard's ids
