@@ -51,7 +51,7 @@ def read_link_url(text: str) -> tuple[str, str | None]:
     if text.startswith("/"):
         url, why = _serial(text)
         return url, f"{text} read as {url} ({why})"
-    if "://" not in text and text.count(":") == 1:  # pymavlink: a bare HOST:PORT is udp:
+    if text.count(":") == 1:  # pymavlink: a bare HOST:PORT is udp:
         url = _checked(f"udpin://{text}", text)
         return url, f"{text} read as {url} (pymavlink's bare HOST:PORT listens, as udp:)"
     raise ValueError(EXPECTED)
