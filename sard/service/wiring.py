@@ -139,6 +139,8 @@ class SessionAlerts:
         config: SardConfig,
         secret: SecretStr | None = None,
         guard: LaunchGuard | None = None,
+        *,
+        model: str,
     ) -> None:
         self._hub = hub
         self.guard = guard or LaunchGuard(hub, config.alerts)
@@ -147,7 +149,8 @@ class SessionAlerts:
         state_dir = resolve_state_dir(config.service.state_dir)
         self.service = AlertService(config.alerts, state_dir, secret=secret)
         self._sessions = SessionTracker(resume_s=config.alerts.session_resume_s)
-        self._model = config.detect.model or "default"
+        self._model = model
+        """The loaded detector's `Detector.label`: the payload's ``model``."""
         self._reported = {"delivered": 0, "failed": 0}
         self._withheld: Counter[Reason] = Counter()
         """Withheld counts already exported to the metric."""
@@ -228,6 +231,7 @@ class SessionAlerts:
             frame=person.frame.image,
             model=self._model,
             gsd_m=self._gsd_m(person),
+            image_up_deg=None if pose is None else float(pose.orientation.heading_deg[0]),
         )
         with bound_contextvars(session=session.id):  # on every line the alert logs
             alert_id = await self.service.raise_alert(
@@ -307,14 +311,18 @@ def build_service(
     ``detector_factory``, ``notifier`` and ``stuck_inference_s`` are for fault injection.
     """
     guards = _Guards(config)
-    return Service(
+
+    def alerts(hub: TelemetryHub, metrics: Metrics) -> SessionAlerts:
+        # called by `Service.run` once the detector is loaded: the alerts name that model
+        return SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+
+    service = Service(
         config,
         reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
-        alerts_factory=lambda hub, metrics: SessionAlerts(
-            hub, metrics, config, secret, guards.of(hub)
-        ),
+        alerts_factory=alerts,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,
         stuck_inference_s=stuck_inference_s,
     )
+    return service
