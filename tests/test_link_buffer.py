@@ -108,6 +108,20 @@ def test_gps_fix_and_gimbal_are_required() -> None:
         _no_gimbal().pose_at(0.0)
 
 
+def test_a_fixed_mount_never_reads_the_gimbal_stream() -> None:
+    """``camera.mount = "fixed"``: ``require_gimbal`` does not apply, and a gimbal that reports
+    (or stopped reporting) neither refuses a pose nor turns it."""
+    fixed, on_gimbal = PoseBuffer(gimbal=False), PoseBuffer(require_gimbal=False)
+    for buf in (fixed, on_gimbal):
+        buf.add_gimbal(-5.0, quat_from_euler_deg(0.0, -45.0, 0.0))  # stale, long before t
+        buf.add_position(0.0, PositionSample(50.0, 18.0, 30.0, 300.0))
+        buf.add_attitude(0.0, (1.0, 0.0, 0.0, 0.0))
+        buf.add_gps(0.0, GpsSample(3, 10))
+    assert fixed.pose_at(0.0).gimbal_q is None
+    with pytest.raises(PoseUnavailable, match="gimbal"):
+        on_gimbal.pose_at(0.0)  # on a gimbal, one seen and gone refuses the pose
+
+
 def _no_gimbal() -> PoseBuffer:
     buf = PoseBuffer(require_gimbal=True)
     buf.add_position(0.0, PositionSample(50.0, 18.0, 30.0, 300.0))

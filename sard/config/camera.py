@@ -8,6 +8,9 @@ from pydantic import Field, field_validator, model_validator
 
 from sard.config.base import Section
 
+Mount = Literal["gimbal", "fixed"]
+"""`CameraConfig.mount`: on a gimbal, or hard-mounted on the airframe."""
+
 MAX_DISTORTION = 100.0
 """Largest |coefficient| accepted in `CameraConfig.distortion`."""
 
@@ -70,6 +73,32 @@ class CameraConfig(Section):
         default_factory=list,
         max_length=14,
         description="OpenCV distortion coefficients k1, k2, p1, p2[, k3…]; empty = none.",
+    )
+    mount: Mount = Field(
+        "gimbal",
+        description="`gimbal`: the camera's attitude is the gimbal's "
+        "(GIMBAL_DEVICE_ATTITUDE_STATUS); `fixed`: hard-mounted, its attitude is the "
+        "vehicle's turned by `mount_pitch_deg`, `mount_roll_deg`, `mount_yaw_deg` (no gimbal "
+        "stream is asked for, read or required).",
+    )
+    mount_pitch_deg: float = Field(
+        -90.0,
+        ge=-90,
+        le=0,
+        description="Fixed mount: boresight pitch relative to the airframe; 0 = along the "
+        "nose, −90 = straight down on a level vehicle.",
+    )
+    mount_roll_deg: float = Field(
+        0.0,
+        ge=-90,
+        le=90,
+        description="Fixed mount: roll about the boresight (image right side down +).",
+    )
+    mount_yaw_deg: float = Field(
+        0.0,
+        ge=-180,
+        le=180,
+        description="Fixed mount: boresight yaw relative to the nose (clockwise +, 90 = right).",
     )
     gimbal_frame: Literal["earth", "body"] = Field(
         "earth",

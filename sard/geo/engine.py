@@ -20,6 +20,7 @@ from sard.geo.frames import (
     GimbalFrame,
     GimbalQuaternionFrame,
     Orientation,
+    fixed_mount_orientation,
     orientation_from_angles,
     orientation_from_quaternions,
 )
@@ -106,6 +107,19 @@ class Geolocator:
             gimbal_q,
             vehicle_q,
             gimbal_frame=gimbal_frame,
+            heading_bias_deg=self.calibration.heading_bias_deg,
+            gimbal_pitch_bias_deg=self.calibration.gimbal_pitch_bias_deg,
+        )
+
+    def orientation_fixed_mount(self, vehicle_q: ArrayLike) -> Orientation:
+        """The camera of ``[camera] mount = "fixed"`` on a vehicle at attitude ``vehicle_q``
+        (body → NED), with the calibration's angle biases (`fixed_mount_orientation`)."""
+        cam = self.camera
+        return fixed_mount_orientation(
+            vehicle_q,
+            mount_pitch_deg=cam.mount_pitch_deg,
+            mount_roll_deg=cam.mount_roll_deg,
+            mount_yaw_deg=cam.mount_yaw_deg,
             heading_bias_deg=self.calibration.heading_bias_deg,
             gimbal_pitch_bias_deg=self.calibration.gimbal_pitch_bias_deg,
         )

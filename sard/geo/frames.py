@@ -250,3 +250,26 @@ def orientation_from_quaternions(
     return Orientation(matrix).with_bias(
         heading_deg=heading_bias_deg, pitch_deg=gimbal_pitch_bias_deg
     )
+
+
+def fixed_mount_orientation(
+    vehicle_q: ArrayLike,
+    *,
+    mount_pitch_deg: ArrayLike = -90.0,
+    mount_roll_deg: ArrayLike = 0.0,
+    mount_yaw_deg: ArrayLike = 0.0,
+    heading_bias_deg: ArrayLike = 0.0,
+    gimbal_pitch_bias_deg: ArrayLike = 0.0,
+) -> Orientation:
+    """Camera orientation of a hard-mounted camera: ``R_cam = R(vehicle_q)·Rz(m_yaw)·Ry(m_pitch)
+    ·Rx(m_roll)``, the mount angles relative to the airframe (body FRD).
+
+    The camera turns and tilts with the vehicle: on a level vehicle a mount pitch of −90 looks
+    straight down, and a pitch p looks like a gimbal held at p along the vehicle's heading; a
+    vehicle nosing down 10° for speed tilts the camera 10° further. The biases act as in
+    `Orientation.with_bias` (heading about down, pitch about the camera's right axis).
+    """
+    mount = euler_matrix(mount_yaw_deg, mount_pitch_deg, mount_roll_deg)
+    return Orientation(quaternion_matrix(vehicle_q) @ mount).with_bias(
+        heading_deg=heading_bias_deg, pitch_deg=gimbal_pitch_bias_deg
+    )

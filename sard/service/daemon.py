@@ -212,7 +212,7 @@ class Service:
             asyncio.Queue(QUEUE_DEPTH)
         )
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
-        hub = TelemetryHub(cfg.telemetry)
+        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount)
         self._hub = hub
         self.metrics.watch_link(hub.state)
         async with (

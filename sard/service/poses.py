@@ -11,8 +11,10 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
     """The camera's pose for geolocation from the vehicle's pose at a frame's capture time.
 
     The height above ground follows ``[geo] datum`` (relative: above home; amsl: minus the
-    terrain). The telemetry's gimbal quaternion is earth-framed with yaw from north
-    (MAVSDK ``quaternion_north``); without a gimbal stream the camera is taken as mounted per
+    terrain). ``[camera] mount = "fixed"``: the vehicle's attitude turned by the mount angles
+    (`fixed_mount_orientation`). On a gimbal, the telemetry's gimbal quaternion is earth-framed
+    with yaw from north (MAVSDK ``quaternion_north``); without a gimbal stream (only with
+    ``telemetry.require_gimbal = false``) the camera is taken as mounted per
     ``[camera] gimbal_frame`` looking straight down. Calibration biases are applied.
     """
     alt = float(
@@ -20,7 +22,9 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
             pose.lat_deg, pose.lon_deg, relative_alt_m=pose.alt_rel_m, amsl_alt_m=pose.alt_amsl_m
         )[0]
     )
-    if pose.gimbal_q is not None:
+    if geolocator.camera.mount == "fixed":
+        orientation = geolocator.orientation_fixed_mount(pose.q)
+    elif pose.gimbal_q is not None:
         orientation = geolocator.orientation_from_quaternions(
             pose.gimbal_q, pose.q, gimbal_frame="north"
         )

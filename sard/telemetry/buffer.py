@@ -75,7 +75,8 @@ class Pose:
     roll_deg: float
     """Positive right wing down."""
     gimbal_q: Quat | None
-    """Camera frame → NED (earth frame); ``None`` only when no gimbal is required and none seen."""
+    """Camera frame → NED (earth frame); ``None`` when no gimbal is required and none seen, and
+    always on a fixed mount (`PoseBuffer` ``gimbal=False``)."""
     gimbal_yaw_deg: float | None
     """Earth frame: bearing of the optical axis from north, clockwise, [0, 360)."""
     gimbal_pitch_deg: float | None
@@ -251,10 +252,14 @@ class PoseBuffer:
         gps_staleness_s: float = 3.0,
         require_gimbal: bool = True,
         min_fix_type: int = MIN_FIX_3D,
+        gimbal: bool = True,
     ) -> None:
+        """``gimbal=False``: the camera is hard-mounted (``camera.mount = "fixed"``): a pose
+        never reads the gimbal stream, so a gimbal's samples neither refuse nor turn it."""
         self.staleness_s = staleness_s
         self.gps_staleness_s = gps_staleness_s
-        self.require_gimbal = require_gimbal
+        self.use_gimbal = gimbal
+        self.require_gimbal = require_gimbal and gimbal
         self.min_fix_type = min_fix_type
         self.position: Series[PositionSample] = Series("position", horizon_s)
         self.attitude: Series[Quat] = Series("attitude", horizon_s)
@@ -305,7 +310,7 @@ class PoseBuffer:
             raise PoseUnavailable("gps", f"fix type {gps[1].fix_type} < {self.min_fix_type}")
         gq: Quat | None = None
         age_g = 0.0
-        if self.require_gimbal or len(self.gimbal):
+        if self.require_gimbal or (self.use_gimbal and len(self.gimbal)):
             gq, age_g = self.gimbal.around(t, self.staleness_s, slerp)
         yaw, pitch, roll = euler_deg(q)
         g_yaw = g_pitch = g_roll = None

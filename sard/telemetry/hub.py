@@ -36,6 +36,7 @@ from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
+from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.errors import UsageError
 from sard.telemetry.buffer import (
@@ -69,9 +70,17 @@ class TelemetryHub:
     """Connects to the autopilot and keeps `pose_at` and `state` current; see the module doc."""
 
     def __init__(
-        self, config: TelemetryConfig, *, clock: Callable[[], float] = time.monotonic
+        self,
+        config: TelemetryConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        mount: Mount = "gimbal",
     ) -> None:
+        """``mount`` is ``camera.mount``: on a ``fixed`` mount no gimbal stream is asked for,
+        required or used (`PoseBuffer` ``gimbal=False``); one that reports anyway is only seen
+        (`gimbal_seen`: the mount check of health)."""
         self.config = config
+        self.mount = mount
         self._clock = clock
         self.buffer = PoseBuffer(
             horizon_s=config.buffer_s,
@@ -79,6 +88,7 @@ class TelemetryHub:
             gps_staleness_s=config.gps_staleness_s,
             require_gimbal=config.require_gimbal,
             min_fix_type=config.min_fix_type,
+            gimbal=mount == "gimbal",
         )
         self._aux: dict[str, Series[Any]] = {n: Series(n, config.buffer_s) for n in STATE_STREAMS}
         self._system: System | None = None
@@ -148,7 +158,7 @@ class TelemetryHub:
             "position": self.config.staleness_s,
             "attitude": self.config.staleness_s,
             "gps": self.config.gps_staleness_s,
-            **({"gimbal": self.config.staleness_s} if self.config.require_gimbal else {}),
+            **({"gimbal": self.config.staleness_s} if self.buffer.require_gimbal else {}),
         }
         stale = tuple(
             n for n, limit in needed.items() if (a := streams[n].age_s) is None or a > limit
@@ -339,7 +349,8 @@ class TelemetryHub:
         """Ask for what a pose and health need (`sard.telemetry.streams`), once a second, from
         `STREAM_GRACE_S` after each (re)connection: first see what streams unasked."""
         target = await system.get_system_id()
-        keeper = StreamKeeper(wanted_streams(self.config), self, direct, self.call, target)
+        wanted = wanted_streams(self.config, gimbal=self.mount == "gimbal")
+        keeper = StreamKeeper(wanted, self, direct, self.call, target)
         while True:
             now = self._clock()
             settled = self._changed_at is not None and now - self._changed_at >= STREAM_GRACE_S

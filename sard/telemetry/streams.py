@@ -61,12 +61,13 @@ class Wanted:
     """ArduPilot's REQUEST_DATA_STREAM group holding it; None where only an interval brings it."""
 
 
-def wanted_streams(config: TelemetryConfig) -> tuple[Wanted, ...]:
+def wanted_streams(config: TelemetryConfig, *, gimbal: bool = True) -> tuple[Wanted, ...]:
     """What sard asks for, at what rate. ATTITUDE is asked for next to ATTITUDE_QUATERNION
     because it is the attitude REQUEST_DATA_STREAM can bring (EXTRA1), and MAVSDK derives the
-    quaternion from it."""
+    quaternion from it. ``gimbal=False`` (a fixed camera mount): the gimbal's attitude is not
+    asked for (nothing uses it)."""
     att = config.attitude_rate_hz
-    return (
+    wanted = (
         Wanted(
             "GLOBAL_POSITION_INT", 33, "position", config.position_rate_hz, DATA_STREAM_POSITION
         ),
@@ -78,6 +79,7 @@ def wanted_streams(config: TelemetryConfig) -> tuple[Wanted, ...]:
         Wanted("HOME_POSITION", 242, "home", 0.5, None),
         Wanted("SYS_STATUS", 1, None, 1.0, DATA_STREAM_EXTENDED_STATUS),
     )
+    return wanted if gimbal else tuple(w for w in wanted if w.series != "gimbal")
 
 
 SERIES_MESSAGES = {
