@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import math
 import secrets
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +34,7 @@ from sard.errors import ModelError
 from sard.service.daemon import Service
 from sard.service.wiring import build_service
 from sard.track import GroundPoint, ground_distance_m
-from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, realistic_profile
+from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, realistic_profile, wait_for
 from sitl.invariants import check_outgoing
 from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
@@ -55,6 +57,9 @@ class DemoFaults:
     link_blackhole_s: float = 5.0
     camera_cut_at_s: float | None = None
     camera_cut_s: float = 3.0
+    wrong_mount: bool = False
+    """sard is told the other camera mount than the scenario's vehicle has (a gimbal where it
+    has none, `sitl/scenarios/fixed-mount.toml`; or the reverse)."""
 
 
 class _CuttableScene(SceneSource):
@@ -105,6 +110,8 @@ class DemoSummary:
     """Tracks the launch gate held back, by reason (`sard.alerts.gate`)."""
     workdir: str
     elapsed_s: float
+    health: list[str] = field(default_factory=list)
+    """The daemon's health problems when the demo stopped (empty: every check ok)."""
     reasons: list[str] = field(default_factory=list)
     """Why the demo did not pass (empty when it did)."""
 
@@ -132,6 +139,7 @@ class DemoSummary:
             "per_frame_error_m": [round(x, 3) for x in self.per_frame_error_m],
             "detections_without_pose": self.detections_without_pose,
             "alerts_withheld": self.alerts_withheld,
+            "health": self.health,
             "workdir": self.workdir,
             "elapsed_s": round(self.elapsed_s, 2),
         }
@@ -164,11 +172,17 @@ def _point(lat: float, lon: float) -> GroundPoint:
 
 def demo_config(
     spec: SceneSpec, *, link_port: int, webhook_url: str, workdir: Path, model: Path,
-    scale: float, base: SardConfig | None = None,
+    scale: float, base: SardConfig | None = None, wrong_mount: bool = False,
 ) -> SardConfig:  # fmt: skip
-    """The daemon's config for the demo: the scene's camera, loopback peers, a fresh state dir."""
+    """The daemon's config for the demo: the scene's camera and its mount, loopback peers, a
+    fresh state dir (``wrong_mount``: the other mount than the vehicle's, `DemoFaults`)."""
     st = spec.settings
     data = base.model_dump(mode="json", exclude_none=True) if base else {}
+    flight = spec.scenario.flight
+    fixed = (flight.mount == "fixed") != wrong_mount
+    mount = {"mount": "fixed" if fixed else "gimbal"}
+    if fixed and flight.mount == "fixed":
+        mount["mount_pitch_deg"] = flight.mount_pitch_deg
     data.update(
         {
             "service": {**data.get("service", {}), "state_dir": str(workdir / "state")},
@@ -181,6 +195,7 @@ def demo_config(
                 "hfov_deg": st.hfov_deg,
                 "vfov_deg": st.vfov_deg,
                 "kind": st.camera_kind,
+                **mount,
             },
             "detect": {**data.get("detect", {}), "model": str(model)},
             "telemetry": {**data.get("telemetry", {}), "connect": f"udpin://127.0.0.1:{link_port}"},
@@ -220,6 +235,7 @@ async def run_demo(
     linger_s: float = DUPLICATE_GRACE_S,
     relay: tuple[int, int] | None = None,
     profile: Profile | None = None,
+    until: Callable[[Service], bool] | None = None,
 ) -> DemoSummary:
     """Run the scenario end to end; see the module docstring.
 
@@ -227,7 +243,8 @@ async def run_demo(
     ground station such as MAVProxy): the fake sends to ``vehicle_port`` on 127.0.0.1, sard
     listens on ``sard_port``. ``profile``: how the fake autopilot streams (default: like a
     stock autopilot of the scenario's flavour, `realistic_profile`: nothing until sard asks, on
-    ArduPilot).
+    ArduPilot). ``until``: after the alert, also wait (within the deadline) until this holds
+    of the running service (a test's condition on its health, say).
     """
     t_start = time.monotonic()
     faults = faults or DemoFaults()
@@ -241,14 +258,16 @@ async def run_demo(
     await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)
     async with Receiver(secret) as rx:
         cfg = demo_config(spec, link_port=link, webhook_url=rx.url, workdir=workdir,
-                          model=model, scale=scale, base=base)  # fmt: skip
+                          model=model, scale=scale, base=base,
+                          wrong_mount=faults.wrong_mount)  # fmt: skip
         renderer = SceneRenderer(
             spec, width=cfg.camera.width, height=cfg.camera.height,
             hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,
         )  # fmt: skip
         fake_to = f"udpout://127.0.0.1:{vehicle if relay else link}"
         profile = profile or realistic_profile(spec.scenario.autopilot)
-        with FakeAutopilot(fake_to, scenario=spec.scenario, profile=profile) as fake:
+        gimbal = spec.scenario.flight.mount == "gimbal"
+        with FakeAutopilot(fake_to, scenario=spec.scenario, profile=profile, gimbal=gimbal) as fake:
             cut = None
             if faults.camera_cut_at_s is not None:
                 cut_at = time.monotonic() + faults.camera_cut_at_s
@@ -277,8 +296,13 @@ async def run_demo(
             task = asyncio.create_task(service.run(), name="sard service")
             try:
                 await _until_alert_or_deadline(rx, fake, task, deadline_s)
+                if until is not None:  # the summary then says whether it came
+                    with contextlib.suppress(TimeoutError):
+                        left = max(0.0, t_start + deadline_s - time.monotonic())
+                        await wait_for(lambda: task.done() or until(service), left, "until")
                 if rx.deliveries:
                     await asyncio.sleep(linger_s)
+                health = list(service.health().problems())
             finally:
                 if blackhole is not None:
                     blackhole.cancel()
@@ -312,10 +336,14 @@ async def run_demo(
     ids = [d.id for d in deliveries]
     alert_error = None
     frame = None
+    unlocated = None
     if deliveries:
         fix = deliveries[0].payload["fix"]
-        at = _point(float(fix["lat"]), float(fix["lon"]))
-        alert_error = min(ground_distance_m(at, t) for t in truth) if truth else math.nan
+        if fix is None:
+            unlocated = deliveries[0].payload.get("no_fix_reason")
+        else:
+            at = _point(float(fix["lat"]), float(fix["lon"]))
+            alert_error = min(ground_distance_m(at, t) for t in truth) if truth else math.nan
         jpg = alerts_dir(workdir / "state") / f"{ids[0]}.jpg"
         frame = str(jpg) if jpg.is_file() else None
     reasons = [f"bad MAVLink out: {p}" for p in bad_mavlink]
@@ -325,6 +353,8 @@ async def run_demo(
         reasons.append(
             f"alert fix {alert_error:.2f} m from the nearest person (> {MAX_FIX_ERROR_M} m)"
         )
+    if deliveries and deliveries[0].payload["fix"] is None:
+        reasons.append(f"the alert has no fix: {unlocated}")
     if not any(t.startswith("SAR PERSON ") for t in texts):
         reasons.append("the autopilot received no SAR PERSON STATUSTEXT")
     return DemoSummary(
@@ -347,6 +377,7 @@ async def run_demo(
         inference_mean_s=inference / inferences if inferences else None,
         detections_without_pose=int(no_pose),
         alerts_withheld=withheld,
+        health=health,
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
         reasons=reasons,

@@ -15,6 +15,8 @@ A scenario is a small TOML file (see ``sitl/scenarios/``)::
     altitude_m = 30.0                # above home
     speed_m_s = 5.0
     gimbal_pitch_deg = -45.0         # hover/lawnmower; an orbit keeps the camera on its centre
+    mount = "fixed"                  # optional: no gimbal; the camera is pitched on the body
+    mount_pitch_deg = -60.0          # … by this (0 = along the nose, −90 = down when level)
     ...
 
 `pose_at_time` is pure: the fake streams exactly what it returns, and a scene renderer can
@@ -37,6 +39,7 @@ from typing import Any, Literal
 import pymap3d
 
 Pattern = Literal["hover", "orbit", "lawnmower"]
+Mount = Literal["gimbal", "fixed"]
 Flavour = Literal["ardupilot", "px4"]
 G = 9.80665
 
@@ -70,6 +73,10 @@ class Flight:
     length_m: float = 100.0
     width_m: float = 60.0
     spacing_m: float = 20.0
+    mount: Mount = "gimbal"
+    """``fixed``: the vehicle has no gimbal; the camera is hard-mounted at ``mount_pitch_deg``
+    on the body, so it turns and tilts with the airframe (``gimbal_pitch_deg`` is unused)."""
+    mount_pitch_deg: float = -90.0
 
 
 @dataclass(frozen=True)
@@ -161,6 +168,8 @@ def _validate(sc: Scenario, source: str) -> None:
         (0 <= f.speed_m_s <= 50, "flight.speed_m_s: in [0, 50]"),
         (0 < f.climb_rate_m_s <= 20, "flight.climb_rate_m_s: in (0, 20]"),
         (-90 <= f.gimbal_pitch_deg <= 30, "flight.gimbal_pitch_deg: in [-90, 30]"),
+        (f.mount in ("gimbal", "fixed"), "flight.mount: gimbal or fixed"),
+        (-90 <= f.mount_pitch_deg <= 0, "flight.mount_pitch_deg: in [-90, 0]"),
         (f.radius_m > 0 and f.length_m > 0 and f.width_m >= 0, "flight: sizes must be > 0"),
         (f.spacing_m > 0, "flight.spacing_m: > 0"),
         (sc.disarm_at_s > sc.arm_at_s >= 0, "disarm_at_s must be after arm_at_s >= 0"),
@@ -274,6 +283,10 @@ def pose_at_time(sc: Scenario, t: float) -> TruePose:
         yaw = f.heading_deg % 360
         gimbal_yaw = yaw
     pitch = -0.8 * speed  # a multirotor leans into its travel, ~0.8° per m/s
+    roll = roll if in_air else 0.0
+    gimbal_roll = 0.0
+    if f.mount == "fixed":
+        gimbal_yaw, gimbal_pitch, gimbal_roll = _fixed_camera(yaw, pitch, roll, f.mount_pitch_deg)
     lat, lon, h = pymap3d.ned2geodetic(n, e, -alt, o.lat_deg, o.lon_deg, o.alt_amsl_m)
     return TruePose(
         t=t,
@@ -281,15 +294,37 @@ def pose_at_time(sc: Scenario, t: float) -> TruePose:
         lon_deg=float(lon),
         alt_rel_m=alt,
         alt_amsl_m=float(h),
-        roll_deg=roll if in_air else 0.0,
+        roll_deg=roll,
         pitch_deg=pitch,
         yaw_deg=yaw,
         vn_m_s=speed * dn,
         ve_m_s=speed * de,
         vd_m_s=vd,
-        gimbal_roll_deg=0.0,
+        gimbal_roll_deg=gimbal_roll,
         gimbal_pitch_deg=gimbal_pitch,
         gimbal_yaw_deg=gimbal_yaw,
         armed=armed,
         in_air=in_air,
     )
+
+
+def _fixed_camera(
+    yaw: float, pitch: float, roll: float, mount_pitch: float
+) -> tuple[float, float, float]:
+    """Earth-frame (yaw, pitch, roll) of a camera pitched ``mount_pitch`` on a body at
+    ``(yaw, pitch, roll)``: the ZYX angles of ``R_body·Ry(mount_pitch)``, built here from the
+    axes (not from `sard.geo`, which the scene checks)."""
+    y, p, r, m = (math.radians(a) for a in (yaw, pitch, roll, mount_pitch))
+    cy, sy, cp, sp = math.cos(y), math.sin(y), math.cos(p), math.sin(p)
+    cr, sr = math.cos(r), math.sin(r)
+    # body axes in NED: forward, right, down (the columns of Rz(y)·Ry(p)·Rx(r))
+    fwd = (cp * cy, cp * sy, -sp)
+    right = (sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp)
+    down = (cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp)
+    # the camera's axes: the body's turned by the mount pitch about the body's right axis
+    cam_fwd = tuple(math.cos(m) * a - math.sin(m) * b for a, b in zip(fwd, down, strict=True))
+    cam_down = tuple(math.sin(m) * a + math.cos(m) * b for a, b in zip(fwd, down, strict=True))
+    g_pitch = math.degrees(math.asin(max(-1.0, min(1.0, -cam_fwd[2]))))
+    g_yaw = math.degrees(math.atan2(cam_fwd[1], cam_fwd[0])) % 360
+    g_roll = math.degrees(math.atan2(right[2], cam_down[2]))
+    return g_yaw, g_pitch, g_roll

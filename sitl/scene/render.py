@@ -77,7 +77,8 @@ def _auto_extent(spec: SceneSpec) -> float:
     f = sc.flight
     lawn = math.hypot(f.length_m, f.width_m) / 2
     reach = {"hover": 0.0, "orbit": f.radius_m}.get(f.pattern, lawn)
-    pitch = abs(f.gimbal_pitch_deg) if f.pattern != "orbit" else math.degrees(
+    tilt = f.mount_pitch_deg if f.mount == "fixed" else f.gimbal_pitch_deg
+    pitch = abs(tilt) if f.pattern != "orbit" else math.degrees(
         math.atan2(f.altitude_m, f.radius_m))  # fmt: skip
     depression = max(8.0, pitch - st.vfov_deg / 2)
     view = min(250.0, 1.3 * f.altitude_m / math.tan(math.radians(depression)))
