@@ -180,7 +180,7 @@ def demo_config(
     data = base.model_dump(mode="json", exclude_none=True) if base else {}
     flight = spec.scenario.flight
     fixed = (flight.mount == "fixed") != wrong_mount
-    mount = {"mount": "fixed" if fixed else "gimbal"}
+    mount: dict[str, Any] = {"mount": "fixed" if fixed else "gimbal"}
     if fixed and flight.mount == "fixed":
         mount["mount_pitch_deg"] = flight.mount_pitch_deg
     data.update(

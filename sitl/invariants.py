@@ -5,7 +5,8 @@ COMMAND_LONG/COMMAND_INT, uploaded mission items — and returns one line per vi
 
 - the sender is sard's MAVSDK companion-computer identity (`SARD_SOURCE`), never the
   autopilot's own ids or a ground station's;
-- every coordinate is finite and in range: ``SAR PERSON <lat>,<lon>`` headlines, ROI / reposition
+- every coordinate is finite and in range: ``SAR PERSON <lat>,<lon>`` headlines (``SAR PERSON
+  position unknown``: the ``drone <lat>,<lon>`` after it), ROI / reposition
   commands (COMMAND_INT x/y in degE7, COMMAND_LONG param5/6 in degrees) and global-frame mission
   items; (0, 0) is refused too (an unset position, never a real fix);
 - commands are addressed to the autopilot (it only records those addressed to it or broadcast).
@@ -27,6 +28,11 @@ SARD_SOURCE = (1, 195)
 (system 1 — the vehicle's, as a companion computer should — component 195)."""
 
 _HEADLINE = re.compile(r"SAR PERSON (?P<lat>\S+?),(?P<lon>\S+?) ")
+_UNLOCATED = re.compile(
+    r"SAR PERSON position unknown \d+% *\|.*?(drone (?P<lat>\S+?),(?P<lon>\S+?)( |$)|drone "
+    r"position unknown)"
+)
+"""A person confirmed without a fix: the drone's own position in the details, where known."""
 _LOCATION_COMMANDS_INT = {195, 192}
 """MAV_CMD_DO_SET_ROI_LOCATION, MAV_CMD_DO_REPOSITION: x/y are lat/lon in degE7."""
 _GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
@@ -61,9 +67,11 @@ def check_outgoing(
         if (p := _bad_source(where, st.source, source)) is not None:
             problems.append(p)
         if st.text.startswith("SAR PERSON"):
-            m = _HEADLINE.match(st.text)
+            m = _UNLOCATED.match(st.text) or _HEADLINE.match(st.text)
             if m is None:
                 problems.append(f"{where}: no lat,lon in the headline")
+                continue
+            if m["lat"] is None:  # position unknown, and the drone's too
                 continue
             try:
                 lat, lon = float(m["lat"]), float(m["lon"])

@@ -56,10 +56,11 @@ class DronePose:
 
 @dataclass(frozen=True, slots=True)
 class Sighting:
-    """One confirmed person, as its alert reports it."""
+    """One confirmed person, as its alert reports it; ``fix`` None: confirmed but not located
+    (``no_fix_reason`` says why; the drone's position is where to look)."""
 
     track_id: int | None
-    fix: Fix
+    fix: Fix | None
     confidence: float
     detected_at: float
     """The frame's capture time (Unix s)."""
@@ -70,6 +71,17 @@ class Sighting:
     model: str
     gsd_m: float | None = None
     """Metres per pixel at the person (the 1-σ circle and the scale bar)."""
+    no_fix_reason: str | None = None
+    """Why ``fix`` is None (``no pose: gimbal: no sample received``…)."""
+
+    @property
+    def where(self) -> tuple[float, float] | None:
+        """Where to send a rescuer: the fix, else the drone's position, else None."""
+        if self.fix is not None:
+            return self.fix.lat, self.fix.lon
+        if valid_position(self.drone.lat, self.drone.lon):
+            return self.drone.lat, self.drone.lon
+        return None
 
 
 def _r(value: float | None, digits: int) -> float | None:
@@ -128,24 +140,38 @@ def build_payload(
     alert_id: str,
     session_id: str,
     track_id: int | None,
-    fix: Fix,
+    fix: Fix | None,
     confidence: float,
     detected_at: float,
     drone: DronePose,
     persons_in_view: int,
     model: str,
     place: Place | None,
+    no_fix_reason: str | None = None,
 ) -> dict[str, Any]:
     """The alert document without its image (see `encode_body` for how the image travels).
 
     Raises ValueError for a fix that is not a finite WGS-84 position. Unknown values (NaN:
     a drone pose the autopilot did not give, an unbounded sigma) become JSON ``null``.
+    ``fix`` None (a person confirmed but not located): ``"fix": null``, ``no_fix_reason``
+    says why, and ``links`` (and ``nearest_place``) are the drone's position, where known.
     """
-    if not valid_position(fix.lat, fix.lon):
+    if fix is not None and not valid_position(fix.lat, fix.lon):
         raise ValueError(f"not a WGS-84 position: lat={fix.lat!r}, lon={fix.lon!r}")
-    sigma = fix.sigma_m if math.isfinite(fix.sigma_m) and fix.sigma_m >= 0 else None
     conf = min(1.0, max(0.0, confidence)) if math.isfinite(confidence) else None
     known = valid_position(drone.lat, drone.lon)
+    sigma = None
+    if fix is not None:
+        sigma = fix.sigma_m if math.isfinite(fix.sigma_m) and fix.sigma_m >= 0 else None
+        fix_json: dict[str, Any] | None = {
+            "lat": round(fix.lat, 7),
+            "lon": round(fix.lon, 7),
+            "sigma_m": _r(sigma, 2),
+        }
+        links: dict[str, str] | None = nav_links(fix.lat, fix.lon, sigma)
+    else:
+        fix_json = None
+        links = nav_links(drone.lat, drone.lon) if known else None
     return {
         "schema": SCHEMA_ID,
         "type": "person_found",
@@ -153,13 +179,10 @@ def build_payload(
         "session_id": session_id,
         "track_id": track_id,
         "timestamp": utc_iso(detected_at),
-        "fix": {
-            "lat": round(fix.lat, 7),
-            "lon": round(fix.lon, 7),
-            "sigma_m": _r(sigma, 2),
-        },
+        "fix": fix_json,
+        "no_fix_reason": None if fix is not None else (no_fix_reason or "not located"),
         "confidence": _r(conf, 4),
-        "links": nav_links(fix.lat, fix.lon, sigma),
+        "links": links,
         "nearest_place": place_json(place),
         "drone": {
             "lat": round(drone.lat, 7) if known else None,
@@ -201,17 +224,23 @@ def build_alert(
         persons_in_view=len(seen.detections),
         model=seen.model,
         place=place,
+        no_fix_reason=seen.no_fix_reason,
     )
     if frame is None:
         return payload, None
-    fix_text = f"{fix.lat:.6f}, {fix.lon:.6f}  1-sigma {fix.sigma_m:.1f} m"
+    if fix is not None:
+        fix_text = f"{fix.lat:.6f}, {fix.lon:.6f}  1-sigma {fix.sigma_m:.1f} m"
+    else:
+        drone = seen.where
+        near = f"; drone {drone[0]:.6f}, {drone[1]:.6f}" if drone else ""
+        fix_text = f"position unknown{near}"
     try:
         img = annotate(
             frame,
             seen.detections,
             target_track_id=seen.track_id,
             fix_text=fix_text,
-            sigma_m=fix.sigma_m,
+            sigma_m=fix.sigma_m if fix is not None else math.nan,
             gsd_m=seen.gsd_m,
             max_width=max_width,
         )

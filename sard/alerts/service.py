@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import random
 import time
 from collections.abc import Awaitable, Callable
@@ -245,8 +246,8 @@ class AlertService:
         The alert is durable when this returns, unless `state().degraded` says the disk
         failed (then it is held in memory and still sent).
         """
-        fix, track_id = seen.fix, seen.track_id
-        if not pl.valid_position(fix.lat, fix.lon):
+        fix, track_id, where = seen.fix, seen.track_id, seen.where
+        if fix is not None and not pl.valid_position(fix.lat, fix.lon):
             log.error("alert_invalid_fix", session=session_id, track=track_id, lat=fix.lat,
                       lon=fix.lon)  # fmt: skip
             return None
@@ -262,7 +263,7 @@ class AlertService:
                 alert_id,
                 session_id,
                 seen,
-                place=self._geocoder.nearest(fix.lat, fix.lon),
+                place=None if where is None else self._geocoder.nearest(*where),
                 max_width=cfg.image_max_px,
                 jpeg_quality=cfg.jpeg_quality,
             ),
@@ -280,21 +281,22 @@ class AlertService:
         if not inserted:  # lost a race with a concurrent raise for the same session
             await self._log_person(session_id, seen, None)
             return None
-        place = payload["nearest_place"]
+        place, fixed = payload["nearest_place"], payload["fix"] or {}
         log.warning(
             "alert_raised",
             alert=alert_id,
             session=session_id,
             track=track_id,
-            lat=payload["fix"]["lat"],
-            lon=payload["fix"]["lon"],
-            sigma_m=payload["fix"]["sigma_m"],
+            lat=fixed.get("lat"),
+            lon=fixed.get("lon"),
+            sigma_m=fixed.get("sigma_m"),
+            no_fix_reason=payload["no_fix_reason"],
             confidence=payload["confidence"],
             seen_at=payload["timestamp"],
             drone=payload["drone"],
             model=payload["model"],
             place=place["description"] if place else None,
-            osm=payload["links"]["osm"],
+            osm=(payload["links"] or {}).get("osm"),
             durable=durable,
             webhook=self._url is not None,
         )
@@ -303,25 +305,31 @@ class AlertService:
         return alert_id
 
     async def _log_person(self, session_id: str, seen: Sighting, alert_id: str | None) -> None:
-        fix = seen.fix
+        """The session log's line; a person not located is logged at the drone's position with
+        an unbounded sigma (and not in the database where that is unknown too)."""
+        fix, where = seen.fix, seen.where
+        sigma = fix.sigma_m if fix is not None else math.inf
         if alert_id is None:
             log.info(
                 "person_logged",
                 session=session_id,
                 track=seen.track_id,
-                lat=round(fix.lat, 7),
-                lon=round(fix.lon, 7),
-                sigma_m=round(fix.sigma_m, 2),
+                lat=None if where is None else round(where[0], 7),
+                lon=None if where is None else round(where[1], 7),
+                sigma_m=round(sigma, 2),
+                no_fix_reason=seen.no_fix_reason if fix is None else None,
             )
+        if where is None:
+            return
         with contextlib.suppress(StoreDown):
             await self._outbox.db(
                 lambda s: s.log_person(
                     session_id=session_id,
                     t=seen.detected_at,
                     track_id=seen.track_id,
-                    lat=fix.lat,
-                    lon=fix.lon,
-                    sigma_m=fix.sigma_m,
+                    lat=where[0],
+                    lon=where[1],
+                    sigma_m=sigma,
                     confidence=seen.confidence,
                     alert_id=alert_id,
                 )

@@ -90,6 +90,12 @@ class Metrics:
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
         )
+        self.persons_unlocated = Counter(
+            "sard_persons_unlocated",
+            "Confirmed persons reported without a fix (no camera pose, or no ground "
+            "intersection), each track once: STATUSTEXT and alert carry the drone's position.",
+            registry=r,
+        )
         self.reports_dropped = Counter(
             "sard_reports_dropped",
             "Confirmed-person updates dropped from a full queue, by queue: mavlink (the autopilot "

@@ -24,7 +24,7 @@ from mavsdk.asyncio.plugins.server_utility.server_utility import ServerUtilityAs
 
 from sard.config.link import MavlinkConfig
 from sard.mavlink.marking import MarkOutcome, mark_roi, mark_waypoint
-from sard.mavlink.statustext import RateLimiter, clean, person_text, severity
+from sard.mavlink.statustext import RateLimiter, clean, person_text, severity, unlocated_text
 from sard.telemetry.hub import TelemetryHub
 from sard.telemetry.state import LinkDown
 
@@ -171,6 +171,27 @@ class MavlinkOut:
                 self._pending.add(key)
                 self._marks.put_nowait((key, lat_deg, lon_deg, alt_m))
         return ReportOutcome(sent, text, None if sent else self.stats.last_error, marked)
+
+    async def report_unlocated(
+        self,
+        confidence: float,
+        track_id: int,
+        *,
+        drone: tuple[float, float] | None,
+        alt_m: float | None = None,
+        reason: str = "",
+    ) -> ReportOutcome:
+        """STATUSTEXT a person confirmed without a fix (`unlocated_text`: the drone's position
+        and the reason), rate-limited per track like `report_person`; nothing to mark."""
+        text = unlocated_text(confidence, drone=drone, track_id=track_id, alt_m=alt_m,
+                              reason=reason)  # fmt: skip
+        if not self._limiter.allow(track_id):
+            self.stats.rate_limited += 1
+            return ReportOutcome(False, text, skipped=RATE_LIMITED)
+        sent = await self.send_text(text, self.config.severity)
+        log.info("person_reported", unlocated=True, reason=reason, drone=drone,
+                 confidence=confidence, track=track_id, sent=sent)  # fmt: skip
+        return ReportOutcome(sent, text, None if sent else self.stats.last_error)
 
     async def run_marks(self) -> None:
         """Mark the queued targets one at a time, for as long as the service runs."""

@@ -100,6 +100,37 @@ def person_text(
     return clean(head.ljust(CHUNK - 1) + "|" + " ".join(details))
 
 
+def unlocated_text(
+    confidence: float,
+    *,
+    drone: tuple[float, float] | None,
+    track_id: int | str | None = None,
+    alt_m: float | None = None,
+    reason: str = "",
+) -> str:
+    """A person confirmed but not located: ``SAR PERSON position unknown <pct>%`` alone in
+    chunk 1, then the drone's own position (where to look), the track and the reason::
+
+        SAR PERSON position unknown 92%                  |trk 3 drone 50.294249,18.673323
+        alt 12m no pose: gimbal: no sample received       (one line on the wire)
+    """
+    if not (math.isfinite(confidence) and 0 <= confidence <= 1):
+        raise InputError(f"confidence {confidence!r} is not in [0, 1]")
+    head = f"SAR PERSON position unknown {round(confidence * 100):d}%"
+    details: list[str] = []
+    if track_id is not None:
+        details.append(f"trk {track_id}")
+    if drone is not None and all(math.isfinite(v) for v in drone):
+        details.append(f"drone {drone[0]:.6f},{drone[1]:.6f}")
+    else:
+        details.append("drone position unknown")
+    if alt_m is not None and math.isfinite(alt_m):
+        details.append(f"alt {alt_m:.0f}m")
+    if reason:
+        details.append(reason)
+    return clean(head.ljust(CHUNK - 1) + "|" + " ".join(details))
+
+
 def chunks(text: str) -> list[str]:
     """How the text is split on the wire (MAVSDK's behaviour, checked against the fake)."""
     return [text[i : i + CHUNK] for i in range(0, len(text), CHUNK)] or [""]

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import signal
 import time
 from collections.abc import Callable, Coroutine
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import structlog
@@ -39,7 +40,7 @@ from sard.service.health import daemon_health
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
-from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
+from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
@@ -96,12 +97,16 @@ class PersonReport:
     """A confirmed person, as the message stages need it."""
 
     track: Track
-    where: GroundPoint
-    """The track's position when it was reported (the track object keeps changing)."""
+    where: GroundPoint | None
+    """The track's position when it was reported (the track object keeps changing); None: the
+    person is confirmed but not located (``no_fix_reason``), and ``drone`` is where to look."""
     frame: Frame
     outcome: FrameOutcome
     pose: CameraPose | None
     confidence: float
+    drone: DroneAt | None = None
+    """Where the vehicle was at the frame (from ``pose`` where there is one)."""
+    no_fix_reason: str | None = None
 
 
 Reported = Literal["sent", "rate_limited", "failed"]
@@ -122,8 +127,9 @@ class Reporter(Protocol):
 class AlertSink(Protocol):
     """Raises the webhook alert (once per session) and runs its durable sender.
 
-    ``raise_alert`` is called for every frame in which a confirmed person with a position is
-    seen; the sink decides whether this is the session's alert (and returns its id) or not.
+    ``raise_alert`` is called for every frame in which a confirmed person is seen (with a
+    position, or without: `PersonReport.where` None); the sink decides whether this is the
+    session's alert (and returns its id) or not.
     """
 
     async def raise_alert(self, person: PersonReport) -> str | None: ...
@@ -185,6 +191,7 @@ class Service:
         self.processor: FrameProcessor | None = None
         """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
+        self._unlocated_tracks: set[int] = set()
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
@@ -208,9 +215,7 @@ class Service:
         )
         processor = FrameProcessor(cfg)
         self.processor = processor
-        detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
-            asyncio.Queue(QUEUE_DEPTH)
-        )
+        detected: asyncio.Queue[_Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
         hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount)
         self._hub = hub
@@ -279,7 +284,7 @@ class Service:
         hub: TelemetryHub,
         geolocator: Geolocator,
         executor: Inference,
-        out: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
+        out: asyncio.Queue[_Detected],
     ) -> None:
         """Latest frame → its pose at capture time → detections (in the executor)."""
         seq = 0
@@ -293,7 +298,7 @@ class Service:
             seq = frame.seq
             self.metrics.frames.inc()
             self._progress.first_frame = True
-            pose, refusal = self._pose(hub, geolocator, frame.t_capture)
+            pose, refusal, drone = self._pose(hub, geolocator, frame.t_capture)
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
                     frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
@@ -302,28 +307,38 @@ class Service:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
             self.metrics.detected(result)
-            _put_latest(out, (frame, pose, refusal, result),
+            _put_latest(out, (frame, pose, refusal, drone, result),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
     def _pose(
         self, hub: TelemetryHub, geolocator: Geolocator, t: float
-    ) -> tuple[CameraPose | None, str | None]:
-        """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…)."""
+    ) -> tuple[CameraPose | None, str | None, DroneAt | None]:
+        """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…) and where
+        the vehicle was, where its position is known (a person seen then is reported so)."""
         try:
-            return camera_pose(hub.pose_at(t), geolocator), None
+            pose = camera_pose(hub.pose_at(t), geolocator)
         except PoseUnavailable as err:
-            return None, str(err)
+            try:
+                at, heading = hub.position_at(t)
+            except PoseUnavailable:
+                return None, str(err), None
+            return (
+                None,
+                str(err),
+                DroneAt(at.lat_deg, at.lon_deg, at.alt_rel_m, at.alt_amsl_m, heading),
+            )
+        return pose, None, None
 
     async def _track(
         self,
         processor: FrameProcessor,
-        inbox: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
+        inbox: asyncio.Queue[_Detected],
         confirmed: asyncio.Queue[PersonReport],
         alerts: AlertSink | None,
     ) -> None:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
         while True:
-            frame, pose, refusal, result = await inbox.get()
+            frame, pose, refusal, drone, result = await inbox.get()
             outcome = processor.process(
                 frame.t_capture, width=frame.width, height=frame.height,
                 detections=result.detections, pose=pose, refusal=refusal,
@@ -346,17 +361,41 @@ class Service:
                 self.metrics.tracks_confirmed.inc()
                 with bound_contextvars(track=track.track_id):
                     log.info("person_confirmed", score=track.median_score, **_where(track))
-            # Every confirmed person seen in this frame with a position goes out: STATUSTEXT is
+            # Every confirmed person seen in this frame goes out, located or not: STATUSTEXT is
             # rate-limited per track downstream, the alert is raised once per session.
             for track in outcome.update.hit:
-                where = track.position
-                if not track.confirmed or where is None:
+                if not track.confirmed:
                     continue
-                person = PersonReport(track, where, frame, outcome, pose, track.median_score)
+                person = PersonReport(track, track.position, frame, outcome, pose,
+                                      track.median_score, drone)  # fmt: skip
+                if person.where is None:
+                    person = self._unlocated(person)
                 with bound_contextvars(track=track.track_id):  # on every line the alert logs
                     _put_latest(confirmed, person, self._report_dropped)
                     if alerts is not None:
                         await alerts.raise_alert(person)
+
+    def _unlocated(self, person: PersonReport) -> PersonReport:
+        """A confirmed person without a fix: reported all the same, with the reason and the
+        drone's position; said once per track (``person_unlocated``) and counted."""
+        track = person.track.track_id
+        why = person.outcome.why_no_fix(track)
+        drone = person.drone or _drone_of(person.pose)
+        if track not in self._unlocated_tracks:
+            if len(self._unlocated_tracks) >= 4096:
+                self._unlocated_tracks.clear()  # a very long flight: stay bounded
+            self._unlocated_tracks.add(track)
+            self.metrics.persons_unlocated.inc()
+            log.warning(
+                "person_unlocated",
+                track=track,
+                reason=why,
+                score=person.confidence,
+                drone_lat=None if drone is None else round(drone.lat_deg, 7),
+                drone_lon=None if drone is None else round(drone.lon_deg, 7),
+                hint="reported without a fix: check camera.mount and the gimbal",
+            )
+        return replace(person, no_fix_reason=why, drone=drone)
 
     def _report_dropped(self) -> None:
         """The MAVLink side fell 64 updates behind: the oldest goes, counted and said (the
@@ -418,6 +457,16 @@ class Service:
             staleness_s=self.config.telemetry.staleness_s,
             alerts=() if self._alerts is None else self._alerts.checks(),
         )
+
+
+_Detected = tuple[Frame, CameraPose | None, str | None, DroneAt | None, DetectResult]
+"""One frame through the detector: its pose, or why none and where the drone was."""
+
+
+def _drone_of(pose: CameraPose | None) -> DroneAt | None:
+    if pose is None:
+        return None
+    return DroneAt(pose.lat_deg, pose.lon_deg, math.nan, pose.alt_amsl_m, pose.heading_deg)
 
 
 def _where(track: Track) -> dict[str, float]:

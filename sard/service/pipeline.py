@@ -44,6 +44,18 @@ class CameraPose:
 
 
 @dataclass(frozen=True, slots=True)
+class DroneAt:
+    """Where the vehicle was at a frame that has no camera pose (a gimbal not reporting, a GPS
+    fix too poor…): what a person confirmed there is reported with instead of a fix."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_rel_m: float
+    alt_amsl_m: float
+    heading_deg: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class FrameOutcome:
     """Everything one frame produced; ``refusal`` says why no fix was made (e.g. stale pose)."""
 
@@ -56,6 +68,16 @@ class FrameOutcome:
     refusal: str | None = None
     masked: int = 0
     """Detections dropped by ``detect.masks`` before tracking (not in ``detections``)."""
+
+    def why_no_fix(self, track_id: int) -> str:
+        """Why this frame gave the track's detection no fix: the pose's refusal (``no pose:
+        gimbal: no sample received``), else the fix's status (``no_intersection``…)."""
+        if self.refusal is not None:
+            return self.refusal
+        ids = self.update.track_ids
+        if self.fixes is not None and track_id in ids:
+            return self.fixes.status_text()[ids.index(track_id)]
+        return "no fix"
 
 
 def fuse_points(

@@ -15,6 +15,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 
+import numpy as np
 import structlog
 from pydantic import SecretStr
 from structlog.contextvars import bound_contextvars
@@ -60,10 +61,19 @@ class MavlinkReporter:
 
     async def report(self, person: PersonReport) -> Reported:
         where = person.where
-        outcome = await self._out.report_person(
-            where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
-            mark_now=False, mark=self._guard.check(where) is None,
-        )  # fmt: skip
+        if where is None:  # confirmed, not located: the drone's position and why
+            drone = person.drone
+            outcome = await self._out.report_unlocated(
+                person.confidence, person.track.track_id,
+                drone=None if drone is None else (drone.lat_deg, drone.lon_deg),
+                alt_m=None if drone is None else drone.alt_rel_m,
+                reason=person.no_fix_reason or "",
+            )  # fmt: skip
+        else:
+            outcome = await self._out.report_person(
+                where.lat_deg, where.lon_deg, person.confidence, where.sigma_m,
+                person.track.track_id, mark_now=False, mark=self._guard.check(where) is None,
+            )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
             return "sent"
@@ -155,21 +165,24 @@ class SessionAlerts:
             return None
         if (session.id, track_id) in self._seen:
             return None
-        if self.guard.judge(track_id, where) is not None:
+        if self.guard.judge(track_id, where or _at_drone(person)) is not None:
             return None
         self._seen.add((session.id, track_id))
-        pose = person.pose
-        drone = (
-            DronePose(pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg)
-            if pose is not None
-            else DronePose(math.nan, math.nan)
-        )
+        pose, at = person.pose, person.drone
+        if pose is not None:
+            drone = DronePose(
+                pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg
+            )
+        elif at is not None:
+            drone = DronePose(at.lat_deg, at.lon_deg, at.alt_amsl_m, at.alt_rel_m, at.heading_deg)
+        else:
+            drone = DronePose(math.nan, math.nan)
         ids = person.outcome.update.track_ids
         boxes = [Box(*d.box, d.score, ids[i]) for i, d in enumerate(person.outcome.detections)]
         wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
         sighting = Sighting(
             track_id=track_id,
-            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+            fix=None if where is None else Fix(where.lat_deg, where.lon_deg, where.sigma_m),
             confidence=person.confidence,
             detected_at=wall_at_capture,
             drone=drone,
@@ -177,6 +190,7 @@ class SessionAlerts:
             frame=person.frame.image,
             model=self._model,
             gsd_m=self._gsd_m(person),
+            no_fix_reason=person.no_fix_reason,
         )
         with bound_contextvars(session=session.id):  # on every line the alert logs
             alert_id = await self.service.raise_alert(
@@ -192,7 +206,7 @@ class SessionAlerts:
     def _gsd_m(self, person: PersonReport) -> float | None:
         """Metres per pixel at the person: slant range over the focal length."""
         pose, where = person.pose, person.where
-        if pose is None:
+        if pose is None or where is None:
             return None
         drone = GroundPoint(pose.lat_deg, pose.lon_deg, where.cov_ne, 0.0)
         slant = math.hypot(ground_distance_m(drone, where), pose.alt_m)
@@ -224,6 +238,15 @@ class SessionAlerts:
                 Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
             )
         return out
+
+
+def _at_drone(person: PersonReport) -> GroundPoint:
+    """The launch gate's point for a person without a fix: the drone's position, exactly
+    (sigma 0: ``near_home`` when the drone itself is within the exclusion radius), NaN where
+    even that is unknown (then only the in-air and height gates apply)."""
+    drone = person.drone
+    lat, lon = (math.nan, math.nan) if drone is None else (drone.lat_deg, drone.lon_deg)
+    return GroundPoint(lat, lon, np.zeros((2, 2)), 0.0)
 
 
 class _Guards:

@@ -292,6 +292,19 @@ class PoseBuffer:
         series.append(t, unit)
         return True
 
+    def position_at(self, t: float) -> tuple[PositionSample, float | None]:
+        """The vehicle's position at ``t`` and its heading where the attitude is fresh there
+        too, or `PoseUnavailable`: what a person without a camera pose is reported with (the
+        GPS fix type is not checked: the position is where to look, not a fix)."""
+        if not math.isfinite(t):
+            raise PoseUnavailable("time", "t is not finite")
+        pos, _ = self.position.around(t, self.staleness_s, _lerp_position)
+        try:
+            q, _ = self.attitude.around(t, self.staleness_s, slerp)
+        except PoseUnavailable:
+            return pos, None
+        return pos, euler_deg(q)[0]
+
     def pose_at(self, t: float) -> Pose:
         """The interpolated pose at ``t`` (monotonic s), or `PoseUnavailable` with the reason."""
         if not math.isfinite(t):

@@ -112,6 +112,10 @@ class TelemetryHub:
         """The pose at monotonic time ``t``; raises `PoseUnavailable` (with the reason)."""
         return self.buffer.pose_at(t)
 
+    def position_at(self, t: float) -> tuple[PositionSample, float | None]:
+        """The vehicle's position (and heading) at ``t`` without a full pose; `PoseUnavailable`."""
+        return self.buffer.position_at(t)
+
     @property
     def connected(self) -> bool:
         return self._connected
