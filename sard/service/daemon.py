@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import signal
 import time
 from collections.abc import Callable, Coroutine
@@ -36,7 +35,7 @@ from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
-from sard.service.health import daemon_health
+from sard.service.health import daemon_health, warn_on_mount_mismatch
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
@@ -246,6 +245,7 @@ class Service:
                 "systemd notifier": self._notify(),
                 "systemd watchdog": self._watchdog(),
                 "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
+                "mount check": warn_on_mount_mismatch(cfg.camera.mount, hub.state),
                 "state lock": keep_lock(lock),
                 "stop": self._until_stopped(),
             }
@@ -380,7 +380,7 @@ class Service:
         drone's position; said once per track (``person_unlocated``) and counted."""
         track = person.track.track_id
         why = person.outcome.why_no_fix(track)
-        drone = person.drone or _drone_of(person.pose)
+        drone = person.drone or DroneAt.of_pose(person.pose)
         if track not in self._unlocated_tracks:
             if len(self._unlocated_tracks) >= 4096:
                 self._unlocated_tracks.clear()  # a very long flight: stay bounded
@@ -456,17 +456,12 @@ class Service:
             link=None if self._hub is None else self._hub.state(),
             staleness_s=self.config.telemetry.staleness_s,
             alerts=() if self._alerts is None else self._alerts.checks(),
+            mount=self.config.camera.mount,
         )
 
 
 _Detected = tuple[Frame, CameraPose | None, str | None, DroneAt | None, DetectResult]
 """One frame through the detector: its pose, or why none and where the drone was."""
-
-
-def _drone_of(pose: CameraPose | None) -> DroneAt | None:
-    if pose is None:
-        return None
-    return DroneAt(pose.lat_deg, pose.lon_deg, math.nan, pose.alt_amsl_m, pose.heading_deg)
 
 
 def _where(track: Track) -> dict[str, float]:

@@ -7,17 +7,27 @@ place and tested without a running daemon.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import asyncio
+from collections.abc import Callable, Iterable
+
+import structlog
 
 from sard.camera import CameraState
+from sard.config.camera import Mount
 from sard.health import Check, HealthReport
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
+
+log = structlog.get_logger("sard.service")
 
 HIGH_LOSS = 0.5
 """Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
 FOREIGN_S = 60.0
 """Link health is degraded this long after a datagram from a second source was refused."""
+MOUNT_GRACE_S = 10.0
+"""After the link comes up, a configured gimbal that the autopilot has not announced this long
+is a mount mismatch (a present gimbal is seen within ~2 s: MAVSDK asks for its information,
+sard for its attitude stream)."""
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 """The streams a camera pose is made of (GPS_RAW_INT: the fix a pose is checked against): one
 not arriving degrades the link, named with its MAVLink message."""
@@ -31,8 +41,10 @@ def daemon_health(
     link: LinkState | None,
     staleness_s: float,
     alerts: Iterable[Check] = (),
+    mount: Mount = "gimbal",
 ) -> HealthReport:
-    """The report of a daemon whose parts are in these states (None: not started yet)."""
+    """The report of a daemon whose parts are in these states (None: not started yet);
+    ``mount`` is ``camera.mount`` (`mount_health`)."""
     if model is None:
         checks = [Check.failed("model", "not loaded")]
     elif slow is not None:
@@ -45,8 +57,41 @@ def daemon_health(
         )
     if link is not None:
         checks.append(link_health(link, staleness_s))
+        checks.append(mount_health(mount, link))
     checks.extend(alerts)
     return HealthReport(tuple(checks))
+
+
+def mount_health(mount: Mount, link: LinkState, grace_s: float = MOUNT_GRACE_S) -> Check:
+    """Does the autopilot agree with ``camera.mount``? Degraded, saying what to set, when a
+    gimbal is configured and none was announced (no GIMBAL_MANAGER_INFORMATION, no
+    GIMBAL_DEVICE_ATTITUDE_STATUS) ``grace_s`` after the link came up — every person is then
+    reported without a fix — or a fixed mount is configured while a gimbal reports (its
+    attitude is ignored: the camera may be on it)."""
+    gimbal = link.streams.get("gimbal")
+    seen = gimbal is not None and gimbal.count > 0
+    reporting = seen and gimbal is not None and gimbal.age_s is not None and gimbal.age_s <= grace_s
+    if mount == "fixed":
+        if link.gimbals or reporting:
+            return Check.degraded(
+                "mount",
+                "camera.mount = fixed, but the autopilot reports a gimbal "
+                "(GIMBAL_MANAGER_INFORMATION / GIMBAL_DEVICE_ATTITUDE_STATUS) whose attitude "
+                'is ignored: set camera.mount = "gimbal" if the camera is on it',
+            )
+        return Check.ok("mount", "fixed")
+    if link.gimbals or seen:
+        return Check.ok("mount", "gimbal")
+    up = link.since_change_s
+    if link.connected and up is not None and up >= grace_s:
+        return Check.degraded(
+            "mount",
+            f"camera.mount = gimbal, but the autopilot announced no gimbal in {grace_s:g} s "
+            "(no GIMBAL_MANAGER_INFORMATION, no GIMBAL_DEVICE_ATTITUDE_STATUS): persons are "
+            'reported without a fix; a hard-mounted camera needs camera.mount = "fixed" and '
+            "camera.mount_pitch_deg",
+        )
+    return Check.ok("mount", "gimbal (not announced yet)")
 
 
 def link_health(link: LinkState, staleness_s: float) -> Check:
@@ -81,3 +126,17 @@ def link_quality(link: LinkState) -> Check:
         return Check.ok("link")
     text = f"packet loss {100 * ratio:.1f} % over the last 60 s"
     return Check.degraded("link", text) if ratio >= HIGH_LOSS else Check.ok("link", text)
+
+
+async def warn_on_mount_mismatch(
+    mount: Mount, state: Callable[[], LinkState], every_s: float = 1.0
+) -> None:
+    """The start-up warning of `mount_health`: ``camera_mount_mismatch`` once when the mount
+    check turns degraded (and again if it clears and comes back), for as long as it runs."""
+    said: str | None = None
+    while True:
+        check = mount_health(mount, state())
+        if check.level != "ok" and check.reason != said:
+            log.warning("camera_mount_mismatch", mount=mount, reason=check.reason)
+        said = check.reason if check.level != "ok" else None
+        await asyncio.sleep(every_s)

@@ -7,6 +7,7 @@ feeds poses parsed from a DJI .SRT; both get the same fixes, tracks and confirma
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -53,6 +54,13 @@ class DroneAt:
     alt_rel_m: float
     alt_amsl_m: float
     heading_deg: float | None = None
+
+    @classmethod
+    def of_pose(cls, pose: CameraPose | None) -> DroneAt | None:
+        """Where the drone was at a frame whose pose made no fix (a ray above the horizon)."""
+        if pose is None:
+            return None
+        return cls(pose.lat_deg, pose.lon_deg, math.nan, pose.alt_amsl_m, pose.heading_deg)
 
 
 @dataclass(frozen=True, slots=True)

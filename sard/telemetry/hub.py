@@ -97,6 +97,7 @@ class TelemetryHub:
         self._changed_at: float | None = None
         self._connected_evt = asyncio.Event()
         self._armed: bool | None = None
+        self._gimbals = 0
         self._armed_evt = asyncio.Event()
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
@@ -177,6 +178,7 @@ class TelemetryHub:
             connected=self._connected,
             fresh=not stale,
             stale=stale,
+            gimbals=self._gimbals,
             connects=self._connects,
             since_change_s=None if self._changed_at is None else now - self._changed_at,
             streams=streams,
@@ -319,6 +321,7 @@ class TelemetryHub:
                     ("position", tel.subscribe_position(), self._on_position),
                     ("attitude", tel.subscribe_attitude_quaternion(), self._on_attitude),
                     ("gimbal", gimbal.subscribe_attitude(), self._on_gimbal),
+                    ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
                     ("gps", tel.subscribe_gps_info(), self._on_gps),
                     ("home", tel.subscribe_home(), self._on_home),
                     ("armed", tel.subscribe_armed(), self._on_armed),
@@ -426,6 +429,11 @@ class TelemetryHub:
                 sample=str(q),
                 total=self.buffer.gimbal.rejected,
             )
+
+    def _on_gimbal_list(self, _t: float, found: Any) -> None:
+        """MAVSDK discovers gimbal managers (GIMBAL_MANAGER_INFORMATION) by itself; a fixed mount
+        reads no gimbal, but health says when one is there (`sard.service.health`)."""
+        self._gimbals = len(found.gimbals)
 
     def _on_gps(self, t: float, g: Any) -> None:
         self.buffer.add_gps(t, GpsSample(int(g.fix_type), int(g.num_satellites)))

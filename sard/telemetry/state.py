@@ -52,6 +52,9 @@ class LinkState:
     """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
     stale: tuple[str, ...] = ()
     """The pose streams that are not arriving (none when `fresh`)."""
+    gimbals: int = 0
+    """Gimbals the autopilot announced (GIMBAL_MANAGER_INFORMATION, MAVSDK's gimbal list);
+    with the gimbal stream's count, what the mount check of health compares the config with."""
 
     @property
     def healthy(self) -> bool:
