@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
@@ -54,14 +55,14 @@ def fake_fixture(*, scenario: Scenario | None = None, seed: int = 0) -> Fixture:
 
 @asynccontextmanager
 async def connected_hub(
-    fake: FakeAutopilot, *, ready: Ready | None = None
+    fake: FakeAutopilot, *, ready: Ready | None = None, mount: Mount = "gimbal"
 ) -> AsyncIterator[TelemetryHub]:
     """A `TelemetryHub` listening where ``fake`` sends, connected and past ``ready``. On the way
     out it checks the hub's run task is still running (it must end only when cancelled), and
     joins the loop's default executor, where mavsdk.asyncio runs its blocking calls: the
     suite's thread-leak check then sees a clean test."""
     cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{fake.port}", connect_timeout_s=5.0)
-    async with TelemetryHub(cfg) as hub:
+    async with TelemetryHub(cfg, mount=mount) as hub:
         await hub.wait_connected(timeout_s=8.0)
         if ready is not None:
             await wait_for(lambda: ready.predicate(hub), ready.timeout_s, ready.what)
