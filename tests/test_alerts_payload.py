@@ -122,6 +122,29 @@ def test_build_alert_makes_the_payload_and_the_annotated_jpeg() -> None:
     assert img is not None and img.shape == (240, 320, 3)  # shrunk to max_width
 
 
+def test_a_person_without_a_fix_alerts_with_fix_null_the_reason_and_the_drone() -> None:
+    """Confirmed but not located (no camera pose): ``fix`` null, ``no_fix_reason``, and the
+    links go to the drone's position — where to look; the schema takes it."""
+    ids = PAYLOAD_ARGS["alert_id"], PAYLOAD_ARGS["session_id"]
+    why = "no pose: gimbal: no sample received"
+    seen = sighting(fix=None, no_fix_reason=why, gsd_m=None)
+    assert seen.where == (47.3840, 8.5600)
+    payload, jpeg = pl.build_alert(*ids, seen, place=None, max_width=320, jpeg_quality=80)
+    VALIDATOR.validate(payload)
+    assert payload["fix"] is None and payload["no_fix_reason"] == why
+    assert payload["drone"]["lat"] == 47.384 and payload["drone"]["rel_alt_m"] == 30.1
+    assert payload["links"]["geo"] == "geo:47.3840000,8.5600000"
+    assert jpeg is not None  # the frame still shows the person
+    # and with the drone's position unknown too: no links, still a valid alert
+    lost = sighting(fix=None, drone=pl.DronePose(math.nan, math.nan), no_fix_reason=why)
+    assert lost.where is None
+    payload, _ = pl.build_alert(*ids, lost, place=None, max_width=320, jpeg_quality=80)
+    VALIDATOR.validate(payload)
+    assert payload["links"] is None and payload["drone"]["lat"] is None
+    # with a fix, no reason
+    assert sample_payload()["no_fix_reason"] is None
+
+
 def test_build_alert_without_a_usable_frame_still_makes_the_alert() -> None:
     ids = PAYLOAD_ARGS["alert_id"], PAYLOAD_ARGS["session_id"]
     args: dict[str, Any] = {"place": None, "max_width": 320, "jpeg_quality": 80}

@@ -64,11 +64,12 @@ def test_on_a_level_vehicle_it_equals_a_gimbal_at_that_pitch_along_the_heading(
 
 
 @SETTINGS
-@given(yaw, tilt, tilt, mount_pitch, st.floats(-30.0, 30.0), st.floats(-90.0, 90.0))
+@given(st.tuples(yaw, tilt, tilt), st.tuples(mount_pitch, tilt, st.floats(-90.0, 90.0)))
 def test_it_is_the_body_frame_composition(
-    heading: float, pitch: float, roll: float, m_pitch: float, m_roll: float, m_yaw: float
+    vehicle: tuple[float, float, float], mount: tuple[float, float, float]
 ) -> None:
     """The quaternion path of the daemon and the Euler path of `gimbal_frame = "body"` agree."""
+    (heading, pitch, roll), (m_pitch, m_roll, m_yaw) = vehicle, mount
     fixed = fixed_mount_orientation(
         _vehicle_q(heading, pitch, roll),
         mount_pitch_deg=m_pitch,

@@ -11,7 +11,14 @@ from structlog.testing import capture_logs
 from sard.config.link import MavlinkConfig
 from sard.errors import InputError
 from sard.mavlink import MavlinkOut
-from sard.mavlink.statustext import CHUNK, MAV_SEVERITY, RateLimiter, chunks, person_text
+from sard.mavlink.statustext import (
+    CHUNK,
+    MAV_SEVERITY,
+    RateLimiter,
+    chunks,
+    person_text,
+    unlocated_text,
+)
 from sard.telemetry import TelemetryHub
 from sitl.autopilot import FakeAutopilot, StatusTextRecord, wait_for
 
@@ -52,6 +59,21 @@ def test_example_headline() -> None:
 def test_bad_fix_is_an_input_error(lat: float, lon: float, conf: float) -> None:
     with pytest.raises(InputError):
         person_text(lat, lon, conf)
+
+
+def test_a_person_without_a_fix_says_so_in_chunk_1_and_gives_the_drone() -> None:
+    text = unlocated_text(
+        0.92, drone=(50.294249, 18.673323), track_id=3, alt_m=12.2,
+        reason="no pose: gimbal: no sample received",
+    )  # fmt: skip
+    first, *rest = chunks(text)
+    assert first.startswith("SAR PERSON position unknown 92%") and first.endswith("|")
+    assert "".join(rest) == (
+        "trk 3 drone 50.294249,18.673323 alt 12m no pose: gimbal: no sample received"
+    )
+    assert "drone position unknown" in unlocated_text(0.5, drone=None)
+    with pytest.raises(InputError):
+        unlocated_text(1.5, drone=None)
 
 
 def test_rate_limiter_is_per_key_with_injected_clock() -> None:

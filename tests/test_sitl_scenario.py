@@ -7,13 +7,16 @@ from pathlib import Path
 
 import pymap3d
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sard.geo import euler_matrix, fixed_mount_orientation, matrix_quaternion
+from sitl.demo import scenario_path
 from sitl.scenario import (
     Flight,
     Scenario,
     ScenarioError,
+    _fixed_camera,
     load_scenario,
     pose_at_time,
     scenario_from_dict,
@@ -131,3 +134,30 @@ def test_a_hover_away_from_home_takes_off_at_home_and_flies_there() -> None:
     assert pose_at_time(sc, 30.0).vn_m_s == 0.0
     still = Scenario(flight=Flight(pattern="hover", speed_m_s=0.0, center_north_m=60.0))
     assert _ned(still, 0.0)[0] == pytest.approx(60.0, abs=0.01)  # speed 0: there from the start
+
+
+@settings(deadline=None)
+@given(st.floats(0.0, 359.0), st.floats(-15.0, 15.0), st.floats(-20.0, 20.0), st.floats(-85.0, 0.0))
+def test_a_fixed_mount_scenario_camera_agrees_with_sard_geo(
+    yaw: float, pitch: float, roll: float, mount: float
+) -> None:
+    """The scene's camera of a fixed mount (the earth-frame angles the renderer draws with,
+    built from the axes in `sitl.scenario`) is sard's `fixed_mount_orientation` of the same
+    attitude: two implementations checking each other."""
+    g_yaw, g_pitch, g_roll = _fixed_camera(yaw, pitch, roll, mount)
+    sard = fixed_mount_orientation(
+        matrix_quaternion(euler_matrix(yaw, pitch, roll)), mount_pitch_deg=mount
+    )
+    assert euler_matrix(g_yaw, g_pitch, g_roll) == pytest.approx(sard.matrix, abs=1e-9)
+
+
+def test_the_fixed_mount_scenario_has_no_gimbal_and_tilts_with_the_body() -> None:
+    sc = load_scenario(scenario_path("fixed-mount"))
+    assert sc.flight.mount == "fixed" and sc.flight.mount_pitch_deg == -60.0
+    out, hover = pose_at_time(sc, 6.0), pose_at_time(sc, 60.0)  # flying out at 15 m/s; hovering
+    assert hover.gimbal_pitch_deg == pytest.approx(-60.0)
+    assert out.pitch_deg < -5 and out.gimbal_pitch_deg == pytest.approx(-60.0 + out.pitch_deg)
+    with pytest.raises(ScenarioError, match="mount_pitch_deg"):
+        scenario_from_dict({"flight": {"mount": "fixed", "mount_pitch_deg": 10.0}})
+    with pytest.raises(ScenarioError, match=r"flight\.mount"):
+        scenario_from_dict({"flight": {"mount": "wing"}})
