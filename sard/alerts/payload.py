@@ -1,4 +1,4 @@
-"""The alert payload (schema ``sard.alert/1``, see docs/alerts.md and alert.schema.json).
+"""The alert payload (schema ``sard.alert/2``, see docs/alerts.md and alert.schema.json).
 
 `build_payload` makes the JSON document from plain inputs; `build_alert` makes it and the
 annotated JPEG from a `Sighting`; `encode_body` turns them into the exact bytes that are signed
@@ -27,7 +27,8 @@ from sard.alerts.annotate import Box, annotate, encode_jpeg
 from sard.alerts.geocode import Place, wrap360
 
 log = structlog.get_logger("sard.alerts")
-SCHEMA_ID = "sard.alert/1"
+SCHEMA_ID = "sard.alert/2"
+"""/2: ``fix`` may be null (a person confirmed but not located), with ``no_fix_reason``."""
 SCHEMA_PATH = Path(__file__).with_name("alert.schema.json")
 ImageMode = Literal["base64", "multipart", "none"]
 
