@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import cast
 
 import numpy as np
@@ -14,7 +15,10 @@ from structlog.testing import capture_logs
 
 from sard.alerts.gate import LatLon
 from sard.config import parse_config
+from sard.service.daemon import PersonReport
 from sard.service.launch import LaunchGuard
+from sard.service.pipeline import DroneAt
+from sard.service.wiring import _at_drone
 from sard.telemetry.buffer import PositionSample
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint
@@ -148,3 +152,24 @@ async def test_the_take_off_point_is_where_the_vehicle_armed() -> None:
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
+
+
+def test_a_person_without_a_fix_is_judged_at_the_drone() -> None:
+    """No fix: in-air and height as they are, ``near_home`` by the drone's own position
+    (`sard.service.wiring._at_drone`: sigma 0); nothing known of it: only in-air and height."""
+    hub = StubHub()
+    hub.in_air, hub.position = True, PositionSample(HOME[0], HOME[1], 12.0, HOME[2] + 12)
+    g = guard(hub)
+
+    def unlocated(north_m: float | None) -> PersonReport:
+        drone = None
+        if north_m is not None:
+            lat, lon, _ = pymap3d.ned2geodetic(north_m, 0.0, 0.0, HOME[0], HOME[1], 0.0)
+            drone = DroneAt(float(lat), float(lon), 12.0, HOME[2] + 12)
+        return cast(PersonReport, SimpleNamespace(drone=drone))
+
+    assert g.judge(1, _at_drone(unlocated(10.0))) == "near_home"  # the crew, seen from home
+    assert g.judge(2, _at_drone(unlocated(40.0))) is None  # out over the search area
+    assert g.judge(3, _at_drone(unlocated(None))) is None
+    hub.position = PositionSample(HOME[0], HOME[1], 3.0, HOME[2] + 3)
+    assert g.judge(3, _at_drone(unlocated(None))) == "below_min_height"

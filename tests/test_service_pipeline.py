@@ -11,7 +11,7 @@ from sard.config import SardConfig, parse_config
 from sard.detect.postprocess import Detection
 from sard.geo.camera import project
 from sard.geo.frames import orientation_from_angles
-from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.service.pipeline import CameraPose, DroneAt, FrameProcessor
 from sard.track import GroundPoint, ground_distance_m
 
 LAT0, LON0, ALT = 50.2942, 18.6733, 20.0
@@ -72,3 +72,25 @@ def test_intrinsics_follow_the_frame_size() -> None:
     full, half = proc.intrinsics(1920, 1080), proc.intrinsics(960, 540)
     assert np.allclose(half.fx * 2, full.fx)
     assert np.allclose(half.ppx * 2, full.ppx)
+
+
+def test_a_person_confirmed_without_a_pose_is_confirmed_in_image_space_and_says_why() -> None:
+    """The tracker joins boxes by overlap when there are no fixes (issue 16: 4 confirmations,
+    59 fixes `no_pose`): the confirmed track has no position, and the frame says why."""
+    proc = FrameProcessor(SardConfig())
+    why = "no pose: gimbal: no sample received"
+    for i in range(3):
+        det = Detection((100.0 + i, 100.0, 120.0 + i, 160.0), 0.9, 0)
+        out = proc.process(0.2 * i, width=1920, height=1080, detections=[det], pose=None,
+                           refusal=why)  # fmt: skip
+    (track,) = out.update.hit
+    assert track.confirmed and track.position is None
+    assert out.why_no_fix(track.track_id) == why
+    # a pose that makes no ground fix (the camera at the horizon): the fix's status says why
+    level = CameraPose(t=1.0, lat_deg=50.0, lon_deg=18.0, alt_m=30.0,
+                       orientation=orientation_from_angles(0.0, gimbal_pitch_deg=10.0),
+                       heading_deg=0.0)  # fmt: skip
+    sky = Detection((900.0, 100.0, 940.0, 200.0), 0.9, 0)
+    out = proc.process(1.0, width=1920, height=1080, detections=[sky], pose=level)
+    assert out.why_no_fix(out.update.track_ids[0]) == "no_intersection"
+    assert DroneAt.of_pose(level) is not None and DroneAt.of_pose(None) is None

@@ -16,6 +16,10 @@ see themselves; they still get STATUSTEXT, the log and the count). A poorly loca
 home waits for fusion to shrink its sigma rather than going out on a guess; a fix without a
 finite sigma cannot be shown clear of home and is withheld while any site is known.
 
+A person confirmed without a fix (no camera pose: docs/alerts.md) is judged with the drone's
+own position as the fix and a sigma of 0: the in-air and height gates as they are, ``near_home``
+when the drone itself is within the radius (`sard.service.wiring`).
+
 Pure logic: the vehicle's state comes in as values (`Vehicle`).
 """
 
