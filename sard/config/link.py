@@ -64,7 +64,9 @@ class TelemetryConfig(Section):
         3, ge=0, le=6, description="Least GPS fix type a pose may use (3 = 3D, 6 = RTK fixed)."
     )
     require_gimbal: bool = Field(
-        True, description="Refuse a pose without gimbal attitude (false: fixed camera mount)."
+        True,
+        description='On a gimbal (`camera.mount = "gimbal"`): refuse a pose without gimbal '
+        'attitude. A hard-mounted camera is `camera.mount = "fixed"`, which needs none.',
     )
     measure_loss: bool = Field(
         True,
