@@ -78,5 +78,6 @@ def run(args: argparse.Namespace) -> int:
         if summary.alert_error_m is not None:
             emit_line(f"alert fix error: {summary.alert_error_m:.2f} m")
         emit_line(f"annotated frame: {summary.annotated_frame or '-'}")
+        emit_line(f"health at the end: {'; '.join(summary.health) or 'all checks ok'}")
         emit_line("PASS" if summary.passed else "FAIL: " + "; ".join(summary.reasons))
     return EXIT_OK if summary.passed else EXIT_RUNTIME
