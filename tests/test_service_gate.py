@@ -18,7 +18,7 @@ from sard.config import parse_config
 from sard.service.daemon import PersonReport
 from sard.service.launch import LaunchGuard
 from sard.service.pipeline import DroneAt
-from sard.service.wiring import _at_drone
+from sard.service.wiring import UNLOCATED_ALERT_AFTER_S, _at_drone, unlocated_too_soon
 from sard.telemetry.buffer import PositionSample
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint
@@ -173,3 +173,16 @@ def test_a_person_without_a_fix_is_judged_at_the_drone() -> None:
     assert g.judge(3, _at_drone(unlocated(None))) is None
     hub.position = PositionSample(HOME[0], HOME[1], 3.0, HOME[2] + 3)
     assert g.judge(3, _at_drone(unlocated(None))) == "below_min_height"
+
+
+def test_a_person_without_a_fix_alerts_only_after_5_s_without_one() -> None:
+    def person(tracked_s: float, located: bool) -> PersonReport:
+        return cast(PersonReport, SimpleNamespace(
+            where=at(50.0) if located else None,
+            frame=SimpleNamespace(t_capture=100.0 + tracked_s),
+            track=SimpleNamespace(first_seen=100.0),
+        ))  # fmt: skip
+
+    assert unlocated_too_soon(person(1.0, located=False))  # the gimbal may start any moment
+    assert not unlocated_too_soon(person(UNLOCATED_ALERT_AFTER_S, located=False))
+    assert not unlocated_too_soon(person(0.0, located=True))

@@ -43,6 +43,10 @@ log = structlog.get_logger("sard.service")
 
 ARMING_GRACE_S = 5.0
 """After the link is up, wait this long for an armed state before assuming none is reported."""
+UNLOCATED_ALERT_AFTER_S = 5.0
+"""A person without a fix raises the alert only once tracked this long (from its first frame)
+without one: a pose missing for a moment (the gimbal's first samples after a restart mid-flight)
+must not spend the session's alert on no fix seconds before a fix. STATUSTEXT does not wait."""
 
 
 class MavlinkReporter:
@@ -163,7 +167,7 @@ class SessionAlerts:
         track_id = person.track.track_id
         if session is None or not session.open:
             return None
-        if (session.id, track_id) in self._seen:
+        if (session.id, track_id) in self._seen or unlocated_too_soon(person):
             return None
         if self.guard.judge(track_id, where or _at_drone(person)) is not None:
             return None
@@ -238,6 +242,12 @@ class SessionAlerts:
                 Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
             )
         return out
+
+
+def unlocated_too_soon(person: PersonReport) -> bool:
+    """A person without a fix tracked for less than `UNLOCATED_ALERT_AFTER_S`: a fix may come."""
+    tracked_s = person.frame.t_capture - person.track.first_seen
+    return person.where is None and tracked_s < UNLOCATED_ALERT_AFTER_S
 
 
 def _at_drone(person: PersonReport) -> GroundPoint:
