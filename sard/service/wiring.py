@@ -15,6 +15,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 
+import numpy as np
 import structlog
 from pydantic import SecretStr
 from structlog.contextvars import bound_contextvars
@@ -45,6 +46,10 @@ log = structlog.get_logger("sard.service")
 
 ARMING_GRACE_S = 5.0
 """After the link is up, wait this long for an armed state before assuming none is reported."""
+UNLOCATED_ALERT_AFTER_S = 5.0
+"""A person without a fix raises the alert only once tracked this long (from its first frame)
+without one: a pose missing for a moment (the gimbal's first samples after a restart mid-flight)
+must not spend the session's alert on no fix seconds before a fix. STATUSTEXT does not wait."""
 
 
 class MavlinkReporter:
@@ -80,12 +85,22 @@ class MavlinkReporter:
 
     async def report(self, person: PersonReport) -> Reported:
         where = person.where
-        home = self._hub.state().home
-        outcome = await self._out.report_person(
-            where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
-            alt_m=ground_alt_above_home(self._geo, None if home is None else home[2]),
-            mark_now=False, mark=self._guard.check(where) is None,
-        )  # fmt: skip
+        if where is None:  # confirmed, not located: the drone's position and why
+            drone = person.drone
+            outcome = await self._out.report_unlocated(
+                person.confidence, person.track.track_id,
+                drone=None if drone is None else (drone.lat_deg, drone.lon_deg),
+                alt_m=None if drone is None else drone.alt_rel_m,
+                reason=person.no_fix_reason or "",
+            )  # fmt: skip
+        else:
+            home = self._hub.state().home
+            outcome = await self._out.report_person(
+                where.lat_deg, where.lon_deg, person.confidence, where.sigma_m,
+                person.track.track_id,
+                alt_m=ground_alt_above_home(self._geo, None if home is None else home[2]),
+                mark_now=False, mark=self._guard.check(where) is None,
+            )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
             return "sent"
@@ -207,23 +222,26 @@ class SessionAlerts:
         track_id = person.track.track_id
         if session is None or not session.open:
             return None
-        if (session.id, track_id) in self._seen:
+        if (session.id, track_id) in self._seen or unlocated_too_soon(person):
             return None
-        if self.guard.judge(track_id, where) is not None:
+        if self.guard.judge(track_id, where or _at_drone(person)) is not None:
             return None
         self._seen.add((session.id, track_id))
-        pose = person.pose
-        drone = (
-            DronePose(pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg)
-            if pose is not None
-            else DronePose(math.nan, math.nan)
-        )
+        pose, at = person.pose, person.drone
+        if pose is not None:
+            drone = DronePose(
+                pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg
+            )
+        elif at is not None:
+            drone = DronePose(at.lat_deg, at.lon_deg, at.alt_amsl_m, at.alt_rel_m, at.heading_deg)
+        else:
+            drone = DronePose(math.nan, math.nan)
         ids = person.outcome.update.track_ids
         boxes = [Box(*d.box, d.score, ids[i]) for i, d in enumerate(person.outcome.detections)]
         wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
         sighting = Sighting(
             track_id=track_id,
-            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+            fix=None if where is None else Fix(where.lat_deg, where.lon_deg, where.sigma_m),
             confidence=person.confidence,
             detected_at=wall_at_capture,
             drone=drone,
@@ -232,6 +250,7 @@ class SessionAlerts:
             model=self._model,
             gsd_m=self._gsd_m(person),
             image_up_deg=None if pose is None else float(pose.orientation.heading_deg[0]),
+            no_fix_reason=person.no_fix_reason,
         )
         with bound_contextvars(session=session.id):  # on every line the alert logs
             alert_id = await self.service.raise_alert(
@@ -247,7 +266,7 @@ class SessionAlerts:
     def _gsd_m(self, person: PersonReport) -> float | None:
         """Metres per pixel at the person: slant range over the focal length."""
         pose, where = person.pose, person.where
-        if pose is None:
+        if pose is None or where is None:
             return None
         drone = GroundPoint(pose.lat_deg, pose.lon_deg, where.cov_ne, 0.0)
         slant = math.hypot(ground_distance_m(drone, where), pose.alt_m)
@@ -279,6 +298,21 @@ class SessionAlerts:
                 Check.degraded("webhook", f"{state.failed} alert(s) refused: {state.last_error}")
             )
         return out
+
+
+def unlocated_too_soon(person: PersonReport) -> bool:
+    """A person without a fix tracked for less than `UNLOCATED_ALERT_AFTER_S`: a fix may come."""
+    tracked_s = person.frame.t_capture - person.track.first_seen
+    return person.where is None and tracked_s < UNLOCATED_ALERT_AFTER_S
+
+
+def _at_drone(person: PersonReport) -> GroundPoint:
+    """The launch gate's point for a person without a fix: the drone's position, exactly
+    (sigma 0: ``near_home`` when the drone itself is within the exclusion radius), NaN where
+    even that is unknown (then only the in-air and height gates apply)."""
+    drone = person.drone
+    lat, lon = (math.nan, math.nan) if drone is None else (drone.lat_deg, drone.lon_deg)
+    return GroundPoint(lat, lon, np.zeros((2, 2)), 0.0)
 
 
 class _Guards:

@@ -37,6 +37,7 @@ from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAs
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 from mavsdk.server_component import ServerComponent
 
+from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.errors import UsageError
 from sard.telemetry.buffer import (
@@ -76,9 +77,17 @@ class TelemetryHub:
     """Connects to the autopilot and keeps `pose_at` and `state` current; see the module doc."""
 
     def __init__(
-        self, config: TelemetryConfig, *, clock: Callable[[], float] = time.monotonic
+        self,
+        config: TelemetryConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        mount: Mount = "gimbal",
     ) -> None:
+        """``mount`` is ``camera.mount``: on a ``fixed`` mount no gimbal stream is asked for,
+        required or used (`PoseBuffer` ``gimbal=False``); one that reports anyway is only seen
+        (`gimbal_seen`: the mount check of health)."""
         self.config = config
+        self.mount = mount
         self._clock = clock
         self.buffer = PoseBuffer(
             horizon_s=config.buffer_s,
@@ -86,6 +95,7 @@ class TelemetryHub:
             gps_staleness_s=config.gps_staleness_s,
             require_gimbal=config.require_gimbal,
             min_fix_type=config.min_fix_type,
+            gimbal=mount == "gimbal",
         )
         self._aux: dict[str, Series[Any]] = {n: Series(n, config.buffer_s) for n in STATE_STREAMS}
         self._system: System | None = None
@@ -94,6 +104,7 @@ class TelemetryHub:
         self._changed_at: float | None = None
         self._connected_evt = asyncio.Event()
         self._armed: bool | None = None
+        self._gimbals = 0
         self._armed_evt = asyncio.Event()
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
@@ -110,6 +121,10 @@ class TelemetryHub:
     def pose_at(self, t: float) -> Pose:
         """The pose at monotonic time ``t``; raises `PoseUnavailable` (with the reason)."""
         return self.buffer.pose_at(t)
+
+    def position_at(self, t: float) -> tuple[PositionSample, float | None]:
+        """The vehicle's position (and heading) at ``t`` without a full pose; `PoseUnavailable`."""
+        return self.buffer.position_at(t)
 
     @property
     def connected(self) -> bool:
@@ -169,7 +184,7 @@ class TelemetryHub:
             "position": self.config.staleness_s,
             "attitude": self.config.staleness_s,
             "gps": self.config.gps_staleness_s,
-            **({"gimbal": self.config.staleness_s} if self.config.require_gimbal else {}),
+            **({"gimbal": self.config.staleness_s} if self.buffer.require_gimbal else {}),
         }
         stale = tuple(
             n for n, limit in needed.items() if (a := streams[n].age_s) is None or a > limit
@@ -184,6 +199,7 @@ class TelemetryHub:
             connected=self._connected,
             fresh=not stale,
             stale=stale,
+            gimbals=self._gimbals,
             connects=self._connects,
             since_change_s=None if self._changed_at is None else now - self._changed_at,
             streams=streams,
@@ -331,6 +347,7 @@ class TelemetryHub:
                     ("position", tel.subscribe_position(), self._on_position),
                     ("attitude", tel.subscribe_attitude_quaternion(), self._on_attitude),
                     ("gimbal", gimbal.subscribe_attitude(), self._on_gimbal),
+                    ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
                     ("gps", tel.subscribe_gps_info(), self._on_gps),
                     ("home", tel.subscribe_home(), self._on_home),
                     ("armed", tel.subscribe_armed(), self._on_armed),
@@ -365,7 +382,8 @@ class TelemetryHub:
         """Ask for what a pose and health need (`sard.telemetry.streams`), once a second, from
         `STREAM_GRACE_S` after each (re)connection: first see what streams unasked."""
         target = await system.get_system_id()
-        keeper = StreamKeeper(wanted_streams(self.config), self, direct, self.call, target)
+        wanted = wanted_streams(self.config, gimbal=self.mount == "gimbal")
+        keeper = StreamKeeper(wanted, self, direct, self.call, target)
         while True:
             now = self._clock()
             settled = self._changed_at is not None and now - self._changed_at >= STREAM_GRACE_S
@@ -437,6 +455,11 @@ class TelemetryHub:
                 sample=str(q),
                 total=self.buffer.gimbal.rejected,
             )
+
+    def _on_gimbal_list(self, _t: float, found: Any) -> None:
+        """MAVSDK discovers gimbal managers (GIMBAL_MANAGER_INFORMATION) by itself; a fixed mount
+        reads no gimbal, but health says when one is there (`sard.service.health`)."""
+        self._gimbals = len(found.gimbals)
 
     def _on_gps(self, t: float, g: Any) -> None:
         self.buffer.add_gps(t, GpsSample(int(g.fix_type), int(g.num_satellites)))
