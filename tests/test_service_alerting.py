@@ -83,14 +83,17 @@ async def test_one_alert_per_session_and_statustext(
         # sard_statustext_total is what the autopilot received (it counted every report: 143
         # for 15 received); the reports held back by statustext_interval_s are counted apart
         # (the last one sent may still be on its way when the fake stops; one sent while no
-        # heartbeat was heard arrives but counts as failed)
+        # heartbeat was heard arrives but counts as failed; one handed to MAVSDK as the service
+        # stopped is "interrupted": it may still arrive)
         received = len([s for s in fake.statustexts if s.text.startswith("SAR PERSON ")])
         metrics = service.metrics
         sent = metrics.value("sard_statustext_total")
         reports = {o: metrics.value("sard_statustext_reports_total", outcome=o)
-                   for o in ("sent", "rate_limited", "failed")}  # fmt: skip
+                   for o in ("sent", "rate_limited", "failed", "interrupted")}  # fmt: skip
         assert reports["sent"] == sent
-        assert sent - 1 <= received <= sent + reports["failed"], (received, reports)
+        assert reports["interrupted"] <= 1
+        assert sent - 1 <= received <= sent + reports["failed"] + reports["interrupted"], (
+            received, reports)  # fmt: skip
         assert reports["rate_limited"] > 0
         # one canonical line per alert, with the whole story; session and track bound through
         # contextvars reach the lines logged inside (the delivery's names its alert too)

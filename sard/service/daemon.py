@@ -109,7 +109,7 @@ class PersonReport:
     no_fix_reason: str | None = None
 
 
-Reported = Literal["sent", "rate_limited", "off", "failed"]
+Reported = Literal["sent", "rate_limited", "off", "failed", "awaiting_fix"]
 """What became of one person report's STATUSTEXT: sent with the link up, held back by
 ``mavlink.statustext_interval_s`` (the same track reported too recently), or failed."""
 
@@ -431,8 +431,13 @@ class Service:
             person = await confirmed.get()
             if reporter is None:
                 continue
-            with bound_contextvars(track=person.track.track_id):
-                reported = await reporter.report(person)
+            try:
+                with bound_contextvars(track=person.track.track_id):
+                    reported = await reporter.report(person)
+            except asyncio.CancelledError:
+                # stopped mid-send: MAVSDK may still put it on the wire, so neither sent nor lost
+                self.metrics.statustext_reports.labels(outcome="interrupted").inc()
+                raise
             # what reached the autopilot, not every report (143 counted, 15 received)
             self.metrics.statustext_reports.labels(outcome=reported).inc()
             if reported == "sent":

@@ -47,9 +47,11 @@ log = structlog.get_logger("sard.service")
 ARMING_GRACE_S = 5.0
 """After the link is up, wait this long for an armed state before assuming none is reported."""
 UNLOCATED_ALERT_AFTER_S = 5.0
-"""A person without a fix raises the alert only once tracked this long (from its first frame)
-without one: a pose missing for a moment (the gimbal's first samples after a restart mid-flight)
-must not spend the session's alert on no fix seconds before a fix. STATUSTEXT does not wait."""
+"""A person without a fix is reported (STATUSTEXT "position unknown", the alert with no fix)
+only once tracked this long (from its first frame) without one: a pose missing for a moment
+(the gimbal's first samples after a restart mid-flight) must neither spend the session's alert
+on no fix seconds before a fix nor put a "position unknown" before the ground station's first
+real fix; a pose that stays missing is reported after it, never dropped."""
 
 
 class MavlinkReporter:
@@ -85,6 +87,8 @@ class MavlinkReporter:
 
     async def report(self, person: PersonReport) -> Reported:
         where = person.where
+        if unlocated_too_soon(person):  # a fix may come in a moment: no "position unknown" yet
+            return "awaiting_fix"
         if where is None:  # confirmed, not located: the drone's position and why
             drone = person.drone
             outcome = await self._out.report_unlocated(
