@@ -5,6 +5,12 @@ gt_lat, gt_lon columns). Prints the fitted values and the error before/after (a 
 JSON object with --json); --cv-by COLUMN adds a leave-one-group-out check (fit without each
 group, score it); --write CONFIG stores the values in the config's [camera] section, keeping
 its comments.
+
+--self needs no surveyed target: each track (or each value of --by COLUMN) is one stationary
+person of unknown position, fitted jointly with the biases (default --fit
+gimbal_pitch_bias_deg,heading_bias_deg); ground-truth columns are ignored. It prints each
+value's standard error and each target's scatter before/after, and refuses (exit 2, with the
+reason) poses that cannot separate the biases: one heading, a nadir hover, too few frames.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import argparse
 import os
 import tempfile
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -20,10 +27,11 @@ import tomlkit
 import tomlkit.exceptions
 
 from sard.cli.args import config_of
-from sard.cli.geolocate import add_common_arguments, read_csv, target_height
+from sard.cli.geolocate import add_common_arguments, load_settings, read_csv, target_height
 from sard.config.load import parse_config
 from sard.errors import EXIT_OK, ConfigError, InputError, RuntimeFailure, UsageError
 from sard.geo.calibrate import PARAMETERS, cross_validate, fit_calibration
+from sard.geo.selfcal import DEFAULT_FIT, UnobservableError, fit_self_calibration
 from sard.geo.frames import BoolArray, FloatArray
 from sard.geo.observations import Calibration, Observations, rows_to_columns
 from sard.output import emit_json, emit_line, emit_table
@@ -45,9 +53,22 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     parser.add_argument(
         "--fit",
-        default=",".join(PARAMETERS),
+        default=None,
         metavar="P[,P…]",
-        help=f"parameters to fit (default: all of {','.join(PARAMETERS)})",
+        help=f"parameters to fit (default: all of {','.join(PARAMETERS)}; with --self "
+        f"{','.join(DEFAULT_FIT)})",
+    )
+    parser.add_argument(
+        "--self",
+        dest="self_cal",
+        action="store_true",
+        help="self-calibrate on stationary targets of unknown position (no --target)",
+    )
+    parser.add_argument(
+        "--by",
+        default=None,
+        metavar="COLUMN",
+        help="with --self: the column naming each stationary target (default: track)",
     )
     parser.add_argument(
         "--cv-by",
@@ -105,11 +126,22 @@ def _stats(errors: FloatArray) -> dict[str, float]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
-    fit = [p.strip() for p in args.fit.split(",") if p.strip()]
+def _parse_fit(text: str | None, default: Sequence[str]) -> list[str]:
+    if text is None:
+        return list(default)
+    fit = [p.strip() for p in text.split(",") if p.strip()]
     unknown = [p for p in fit if p not in PARAMETERS]
-    if unknown or not fit:
-        raise UsageError(f"--fit takes some of {','.join(PARAMETERS)}; got {args.fit!r}")
+    if unknown or not fit or len(set(fit)) != len(fit):
+        raise UsageError(f"--fit takes some of {','.join(PARAMETERS)}; got {text!r}")
+    return fit
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.self_cal:
+        return run_self(args)
+    if args.by is not None:
+        raise UsageError("--by goes with --self (use --cv-by for a hold-out check)")
+    fit = _parse_fit(args.fit, PARAMETERS)
     geo = config_of(args).geo
     header, rows = read_csv(args.input)
     columns = rows_to_columns(header, rows)
@@ -172,6 +204,81 @@ def run(args: argparse.Namespace) -> int:
     emit_line(
         "note: before/after are scored on the rows that were fitted; see --cv-by for held-out "
         "errors."
+    )
+    if args.write:
+        emit_line(f"wrote [camera] {', '.join(PARAMETERS)} to {args.write}")
+    return EXIT_OK
+
+
+def run_self(args: argparse.Namespace) -> int:
+    """`sard calibrate --self`: the joint fit of target positions and biases."""
+    if args.target is not None or args.cv_by is not None:
+        raise UsageError("--self fits unknown targets: it takes no --target or --cv-by")
+    fit = _parse_fit(args.fit, DEFAULT_FIT)
+    geo, start = load_settings(args)
+    header, rows = read_csv(args.input)
+    columns = rows_to_columns(header, rows)
+    by = args.by or "track"
+    if by not in columns:
+        where = "--by" if args.by else "the input has no track column; name one with --by"
+        raise InputError(f"{where}: no column {by!r} in the input")
+    obs = Observations.from_columns(columns, len(rows))
+    try:
+        res = fit_self_calibration(
+            obs, columns[by], fit=fit, start=start, target_height_m=target_height(args, geo)
+        )
+    except UnobservableError as err:
+        raise InputError(f"{args.input}: refused: {err}") from err
+    except ValueError as err:
+        raise InputError(f"{args.input}: {err}") from err
+    cal = res.calibration
+    report: dict[str, Any] = {
+        "input": args.input,
+        "method": "self",
+        "by": by,
+        "fitted": {p: getattr(cal, p) for p in PARAMETERS},
+        "fit": list(res.fit),
+        "stderr": res.stderr,
+        "condition": res.condition,
+        "residual_scale_m": res.residual_scale_m,
+        "n": int(res.used.sum()),
+        "targets": [
+            {
+                by: t.name,
+                "n": t.n,
+                "lat": t.lat,
+                "lon": t.lon,
+                "scatter_before_m": t.scatter_before_m,
+                "scatter_after_m": t.scatter_after_m,
+            }
+            for t in res.targets
+        ],
+        "success": res.success,
+        "message": res.message,
+    }
+    if args.write:
+        write_calibration(args.write, cal)
+        report["written"] = args.write
+    if args.json:
+        emit_json(report)
+        return EXIT_OK
+    emit_table(
+        [
+            {
+                "parameter": p,
+                "value": getattr(cal, p),
+                "stderr": res.stderr.get(p, float("nan")),
+                "fitted": p in res.fit,
+            }
+            for p in PARAMETERS
+        ]
+    )
+    emit_line()
+    emit_table(report["targets"])
+    emit_line()
+    emit_line(
+        f"{report['n']} fixes of {len(res.targets)} target(s); condition number "
+        f"{res.condition:.3g}; residual scale {res.residual_scale_m:.3f} m"
     )
     if args.write:
         emit_line(f"wrote [camera] {', '.join(PARAMETERS)} to {args.write}")
