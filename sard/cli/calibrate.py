@@ -18,8 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,9 +31,9 @@ from sard.cli.geolocate import add_common_arguments, load_settings, read_csv, ta
 from sard.config.load import parse_config
 from sard.errors import EXIT_OK, ConfigError, InputError, RuntimeFailure, UsageError
 from sard.geo.calibrate import PARAMETERS, cross_validate, fit_calibration
-from sard.geo.selfcal import DEFAULT_FIT, UnobservableError, fit_self_calibration
 from sard.geo.frames import BoolArray, FloatArray
 from sard.geo.observations import Calibration, Observations, rows_to_columns
+from sard.geo.selfcal import DEFAULT_FIT, UnobservableError, fit_self_calibration
 from sard.output import emit_json, emit_line, emit_table
 
 

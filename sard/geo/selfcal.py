@@ -142,7 +142,10 @@ def fit_self_calibration(
 
     def residuals(x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         tn, te = x[nb : nb + nt], x[nb + nt :]
-        return offsets(x[:nb]) - np.concatenate([tn[target_idx], te[target_idx]])
+        out: npt.NDArray[np.float64] = offsets(x[:nb]) - np.concatenate(
+            [tn[target_idx], te[target_idx]]
+        )
+        return out
 
     target_cols = np.zeros((2 * m, 2 * nt))
     target_cols[np.arange(m), target_idx] = -1.0
