@@ -17,6 +17,7 @@ from sard.output import emit_error, emit_json, emit_line, emit_table
 from sard.replay.report import write_report
 from sard.replay.run import nearest_error_m, probe_video, replay
 from sard.replay.telemetry import read_flight_log
+from sard.service.health import SCATTER_HINT
 
 
 def _latlon(text: str) -> tuple[float, float]:
@@ -72,6 +73,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="S",
         help="log time = video time + S (default 0: the SRT's own timecodes)",
     )
+    p.add_argument(
+        "--heading-offset",
+        type=finite,
+        default=0.0,
+        metavar="DEG",
+        help="added to the log's heading and gimbal yaw (default 0): to try a correction when "
+        "the report says the fixes disagree",
+    )
     p.add_argument("--fps", type=finite, default=None, help="override the video's frame rate")
     p.add_argument("--no-annotate", action="store_true", help="do not write annotated frames")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -100,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
         res = replay(
             args.video, flight, out, cfg, detector,
             truth=args.truth, default_gimbal_pitch_deg=args.gimbal_pitch,
-            time_offset_s=args.time_offset, fps=args.fps,
+            time_offset_s=args.time_offset, heading_offset_deg=args.heading_offset,
+            fps=args.fps,
             annotate_frames=not args.no_annotate, progress=bar.update,
         )  # fmt: skip
     report = write_report(res, args.video.name)
@@ -113,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
             "track": t.track_id, "hits": t.hits, "fixes": len(t.fixes),
             "lat": pos.lat_deg, "lon": pos.lon_deg, "sigma_m": pos.sigma_m,
             "error_m": nearest_error_m(pos.lat_deg, pos.lon_deg, args.truth),
+            "chi2_per_dof": res.chi2_per_dof(t.track_id),
+            "fixes_disagree": res.disagree(t.track_id),
         })  # fmt: skip
     summary = {
         "video": str(args.video), "telemetry": flight.source, "telemetry_kind": flight.kind,
@@ -122,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
         "detect_s": res.detect_s, "wall_s": res.wall_s, "tracks": tracks,
         "out": str(out), "report": str(report),
         "annotated_frames": [str(p) for p in res.annotated],
+        "heading_offset_deg": args.heading_offset, "time_offset_s": args.time_offset,
     }  # fmt: skip
     if args.json:
         emit_json(summary)
@@ -131,5 +144,8 @@ def run(args: argparse.Namespace) -> int:
         f"{res.detections} detections, {res.fixes} fixes, {res.fps:.2f} frames/s"
     )
     emit_table(tracks, ["track", "hits", "fixes", "lat", "lon", "sigma_m", "error_m"])
+    for row in tracks:
+        if row["fixes_disagree"]:
+            emit_line(f"track {row['track']}: {SCATTER_HINT} (χ²/dof {row['chi2_per_dof']:.1f})")
     emit_line(f"report: {report}")
     return EXIT_OK

@@ -13,6 +13,7 @@ The fused covariance is ``(Σ (Σᵢ + τ²I)⁻¹)⁻¹`` plus an optional erro
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -144,3 +145,73 @@ def fuse_fixes(
     la, lo, _ = pymap3d.ned2geodetic(est[0], est[1], 0.0, lat0, lon0, 0.0)
     sigma = float(major_sigma(fused_cov[None])[0])
     return FusedFix(float(la), float(lo), sigma, fused_cov, k, n_total - k, float(np.sqrt(tau2)))
+
+
+SCATTER_Z = 3.0902
+"""Standard-normal quantile of the scatter test's 99.9 % (one false alarm in a thousand tracks)."""
+
+SCATTER_MIN_RATIO = 4.0
+"""The scatter alarm also needs χ²/dof above this: fixes spread over twice their claimed 1-σ."""
+
+SCATTER_MIN_FIXES = 5
+"""Fewer fixes than this are never flagged (too few to tell a ring from noise)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Scatter:
+    """The χ² of a track's fixes about its fused fix, with their own covariances."""
+
+    chi2: float
+    dof: int
+    threshold: float
+
+    @property
+    def ratio(self) -> float:
+        """χ²/dof: 1 when the fixes scatter as their covariances say."""
+        return self.chi2 / self.dof if self.dof else float("nan")
+
+    @property
+    def disagree(self) -> bool:
+        """The fixes scatter far beyond their ``sigma_m``: a heading, gimbal or time offset."""
+        return self.dof >= 2 * (SCATTER_MIN_FIXES - 1) and self.chi2 > self.threshold
+
+
+def chi2_quantile(dof: int, z: float = SCATTER_Z) -> float:
+    """χ²(dof) quantile by Wilson–Hilferty (within 1.5 % for dof ≥ 4; no scipy.stats import)."""
+    k = float(dof)
+    c = 2.0 / (9.0 * k)
+    return k * (1.0 - c + z * math.sqrt(c)) ** 3
+
+
+def scatter_test(
+    est_lat: ArrayLike,
+    est_lon: ArrayLike,
+    cov: ArrayLike,
+    lat: float,
+    lon: float,
+    *,
+    common_sigma_m: float = 0.0,
+) -> Scatter:
+    """Are the fixes (degrees, (N, 2, 2) m²) about the fused ``lat, lon`` as close as they say?
+
+    χ² = Σ dᵢᵀ(Σᵢ − c²I)⁻¹dᵢ over 2(N − 1) dof, where ``c = common_sigma_m`` is the part of
+    each covariance shared by every fix of a track (the GPS error drifts over minutes: it moves
+    the fixes together, it does not scatter them). Flagged when χ² exceeds both its 99.9 %
+    quantile and `SCATTER_MIN_RATIO`·dof.
+    """
+    la = np.atleast_1d(np.asarray(est_lat, dtype=np.float64))
+    lo = np.atleast_1d(np.asarray(est_lon, dtype=np.float64))
+    c = np.asarray(cov, dtype=np.float64).reshape(-1, 2, 2)
+    good = np.isfinite(la) & np.isfinite(lo) & np.isfinite(c).all(axis=(1, 2))
+    n = int(good.sum())
+    if n < 2 or not (np.isfinite(lat) and np.isfinite(lon)):
+        return Scatter(0.0, 0, float("inf"))
+    north, east, _ = pymap3d.geodetic2ned(la[good], lo[good], 0.0, lat, lon, 0.0)
+    d = np.stack([np.atleast_1d(north), np.atleast_1d(east)], axis=-1)
+    # keep the independent part positive definite: at least (5 cm)² per axis
+    own = c[good] - np.eye(2) * common_sigma_m**2
+    lift = np.maximum(0.0, 0.05**2 - np.linalg.eigvalsh(own)[:, 0])
+    own = own + np.eye(2) * lift[:, None, None]
+    chi2 = float(_d2(d, np.zeros(2), _inv2(own)).sum())
+    dof = 2 * (n - 1)
+    return Scatter(chi2, dof, max(chi2_quantile(dof), SCATTER_MIN_RATIO * dof))

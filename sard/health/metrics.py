@@ -90,6 +90,12 @@ class Metrics:
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
         )
+        self.tracks_disagreeing = Counter(
+            "sard_tracks_disagreeing",
+            "Times a confirmed track's fixes began to scatter far beyond their 1-sigma (a "
+            "heading, gimbal or time offset suspect).",
+            registry=r,
+        )
         self.reports_dropped = Counter(
             "sard_reports_dropped",
             "Confirmed-person updates dropped from a full queue, by queue: mavlink (the autopilot "

@@ -13,6 +13,7 @@ import numpy as np
 import pymap3d
 
 from sard.replay.run import ReplayResult, nearest_error_m
+from sard.service.health import SCATTER_HINT
 
 
 def _pyplot() -> tuple[ModuleType, Any]:
@@ -124,11 +125,14 @@ def write_report(res: ReplayResult, title: str) -> Path:
         if p is None:
             continue
         err = nearest_error_m(p.lat_deg, p.lon_deg, res.truth)
+        ratio = res.chi2_per_dof(t.track_id)
+        flag = f"<b>{html.escape(SCATTER_HINT)}</b>" if res.disagree(t.track_id) else "agree"
         rows.append(
             f"<tr><td>{t.track_id}</td><td>{t.hits}</td><td>{t.median_score:.2f}</td>"
             f"<td>{len(t.fixes)}</td><td>{p.lat_deg:.7f}</td>"
             f"<td>{p.lon_deg:.7f}</td><td>{p.sigma_m:.2f}</td>"
-            f"<td>{'' if math.isnan(err) else f'{err:.2f}'}</td></tr>"
+            f"<td>{'' if math.isnan(err) else f'{err:.2f}'}</td>"
+            f"<td>{'' if math.isnan(ratio) else f'{ratio:.1f}'}</td><td>{flag}</td></tr>"
         )
     warn = "".join(f"<li>{html.escape(w)}</li>" for w in res.warnings[:50])
     more = f"<li>… {len(res.warnings) - 50} more</li>" if len(res.warnings) > 50 else ""
@@ -148,7 +152,12 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px}}<
 {res.fps:.2f} frames/s (detector {res.detect_s:.1f} s of {res.wall_s:.1f} s).</p>
 <h2>Confirmed tracks</h2>
 <table><tr><th>track</th><th>hits</th><th>median score</th><th>fixes</th><th>lat</th>
-<th>lon</th><th>σ (m)</th><th>error (m)</th></tr>{"".join(rows)}</table>
+<th>lon</th><th>σ (m)</th><th>error (m)</th><th>χ²/dof</th><th>fixes</th></tr>
+{"".join(rows)}</table>
+<p>χ²/dof: the scatter of a track's fixes about its fused fix against their own 1-σ (without
+the GPS term they share); "{html.escape(SCATTER_HINT)}" when it exceeds both its 99.9 %
+quantile and 4 (see docs/geolocation.md). Try <code>--heading-offset</code> or
+<code>--time-offset</code>, or <code>sard calibrate --self</code>.</p>
 <h2>Figures</h2>{imgs}
 <h2>Annotated frames</h2>{shots or "<p>none</p>"}
 <h2>Telemetry warnings</h2><ul>{warn}{more}</ul>

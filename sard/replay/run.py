@@ -34,8 +34,10 @@ from sard.config import SardConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.errors import InputError, RuntimeFailure
 from sard.geo.engine import Geolocator
+from sard.geo.fusion import Scatter
 from sard.replay.telemetry import FlightLog, Sample
-from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
+from sard.service.health import SCATTER_HINT
+from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor, track_scatter
 from sard.track import GroundPoint, Track, ground_distance_m
 
 log = structlog.get_logger("sard.replay")
@@ -145,7 +147,10 @@ def decoded_frames(path: Path, depth: int = QUEUE_FRAMES) -> Iterator[Iterator[t
 
 
 def camera_pose(
-    s: Sample, geolocator: Geolocator, default_gimbal_pitch_deg: float
+    s: Sample,
+    geolocator: Geolocator,
+    default_gimbal_pitch_deg: float,
+    heading_offset_deg: float = 0.0,
 ) -> CameraPose | str:
     """The camera pose of a telemetry sample, or why there is none.
 
@@ -153,7 +158,8 @@ def camera_pose(
     ground from the sample's altitudes per ``[geo] datum`` and the geolocator's terrain provider,
     the calibration biases. The log's gimbal is earth-framed (DJI's gimbal angles are), its yaw
     from north, defaulting to the vehicle heading; a log without gimbal pitch uses
-    ``default_gimbal_pitch_deg``.
+    ``default_gimbal_pitch_deg``. ``heading_offset_deg`` is added to the log's heading and gimbal
+    yaw (a compass that reads off by a constant: to try a correction, or to plant an error).
     """
     amsl = geolocator.geo.datum == "amsl"
     if math.isnan(s.alt_amsl_m if amsl else s.alt_m):
@@ -168,7 +174,8 @@ def camera_pose(
     heading = s.yaw_deg if not math.isnan(s.yaw_deg) else s.gimbal_yaw_deg
     if math.isnan(heading):
         return "no heading in the log"
-    cam_yaw = heading if math.isnan(s.gimbal_yaw_deg) else s.gimbal_yaw_deg
+    heading += heading_offset_deg
+    cam_yaw = heading if math.isnan(s.gimbal_yaw_deg) else s.gimbal_yaw_deg + heading_offset_deg
     pitch = default_gimbal_pitch_deg if math.isnan(s.gimbal_pitch_deg) else s.gimbal_pitch_deg
     roll = 0.0 if math.isnan(s.gimbal_roll_deg) else s.gimbal_roll_deg
     orientation = geolocator.orientation_from_angles(
@@ -203,6 +210,17 @@ class ReplayResult:
     fix_rows: list[dict[str, Any]] = field(default_factory=list)
     truth: list[tuple[float, float]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    scatter: dict[int, Scatter] = field(default_factory=dict)
+    """The scatter test of each confirmed track's fixes about its fused fix, at the end."""
+
+    def disagree(self, track_id: int) -> bool:
+        """Whether the track's fixes scatter far beyond their 1-σ (`scatter_test`)."""
+        s = self.scatter.get(track_id)
+        return s is not None and s.disagree
+
+    def chi2_per_dof(self, track_id: int) -> float:
+        s = self.scatter.get(track_id)
+        return s.ratio if s is not None else math.nan
 
     @property
     def fps(self) -> float:
@@ -219,7 +237,8 @@ def nearest_error_m(lat: float, lon: float, truth: Sequence[tuple[float, float]]
 DET_COLUMNS = ("frame", "t", "x1", "y1", "x2", "y2", "score", "track", "lat", "lon", "sigma_m",
                "status", "error_m")  # fmt: skip
 TRACK_COLUMNS = ("track", "confirmed", "hits", "first_seen", "last_seen", "median_score",
-                 "n_fixes", "lat", "lon", "sigma_m", "error_m")  # fmt: skip
+                 "n_fixes", "lat", "lon", "sigma_m", "error_m", "chi2_per_dof",
+                 "fixes_disagree")  # fmt: skip
 
 
 def _fmt(v: Any) -> Any:
@@ -238,11 +257,13 @@ def replay(
     truth: Sequence[tuple[float, float]] = (),
     default_gimbal_pitch_deg: float = -90.0,
     time_offset_s: float = 0.0,
+    heading_offset_deg: float = 0.0,
     fps: float | None = None,
     annotate_frames: bool = True,
     progress: Callable[[int], None] | None = None,
 ) -> ReplayResult:
-    """Replay ``video`` against ``flight`` (log time = video time + ``time_offset_s``)."""
+    """Replay ``video`` against ``flight`` (log time = video time + ``time_offset_s``; heading
+    = the log's + ``heading_offset_deg``)."""
     info = probe_video(video, fps)
     lo, hi = flight.t_first - time_offset_s, flight.t_end - time_offset_s
     if hi < 0 or lo > info.duration_s:
@@ -295,7 +316,9 @@ def replay(
                 if progress:
                     progress(1)
                 continue
-            pose = camera_pose(sample, proc.geolocator, default_gimbal_pitch_deg)
+            pose = camera_pose(
+                sample, proc.geolocator, default_gimbal_pitch_deg, heading_offset_deg
+            )
             cam = None if isinstance(pose, str) else pose
             zoom = flight.zoom(sample)
             hfov = float(proc.intrinsics(info.width, info.height, zoom).hfov_deg[0])
@@ -317,7 +340,14 @@ def replay(
             f"({flight.t_first:.2f}–{flight.t_end:.2f} s)"
         )
     res.confirmed = [t for t in proc.tracker.tracks if t.confirmed]
-    _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, truth)
+    for track in res.confirmed:
+        scatter = track_scatter(track, cfg.geo.sigma_gps_m)
+        if scatter is not None:
+            res.scatter[track.track_id] = scatter
+    _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, res)
+    disagreeing = [k.track_id for k in res.confirmed if res.disagree(k.track_id)]
+    if disagreeing:
+        log.warning("replay_fixes_disagree", tracks=disagreeing, hint=SCATTER_HINT)
     log.info("replay_done", frames=res.frames_read, posed=res.frames_posed,
              confirmed=len(res.confirmed), fps=round(res.fps, 2))  # fmt: skip
     return res
@@ -345,9 +375,7 @@ def _write_detections(writer: Any, res: ReplayResult, index: int, out: FrameOutc
         )])  # fmt: skip
 
 
-def _write_tracks(
-    path: Path, tracks: Sequence[Track], truth: Sequence[tuple[float, float]]
-) -> None:
+def _write_tracks(path: Path, tracks: Sequence[Track], res: ReplayResult) -> None:
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(TRACK_COLUMNS)
@@ -357,7 +385,8 @@ def _write_tracks(
             sigma = p.sigma_m if p else math.nan
             w.writerow([_fmt(v) for v in (
                 t.track_id, int(t.confirmed), t.hits, t.first_seen, t.last_seen, t.median_score,
-                len(t.fixes), lat, lon, sigma, nearest_error_m(lat, lon, truth),
+                len(t.fixes), lat, lon, sigma, nearest_error_m(lat, lon, res.truth),
+                res.chi2_per_dof(t.track_id), int(res.disagree(t.track_id)),
             )])  # fmt: skip
 
 

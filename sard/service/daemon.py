@@ -35,7 +35,7 @@ from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
-from sard.service.health import daemon_health
+from sard.service.health import SCATTER_HINT, daemon_health
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
@@ -348,6 +348,12 @@ class Service:
                 self.metrics.tracks_confirmed.inc()
                 with bound_contextvars(track=track.track_id):
                     log.info("person_confirmed", score=track.median_score, **_where(track))
+            for track in outcome.newly_disagreeing:
+                self.metrics.tracks_disagreeing.inc()
+                scatter = processor.disagreeing[track.track_id]
+                with bound_contextvars(track=track.track_id):
+                    log.warning("track_fixes_disagree", chi2_per_dof=round(scatter.ratio, 2),
+                                fixes=len(track.fixes), hint=SCATTER_HINT)  # fmt: skip
             # Every confirmed person seen in this frame with a position goes out: STATUSTEXT is
             # rate-limited per track downstream, the alert is raised once per session.
             for track in outcome.update.hit:
@@ -424,6 +430,7 @@ class Service:
             link=None if self._hub is None else self._hub.state(),
             staleness_s=self.config.telemetry.staleness_s,
             alerts=() if self._alerts is None else self._alerts.checks(),
+            disagreeing={} if self.processor is None else self.processor.disagreeing,
         )
 
 

@@ -7,9 +7,10 @@ place and tested without a running daemon.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
 from sard.camera import CameraState
+from sard.geo.fusion import Scatter
 from sard.health import Check, HealthReport
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
@@ -18,6 +19,8 @@ HIGH_LOSS = 0.5
 """Link health is degraded when at least this share of MAVLink messages was lost (60 s)."""
 FOREIGN_S = 60.0
 """Link health is degraded this long after a datagram from a second source was refused."""
+SCATTER_HINT = "fixes disagree: heading, gimbal or time offset suspect"
+"""The reason named when a confirmed track's fixes scatter far beyond their 1-σ."""
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 """The streams a camera pose is made of (GPS_RAW_INT: the fix a pose is checked against): one
 not arriving degrades the link, named with its MAVLink message."""
@@ -31,6 +34,7 @@ def daemon_health(
     link: LinkState | None,
     staleness_s: float,
     alerts: Iterable[Check] = (),
+    disagreeing: Mapping[int, Scatter] | None = None,
 ) -> HealthReport:
     """The report of a daemon whose parts are in these states (None: not started yet)."""
     if model is None:
@@ -46,7 +50,19 @@ def daemon_health(
     if link is not None:
         checks.append(link_health(link, staleness_s))
     checks.extend(alerts)
+    if disagreeing:
+        checks.append(scatter_health(disagreeing))
     return HealthReport(tuple(checks))
+
+
+def scatter_health(disagreeing: Mapping[int, Scatter]) -> Check:
+    """Degraded, naming the tracks whose fixes disagree (`sard.geo.fusion.scatter_test`): the
+    person is found, but where is in doubt by more than the fixes' 1-σ claims."""
+    named = ", ".join(
+        f"track {tid} (χ²/dof {s.ratio:.1f})" for tid, s in sorted(disagreeing.items())[:5]
+    )
+    more = f" +{len(disagreeing) - 5} more" if len(disagreeing) > 5 else ""
+    return Check.degraded("geo", f"{SCATTER_HINT}: {named}{more}")
 
 
 def link_health(link: LinkState, staleness_s: float) -> Check:

@@ -8,7 +8,7 @@ feeds poses parsed from a DJI .SRT; both get the same fixes, tracks and confirma
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -18,7 +18,7 @@ from sard.detect.postprocess import Detection
 from sard.geo.engine import Geolocator
 from sard.geo.fix import Fixes
 from sard.geo.frames import Orientation
-from sard.geo.fusion import fuse_fixes
+from sard.geo.fusion import Scatter, fuse_fixes, scatter_test
 from sard.geo.intrinsics import Intrinsics
 from sard.track import FrameResult, GroundPoint, Observation, Track, Tracker
 
@@ -56,6 +56,8 @@ class FrameOutcome:
     refusal: str | None = None
     masked: int = 0
     """Detections dropped by ``detect.masks`` before tracking (not in ``detections``)."""
+    newly_disagreeing: list[Track] = field(default_factory=list)
+    """Confirmed tracks whose fixes began to scatter far beyond their 1-σ in this frame."""
 
 
 def fuse_points(
@@ -76,6 +78,21 @@ def fuse_points(
     return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m)
 
 
+def track_scatter(track: Track, common_sigma_m: float) -> Scatter | None:
+    """`scatter_test` of a track's fixes about its fused fix (None before there is one)."""
+    fused = track.fused
+    if fused is None or len(track.fixes) < 2:
+        return None
+    return scatter_test(
+        [p.lat_deg for p in track.fixes],
+        [p.lon_deg for p in track.fixes],
+        np.stack([p.cov_ne for p in track.fixes]),
+        fused.lat_deg,
+        fused.lon_deg,
+        common_sigma_m=common_sigma_m,
+    )
+
+
 class FrameProcessor:
     """Turns (detections, pose) per frame into fixes and track updates."""
 
@@ -90,6 +107,8 @@ class FrameProcessor:
         self._by_size: dict[tuple[int, int, float], Geolocator] = {}
         self.confirmed: dict[int, Track] = {}
         """Every track confirmed so far, also after the tracker dropped it (for reports)."""
+        self.disagreeing: dict[int, Scatter] = {}
+        """Live confirmed tracks whose fixes disagree now (`scatter_test`), by track id."""
 
     def at_size(self, width: int, height: int, zoom: float = 1.0) -> Geolocator:
         """The geolocator for frames of this size (focal lengths scale with the image) and
@@ -166,5 +185,22 @@ class FrameProcessor:
         return FrameOutcome(
             t=t, detections=list(detections), fixes=fixes,
             update=update, pose=pose, refusal=refusal if pose is None else None,
-            masked=found - len(detections),
+            masked=found - len(detections), newly_disagreeing=self._check_scatter(update),
         )  # fmt: skip
+
+    def _check_scatter(self, update: FrameResult) -> list[Track]:
+        """Re-test the confirmed tracks hit in this frame; those newly flagged."""
+        for tid in update.dropped:
+            self.disagreeing.pop(tid, None)
+        newly = []
+        for track in update.hit:
+            if not track.confirmed:
+                continue
+            scatter = track_scatter(track, self._cfg.geo.sigma_gps_m)
+            if scatter is not None and scatter.disagree:
+                if track.track_id not in self.disagreeing:
+                    newly.append(track)
+                self.disagreeing[track.track_id] = scatter
+            else:
+                self.disagreeing.pop(track.track_id, None)
+        return newly
