@@ -3,16 +3,27 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+from typing import Any
+
 import numpy as np
 import pymap3d
 import pytest
+from structlog.testing import capture_logs
 from test_service_pipeline import box_of_person
 
+from sard.camera.reader import Frame
 from sard.config import SardConfig
+from sard.detect.detector import DetectResult
+from sard.detect.postprocess import Detection
+from sard.detect.tiling import TilePlan
 from sard.geo.frames import orientation_from_angles
 from sard.geo.fusion import SCATTER_MIN_RATIO, chi2_quantile, scatter_test
+from sard.service.daemon import Service
 from sard.service.health import SCATTER_HINT, daemon_health
 from sard.service.pipeline import CameraPose, FrameProcessor
+from sitl.autopilot import wait_for
 
 LAT0, LON0 = 50.2942, 18.6733
 
@@ -63,11 +74,11 @@ def test_a_ring_of_fixes_is_flagged_once_the_shared_gps_term_is_set_aside() -> N
     assert not few.disagree  # four fixes: never flagged
 
 
-def _orbit(heading_offset_deg: float) -> tuple[FrameProcessor, list[int]]:
-    """A drone circling a standing person, its compass off by ``heading_offset_deg``."""
+def _orbit_frames(heading_offset_deg: float) -> list[tuple[CameraPose, CameraPose, Detection]]:
+    """A drone circling a standing person, its compass off by ``heading_offset_deg``: per
+    frame the true pose, the pose the drone reports, and the person's box."""
     cfg = SardConfig()
-    proc = FrameProcessor(cfg)
-    flagged = []
+    frames = []
     for k in range(12):
         bearing = 30.0 * k  # of the drone from the person
         n0, e0 = 18.0 * np.cos(np.radians(bearing)), 18.0 * np.sin(np.radians(bearing))
@@ -77,8 +88,16 @@ def _orbit(heading_offset_deg: float) -> tuple[FrameProcessor, list[int]]:
                           orientation_from_angles(yaw, gimbal_pitch_deg=-48.0), yaw)  # fmt: skip
         told = CameraPose(k * 0.5, lat, lon, 20.0, orientation_from_angles(
             yaw + heading_offset_deg, gimbal_pitch_deg=-48.0), yaw)  # fmt: skip
-        det = box_of_person(cfg, true, -n0, -e0)
-        out = proc.process(k * 0.5, width=cfg.camera.width, height=cfg.camera.height,
+        frames.append((true, told, box_of_person(cfg, true, -n0, -e0)))
+    return frames
+
+
+def _orbit(heading_offset_deg: float) -> tuple[FrameProcessor, list[int]]:
+    cfg = SardConfig()
+    proc = FrameProcessor(cfg)
+    flagged = []
+    for _true, told, det in _orbit_frames(heading_offset_deg):
+        out = proc.process(told.t, width=cfg.camera.width, height=cfg.camera.height,
                            detections=[det], pose=told)  # fmt: skip
         flagged += [t.track_id for t in out.newly_disagreeing]
     return proc, flagged
@@ -99,3 +118,30 @@ def test_the_core_flags_a_planted_heading_offset_once_and_the_health_names_it() 
     healthy = daemon_health(model="m", slow=None, camera=None, link=None, staleness_s=1.0,
                             disagreeing=clean.disagreeing)  # fmt: skip
     assert [c.name for c in healthy.checks] == ["model"]
+
+
+async def test_the_daemon_counts_logs_and_reports_disagreeing_fixes() -> None:
+    """The daemon's tracking stage on the planted-offset orbit: the counter in /metrics, one
+    warning line, and the health's geo check (the frames go in through its own inbox)."""
+    cfg = SardConfig()
+    service = Service(cfg)
+    processor = FrameProcessor(cfg)
+    service.processor = processor
+    inbox: asyncio.Queue[Any] = asyncio.Queue()
+    for k, (_true, told, det) in enumerate(_orbit_frames(15.0)):
+        image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
+        frame = Frame(image, k + 1, told.t, "test")
+        inbox.put_nowait((frame, told, None, DetectResult([det], TilePlan((), True, 1, 1, "off"),
+                                                          0.0, 0.0)))  # fmt: skip
+    with capture_logs() as logs:
+        task = asyncio.create_task(service._track(processor, inbox, asyncio.Queue(), None))
+        await wait_for(lambda: service.metrics.value("sard_frames_processed_total") == 12, 10,
+                       "the twelve frames tracked")  # fmt: skip
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    assert service.metrics.value("sard_tracks_disagreeing_total") == 1
+    (line,) = [e for e in logs if e["event"] == "track_fixes_disagree"]
+    assert line["hint"] == SCATTER_HINT and line["chi2_per_dof"] > SCATTER_MIN_RATIO
+    (geo,) = [c for c in service.health().checks if c.name == "geo"]
+    assert geo.level == "degraded" and SCATTER_HINT in geo.reason
