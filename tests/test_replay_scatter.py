@@ -13,6 +13,7 @@ import pytest
 
 from sard.cli.main import main
 from sard.detect.store import BUNDLED_MODELS
+from sard.replay.selfcal import heading_span_deg
 from sard.service.health import SCATTER_HINT
 from sitl.scene import SceneRenderer, scene_from_dict, write_dji_srt, write_video
 
@@ -65,3 +66,19 @@ def test_a_planted_heading_offset_sets_off_the_scatter_alarm_and_the_clean_one_d
         assert row["fixes_disagree"] == flag
         html = (tmp_path / name / "report.html").read_text()
         assert (f"<b>{SCATTER_HINT}</b>" in html) == (flag == "1")
+        assert "Self-calibration (reported, not applied)" in html
+    # The stationary person also feeds the self-calibration: the planted offset comes back
+    # (the heading bias that corrects it), the clean flight's biases are nil; neither applied.
+    for summary, heading in ((clean, 0.0), (off, -15.0)):
+        sc = summary["self_calibration"]
+        assert sc["tracks"] == [o["track"]] and sc["applied"] is False
+        se = sc["stderr"]
+        assert 0 < se["heading_bias_deg"] < 1 and 0 < se["gimbal_pitch_bias_deg"] < 1
+        assert abs(sc["fitted"]["heading_bias_deg"] - heading) <= 3 * se["heading_bias_deg"] + 0.1
+        assert abs(sc["fitted"]["gimbal_pitch_bias_deg"]) <= 3 * se["gimbal_pitch_bias_deg"] + 0.1
+
+
+def test_heading_span_is_the_smallest_arc_holding_every_heading() -> None:
+    assert heading_span_deg([350.0, 10.0, 5.0]) == pytest.approx(20.0)
+    assert heading_span_deg([0.0, 90.0, 180.0, 270.0]) == pytest.approx(270.0)
+    assert heading_span_deg([42.0]) == 0.0

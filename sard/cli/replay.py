@@ -135,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         "out": str(out), "report": str(report),
         "annotated_frames": [str(p) for p in res.annotated],
         "heading_offset_deg": args.heading_offset, "time_offset_s": args.time_offset,
+        "self_calibration": res.self_calibration,
     }  # fmt: skip
     if args.json:
         emit_json(summary)

@@ -109,6 +109,29 @@ def _figure_errors(res: ReplayResult, frame_png: Path, track_png: Path) -> None:
     plt.close(fig)
 
 
+def _self_calibration(res: ReplayResult) -> str:
+    """The fit on the stationary confirmed tracks, or why there is none."""
+    sc = res.self_calibration
+    if sc is None:
+        return (
+            "<p>no stationary confirmed track (≥ 8 fixes across ≥ 90° of heading) to fit "
+            "the biases on</p>"
+        )
+    tracks = ", ".join(str(t) for t in sc["tracks"])
+    if "refused" in sc:
+        return f"<p>tracks {tracks}: refused: {html.escape(sc['refused'])}</p>"
+    cells = "".join(
+        f"<tr><td>{p}</td><td>{v:+.2f}</td><td>{sc['stderr'][p]:.2f}</td></tr>"
+        for p, v in sc["fitted"].items()
+    )
+    return (
+        f"<p>fitted on tracks {tracks} ({sc['n']} fixes; condition number "
+        f"{sc['condition']:.3g}). To apply: <code>sard calibrate --self</code> on the fixes, "
+        f"or set these in <code>[camera]</code>.</p><table><tr><th>parameter</th>"
+        f"<th>value</th><th>standard error</th></tr>{cells}</table>"
+    )
+
+
 def write_report(res: ReplayResult, title: str) -> Path:
     """Write the figures and ``report.html`` into ``res.out_dir``; returns the HTML path."""
     out = res.out_dir
@@ -158,6 +181,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px}}<
 the GPS term they share); "{html.escape(SCATTER_HINT)}" when it exceeds both its 99.9 %
 quantile and 4 (see docs/geolocation.md). Try <code>--heading-offset</code> or
 <code>--time-offset</code>, or <code>sard calibrate --self</code>.</p>
+<h2>Self-calibration (reported, not applied)</h2>{_self_calibration(res)}
 <h2>Figures</h2>{imgs}
 <h2>Annotated frames</h2>{shots or "<p>none</p>"}
 <h2>Telemetry warnings</h2><ul>{warn}{more}</ul>

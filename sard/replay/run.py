@@ -35,6 +35,7 @@ from sard.detect.detector import Detector, DetectResult
 from sard.errors import InputError, RuntimeFailure
 from sard.geo.engine import Geolocator
 from sard.geo.fusion import Scatter
+from sard.replay.selfcal import SelfCalRows, fit_stationary
 from sard.replay.telemetry import FlightLog, Sample
 from sard.service.health import SCATTER_HINT
 from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor, track_scatter
@@ -57,6 +58,7 @@ class _Job:
     refusal: str | None
     future: Future[tuple[DetectResult, float]]
     zoom: float = 1.0
+    sample: Sample | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +214,8 @@ class ReplayResult:
     warnings: list[str] = field(default_factory=list)
     scatter: dict[int, Scatter] = field(default_factory=dict)
     """The scatter test of each confirmed track's fixes about its fused fix, at the end."""
+    self_calibration: dict[str, Any] | None = None
+    """`fit_stationary` on the stationary confirmed tracks (reported, never applied)."""
 
     def disagree(self, track_id: int) -> bool:
         """Whether the track's fixes scatter far beyond their 1-σ (`scatter_test`)."""
@@ -275,6 +279,7 @@ def replay(
     out_dir.mkdir(parents=True, exist_ok=True)
     frames_dir = out_dir / "frames"
     proc = FrameProcessor(cfg)
+    rows = SelfCalRows(cfg.geo.anchor, cfg.geo.center_height_m)
     res = ReplayResult(out_dir, info, truth=list(truth), warnings=list(flight.warnings))
     t_wall = time.perf_counter()
 
@@ -290,6 +295,9 @@ def replay(
         out = proc.process(job.t, width=w, height=h, detections=found.detections,
                            pose=job.pose, refusal=job.refusal, zoom=job.zoom)  # fmt: skip
         _write_detections(writer, res, job.index, out)
+        rows.add_frame(job.sample, out, default_gimbal_pitch_deg=default_gimbal_pitch_deg,
+                       heading_offset_deg=heading_offset_deg,
+                       intrinsics=proc.intrinsics(w, h, job.zoom))  # fmt: skip
         if annotate_frames:
             for track in out.update.newly_confirmed:
                 fx = float(proc.intrinsics(w, h, job.zoom).fx[0])
@@ -324,7 +332,7 @@ def replay(
             hfov = float(proc.intrinsics(info.width, info.height, zoom).hfov_deg[0])
             future = pool.submit(timed_detect, image, cam.alt_m if cam else None, hfov)
             pending.append(_Job(index, t, image, cam, pose if isinstance(pose, str) else None,
-                                future, zoom))  # fmt: skip
+                                future, zoom, sample))  # fmt: skip
             res.frames_posed += 1
             res.path.append((t, sample.lat_deg, sample.lon_deg))
             # Frame k is tracked while frame k+1 is being detected: the per-frame core and
@@ -345,6 +353,10 @@ def replay(
         if scatter is not None:
             res.scatter[track.track_id] = scatter
     _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, res)
+    height = cfg.geo.center_height_m if cfg.geo.anchor == "center" else 0.0
+    res.self_calibration = fit_stationary(
+        rows, [k.track_id for k in res.confirmed], proc.geolocator.calibration, height
+    )
     disagreeing = [k.track_id for k in res.confirmed if res.disagree(k.track_id)]
     if disagreeing:
         log.warning("replay_fixes_disagree", tracks=disagreeing, hint=SCATTER_HINT)
