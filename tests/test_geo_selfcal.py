@@ -100,7 +100,8 @@ def test_planted_biases_are_recovered_within_three_standard_errors(
     assert abs(cal.gimbal_pitch_bias_deg - pitch_bias) <= 3 * se_p + 0.05
     assert abs(cal.heading_bias_deg - heading_bias) <= 3 * se_h + 0.05
     assert len(res.targets) == n_targets
-    assert all(t.scatter_after_m <= t.scatter_before_m + 1e-6 for t in res.targets)
+    # 2 px of noise is decimetres on the ground: the fitted biases close every target in
+    assert all(t.scatter_after_m < 1.0 for t in res.targets)
 
 
 def test_altitude_scale_is_recovered_when_the_heights_differ() -> None:
@@ -114,14 +115,22 @@ def test_altitude_scale_is_recovered_when_the_heights_differ() -> None:
     assert abs(res.calibration.alt_scale - 1.08) <= 3 * res.stderr["alt_scale"] + 1e-3
 
 
-def _hover(yaws: list[float], pitch: float, offset: float, noise: float) -> list[list[str]]:
+def _hover(
+    yaws: list[float],
+    pitch: float,
+    offset: float,
+    noise: float,
+    *,
+    alt: float = 30.0,
+    seed: int = 3,
+) -> list[list[str]]:
     """Hovering at one place; the target ``offset`` m ahead (0: straight below)."""
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     rows = []
     for yaw in yaws:
         target = (offset * np.cos(np.radians(yaw)), offset * np.sin(np.radians(yaw)))
         noise_px = (float(rng.normal(0, noise)), float(rng.normal(0, noise)))
-        row = _frame(target, (0.0, 0.0), alt=30.0, yaw=yaw, pitch=pitch, bias=(2.0, 1.0),
+        row = _frame(target, (0.0, 0.0), alt=alt, yaw=yaw, pitch=pitch, bias=(2.0, 1.0),
                      noise_px=noise_px, track="a")  # fmt: skip
         assert row is not None
         rows.append(row)
@@ -143,6 +152,36 @@ def _hover(yaws: list[float], pitch: float, offset: float, noise: float) -> list
 def test_unobservable_poses_are_refused_with_the_reason(rows: list[list[str]], reason: str) -> None:
     obs, tracks = _obs(rows)
     with pytest.raises(UnobservableError, match=reason):
+        fit_self_calibration(obs, tracks)
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    yaw=st.floats(0, 360),
+    depression=st.floats(30, 80),
+    alt=st.floats(15, 60),
+    frames=st.integers(8, 30),
+    noise=st.floats(0, 3),
+)
+def test_a_hover_at_one_heading_is_always_refused(
+    yaw: float, depression: float, alt: float, frames: int, noise: float
+) -> None:
+    offset = alt / np.tan(np.radians(depression))
+    rows = _hover([yaw] * frames, -depression, offset, noise, alt=alt, seed=frames)
+    obs, tracks = _obs(rows)
+    with pytest.raises(UnobservableError):
+        fit_self_calibration(obs, tracks)
+
+
+@settings(max_examples=10, deadline=None)
+@given(alt=st.floats(15, 60), frames=st.integers(8, 30), noise=st.floats(0, 3),
+       seed=st.integers(0, 2**31))  # fmt: skip
+def test_a_nadir_hover_over_the_target_is_always_refused(
+    alt: float, frames: int, noise: float, seed: int
+) -> None:
+    yaws = list(np.linspace(0, 360, frames, endpoint=False))
+    obs, tracks = _obs(_hover(yaws, -90.0, 0.0, noise, alt=alt, seed=seed))
+    with pytest.raises(UnobservableError):
         fit_self_calibration(obs, tracks)
 
 

@@ -49,6 +49,9 @@ MIN_DOF = 6
 MIN_FIXES_PER_TARGET = 3
 """A target seen fewer times than this is left out of the fit."""
 
+MAX_EVALUATIONS = 200
+"""Solver iterations at most (each costs 1 + 2·len(fit) evaluations of every fix)."""
+
 _STEP = {"gimbal_pitch_bias_deg": 1e-3, "heading_bias_deg": 1e-3, "alt_scale": 1e-5}
 """Central-difference steps of the bias columns of the Jacobian."""
 
@@ -166,8 +169,18 @@ def fit_self_calibration(
     lo = np.concatenate([[BOUNDS[p][0] for p in fit], np.full(2 * nt, -np.inf)])
     hi = np.concatenate([[BOUNDS[p][1] for p in fit], np.full(2 * nt, np.inf)])
     x0 = np.concatenate([np.clip(b0, lo[:nb], hi[:nb]), np.zeros(2 * nt)])
+    # The geometry decides observability: a degenerate one is refused before the solver
+    # wanders along its flat valley (and checked again at the solution).
+    condition0, _, _ = _covariance(jacobian(x0), residuals(x0), 2 * m - n_unknowns)
+    observability(condition0, {p: 0.0 for p in fit})
     sol = least_squares(
-        residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=LOSS_SCALE_M
+        residuals,
+        x0,
+        jac=jacobian,
+        bounds=(lo, hi),
+        loss="soft_l1",
+        f_scale=LOSS_SCALE_M,
+        max_nfev=MAX_EVALUATIONS,
     )
     r = residuals(sol.x)
     jac = jacobian(sol.x)
