@@ -267,14 +267,17 @@ def run_self(args: argparse.Namespace) -> int:
             {
                 "parameter": p,
                 "value": getattr(cal, p),
-                "stderr": res.stderr.get(p, float("nan")),
+                "stderr": res.stderr.get(p),
                 "fitted": p in res.fit,
             }
             for p in PARAMETERS
         ]
     )
     emit_line()
-    emit_table(report["targets"])
+    # positions to 7 decimals (~1 cm), not the table's 3
+    emit_table(
+        [{**t, "lat": f"{t['lat']:.7f}", "lon": f"{t['lon']:.7f}"} for t in report["targets"]]
+    )
     emit_line()
     emit_line(
         f"{report['n']} fixes of {len(res.targets)} target(s); condition number "

@@ -131,7 +131,7 @@ def fit_self_calibration(
     if 2 * m - n_unknowns < MIN_DOF:
         raise UnobservableError(
             f"too few fixes: {m} fixes of {nt} target(s) give {2 * m} residuals for "
-            f"{n_unknowns} unknowns (need {MIN_DOF} more)"
+            f"{n_unknowns} unknowns; at least {MIN_DOF} more residuals than unknowns are needed"
         )
 
     def calib(b: npt.NDArray[np.float64]) -> Calibration:
