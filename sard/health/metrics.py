@@ -96,6 +96,12 @@ class Metrics:
             "intersection), each track once: STATUSTEXT and alert carry the drone's position.",
             registry=r,
         )
+        self.tracks_disagreeing = Counter(
+            "sard_tracks_disagreeing",
+            "Times a confirmed track's fixes began to scatter far beyond their 1-sigma (a "
+            "heading, gimbal or time offset suspect).",
+            registry=r,
+        )
         self.reports_dropped = Counter(
             "sard_reports_dropped",
             "Confirmed-person updates dropped from a full queue, by queue: mavlink (the autopilot "

@@ -8,12 +8,13 @@ place and tested without a running daemon.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 
 import structlog
 
 from sard.camera import CameraState
 from sard.config.camera import Mount
+from sard.geo.fusion import Scatter
 from sard.health import Check, HealthReport
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
@@ -28,6 +29,8 @@ MOUNT_GRACE_S = 10.0
 """After the link comes up, a configured gimbal that the autopilot has not announced this long
 is a mount mismatch (a present gimbal is seen within ~2 s: MAVSDK asks for its information,
 sard for its attitude stream)."""
+SCATTER_HINT = "fixes disagree: heading, gimbal or time offset suspect"
+"""The reason named when a confirmed track's fixes scatter far beyond their 1-σ."""
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 """The streams a camera pose is made of (GPS_RAW_INT: the fix a pose is checked against): one
 not arriving degrades the link, named with its MAVLink message."""
@@ -42,6 +45,7 @@ def daemon_health(
     staleness_s: float,
     alerts: Iterable[Check] = (),
     mount: Mount = "gimbal",
+    disagreeing: Mapping[int, Scatter] | None = None,
 ) -> HealthReport:
     """The report of a daemon whose parts are in these states (None: not started yet);
     ``mount`` is ``camera.mount`` (`mount_health`)."""
@@ -59,6 +63,8 @@ def daemon_health(
         checks.append(link_health(link, staleness_s))
         checks.append(mount_health(mount, link))
     checks.extend(alerts)
+    if disagreeing:
+        checks.append(scatter_health(disagreeing))
     return HealthReport(tuple(checks))
 
 
@@ -92,6 +98,16 @@ def mount_health(mount: Mount, link: LinkState, grace_s: float = MOUNT_GRACE_S) 
             "camera.mount_pitch_deg",
         )
     return Check.ok("mount", "gimbal (not announced yet)")
+
+
+def scatter_health(disagreeing: Mapping[int, Scatter]) -> Check:
+    """Degraded, naming the tracks whose fixes disagree (`sard.geo.fusion.scatter_test`): the
+    person is found, but where is in doubt by more than the fixes' 1-σ claims."""
+    named = ", ".join(
+        f"track {tid} (χ²/dof {s.ratio:.1f})" for tid, s in sorted(disagreeing.items())[:5]
+    )
+    more = f" +{len(disagreeing) - 5} more" if len(disagreeing) > 5 else ""
+    return Check.degraded("geo", f"{SCATTER_HINT}: {named}{more}")
 
 
 def link_health(link: LinkState, staleness_s: float) -> Check:
