@@ -5,6 +5,11 @@ or fx+fy are required; pitch_deg, roll_deg (0), gimbal_pitch_deg (−90), gimbal
 gimbal_roll_deg (0), gimbal_frame (earth), ppx, ppy (image centre), track are optional; other
 columns pass through. Output adds est_lat, est_lon, sigma_m, status (ok | no_intersection |
 invalid: <reason>); with --fuse: one row per track (track, n, est_lat, est_lon, sigma_m).
+
+With --dem (or [geo] dem): the rays are marched over the terrain; the camera height is the
+column alt_amsl_m (in the DEM's vertical datum; alt_m is then only the flat fallback's height
+above ground, where no DEM covers the ray) and the output adds ground_alt_m (the terrain's
+height at the fix) and terrain (dem | flat-home | flat-configured).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import structlog
 from sard.cli.args import add_config, config_of
 from sard.config.geo import GeoConfig
 from sard.errors import EXIT_OK, InputError, RuntimeFailure
+from sard.geo.dem import Dem
 from sard.geo.fix import Fixes
 from sard.geo.fusion import fuse_fixes
 from sard.geo.observations import Calibration, Observations, rows_to_columns
@@ -34,6 +40,8 @@ MAX_INPUT_BYTES = 256 * 1024 * 1024
 """A CSV of fixes larger than this is a mistake, not an input."""
 
 OUTPUT_COLUMNS = ("est_lat", "est_lon", "sigma_m", "status")
+TERRAIN_COLUMNS = ("ground_alt_m", "terrain")
+"""Added with --dem."""
 FUSED_COLUMNS = ("track", "n", "est_lat", "est_lon", "sigma_m")
 NO_TRACK = "all"
 """The track name of every row when the input has no ``track`` column."""
@@ -52,6 +60,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         choices=("camera", "paper"),
         default=None,
         help="camera: exact pinhole ray cast (default); paper: the seed's flat formula",
+    )
+    parser.add_argument(
+        "--dem",
+        action="append",
+        default=None,
+        metavar="PATH",
+        help="a DEM GeoTIFF, .hgt tile or directory of them (repeatable; overrides [geo] dem): "
+        "march the rays over the terrain, the camera height from alt_amsl_m",
     )
     parser.add_argument(
         "--fuse", action="store_true", help="output one fused fix per track instead of per row"
@@ -147,14 +163,21 @@ def _fmt(x: float, digits: int) -> str:
 def run(args: argparse.Namespace) -> int:
     geo, calibration = load_settings(args)
     header, rows = read_csv(args.input)
-    obs = Observations.from_columns(rows_to_columns(header, rows), len(rows))
-    fixes = obs.fixes(
-        method=args.method or geo.method,
-        target_height_m=target_height(args, geo),
-        calibration=calibration,
-        max_range_m=geo.max_range_m,
-        noise=NoiseModel.from_config(geo),
-    )
+    dem_paths = args.dem or geo.dem
+    if dem_paths and (args.method or geo.method) != "camera":
+        raise InputError("--dem needs --method camera (the paper formula is flat)")
+    dem = Dem.open(dem_paths) if dem_paths else None
+    obs = Observations.from_columns(rows_to_columns(header, rows), len(rows), dem=dem is not None)
+    if dem is None:
+        fixes = obs.fixes(
+            method=args.method or geo.method,
+            target_height_m=target_height(args, geo),
+            calibration=calibration,
+            max_range_m=geo.max_range_m,
+            noise=NoiseModel.from_config(geo),
+        )
+    else:
+        fixes = _terrain_fixes(obs, dem, geo, calibration, target_height(args, geo))
     codes = np.bincount(fixes.status, minlength=3)
     log.info(
         "geolocate_done",
@@ -172,12 +195,33 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _terrain_fixes(
+    obs: Observations, dem: Dem, geo: GeoConfig, calibration: Calibration, target_m: float
+) -> Fixes:
+    """Over the DEM; where it ends, flat per ``[geo] datum``: ``relative`` from ``alt_m``
+    (flat-home), ``amsl`` from ``alt_amsl_m − ground_elevation_m`` (flat-configured)."""
+    amsl = geo.datum == "amsl"
+    return obs.terrain_fixes(
+        dem,
+        dem_sigma_m=geo.dem_sigma_m,
+        flat_alt_m=obs["alt_amsl_m"] - geo.ground_elevation_m if amsl else obs["alt_m"],
+        flat_source="flat-configured" if amsl else "flat-home",
+        flat_ground_alt_m=geo.ground_elevation_m if amsl else float("nan"),
+        target_height_m=target_m,
+        calibration=calibration,
+        max_range_m=geo.max_range_m,
+        noise=NoiseModel.from_config(geo),
+    )
+
+
 def annotated_rows(
     header: list[str], rows: list[list[str]], fixes: Fixes
 ) -> tuple[list[str], list[list[str]]]:
-    """The input rows unchanged plus est_lat, est_lon, sigma_m, status (replaced if present)."""
-    out_header = list(header) + [c for c in OUTPUT_COLUMNS if c not in header]
-    where = {c: out_header.index(c) for c in OUTPUT_COLUMNS}
+    """The input rows unchanged plus est_lat, est_lon, sigma_m, status (replaced if present),
+    and over a DEM ground_alt_m and terrain."""
+    columns = OUTPUT_COLUMNS + (TERRAIN_COLUMNS if fixes.terrain is not None else ())
+    out_header = list(header) + [c for c in columns if c not in header]
+    where = {c: out_header.index(c) for c in columns}
     status = fixes.status_text()
     out_rows = []
     for i, row in enumerate(rows):
@@ -186,6 +230,9 @@ def annotated_rows(
         cells[where["est_lon"]] = _fmt(fixes.est_lon[i], 8)
         cells[where["sigma_m"]] = _fmt(fixes.sigma_m[i], 3)
         cells[where["status"]] = status[i]
+        if fixes.terrain is not None and fixes.ground_alt_m is not None:
+            cells[where["ground_alt_m"]] = _fmt(fixes.ground_alt_m[i], 2)
+            cells[where["terrain"]] = str(fixes.terrain[i]) if fixes.ok[i] else ""
         out_rows.append(cells)
     return out_header, out_rows
 

@@ -26,6 +26,27 @@ class GeoConfig(Section):
     ground_elevation_m: float = Field(
         0.0, ge=-500, le=9000, description="Ground elevation AMSL (m) for `datum = amsl`."
     )
+    dem: list[str] = Field(
+        default_factory=list,
+        max_length=16,
+        description="DEM files for the ray-march over terrain: GeoTIFFs (any CRS) and SRTM/"
+        "Copernicus `.hgt` tiles, or directories of them; the first that covers a point gives "
+        "its height. Empty: flat ground per `datum`. Where no DEM covers a ray, the fix falls "
+        "back to the flat datum (see docs/geolocation.md, Terrain).",
+    )
+    dem_sigma_m: float = Field(
+        5.0,
+        ge=0,
+        le=100,
+        description="1-σ vertical error of the DEM (m; ~5 m for SRTM and Copernicus GLO-30); "
+        "enters `sigma_m` through the ray's grazing angle.",
+    )
+    dem_vertical_datum: Literal["geoid", "ellipsoid"] = Field(
+        "geoid",
+        description="Heights of the `dem` files: `geoid` (EGM96/EGM2008 heights, as SRTM and "
+        "Copernicus, the datum of the autopilot's AMSL altitude) or `ellipsoid` (WGS84 "
+        "heights: refused by the daemon, which has no geoid model to convert with).",
+    )
     center_height_m: float = Field(
         0.9,
         ge=0,

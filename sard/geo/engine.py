@@ -13,6 +13,7 @@ import numpy as np
 from sard.config.camera import CameraConfig
 from sard.config.geo import GeoConfig
 from sard.geo.datum import FlatTerrain, TerrainProvider, height_above_ground
+from sard.geo.dem import Dem, open_dem
 from sard.geo.fix import Fixes, ground_fix
 from sard.geo.frames import (
     ArrayLike,
@@ -26,6 +27,7 @@ from sard.geo.frames import (
 from sard.geo.fusion import FusedFix, fuse_fixes
 from sard.geo.intrinsics import Intrinsics
 from sard.geo.observations import Calibration
+from sard.geo.terrain import TerrainSource, flat_fixes, terrain_fix
 from sard.geo.uncertainty import NoiseModel
 
 
@@ -57,12 +59,20 @@ class Geolocator:
     noise: NoiseModel
     calibration: Calibration
     terrain: TerrainProvider
+    dem: Dem | None = None
+    """``[geo] dem``: the ray-march's terrain (camera method only), None = flat."""
 
     @classmethod
     def from_config(
-        cls, geo: GeoConfig, camera: CameraConfig, terrain: TerrainProvider | None = None
+        cls,
+        geo: GeoConfig,
+        camera: CameraConfig,
+        terrain: TerrainProvider | None = None,
+        *,
+        dem: Dem | None = None,
     ) -> Geolocator:
-        """Intrinsics and calibration from ``camera``, method/noise/datum from ``geo``."""
+        """Intrinsics and calibration from ``camera``, method/noise/datum from ``geo``; the DEM
+        files of ``[geo] dem`` are opened here (`ConfigError`) unless ``dem`` is given."""
         return cls(
             geo=geo,
             camera=camera,
@@ -74,7 +84,13 @@ class Geolocator:
                 alt_scale=camera.alt_scale,
             ),
             terrain=terrain or FlatTerrain(geo.ground_elevation_m),
+            dem=dem if dem is not None else open_dem(geo),
         )
+
+    @property
+    def flat_source(self) -> TerrainSource:
+        """The terrain source of a flat fix under ``[geo] datum``."""
+        return "flat-home" if self.geo.datum == "relative" else "flat-configured"
 
     def height_above_ground(
         self,
@@ -145,9 +161,22 @@ class Geolocator:
         *,
         orientation: Orientation,
         target_height_m: ArrayLike = 0.0,
+        alt_amsl_m: ArrayLike = float("nan"),
     ) -> Fixes:
-        """`ground_fix` with this config's method, range, noise and altitude scale."""
-        return ground_fix(
+        """`ground_fix` with this config's method, range, noise and altitude scale; with a
+        DEM (camera method) and the camera's AMSL altitude, `terrain_fix` over it, ``alt_m``
+        being the flat fallback. Every fix is marked with its terrain source."""
+        flat_ground = self.geo.ground_elevation_m if self.geo.datum == "amsl" else float("nan")
+        if self.dem is not None and self.geo.method == "camera":
+            return terrain_fix(
+                lat_deg, lon_deg, alt_amsl_m, u, v, orientation=orientation,
+                intrinsics=self.intrinsics, terrain=self.dem,
+                resolution_m=self.dem.resolution_m, dem_sigma_m=self.geo.dem_sigma_m,
+                flat_alt_m=alt_m, flat_source=self.flat_source, flat_ground_alt_m=flat_ground,
+                target_height_m=target_height_m, alt_scale=self.calibration.alt_scale,
+                max_range_m=self.geo.max_range_m, noise=self.noise,
+            )  # fmt: skip
+        fixes = ground_fix(
             lat_deg,
             lon_deg,
             alt_m,
@@ -161,6 +190,7 @@ class Geolocator:
             max_range_m=self.geo.max_range_m,
             noise=self.noise,
         )
+        return flat_fixes(fixes, self.flat_source, flat_ground)
 
     def fix_boxes(
         self,
@@ -169,12 +199,15 @@ class Geolocator:
         alt_m: ArrayLike,
         boxes_xyxy: ArrayLike,
         orientation: Orientation,
+        alt_amsl_m: ArrayLike = float("nan"),
     ) -> Fixes:
-        """Fixes of detection boxes ``(N, 4)`` (pixels, x1 y1 x2 y2) at ``[geo] anchor``."""
+        """Fixes of detection boxes ``(N, 4)`` (pixels, x1 y1 x2 y2) at ``[geo] anchor``;
+        ``alt_amsl_m`` is the camera's AMSL altitude for the DEM (NaN: flat)."""
         u, v, height = box_anchor(boxes_xyxy, self.geo.anchor, self.geo.center_height_m)
         return self.fix_pixels(
-            lat_deg, lon_deg, alt_m, u, v, orientation=orientation, target_height_m=height
-        )
+            lat_deg, lon_deg, alt_m, u, v, orientation=orientation, target_height_m=height,
+            alt_amsl_m=alt_amsl_m,
+        )  # fmt: skip
 
     def fuse(self, fixes: Fixes) -> FusedFix:
         """One track's fixes → one position (failed fixes count as rejected)."""

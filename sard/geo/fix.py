@@ -47,6 +47,11 @@ class Fixes:
     status: npt.NDArray[np.int8]
     reason: npt.NDArray[np.object_]
     """Human-readable reason ('' when ok)."""
+    terrain: npt.NDArray[np.object_] | None = None
+    """Terrain source per fix (``dem``, ``flat-home``, ``flat-configured``: `sard.geo.terrain`);
+    None where the caller did not say (a bare `ground_fix`)."""
+    ground_alt_m: FloatArray | None = None
+    """Terrain height at each fix (the DEM's vertical datum, m); NaN where unknown."""
 
     def __len__(self) -> int:
         return len(self.status)

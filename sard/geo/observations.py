@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -20,7 +21,11 @@ from sard.errors import InputError
 from sard.geo.fix import STATUS_INVALID, Fixes, Method, ground_fix
 from sard.geo.frames import FloatArray, GimbalFrame, Orientation, orientation_from_angles
 from sard.geo.intrinsics import Intrinsics
+from sard.geo.terrain import TerrainSource, terrain_fix
 from sard.geo.uncertainty import NoiseModel
+
+if TYPE_CHECKING:
+    from sard.geo.dem import Dem
 
 REQUIRED = ("lat", "lon", "alt_m", "yaw_deg", "u", "v", "width", "height")
 DEFAULTS: dict[str, float] = {
@@ -33,9 +38,10 @@ DEFAULTS: dict[str, float] = {
 INPUT_COLUMNS = (
     "lat", "lon", "alt_m", "yaw_deg", "pitch_deg", "roll_deg", "gimbal_pitch_deg",
     "gimbal_yaw_deg", "gimbal_roll_deg", "gimbal_frame", "u", "v", "width", "height",
-    "hfov_deg", "vfov_deg", "fx", "fy", "ppx", "ppy", "track",
+    "hfov_deg", "vfov_deg", "fx", "fy", "ppx", "ppy", "track", "alt_amsl_m",
 )  # fmt: skip
-"""Every column the contract defines, in its documented order."""
+"""Every column the contract defines, in its documented order (``alt_amsl_m``: the camera's
+height in the DEM's vertical datum, for ``--dem``, which then needs it instead of ``alt_m``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,9 +73,13 @@ class Observations:
         return self.values[key]
 
     @classmethod
-    def from_columns(cls, columns: Mapping[str, Sequence[str]], n_rows: int) -> Observations:
-        """Parse a column → cells mapping (header names as in the contract)."""
-        missing = [c for c in REQUIRED if c not in columns]
+    def from_columns(
+        cls, columns: Mapping[str, Sequence[str]], n_rows: int, *, dem: bool = False
+    ) -> Observations:
+        """Parse a column → cells mapping (header names as in the contract); ``dem``: the
+        camera height is ``alt_amsl_m`` (required) and ``alt_m`` is optional."""
+        required = tuple("alt_amsl_m" if dem and c == "alt_m" else c for c in REQUIRED)
+        missing = [c for c in required if c not in columns]
         has_fov = "hfov_deg" in columns and "vfov_deg" in columns
         has_focal = "fx" in columns and "fy" in columns
         if not (has_fov or has_focal):
@@ -97,7 +107,10 @@ class Observations:
                         err[i] = f"bad number in {name}: {text[:20]!r}"
             return out
 
-        values = {c: number(c, None) for c in REQUIRED}
+        values = {c: number(c, None) for c in required}
+        for c in ("alt_m", "alt_amsl_m"):
+            if c not in values:
+                values[c] = number(c, np.nan)
         values.update({c: number(c, d) for c, d in DEFAULTS.items()})
         optional = {
             c: number(c, np.nan) for c in ("hfov_deg", "vfov_deg", "fx", "fy", "ppx", "ppy")
@@ -160,6 +173,36 @@ class Observations:
             method=method, target_height_m=target_height_m, alt_scale=cal.alt_scale,
             max_range_m=max_range_m, noise=noise,
         )  # fmt: skip
+        return self._invalidate(fixes)
+
+    def terrain_fixes(
+        self,
+        dem: Dem,
+        *,
+        dem_sigma_m: float,
+        flat_alt_m: FloatArray,
+        flat_source: TerrainSource,
+        flat_ground_alt_m: float = float("nan"),
+        target_height_m: float = 0.0,
+        calibration: Calibration | None = None,
+        max_range_m: float = 2000.0,
+        noise: NoiseModel | None = None,
+    ) -> Fixes:
+        """`terrain_fix` of every row over ``dem`` from ``alt_amsl_m`` (the DEM's datum);
+        ``flat_alt_m`` is the fallback's height above the flat ground."""
+        cal = calibration or Calibration()
+        fixes = terrain_fix(
+            self["lat"], self["lon"], self["alt_amsl_m"], self["u"], self["v"],
+            orientation=self.orientation(cal), intrinsics=self.intrinsics, terrain=dem,
+            resolution_m=dem.resolution_m, dem_sigma_m=dem_sigma_m, flat_alt_m=flat_alt_m,
+            flat_source=flat_source, flat_ground_alt_m=flat_ground_alt_m,
+            target_height_m=target_height_m, alt_scale=cal.alt_scale, max_range_m=max_range_m,
+            noise=noise,
+        )  # fmt: skip
+        return self._invalidate(fixes)
+
+    def _invalidate(self, fixes: Fixes) -> Fixes:
+        """Rows that failed to parse are ``invalid: <reason>``, whatever the fix said."""
         bad = self.row_error != ""
         if bad.any():
             fixes.status[bad] = STATUS_INVALID
@@ -167,6 +210,8 @@ class Observations:
             for a in (fixes.est_lat, fixes.est_lon, fixes.north_m, fixes.east_m, fixes.sigma_m):
                 a[bad] = np.nan
             fixes.cov[bad] = np.nan
+            if fixes.ground_alt_m is not None:
+                fixes.ground_alt_m[bad] = np.nan
         return fixes
 
 

@@ -87,6 +87,12 @@ class Metrics:
             registry=r,
         )
         self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
+        self.fix_terrain = Counter(
+            "sard_fix_terrain",
+            "Ground fixes made, by terrain source (dem, flat-home, flat-configured).",
+            ["terrain"],
+            registry=r,
+        )
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
         )

@@ -16,6 +16,7 @@ the task's name. SIGTERM/SIGINT/SIGHUP call `stop`, and the service is down with
 from __future__ import annotations
 
 import asyncio
+import functools
 import contextlib
 import signal
 import time
@@ -326,15 +327,22 @@ class Service:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
         while True:
             frame, pose, refusal, result = await inbox.get()
-            outcome = processor.process(
-                frame.t_capture, width=frame.width, height=frame.height,
+            process = functools.partial(
+                processor.process, frame.t_capture, width=frame.width, height=frame.height,
                 detections=result.detections, pose=pose, refusal=refusal,
             )  # fmt: skip
+            # A DEM's windows are read from disk: off the event loop.
+            dem = processor.geolocator.dem is not None
+            outcome = await asyncio.to_thread(process) if dem else process()
             self._progress.frames_processed += 1
             self.metrics.frames_processed.inc()
             if outcome.fixes is not None:
                 for status in outcome.fixes.status_text():
                     self.metrics.fixes.labels(status=status.split(":")[0]).inc()
+                terrain = outcome.fixes.terrain
+                if terrain is not None:
+                    for source in terrain[outcome.fixes.ok].tolist():
+                        self.metrics.fix_terrain.labels(terrain=source).inc()
             elif outcome.detections:
                 self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
             self.metrics.detections_masked.inc(outcome.masked)
