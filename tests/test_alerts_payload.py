@@ -76,6 +76,16 @@ def test_schema_is_valid_and_accepts_the_payload() -> None:
     assert doc["timestamp"] == "2025-12-06T05:46:40.250Z"
     assert doc["drone"]["heading_deg"] == 350.0  # normalised to [0, 360)
     assert doc["nearest_place"]["description"] == "2.3 km NE of Zürich, Zurich, Switzerland"
+    assert doc["fix"]["terrain"] is None  # not known: no terrain source given
+
+
+@pytest.mark.parametrize("terrain", ["dem", "flat-home", "flat-configured", "mixed"])
+def test_the_fix_says_what_terrain_it_stood_on(terrain: str) -> None:
+    doc = pl.build_payload(**{**PAYLOAD_ARGS, "fix": pl.Fix(47.3841, 8.5602, 3.25, terrain)})
+    VALIDATOR.validate(doc)
+    assert doc["fix"]["terrain"] == terrain
+    with pytest.raises(jsonschema.ValidationError):
+        VALIDATOR.validate({**doc, "fix": {**doc["fix"], "terrain": "guessed"}})
 
 
 @pytest.mark.parametrize("mode", ["base64", "multipart", "none"])

@@ -135,6 +135,7 @@ def test_fused_fix_within_1_m_with_the_dem_where_flat_errs_10_m(
     assert len(confirmed) == 1
     track = confirmed[0]
     assert track.fused is not None
+    assert track.fused.terrain == "dem"  # what the alert's fix.terrain says
     dem_error = ground_distance_m(track.fused, truth)
     assert dem_error < 1.0
 

@@ -114,6 +114,26 @@ def test_a_config_run_starts_with_is_ok(
     assert main(["check", str(path)]) == 0
 
 
+def test_dem_files_that_do_not_open_and_an_ellipsoidal_dem_are_errors(
+    tmp_path: Path, images: Path
+) -> None:
+    camera = {"source": str(images)}
+    missing = SardConfig.model_validate(
+        {"camera": camera, "geo": {"dem": [str(tmp_path / "alps.tif")]}}
+    )
+    assert preflight(missing).errors == [
+        f"geo.dem: {tmp_path / 'alps.tif'}: no such DEM file or directory"
+    ]
+    (tmp_path / "N46E007.hgt").write_bytes(b"\0" * (1201 * 1201 * 2))
+    ok = SardConfig.model_validate({"camera": camera, "geo": {"dem": [str(tmp_path)]}})
+    assert preflight(ok).ok
+    ellipsoid = SardConfig.model_validate(
+        {"camera": camera, "geo": {"dem": [str(tmp_path)], "dem_vertical_datum": "ellipsoid"}}
+    )
+    (line,) = preflight(ellipsoid).errors
+    assert line.startswith("geo.dem_vertical_datum: 'ellipsoid' DEM heights cannot be compared")
+
+
 def test_a_secret_that_is_no_signing_key_is_an_error(
     tmp_path: Path, images: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -39,6 +39,8 @@ class Fix:
     lat: float
     lon: float
     sigma_m: float
+    terrain: str | None = None
+    """What the fix stood on: ``dem``, ``flat-home``, ``flat-configured`` (or ``mixed``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,6 +159,7 @@ def build_payload(
             "lat": round(fix.lat, 7),
             "lon": round(fix.lon, 7),
             "sigma_m": _r(sigma, 2),
+            "terrain": fix.terrain,
         },
         "confidence": _r(conf, 4),
         "links": nav_links(fix.lat, fix.lon, sigma),

@@ -277,6 +277,12 @@ class Dem:
         ]
         return cls(sources)
 
+    def close(self) -> None:
+        """Close the GeoTIFFs (a memory-mapped tile goes with its last reference)."""
+        for source in self.sources:
+            if isinstance(source, GeoTiffDem):
+                source.close()
+
     @property
     def resolution_m(self) -> float:
         """The finest post spacing of the sources (m)."""

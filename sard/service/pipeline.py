@@ -73,7 +73,9 @@ def fuse_points(
     )
     if fused.n_used == 0:
         return None
-    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m)
+    sources = {p.terrain for p in points}
+    terrain = sources.pop() if len(sources) == 1 else "mixed"
+    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m, terrain)
 
 
 class FrameProcessor:
@@ -156,6 +158,7 @@ class FrameProcessor:
                 point = GroundPoint(
                     float(fixes.est_lat[i]), float(fixes.est_lon[i]),
                     fixes.cov[i].copy(), float(fixes.sigma_m[i]),
+                    None if fixes.terrain is None else str(fixes.terrain[i]),
                 )  # fmt: skip
             observations.append(Observation(det.box, det.score, point))
         update = self.tracker.update(t, observations)

@@ -3,7 +3,7 @@
 `preflight` answers, without starting anything (no socket kept, no thread, no state lock):
 is the webhook's signing secret there and well-formed, does the model resolve and open in
 ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
-(and a ``udpin`` host belong to this machine). `sard run` calls it before loading the model,
+(and a ``udpin`` host belong to this machine), do the ``[geo] dem`` files open. `sard run` calls it before loading the model,
 so a config `sard check` passes is one the daemon starts with, and the reverse.
 
 A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
@@ -30,6 +30,7 @@ from sard.camera.source import CameraUnavailable, redact
 from sard.config import SardConfig
 from sard.detect.detector import Detector
 from sard.errors import ConfigError, SardError
+from sard.geo.dem import open_dem
 from sard.telemetry.udplink import udp_endpoint
 
 RTSP_PROBE_S = 1.0
@@ -60,6 +61,7 @@ def preflight(config: SardConfig, *, secret: SecretStr | None = None) -> Finding
     _model(config, error)
     _camera(config, error, warn)
     _link(config, error, warn)
+    _terrain(config, error)
     return found
 
 
@@ -118,6 +120,18 @@ def _camera(config: SardConfig, error: Say, warn: Say) -> None:
             error(f"{key}: {err}")
         finally:
             source.close()
+
+
+def _terrain(config: SardConfig, error: Say) -> None:
+    """``[geo] dem``: every file and directory there and readable, a datum the daemon can use."""
+    try:
+        dem = open_dem(config.geo)
+    except ConfigError as err:
+        for line in err.errors:
+            error(f"{err.source}: {line}")
+        return
+    if dem is not None:
+        dem.close()
 
 
 def _link(config: SardConfig, error: Say, warn: Say) -> None:

@@ -169,7 +169,7 @@ class SessionAlerts:
         wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
         sighting = Sighting(
             track_id=track_id,
-            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m, where.terrain),
             confidence=person.confidence,
             detected_at=wall_at_capture,
             drone=drone,

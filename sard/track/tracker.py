@@ -36,6 +36,9 @@ class GroundPoint:
     lon_deg: float
     cov_ne: NDArray[np.float64]
     sigma_m: float
+    terrain: str | None = None
+    """Terrain source of the fix (``dem``, ``flat-home``, ``flat-configured``; a fused point
+    of several: ``mixed``); None when not known."""
 
 
 @dataclass(frozen=True, slots=True)
