@@ -46,7 +46,8 @@ def write_geotiff(
 
 
 def hgt_name(south: int, west: int) -> str:
-    return f"{'N' if south >= 0 else 'S'}{abs(south):02d}{'E' if west >= 0 else 'W'}{abs(west):03d}.hgt"
+    ns, ew = "N" if south >= 0 else "S", "E" if west >= 0 else "W"
+    return f"{ns}{abs(south):02d}{ew}{abs(west):03d}.hgt"
 
 
 def write_hgt(directory: Path, south: int, west: int, height: HeightFn, size: int = 1201) -> Path:
@@ -64,7 +65,9 @@ class LocalTerrain:
     """Heights given in the metres north/east of an origin, with the ray-march's own local
     frame (WGS84 radii of curvature at the origin), so a plane here is a plane there."""
 
-    def __init__(self, lat0: float, lon0: float, fn: Callable[[FloatArray, FloatArray], FloatArray]):
+    def __init__(
+        self, lat0: float, lon0: float, fn: Callable[[FloatArray, FloatArray], FloatArray]
+    ) -> None:
         self.lat0, self.lon0, self.fn = lat0, lon0, fn
         m, n = _radii(np.array([lat0]))
         self.m, self.n = float(m[0]), float(n[0])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from sard.errors import ConfigError, InputError
 from sard.geo.dem import Dem, GeoTiffDem, HgtTile, open_dem
 
 
-def plane(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+def plane(lat: Any, lon: Any) -> Any:
     """A plane in degrees: exact under bilinear interpolation (heights in whole metres)."""
     return 1000.0 + 12000.0 * (lat - 46.0) - 6000.0 * (lon - 7.0)
 
@@ -145,7 +146,7 @@ def test_geo_dem_config_is_opened_or_refused_in_one_line(tmp_path: Path) -> None
     with pytest.raises(ConfigError, match=r"geo\.dem: .*no such DEM file"):
         open_dem(GeoConfig(dem=[str(tmp_path / "none.tif")]))
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ConfigError, match="no .hgt or .tif files"):
+    with pytest.raises(ConfigError, match=r"no \.hgt or \.tif files"):
         open_dem(GeoConfig(dem=[str(tmp_path / "empty")]))
     write_hgt(tmp_path, 46, 7, plane)
     with pytest.raises(ConfigError, match="no geoid model is installed"):

@@ -4,6 +4,7 @@ hides the valley, coverage and range, and the DEM's sigma through the grazing an
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,8 +14,8 @@ from hypothesis import strategies as st
 
 from sard.geo import Intrinsics, ground_fix, orientation_from_angles
 from sard.geo.camera import ray_directions
-from sard.geo.datum import FlatTerrain
-from sard.geo.fix import STATUS_NO_INTERSECTION, STATUS_OK
+from sard.geo.datum import FlatTerrain, TerrainProvider
+from sard.geo.fix import STATUS_NO_INTERSECTION, STATUS_OK, Fixes
 from sard.geo.raymarch import BELOW, HIT, MISS, UNCOVERED, _radii, march
 from sard.geo.terrain import terrain_fix
 
@@ -26,11 +27,22 @@ def _dirs(yaw: float, pitch: float, u: float = 320, v: float = 240) -> np.ndarra
     return ray_directions(INS, u, v, orientation_from_angles(yaw, gimbal_pitch_deg=pitch))
 
 
-def _fix(terrain: object, alt: float, yaw: float, pitch: float, u: float, v: float, **kw: object):
+def _fix(  # noqa: PLR0917
+    terrain: TerrainProvider,
+    alt: float,
+    yaw: float,
+    pitch: float,
+    u: float,
+    v: float,
+    *,
+    sigma: float = 0.0,
+    flat_alt: float = 50.0,
+    max_range_m: float = 2000.0,
+) -> Fixes:
     return terrain_fix(
         LAT0, LON0, alt, u, v, orientation=orientation_from_angles(yaw, gimbal_pitch_deg=pitch),
-        intrinsics=INS, terrain=terrain, resolution_m=10.0, dem_sigma_m=kw.pop("sigma", 0.0),
-        flat_alt_m=kw.pop("flat_alt", 50.0), flat_source="flat-home", **kw,
+        intrinsics=INS, terrain=terrain, resolution_m=10.0, dem_sigma_m=sigma,
+        flat_alt_m=flat_alt, flat_source="flat-home", max_range_m=max_range_m,
     )  # fmt: skip
 
 
@@ -43,7 +55,7 @@ def _fix(terrain: object, alt: float, yaw: float, pitch: float, u: float, v: flo
     u=st.floats(0, 639),
     v=st.floats(0, 479),
 )
-def test_over_a_flat_dem_it_is_the_flat_fix(
+def test_over_a_flat_dem_it_is_the_flat_fix(  # noqa: PLR0917
     elev: float, height: float, yaw: float, pitch: float, u: float, v: float
 ) -> None:
     """Within the earth's curvature (s²/2R over the ray, ≤ 3 cm at these ranges)."""
@@ -101,7 +113,7 @@ def test_over_a_plane_it_meets_the_analytic_crossing(
     assert hits.horizontal_per_vertical[0] == pytest.approx(expected, rel=1e-3, abs=1e-6)
 
 
-def _ridge(n: np.ndarray, e: np.ndarray) -> np.ndarray:
+def _ridge(n: Any, e: Any) -> Any:
     """A valley floor at 0 m with a ridge 60 m high, 2 m wide at its top, 100 m north."""
     return np.clip(60 - 10 * np.abs(n - 100), 0, None) + 0 * e
 

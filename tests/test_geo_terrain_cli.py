@@ -68,9 +68,7 @@ def _errors(out: list[dict[str, str]], truth: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("kind", ["geotiff", "hgt"])
-def test_geolocate_dem_meets_the_contract_within_half_a_metre(
-    tmp_path: Path, kind: str
-) -> None:
+def test_geolocate_dem_meets_the_contract_within_half_a_metre(tmp_path: Path, kind: str) -> None:
     if kind == "hgt":
         dem = write_hgt(tmp_path, 46, 7, slope)
     else:

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -23,22 +24,23 @@ from dem_support import LocalTerrain, write_geotiff
 from sard.config import SardConfig, parse_config
 from sard.detect.postprocess import Detection
 from sard.geo.camera import project
+from sard.geo.fix import Fixes
 from sard.geo.frames import orientation_from_angles
 from sard.geo.fusion import fuse_fixes
 from sard.service.pipeline import CameraPose, FrameProcessor
-from sard.track import GroundPoint, ground_distance_m
+from sard.track import GroundPoint, Track, ground_distance_m
 
 LAT0, LON0 = 46.52, 7.96
 PERSON_M = 1.7
 Surface = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def slope(n: np.ndarray, e: np.ndarray) -> np.ndarray:
+def slope(n: Any, e: Any) -> Any:
     """10 % up to the east."""
     return 800.0 + 0.10 * e + 0 * n
 
 
-def valley(n: np.ndarray, e: np.ndarray) -> np.ndarray:
+def valley(n: Any, e: Any) -> Any:
     """A valley along north (floor 600 m at e = 0) with a ridge 90 m high at e = −120 m."""
     return 600.0 + 0.0015 * e * e + 90.0 * np.exp(-(((e + 120.0) / 25.0) ** 2)) + 0 * n
 
@@ -74,13 +76,18 @@ def _dem(tmp_path: Path, scene: Scene) -> tuple[Path, LocalTerrain]:
     return tif, local
 
 
-def _frames(cfg: SardConfig, scene: Scene, local: LocalTerrain, n_frames: int = 12):
+Frames = list[tuple[CameraPose, Detection]]
+
+
+def _frames(
+    cfg: SardConfig, scene: Scene, local: LocalTerrain, n_frames: int = 12
+) -> tuple[Frames, GroundPoint]:
     """(pose, detection) per frame, and the person's truth."""
     rng = np.random.default_rng(5)
     person_h = float(scene.surface(np.zeros(1), np.zeros(1))[0])
     home_amsl = float(scene.surface(np.array([scene.home_ne[0]]), np.array([scene.home_ne[1]]))[0])
     ins = FrameProcessor(cfg).intrinsics(cfg.camera.width, cfg.camera.height)
-    out = []
+    out: Frames = []
     for k in range(n_frames):
         n, e = scene.path(k / n_frames)
         lat, lon = local.latlon(n, e)
@@ -100,19 +107,20 @@ def _frames(cfg: SardConfig, scene: Scene, local: LocalTerrain, n_frames: int = 
     return out, GroundPoint(LAT0, LON0, np.eye(2), 0.0)
 
 
-def _fly(cfg: SardConfig, frames) -> tuple[FrameProcessor, list, list]:
+def _fly(cfg: SardConfig, frames: Frames) -> tuple[list[Fixes], list[Track]]:
     proc = FrameProcessor(cfg)
-    fixes, confirmed = [], []
+    fixes: list[Fixes] = []
+    confirmed: list[Track] = []
     for pose, det in frames:
         out = proc.process(pose.t, width=cfg.camera.width, height=cfg.camera.height,
                            detections=[det], pose=pose)  # fmt: skip
         assert out.fixes is not None
         fixes.append(out.fixes)
         confirmed += out.update.newly_confirmed
-    return proc, fixes, confirmed
+    return fixes, confirmed
 
 
-def _fused_error(cfg: SardConfig, fixes: list, truth: GroundPoint) -> float:
+def _fused_error(fixes: list[Fixes], truth: GroundPoint) -> float:
     lat = np.concatenate([f.est_lat for f in fixes])
     lon = np.concatenate([f.est_lon for f in fixes])
     cov = np.concatenate([f.cov for f in fixes])
@@ -121,15 +129,13 @@ def _fused_error(cfg: SardConfig, fixes: list, truth: GroundPoint) -> float:
 
 
 @pytest.mark.parametrize("name", ["slope", "ridge"])
-def test_fused_fix_within_1_m_with_the_dem_where_flat_errs_10_m(
-    tmp_path: Path, name: str
-) -> None:
+def test_fused_fix_within_1_m_with_the_dem_where_flat_errs_10_m(tmp_path: Path, name: str) -> None:
     scene = SCENES[name]
     tif, local = _dem(tmp_path, scene)
     cfg_dem = parse_config({"geo": {"dem": [str(tif)]}})
     frames, truth = _frames(cfg_dem, scene, local)
 
-    proc, fixes, confirmed = _fly(cfg_dem, frames)
+    fixes, confirmed = _fly(cfg_dem, frames)
     assert all(f.ok.all() for f in fixes)
     assert {str(s) for f in fixes for s in (f.terrain if f.terrain is not None else [])} == {"dem"}
     assert len(confirmed) == 1
@@ -140,16 +146,15 @@ def test_fused_fix_within_1_m_with_the_dem_where_flat_errs_10_m(
     assert dem_error < 1.0
 
     flat_cfg = SardConfig()
-    _, flat_fixes, _ = _fly(flat_cfg, frames)
+    flat_fixes, _ = _fly(flat_cfg, frames)
     assert all(str(f.terrain[0]) == "flat-home" for f in flat_fixes if f.terrain is not None)
-    flat_error = _fused_error(flat_cfg, [f for f in flat_fixes if f.ok.all()], truth)
+    flat_error = _fused_error([f for f in flat_fixes if f.ok.all()], truth)
     assert flat_error >= 10.0
     frame_errors = [
         ground_distance_m(GroundPoint(f.est_lat[0], f.est_lon[0], np.eye(2), 0), truth)
         for f in flat_fixes if f.ok.all()
     ]  # fmt: skip
-    print(f"{name}: fused error with the DEM {dem_error:.2f} m (sigma {track.fused.sigma_m:.1f}"
-          f" m), flat {flat_error:.1f} m (per frame median {np.median(frame_errors):.1f} m)")
+    assert np.median(frame_errors) >= 10.0
 
 
 def test_the_ridge_hides_the_valley_floor_behind_it(tmp_path: Path) -> None:
@@ -167,5 +172,5 @@ def test_the_ridge_hides_the_valley_floor_behind_it(tmp_path: Path) -> None:
     assert fixes.ok.all()
     assert fixes.ground_alt_m is not None
     assert fixes.ground_alt_m[0] > 640  # on the ridge (floor 600 m)
-    n, e, _ = pymap3d.geodetic2ned(fixes.est_lat[0], fixes.est_lon[0], 0, LAT0, LON0, 0)
+    _, e, _ = pymap3d.geodetic2ned(fixes.est_lat[0], fixes.est_lon[0], 0, LAT0, LON0, 0)
     assert -150 < e < -100  # the ridge at e = −120 m

@@ -187,16 +187,16 @@ class GeoTiffDem:
 
     def _block(self, br: int, bc: int) -> npt.NDArray[np.float32]:
         key = (br, bc)
-        block = self._blocks.get(key)
-        if block is not None:
+        cached = self._blocks.get(key)
+        if cached is not None:
             self._blocks.move_to_end(key)
-            return block
+            return cached
         from rasterio.windows import Window
 
         ds = self._ds
         r0, c0 = br * BLOCK_PX, bc * BLOCK_PX
         window = Window(c0, r0, min(BLOCK_PX, ds.width - c0), min(BLOCK_PX, ds.height - r0))
-        block = ds.read(1, window=window, out_dtype=np.float32)
+        block: npt.NDArray[np.float32] = ds.read(1, window=window, out_dtype=np.float32)
         self.windows_read += 1
         if self._nodata is not None and not math.isnan(self._nodata):
             block[block == np.float32(self._nodata)] = np.nan
@@ -242,7 +242,7 @@ class GeoTiffDem:
 def _unit(crs: object) -> float:
     factor = getattr(crs, "linear_units_factor", None)
     try:
-        return float(factor[1]) if factor else 1.0  # type: ignore[index]
+        return float(factor[1]) if factor else 1.0
     except (TypeError, ValueError, IndexError):
         return 1.0
 

@@ -199,6 +199,7 @@ class Geolocator:
         alt_m: ArrayLike,
         boxes_xyxy: ArrayLike,
         orientation: Orientation,
+        *,
         alt_amsl_m: ArrayLike = float("nan"),
     ) -> Fixes:
         """Fixes of detection boxes ``(N, 4)`` (pixels, x1 y1 x2 y2) at ``[geo] anchor``;

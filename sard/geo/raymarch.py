@@ -25,8 +25,9 @@ from sard.geo.frames import ArrayLike, FloatArray
 HIT, MISS, UNCOVERED, BELOW = 0, 1, 2, 3
 """Outcome per ray: crossed the terrain; covered all the way but no crossing in range; left
 the DEM's coverage first; camera at or below the terrain."""
-CHUNK = 64
-BISECTIONS = 30
+CHUNK = 32
+BISECTIONS = 20
+"""A 15 m step refined to 15 µm."""
 LOWEST_GROUND_M = -500.0
 """No terrain on earth is lower (the Dead Sea shore is −430 m)."""
 WGS84_A = 6_378_137.0
@@ -135,7 +136,7 @@ def march(
         has = event.any(axis=1)
         first = np.argmax(event, axis=1)
         rows = np.arange(active.size)
-        for_row = has.nonzero()[0]
+        for_row = np.flatnonzero(has)
         k = first[for_row]
         idx = active[for_row]
         is_cross = crossed[for_row, k]
@@ -178,7 +179,7 @@ def march(
     return RayHits(outcome, t_m, north, east, drop, ground_alt, per_vertical)
 
 
-def _per_vertical(
+def _per_vertical(  # noqa: PLR0917
     frame: _Frame,
     idx: npt.NDArray[np.intp],
     north: FloatArray,

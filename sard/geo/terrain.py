@@ -19,17 +19,18 @@ from dataclasses import replace
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from sard.geo.camera import ray_directions
 from sard.geo.datum import TerrainProvider
 from sard.geo.fix import STATUS_INVALID, STATUS_NO_INTERSECTION, STATUS_OK, Fixes, ground_fix
-from sard.geo.frames import ArrayLike, FloatArray, Orientation
+from sard.geo.frames import ArrayLike, BoolArray, FloatArray, Orientation
 from sard.geo.intrinsics import Intrinsics
 from sard.geo.raymarch import BELOW, HIT, MISS, march
 from sard.geo.uncertainty import NoiseModel, major_sigma
 
+IntArray = npt.NDArray[np.intp]
 TerrainSource = Literal["dem", "flat-home", "flat-configured"]
-TERRAIN_SOURCES: tuple[TerrainSource, ...] = ("dem", "flat-home", "flat-configured")
 
 
 def step_for(resolution_m: float) -> float:
@@ -109,8 +110,9 @@ def terrain_fix(
         per_vertical[idx] = hits.horizontal_per_vertical
     on_dem = outcome == HIT
     # alt_scale calibrates the autopilot's height above ground: it does not apply to a DEM.
-    dem, flat = fix(hits_alt), fix(flat_alt, alt_scale)
     use_dem = on_dem | (outcome == MISS) | (outcome == BELOW)
+    dem = fix(hits_alt)
+    flat = fix(flat_alt, alt_scale) if not use_dem.all() else dem
     out = _where(use_dem, dem, flat)
     status, reason = out.status, out.reason
     miss = outcome == MISS
@@ -135,7 +137,7 @@ def terrain_fix(
     return replace(out, terrain=source, ground_alt_m=ground_alt)
 
 
-def _where(mask: np.ndarray, a: Fixes, b: Fixes) -> Fixes:  # type: ignore[type-arg]
+def _where(mask: BoolArray, a: Fixes, b: Fixes) -> Fixes:
     return Fixes(
         np.where(mask, a.est_lat, b.est_lat),
         np.where(mask, a.est_lon, b.est_lon),
@@ -148,11 +150,14 @@ def _where(mask: np.ndarray, a: Fixes, b: Fixes) -> Fixes:  # type: ignore[type-
     )
 
 
-def _pick(ins: Intrinsics, idx: np.ndarray, n: int) -> Intrinsics:  # type: ignore[type-arg]
+def _pick(ins: Intrinsics, idx: IntArray, n: int) -> Intrinsics:
     if ins.distortion:
         return ins
 
     def pick(a: FloatArray) -> FloatArray:
-        return np.broadcast_to(np.atleast_1d(a), (n,))[idx]
+        out: FloatArray = np.broadcast_to(np.atleast_1d(a), (n,))[idx]
+        return out
 
-    return Intrinsics(*(pick(a) for a in (ins.fx, ins.fy, ins.ppx, ins.ppy, ins.width, ins.height)))
+    return Intrinsics(
+        pick(ins.fx), pick(ins.fy), pick(ins.ppx), pick(ins.ppy), pick(ins.width), pick(ins.height)
+    )

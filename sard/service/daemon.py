@@ -16,8 +16,8 @@ the task's name. SIGTERM/SIGINT/SIGHUP call `stop`, and the service is down with
 from __future__ import annotations
 
 import asyncio
-import functools
 import contextlib
+import functools
 import signal
 import time
 from collections.abc import Callable, Coroutine

@@ -128,8 +128,9 @@ class FrameProcessor:
     ) -> Fixes:
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
         return self.at_size(width, height, zoom).fix_boxes(
-            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation, pose.alt_amsl_m
-        )
+            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation,
+            alt_amsl_m=pose.alt_amsl_m,
+        )  # fmt: skip
 
     def process(
         self,

@@ -3,7 +3,8 @@
 `preflight` answers, without starting anything (no socket kept, no thread, no state lock):
 is the webhook's signing secret there and well-formed, does the model resolve and open in
 ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
-(and a ``udpin`` host belong to this machine), do the ``[geo] dem`` files open. `sard run` calls it before loading the model,
+(and a ``udpin`` host belong to this machine), do the ``[geo] dem`` files open. `sard run`
+calls it before loading the model,
 so a config `sard check` passes is one the daemon starts with, and the reverse.
 
 A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
