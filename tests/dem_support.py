@@ -63,14 +63,19 @@ def write_hgt(directory: Path, south: int, west: int, height: HeightFn, size: in
 
 class LocalTerrain:
     """Heights given in the metres north/east of an origin, with the ray-march's own local
-    frame (WGS84 radii of curvature at the origin), so a plane here is a plane there."""
+    frame (WGS84 radii of curvature at the origin, at height ``alt0``: the camera's), so a
+    plane here is a plane there."""
 
     def __init__(
-        self, lat0: float, lon0: float, fn: Callable[[FloatArray, FloatArray], FloatArray]
+        self,
+        lat0: float,
+        lon0: float,
+        fn: Callable[[FloatArray, FloatArray], FloatArray],
+        alt0: float = 0.0,
     ) -> None:
         self.lat0, self.lon0, self.fn = lat0, lon0, fn
         m, n = _radii(np.array([lat0]))
-        self.m, self.n = float(m[0]), float(n[0])
+        self.m, self.n = float(m[0]) + alt0, float(n[0]) + alt0
         self.coslat = float(np.cos(np.radians(lat0)))
 
     def local(self, lat: FloatArray, lon: FloatArray) -> tuple[FloatArray, FloatArray]:

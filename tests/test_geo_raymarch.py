@@ -89,12 +89,12 @@ def test_over_a_plane_it_meets_the_analytic_crossing(
     gn: float, ge: float, height: float, yaw: float, pitch: float
 ) -> None:
     """Plane h = 500 + gn·north + ge·east: the ray A − t·dz + s²/2R = h solved exactly."""
-    terrain = LocalTerrain(LAT0, LON0, lambda n, e: 500 + gn * n + ge * e)
+    terrain = LocalTerrain(LAT0, LON0, lambda n, e: 500 + gn * n + ge * e, alt0=500 + height)
     d = _dirs(yaw, pitch)
     d = d / np.linalg.norm(d)
     dn, de, dz = d[0]
     m, nn = _radii(np.array([LAT0]))
-    radius = math.sqrt(m[0] * nn[0])
+    radius = math.sqrt(m[0] * nn[0]) + 500 + height
     a_q, b_q, c_q = (dn * dn + de * de) / (2 * radius), -(dz + gn * dn + ge * de), height
     if b_q >= -0.05:
         return  # the ray runs along or away from the slope: no crossing in front

@@ -82,7 +82,10 @@ def test_geolocate_dem_meets_the_contract_within_half_a_metre(tmp_path: Path, ki
     assert {r["status"] for r in out} == {"ok"}
     assert {r["terrain"] for r in out} == {"dem"}
     errors = _errors(out, truth)
-    assert errors.max() < 0.5, errors
+    assert errors.max() < 0.5, errors  # the contract
+    # Exact geometry gives millimetres; a local frame at sea level instead of the camera's
+    # 7.8 km gave 0.2–0.5 m here.
+    assert errors.max() < 0.02, errors
     ground = np.array([float(r["ground_alt_m"]) for r in out])
     np.testing.assert_allclose(ground, truth[:, 2], atol=0.1)
     # alt_m (7 m in every row) was ignored: flat at 7 m would miss by tens of metres.

@@ -46,8 +46,8 @@ class RayHits:
     north_m: FloatArray
     east_m: FloatArray
     drop_m: FloatArray
-    """The ray's vertical drop to the crossing in the camera's tangent frame: the height of
-    the flat plane through the crossing, for `ground_fix`."""
+    """The crossing's down coordinate in the camera's NED frame: the height of the flat plane
+    through it, for `ground_fix`."""
     ground_alt_m: FloatArray
     """Terrain height at the crossing (DEM datum, m)."""
     horizontal_per_vertical: FloatArray
@@ -64,13 +64,16 @@ def _radii(lat_deg: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 class _Frame:
-    """Local north/east offsets (m) around each camera → WGS84, for a few km."""
+    """Local north/east offsets (m) around each camera → WGS84, for a few km: the radii of
+    curvature at the camera's height (at 4 km up a degree is 0.06 % longer than at sea level:
+    12 cm at 200 m)."""
 
-    def __init__(self, lat: FloatArray, lon: FloatArray) -> None:
+    def __init__(self, lat: FloatArray, lon: FloatArray, alt: FloatArray) -> None:
         self.lat, self.lon = lat, lon
-        self.m, self.n = _radii(lat)
+        m, n = _radii(lat)
+        self.m, self.n = m + alt, n + alt
         self.coslat = np.cos(np.radians(lat))
-        self.radius = np.sqrt(self.m * self.n)
+        self.radius = np.sqrt(m * n) + alt
 
     def latlon(
         self, idx: npt.NDArray[np.intp], north: FloatArray, east: FloatArray
@@ -107,7 +110,7 @@ def march(
         t_range = np.where(hlen > 0, max_range_m / hlen, np.inf)
         t_sink = np.where(d[:, 2] > 0, (alt - LOWEST_GROUND_M) / d[:, 2], np.inf)
     t_max = np.minimum(t_range, t_sink)
-    frame = _Frame(lat, lon)
+    frame = _Frame(lat, lon, np.where(np.isfinite(alt), alt, 0.0))
     outcome = np.full(n, MISS, dtype=np.int8)
     lo = np.full(n, np.nan)
     hi = np.full(n, np.nan)

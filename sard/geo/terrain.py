@@ -20,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+import pymap3d
 
 from sard.geo.camera import ray_directions
 from sard.geo.datum import TerrainProvider
@@ -96,6 +97,7 @@ def terrain_fix(
     outcome = np.full(n, -1, dtype=np.int8)
     ground_alt = np.full(n, flat_ground_alt_m)
     per_vertical = np.full(n, np.nan)
+    drop = np.full(n, np.nan)
     idx = np.flatnonzero(usable)
     if idx.size:
         sub = Orientation(rot.matrix[idx])
@@ -106,6 +108,7 @@ def terrain_fix(
         )  # fmt: skip
         outcome[idx] = hits.outcome
         hits_alt[idx] = hits.drop_m + th[idx]
+        drop[idx] = hits.drop_m
         ground_alt[idx] = np.where(hits.outcome == HIT, hits.ground_alt_m, flat_ground_alt_m)
         per_vertical[idx] = hits.horizontal_per_vertical
     on_dem = outcome == HIT
@@ -123,6 +126,13 @@ def terrain_fix(
     reason[below] = "camera at or below the DEM"
     ok_dem = on_dem & (status == STATUS_OK)
     if ok_dem.any():
+        # The crossing's own geodetic position, from the camera's (`ground_fix` converts at
+        # height 0, which is 0.1 % short of the arc at 6 km up).
+        la, lo, _ = pymap3d.ned2geodetic(
+            out.north_m[ok_dem], out.east_m[ok_dem], drop[ok_dem],
+            lat[ok_dem], lon[ok_dem], alt[ok_dem],
+        )  # fmt: skip
+        out.est_lat[ok_dem], out.est_lon[ok_dem] = la, lo
         hn = np.stack([out.north_m[ok_dem], out.east_m[ok_dem]], axis=-1)
         unit = hn / np.maximum(np.linalg.norm(hn, axis=-1, keepdims=True), 1e-9)
         shift = (dem_sigma_m * per_vertical[ok_dem])[:, None] * unit
