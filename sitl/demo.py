@@ -36,6 +36,7 @@ from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, realistic_prof
 from sitl.invariants import check_outgoing
 from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
+from sitl.scene.terrain import has_terrain, write_scene_dem
 
 log = structlog.get_logger("sitl.demo")
 
@@ -43,6 +44,7 @@ SCENARIOS = Path(__file__).with_name("scenarios")
 DEFAULT_SCENARIO = "demo"
 MAX_FIX_ERROR_M = 3.0
 DUPLICATE_GRACE_S = 2.0
+SCENE_DEM = "dem.tif"
 
 
 @dataclass(frozen=True)
@@ -164,7 +166,7 @@ def _point(lat: float, lon: float) -> GroundPoint:
 
 def demo_config(
     spec: SceneSpec, *, link_port: int, webhook_url: str, workdir: Path, model: Path,
-    scale: float, base: SardConfig | None = None,
+    scale: float, base: SardConfig | None = None, dem: Path | None = None,
 ) -> SardConfig:  # fmt: skip
     """The daemon's config for the demo: the scene's camera, loopback peers, a fresh state dir."""
     st = spec.settings
@@ -193,6 +195,8 @@ def demo_config(
             "health": {**data.get("health", {}), "port": 0},
         }
     )
+    if dem is not None:  # the scene's ground as a DEM
+        data["geo"] = {**data.get("geo", {}), "dem": [str(dem)]}
     return parse_config(data, "demo config")
 
 
@@ -220,6 +224,7 @@ async def run_demo(
     linger_s: float = DUPLICATE_GRACE_S,
     relay: tuple[int, int] | None = None,
     profile: Profile | None = None,
+    terrain: bool = True,
 ) -> DemoSummary:
     """Run the scenario end to end; see the module docstring.
 
@@ -227,7 +232,8 @@ async def run_demo(
     ground station such as MAVProxy): the fake sends to ``vehicle_port`` on 127.0.0.1, sard
     listens on ``sard_port``. ``profile``: how the fake autopilot streams (default: like a
     stock autopilot of the scenario's flavour, `realistic_profile`: nothing until sard asks, on
-    ArduPilot).
+    ArduPilot). ``terrain``: give sard a DEM of a sloping scene's ground (False: sard assumes
+    flat ground, to measure what the DEM buys).
     """
     t_start = time.monotonic()
     faults = faults or DemoFaults()
@@ -239,9 +245,12 @@ async def run_demo(
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     vehicle, link = relay or (0, free_udp_port())
     await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)
+    dem = workdir / SCENE_DEM if has_terrain(spec) and terrain else None
+    if dem is not None:
+        await asyncio.to_thread(write_scene_dem, spec, dem)
     async with Receiver(secret) as rx:
         cfg = demo_config(spec, link_port=link, webhook_url=rx.url, workdir=workdir,
-                          model=model, scale=scale, base=base)  # fmt: skip
+                          model=model, scale=scale, base=base, dem=dem)  # fmt: skip
         renderer = SceneRenderer(
             spec, width=cfg.camera.width, height=cfg.camera.height,
             hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,

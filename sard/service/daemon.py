@@ -209,7 +209,10 @@ class Service:
         self._progress.model = (
             f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
         )
-        processor = FrameProcessor(cfg)
+        # [geo] dem opens files: off the event loop.
+        processor = (
+            await asyncio.to_thread(FrameProcessor, cfg) if cfg.geo.dem else FrameProcessor(cfg)
+        )
         self.processor = processor
         detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
             asyncio.Queue(QUEUE_DEPTH)

@@ -74,8 +74,10 @@ class View:
 
     camera: SceneCamera
     position: FloatArray
-    """(north, east, down) of the camera; down is −altitude above the ground."""
+    """(north, east, down) of the camera; down is −altitude above the origin."""
     axes: FloatArray
+    slope: tuple[float, float] = (0.0, 0.0)
+    """The ground plane through the origin: height = slope[0]·north + slope[1]·east."""
 
     def to_optical(self, points_ned: npt.ArrayLike) -> FloatArray:
         """(N, 3) world points → (N, 3) optical coordinates (z = depth along the boresight)."""
@@ -98,15 +100,19 @@ class View:
         cam = self.camera
         ray_opt = np.array([(u - cam.width / 2) / cam.fx, (v - cam.height / 2) / cam.fy, 1.0])
         ray = self.axes.T @ ray_opt
-        if ray[2] <= 1e-9:
+        sn, se = self.slope
+        p = self.position
+        towards = ray[2] + sn * ray[0] + se * ray[1]  # the ray's closing rate on the plane
+        if towards <= 1e-9:
             return None
-        s = -self.position[2] / ray[2]
-        return float(self.position[0] + s * ray[0]), float(self.position[1] + s * ray[1])
+        s = -(p[2] + sn * p[0] + se * p[1]) / towards
+        return float(p[0] + s * ray[0]), float(p[1] + s * ray[1])
 
     def ground_homography(self) -> FloatArray:
         """3×3 map from ground (north, east, 1) to pixels (corner convention)."""
         a = self.axes
-        m = np.column_stack([a[:, 0], a[:, 1], -a @ self.position])
+        sn, se = self.slope
+        m = np.column_stack([a[:, 0] - sn * a[:, 2], a[:, 1] - se * a[:, 2], -a @ self.position])
         out: FloatArray = self.camera.k @ m
         return out
 

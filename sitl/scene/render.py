@@ -1,6 +1,7 @@
 """Render what the fake autopilot's camera sees at a scenario time: ground, persons, distractors.
 
-The ground is one homography (`cv2.warpPerspective`) of the texture onto the image. Upright
+The ground is one homography (`cv2.warpPerspective`) of the texture onto the image: a plane,
+level or (``[scene] slope_*_pct``) sloping, through the origin. Upright
 things (standing and sitting persons, bags) are vertical billboards that turn to face the
 camera, each warped onto its own projected quad, so a person seen at 45° stands up instead of
 lying squashed on the ground; an upright person also gets a horizontal head-and-shoulders
@@ -144,7 +145,14 @@ class SceneRenderer:
             pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, o.lat_deg, o.lon_deg, o.alt_amsl_m
         )
         axes = camera_axes(pose.gimbal_yaw_deg, pose.gimbal_pitch_deg, pose.gimbal_roll_deg)
-        return View(self.camera, np.array([float(n), float(e), float(d)]), axes)
+        return View(
+            self.camera, np.array([float(n), float(e), float(d)]), axes, self.spec.settings.slope
+        )
+
+    def ground_down(self, north: float, east: float) -> float:
+        """NED down of the ground at (north, east): the scene's plane through the origin."""
+        sn, se = self.spec.settings.slope
+        return -(sn * north + se * east)
 
     def render(self, t: float) -> RenderedFrame:
         """The frame the camera takes at scenario time ``t`` (the fake's clock)."""
@@ -167,7 +175,7 @@ class SceneRenderer:
         truths = []
         cam = self.camera
         for i, p in enumerate(self.spec.persons):
-            uv, z = view.project([[p.north_m, p.east_m, 0.0]])
+            uv, z = view.project([[p.north_m, p.east_m, self.ground_down(p.north_m, p.east_m)]])
             feet = None if not z[0] > 0 else (float(uv[0, 0]), float(uv[0, 1]))
             inside = feet is not None and 0 <= feet[0] <= cam.width and 0 <= feet[1] <= cam.height
             b = boxes.get(i)
@@ -243,7 +251,7 @@ class SceneRenderer:
         out: list[_Quad] = []
         up = np.array([0.0, 0.0, -1.0])
         for i, p in enumerate(self.spec.persons):
-            base = np.array([p.north_m, p.east_m, 0.0])
+            base = np.array([p.north_m, p.east_m, self.ground_down(p.north_m, p.east_m)])
             body, cap = self._upright[i]
             if p.pose == "lying":
                 h = math.radians(p.heading_deg)
@@ -262,7 +270,7 @@ class SceneRenderer:
                 out.append(_Quad(cap, _flat(centre, towards, right, cap), i))
             out.append(_Quad(body, _upright(base, right, up, body), i))
         for d, spr in zip(self.spec.distractors, self._distractor_sprites, strict=True):
-            base = np.array([d.north_m, d.east_m, 0.0])
+            base = np.array([d.north_m, d.east_m, self.ground_down(d.north_m, d.east_m)])
             h = math.radians(d.heading_deg)
             along = np.array([math.cos(h), math.sin(h), 0.0])
             across = np.array([-math.sin(h), math.cos(h), 0.0])

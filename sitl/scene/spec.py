@@ -113,6 +113,15 @@ class SceneSettings:
     palette: str = "rgb"
     """``rgb``, or ``thermal``: a grey frame, the ground cool and dim, what is drawn bright is
     warm (give people bright colours); the scene for a thermal camera (`camera.kind`)."""
+    slope_north_pct: float = 0.0
+    slope_east_pct: float = 0.0
+    """The ground is a plane through the origin rising this much (%) to the north / east
+    (`sitl.scene.terrain`: the demo gives sard a DEM of it)."""
+
+    @property
+    def slope(self) -> tuple[float, float]:
+        """(dh/dnorth, dh/deast) of the ground plane."""
+        return self.slope_north_pct / 100, self.slope_east_pct / 100
 
     @property
     def camera_kind(self) -> str:
@@ -150,6 +159,7 @@ def scene_from_dict(raw: dict[str, Any], *, source: str = "scenario") -> SceneSp
     _check(settings.fps > 0 and settings.ground_res_m > 0, f"{source}: scene: fps, ground_res_m")
     _check(settings.max_texture_px >= 64, f"{source}: scene.max_texture_px: >= 64")
     _check(settings.palette in ("rgb", "thermal"), f"{source}: scene.palette: rgb or thermal")
+    _check(all(abs(s) <= 1 for s in settings.slope), f"{source}: scene.slope_*_pct: in ±100")
     rng = random.Random(settings.seed)
     o = scenario.origin
     persons = []
