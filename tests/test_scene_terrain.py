@@ -30,7 +30,7 @@ def test_the_scene_dem_is_the_renderers_ground(tmp_path: Path) -> None:
     north, east = rng.uniform(-300, 300, 50), rng.uniform(-300, 300, 50)
     lat, lon, _ = pymap3d.ned2geodetic(north, east, 0, o.lat_deg, o.lon_deg, 0)
     renderer = SceneRenderer(spec, width=320, height=180)
-    expected = [o.alt_amsl_m - renderer.ground_down(n, e) for n, e in zip(north, east)]
+    expected = [o.alt_amsl_m - renderer.ground_down(n, e) for n, e in zip(north, east, strict=True)]
     np.testing.assert_allclose(dem.elevation_m(lat, lon), expected, atol=0.01)
     dem.close()
 
