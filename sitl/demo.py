@@ -109,6 +109,10 @@ class DemoSummary:
     elapsed_s: float
     reasons: list[str] = field(default_factory=list)
     """Why the demo did not pass (empty when it did)."""
+    fix_terrain: dict[str, int] = field(default_factory=dict)
+    """Fixes made, by terrain source (`sard_fix_terrain_total`)."""
+    alert_terrain: str | None = None
+    """The first alert's ``fix.terrain``."""
 
     @property
     def passed(self) -> bool:
@@ -136,6 +140,8 @@ class DemoSummary:
             "alerts_withheld": self.alerts_withheld,
             "workdir": self.workdir,
             "elapsed_s": round(self.elapsed_s, 2),
+            "fix_terrain": self.fix_terrain,
+            "alert_terrain": self.alert_terrain,
         }
 
 
@@ -306,6 +312,11 @@ async def run_demo(
                 for r in REASONS
                 if (n := service.metrics.value("sard_alerts_withheld_total", reason=r))
             }
+            fix_terrain = {
+                s: int(n)
+                for s in ("dem", "flat-home", "flat-configured")
+                if (n := service.metrics.value("sard_fix_terrain_total", terrain=s))
+            }
         deliveries = rx.deliveries
     tracks = []
     per_frame: list[float] = []
@@ -358,6 +369,8 @@ async def run_demo(
         alerts_withheld=withheld,
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
+        fix_terrain=fix_terrain,
+        alert_terrain=deliveries[0].payload["fix"].get("terrain") if deliveries else None,
         reasons=reasons,
     )
 

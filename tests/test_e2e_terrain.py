@@ -31,8 +31,12 @@ async def test_the_slope_demo_finds_the_person_with_the_dem_and_not_flat(
     assert dem.alerts_delivered == 1
     (found,) = dem.persons_found_m
     assert found is not None and found < 1.0
+    assert dem.alert_terrain == "dem"  # the alert's fix.terrain
+    assert set(dem.fix_terrain) == {"dem"}  # /metrics: sard_fix_terrain_total{terrain="dem"}
 
     flat = await run_demo("slope", workdir=tmp_path / "flat", scale=0.5, deadline_s=30,
                           base=base(model), terrain=False, linger_s=0.0)  # fmt: skip
     (found_flat,) = flat.persons_found_m
     assert found_flat is not None and found_flat >= 10.0
+    assert flat.alert_terrain == "flat-home"
+    assert set(flat.fix_terrain) == {"flat-home"}

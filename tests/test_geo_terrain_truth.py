@@ -27,7 +27,7 @@ from sard.geo.camera import project
 from sard.geo.fix import Fixes
 from sard.geo.frames import orientation_from_angles
 from sard.geo.fusion import fuse_fixes
-from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.service.pipeline import CameraPose, FrameProcessor, fuse_points
 from sard.track import GroundPoint, Track, ground_distance_m
 
 LAT0, LON0 = 46.52, 7.96
@@ -174,3 +174,13 @@ def test_the_ridge_hides_the_valley_floor_behind_it(tmp_path: Path) -> None:
     assert fixes.ground_alt_m[0] > 640  # on the ridge (floor 600 m)
     _, e, _ = pymap3d.geodetic2ned(fixes.est_lat[0], fixes.est_lon[0], 0, LAT0, LON0, 0)
     assert -150 < e < -100  # the ridge at e = −120 m
+
+
+def test_a_point_fused_from_dem_and_flat_fixes_says_mixed() -> None:
+    def point(terrain: str | None) -> GroundPoint:
+        return GroundPoint(LAT0, LON0, np.eye(2), 1.0, terrain)
+
+    dem = fuse_points([point("dem"), point("dem")], 9.21, 0.0)
+    assert dem is not None and dem.terrain == "dem"
+    mixed = fuse_points([point("dem"), point("flat-home")], 9.21, 0.0)
+    assert mixed is not None and mixed.terrain == "mixed"
