@@ -86,6 +86,8 @@ def test_geotiff_in_utm_is_sampled_through_its_crs(tmp_path: Path) -> None:
     ) as ds:  # fmt: skip
         ds.write(z, 1)
     dem = GeoTiffDem(path)
+    south, west, north, east = dem.bounds  # the UTM square in degrees, a little wider
+    assert south < -0.0045 and north > 0.0045 and west < 8.9956 and east > 9.0044
     assert dem.elevation_m(0.0, 9.0)[0] == pytest.approx(100.0, abs=1e-6)
     assert dem.elevation_m(0.001, 9.0)[0] == pytest.approx(100 + 0.1 * 110.574 * 0.9996, abs=0.01)
     assert dem.resolution_m == 5.0
@@ -139,6 +141,12 @@ def test_dem_takes_the_first_source_that_covers(tmp_path: Path) -> None:
     assert z[0] == pytest.approx(510.0)
     assert z[1] == 500.0
     assert np.isnan(z[2])
+    fine = dem.sources[0]
+    assert isinstance(fine, GeoTiffDem)
+    assert fine.bounds == pytest.approx((46.1, 7.1, 46.11, 7.11))
+    read = fine.windows_read
+    dem.elevation_m(np.linspace(46.3, 46.4, 100), np.full(100, 7.3))  # away from the GeoTIFF
+    assert fine.windows_read == read  # not even opened a window
 
 
 def test_geo_dem_config_is_opened_or_refused_in_one_line(tmp_path: Path) -> None:

@@ -37,8 +37,9 @@ BLOCK_PX = 256
 """Side of one GeoTIFF window read (pixels)."""
 CACHE_BLOCKS = 16
 """Windows kept per GeoTIFF (16 × 256² float32 = 4 MiB)."""
-MAX_FILES = 64
-"""At most this many DEM files in one `Dem` (a directory of tiles included)."""
+MAX_FILES = 1024
+"""At most this many DEM files in one `Dem` (a directory of tiles included: a 1″ tile is
+memory-mapped, not read, so a region's tiles cost address space and file handles only)."""
 METRES_PER_DEG = 111_320.0
 
 if TYPE_CHECKING:
@@ -55,6 +56,11 @@ class DemSource(Protocol):
 
     @property
     def resolution_m(self) -> float: ...
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(south, west, north, east) in WGS84 degrees, at least what it covers."""
+        ...
 
     def elevation_m(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> FloatArray: ...
 
@@ -130,6 +136,10 @@ class HgtTile:
     def resolution_m(self) -> float:
         return METRES_PER_DEG / (self.size - 1)
 
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        return (self.south, self.west, self.south + 1.0, self.west + 1.0)
+
     def _fetch(self, rows: IntArray, cols: IntArray) -> FloatArray:
         z = self._posts[rows, cols].astype(np.float64)
         z[z == HGT_VOID] = np.nan
@@ -173,6 +183,10 @@ class GeoTiffDem:
         """How many windows were read from the file (tests: never the whole tile)."""
         pixel = math.hypot(ds.transform.a, ds.transform.b)
         self._res = pixel * METRES_PER_DEG if ds.crs.is_geographic else pixel * _unit(ds.crs)
+        from rasterio.warp import transform_bounds
+
+        west, south, east, north = transform_bounds(ds.crs, "EPSG:4326", *ds.bounds, densify_pts=21)
+        self._bounds = (float(south), float(west), float(north), float(east))
 
     @property
     def name(self) -> str:
@@ -181,6 +195,10 @@ class GeoTiffDem:
     @property
     def resolution_m(self) -> float:
         return float(self._res)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        return self._bounds
 
     def close(self) -> None:
         self._ds.close()
@@ -292,10 +310,12 @@ class Dem:
         lat, lon = _latlon(lat_deg, lon_deg)
         out = np.full(lat.shape, np.nan)
         for source in self.sources:
-            todo = np.isnan(out)
-            if not todo.any():
-                break
-            out[todo] = source.elevation_m(lat[todo], lon[todo])
+            south, west, north, east = source.bounds
+            with np.errstate(invalid="ignore"):
+                todo = np.isnan(out) & (lat >= south) & (lat <= north)
+                todo &= (lon >= west) & (lon <= east)
+            if todo.any():  # a directory of tiles: only the ones under the ray are read
+                out[todo] = source.elevation_m(lat[todo], lon[todo])
         return out
 
 
