@@ -8,7 +8,8 @@ The daemon's path: `Geolocator.from_config(geo, camera)` → ``orientation_from_
 ``fix_boxes`` (→ `Fixes`: est_lat/est_lon, north/east, sigma_m, cov, status, reason) → per
 track ``fuse`` (→ `FusedFix`). The same steps as free functions: `Intrinsics`,
 `orientation_from_angles` / `orientation_from_quaternions`, `ground_fix`, `fuse_fixes`;
-`project` is the inverse of the ray cast; `fit_calibration` fits `Calibration`.
+`project` is the inverse of the ray cast; `fit_calibration` fits `Calibration`. Over terrain:
+`Dem` (GeoTIFF/.hgt, the one module with file I/O), `march`, `terrain_fix`.
 """
 
 from sard.geo.calibrate import (
@@ -22,6 +23,7 @@ from sard.geo.calibrate import (
 )
 from sard.geo.camera import intersect_ground, project, ray_directions
 from sard.geo.datum import FlatTerrain, TerrainProvider, height_above_ground
+from sard.geo.dem import Dem, open_dem
 from sard.geo.engine import Geolocator, box_anchor
 from sard.geo.fix import (
     STATUS_INVALID,
@@ -45,6 +47,8 @@ from sard.geo.fusion import FusedFix, fuse_fixes
 from sard.geo.intrinsics import Intrinsics
 from sard.geo.observations import INPUT_COLUMNS, Calibration, Observations
 from sard.geo.paper import EARTH_CIRCUMFERENCE_M, paper_latlon, paper_offsets
+from sard.geo.raymarch import RayHits, march
+from sard.geo.terrain import TerrainSource, terrain_fix
 from sard.geo.uncertainty import NoiseModel, major_sigma
 
 __all__ = [
@@ -57,6 +61,7 @@ __all__ = [
     "STATUS_OK",
     "Calibration",
     "CalibrationResult",
+    "Dem",
     "Fixes",
     "FlatTerrain",
     "FusedFix",
@@ -67,7 +72,9 @@ __all__ = [
     "NoiseModel",
     "Observations",
     "Orientation",
+    "RayHits",
     "TerrainProvider",
+    "TerrainSource",
     "box_anchor",
     "cross_validate",
     "euler_matrix",
@@ -77,7 +84,9 @@ __all__ = [
     "height_above_ground",
     "intersect_ground",
     "major_sigma",
+    "march",
     "matrix_quaternion",
+    "open_dem",
     "orientation_from_angles",
     "orientation_from_quaternions",
     "paper_latlon",
@@ -88,4 +97,5 @@ __all__ = [
     "ray_directions",
     "target_errors",
     "target_residuals",
+    "terrain_fix",
 ]
