@@ -38,6 +38,7 @@ from sitl.autopilot import FakeAutopilot, Profile, free_udp_port, realistic_prof
 from sitl.invariants import check_outgoing
 from sitl.receiver import Receiver
 from sitl.scene import SceneRenderer, SceneSource, SceneSpec, load_scene
+from sitl.scene.terrain import has_terrain, write_scene_dem
 
 log = structlog.get_logger("sitl.demo")
 
@@ -45,6 +46,7 @@ SCENARIOS = Path(__file__).with_name("scenarios")
 DEFAULT_SCENARIO = "demo"
 MAX_FIX_ERROR_M = 3.0
 DUPLICATE_GRACE_S = 2.0
+SCENE_DEM = "dem.tif"
 
 
 @dataclass(frozen=True)
@@ -116,6 +118,10 @@ class DemoSummary:
     """The daemon's health problems when the demo stopped (empty: every check ok)."""
     reasons: list[str] = field(default_factory=list)
     """Why the demo did not pass (empty when it did)."""
+    fix_terrain: dict[str, int] = field(default_factory=dict)
+    """Fixes made, by terrain source (`sard_fix_terrain_total`)."""
+    alert_terrain: str | None = None
+    """The first alert's ``fix.terrain``."""
 
     @property
     def passed(self) -> bool:
@@ -145,6 +151,8 @@ class DemoSummary:
             "health": self.health,
             "workdir": self.workdir,
             "elapsed_s": round(self.elapsed_s, 2),
+            "fix_terrain": self.fix_terrain,
+            "alert_terrain": self.alert_terrain,
         }
 
 
@@ -176,6 +184,7 @@ def _point(lat: float, lon: float) -> GroundPoint:
 def demo_config(
     spec: SceneSpec, *, link_port: int, webhook_url: str, workdir: Path, model: Path,
     scale: float, base: SardConfig | None = None, wrong_mount: bool = False,
+    dem: Path | None = None,
 ) -> SardConfig:  # fmt: skip
     """The daemon's config for the demo: the scene's camera and its mount, loopback peers, a
     fresh state dir (``wrong_mount``: the other mount than the vehicle's, `DemoFaults`)."""
@@ -211,6 +220,8 @@ def demo_config(
             "health": {**data.get("health", {}), "port": 0},
         }
     )
+    if dem is not None:  # the scene's ground as a DEM
+        data["geo"] = {**data.get("geo", {}), "dem": [str(dem)]}
     return parse_config(data, "demo config")
 
 
@@ -239,6 +250,7 @@ async def run_demo(
     relay: tuple[int, int] | None = None,
     profile: Profile | None = None,
     until: Callable[[Service], bool] | None = None,
+    terrain: bool = True,
 ) -> DemoSummary:
     """Run the scenario end to end; see the module docstring.
 
@@ -247,7 +259,9 @@ async def run_demo(
     listens on ``sard_port``. ``profile``: how the fake autopilot streams (default: like a
     stock autopilot of the scenario's flavour, `realistic_profile`: nothing until sard asks, on
     ArduPilot). ``until``: after the alert, also wait (within the deadline) until this holds
-    of the running service (a test's condition on its health, say).
+    of the running service (a test's condition on its health, say). ``terrain``: give sard a
+    DEM of a sloping scene's ground (False: sard assumes flat ground, to measure what the DEM
+    buys).
     """
     t_start = time.monotonic()
     faults = faults or DemoFaults()
@@ -259,10 +273,13 @@ async def run_demo(
     secret = "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
     vehicle, link = relay or (0, free_udp_port())
     await asyncio.to_thread(workdir.mkdir, parents=True, exist_ok=True)
+    dem = workdir / SCENE_DEM if has_terrain(spec) and terrain else None
+    if dem is not None:
+        await asyncio.to_thread(write_scene_dem, spec, dem)
     async with Receiver(secret) as rx:
         cfg = demo_config(spec, link_port=link, webhook_url=rx.url, workdir=workdir,
                           model=model, scale=scale, base=base,
-                          wrong_mount=faults.wrong_mount)  # fmt: skip
+                          wrong_mount=faults.wrong_mount, dem=dem)  # fmt: skip
         renderer = SceneRenderer(
             spec, width=cfg.camera.width, height=cfg.camera.height,
             hfov_deg=cfg.camera.hfov_deg, vfov_deg=cfg.camera.vfov_deg,
@@ -324,6 +341,11 @@ async def run_demo(
                 for r in REASONS
                 if (n := service.metrics.value("sard_alerts_withheld_total", reason=r))
             }
+            fix_terrain = {
+                s: int(n)
+                for s in ("dem", "flat-home", "flat-configured")
+                if (n := service.metrics.value("sard_fix_terrain_total", terrain=s))
+            }
         deliveries = rx.deliveries
     tracks = []
     per_frame: list[float] = []
@@ -384,6 +406,8 @@ async def run_demo(
         health=health,
         workdir=str(workdir),
         elapsed_s=time.monotonic() - t_start,
+        fix_terrain=fix_terrain,
+        alert_terrain=(deliveries[0].payload["fix"] or {}).get("terrain") if deliveries else None,
         reasons=reasons,
     )
 

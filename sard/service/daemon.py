@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import signal
 import time
 from collections.abc import Callable, Coroutine
@@ -229,7 +230,10 @@ class Service:
         self._progress.model = (
             f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
         )
-        processor = FrameProcessor(cfg)
+        # [geo] dem opens files: off the event loop.
+        processor = (
+            await asyncio.to_thread(FrameProcessor, cfg) if cfg.geo.dem else FrameProcessor(cfg)
+        )
         self.processor = processor
         detected: asyncio.Queue[_Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
@@ -359,15 +363,22 @@ class Service:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
         while True:
             frame, pose, refusal, drone, result = await inbox.get()
-            outcome = processor.process(
-                frame.t_capture, width=frame.width, height=frame.height,
+            process = functools.partial(
+                processor.process, frame.t_capture, width=frame.width, height=frame.height,
                 detections=result.detections, pose=pose, refusal=refusal,
             )  # fmt: skip
+            # A DEM's windows are read from disk: off the event loop.
+            dem = processor.geolocator.dem is not None
+            outcome = await asyncio.to_thread(process) if dem else process()
             self._progress.frames_processed += 1
             self.metrics.frames_processed.inc()
             if outcome.fixes is not None:
                 for status in outcome.fixes.status_text():
                     self.metrics.fixes.labels(status=status.split(":")[0]).inc()
+                terrain = outcome.fixes.terrain
+                if terrain is not None:
+                    for source in terrain[outcome.fixes.ok].tolist():
+                        self.metrics.fix_terrain.labels(terrain=source).inc()
             elif outcome.detections:
                 self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
             self.metrics.detections_masked.inc(outcome.masked)

@@ -105,7 +105,9 @@ def fuse_points(
     )
     if fused.n_used == 0:
         return None
-    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m)
+    sources = {p.terrain for p in points}
+    terrain = sources.pop() if len(sources) == 1 else "mixed"
+    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m, terrain)
 
 
 def track_scatter(track: Track, common_sigma_m: float) -> Scatter | None:
@@ -175,8 +177,9 @@ class FrameProcessor:
     ) -> Fixes:
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
         return self.at_size(width, height, zoom).fix_boxes(
-            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation
-        )
+            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation,
+            alt_amsl_m=pose.alt_amsl_m,
+        )  # fmt: skip
 
     def process(
         self,
@@ -205,6 +208,7 @@ class FrameProcessor:
                 point = GroundPoint(
                     float(fixes.est_lat[i]), float(fixes.est_lon[i]),
                     fixes.cov[i].copy(), float(fixes.sigma_m[i]),
+                    None if fixes.terrain is None else str(fixes.terrain[i]),
                 )  # fmt: skip
             observations.append(Observation(det.box, det.score, point))
         update = self.tracker.update(t, observations)
