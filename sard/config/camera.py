@@ -90,6 +90,21 @@ class CameraConfig(Section):
         le=2.0,
         description="Multiplies the height above ground (`sard calibrate`).",
     )
+    latency_s: float = Field(
+        0.0,
+        ge=0,
+        le=2.0,
+        description="Seconds from exposure to a frame's arrival (sensor readout, encoder, "
+        "network, decoder): subtracted from the arrival stamp before the pose is looked up. "
+        "Typical: 0.03–0.1 (USB/V4L2), 0.15–0.4 (RTSP H.264); see docs/geolocation.md.",
+    )
+    latency_sigma_s: float = Field(
+        0.05,
+        ge=0,
+        le=1.0,
+        description="1-σ of `latency_s` (s): each fix's uncertainty gains speed × σ and "
+        "yaw rate × σ × range, in quadrature.",
+    )
 
     @model_validator(mode="after")
     def _focal_pairs(self) -> CameraConfig:

@@ -66,6 +66,20 @@ class TelemetryConfig(Section):
     require_gimbal: bool = Field(
         True, description="Refuse a pose without gimbal attitude (false: fixed camera mount)."
     )
+    timestamps: Literal["autopilot", "arrival"] = Field(
+        "autopilot",
+        description="Time of a pose sample: `autopilot` = its own `time_boot_ms` mapped to the "
+        "companion's clock (least-delay offset, `sard.telemetry.clock`), `arrival` = when it "
+        "reached sard (late by the link's delay and jitter).",
+    )
+    gimbal_id: int | None = Field(
+        None,
+        ge=1,
+        le=255,
+        description="Gimbal to use: GIMBAL_DEVICE_ATTITUDE_STATUS's `gimbal_device_id` (1–6, "
+        "a gimbal the autopilot drives) or the component id of a MAVLink gimbal that reports "
+        "id 0; unset = the first seen.",
+    )
     measure_loss: bool = Field(
         True,
         description="Count MAVLink packet loss and duplicates from sequence numbers (health "

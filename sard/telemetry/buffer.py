@@ -8,8 +8,14 @@ when the nearest sample of any stream it needs is more than ``staleness_s`` away
 Conventions: quaternions are ``(w, x, y, z)`` Hamilton, rotating a body vector into local NED
 (MAVLink's ATTITUDE_QUATERNION). Angles in degrees; yaw 0 = north, clockwise, in [0, 360);
 pitch positive nose-up. The gimbal quaternion is the camera frame (x along the optical axis,
-y right, z down) to NED — the *earth frame* (MAVSDK's ``quaternion_north``), so gimbal yaw is
-a bearing from north and pitch −90 is nadir, whatever the vehicle's heading.
+y right, z down) to NED — the *earth frame* — so gimbal yaw is a bearing from north and pitch
+−90 is nadir, whatever the vehicle's heading. A gimbal that reports in the *vehicle frame* (yaw
+from the nose: ArduPilot, MOUNT_ORIENTATION) is stored as reported and turned to the earth frame
+in `pose_at` with the vehicle's heading interpolated at the same time ``t``, not with whichever
+heading arrived last.
+
+Sample times are the autopilot's own (``time_boot_ms`` mapped to the monotonic clock by
+`sard.telemetry.clock`) where the message has one, else the arrival time.
 """
 
 from __future__ import annotations
@@ -22,12 +28,15 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 from sard.errors import RuntimeFailure
+from sard.telemetry.motion import earth_from_vehicle_frame, turn_rate_dps, velocity_ne
 
 Quat = tuple[float, float, float, float]
 T = TypeVar("T")
 
 MIN_FIX_3D = 3
 """MAVLink GPS_FIX_TYPE_3D_FIX: the least fix a geolocation may use."""
+MOTION_SPAN_S = 0.25
+"""Velocity and turn rate at ``t`` are measured over the samples within ±this of ``t``."""
 
 
 class PoseUnavailable(RuntimeFailure):
@@ -53,6 +62,13 @@ class GpsSample:
     fix_type: int
     """MAVLink GPS_FIX_TYPE: 0 no GPS, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed."""
     satellites: int
+
+
+@dataclass(frozen=True, slots=True)
+class GimbalSample:
+    q: Quat
+    """Camera → NED (earth frame), or → the heading-aligned frame when ``vehicle_frame``."""
+    vehicle_frame: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +101,10 @@ class Pose:
     satellites: int
     age_s: float
     """Largest distance in time between ``t`` and the nearest sample used (s)."""
+    velocity_ne: tuple[float, float] = (0.0, 0.0)
+    """Ground velocity north, east (m/s) around ``t``: the timing term of a fix's uncertainty."""
+    turn_rate_dps: float = 0.0
+    """The camera's rotation rate about down (deg/s) around ``t``: ditto."""
 
 
 # --------------------------------------------------------------------------- math
@@ -153,6 +173,12 @@ def valid_position(s: PositionSample) -> bool:
     )
 
 
+def _lerp_gimbal(a: GimbalSample, b: GimbalSample, k: float) -> GimbalSample:
+    if a.vehicle_frame != b.vehicle_frame:  # the gimbal switched frame (yaw lock toggled)
+        return a if k < 0.5 else b
+    return GimbalSample(slerp(a.q, b.q, k), a.vehicle_frame)
+
+
 def _lerp_position(a: PositionSample, b: PositionSample, k: float) -> PositionSample:
     dlon = (b.lon_deg - a.lon_deg + 540.0) % 360.0 - 180.0  # across the antimeridian
     lon = (a.lon_deg + k * dlon + 540.0) % 360.0 - 180.0
@@ -196,6 +222,13 @@ class Series(Generic[T]):
 
     def latest(self) -> tuple[float, T] | None:
         return (self._t[-1], self._v[-1]) if self._t else None
+
+    def span(self, t: float, half_s: float) -> tuple[float, float] | None:
+        """``[t − half_s, t + half_s]`` clipped to the samples held; None when that is empty."""
+        if not self._t:
+            return None
+        a, b = max(t - half_s, self._t[0]), min(t + half_s, self._t[-1])
+        return (a, b) if b > a else None
 
     def rate_hz(self, now: float, window_s: float = 2.0) -> float:
         """Samples per second over the last ``window_s``."""
@@ -258,7 +291,7 @@ class PoseBuffer:
         self.min_fix_type = min_fix_type
         self.position: Series[PositionSample] = Series("position", horizon_s)
         self.attitude: Series[Quat] = Series("attitude", horizon_s)
-        self.gimbal: Series[Quat] = Series("gimbal", horizon_s)
+        self.gimbal: Series[GimbalSample] = Series("gimbal", horizon_s)
         self.gps: Series[GpsSample] = Series("gps", horizon_s)
 
     def add_position(self, t: float, s: PositionSample) -> bool:
@@ -272,8 +305,14 @@ class PoseBuffer:
     def add_attitude(self, t: float, q: Quat) -> bool:
         return self._add_quat(self.attitude, t, q)
 
-    def add_gimbal(self, t: float, q: Quat) -> bool:
-        return self._add_quat(self.gimbal, t, q)
+    def add_gimbal(self, t: float, q: Quat, *, vehicle_frame: bool = False) -> bool:
+        """Append a gimbal attitude in the earth frame, or relative to the vehicle's heading."""
+        unit = normalize(q)
+        if unit is None:
+            self.gimbal.reject()
+            return False
+        self.gimbal.append(t, GimbalSample(unit, vehicle_frame))
+        return True
 
     def add_gps(self, t: float, s: GpsSample) -> None:
         self.gps.append(t, s)
@@ -306,7 +345,7 @@ class PoseBuffer:
         gq: Quat | None = None
         age_g = 0.0
         if self.require_gimbal or len(self.gimbal):
-            gq, age_g = self.gimbal.around(t, self.staleness_s, slerp)
+            gq, age_g = self._gimbal_at(t, q)
         yaw, pitch, roll = euler_deg(q)
         g_yaw = g_pitch = g_roll = None
         if gq is not None:
@@ -328,4 +367,38 @@ class PoseBuffer:
             fix_type=gps[1].fix_type,
             satellites=gps[1].satellites,
             age_s=max(age_p, age_q, age_g),
+            velocity_ne=self._velocity(t),
+            turn_rate_dps=self._turn_rate(t, gq is not None),
         )
+
+    def _gimbal_at(self, t: float, q: Quat) -> tuple[Quat, float]:
+        """The gimbal at ``t`` in the earth frame: a vehicle-frame one composed with the
+        vehicle's attitude ``q`` at the same ``t``."""
+        g, age = self.gimbal.around(t, self.staleness_s, _lerp_gimbal)
+        return (earth_from_vehicle_frame(q, g.q) if g.vehicle_frame else g.q), age
+
+    def _velocity(self, t: float) -> tuple[float, float]:
+        span = self.position.span(t, MOTION_SPAN_S)
+        if span is None:
+            return 0.0, 0.0
+        try:
+            a, _ = self.position.around(span[0], self.staleness_s, _lerp_position)
+            b, _ = self.position.around(span[1], self.staleness_s, _lerp_position)
+        except PoseUnavailable:
+            return 0.0, 0.0
+        return velocity_ne(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg, span[1] - span[0])
+
+    def _turn_rate(self, t: float, gimbal: bool) -> float:
+        """How fast the camera turns about down: the gimbal's earth-frame attitude where there
+        is one, else the vehicle's."""
+        span = (self.gimbal if gimbal else self.attitude).span(t, MOTION_SPAN_S)
+        if span is None:
+            return 0.0
+        try:
+            ends = []
+            for at in span:
+                q, _ = self.attitude.around(at, self.staleness_s, slerp)
+                ends.append(self._gimbal_at(at, q)[0] if gimbal else q)
+        except PoseUnavailable:
+            return 0.0
+        return turn_rate_dps(ends[0], ends[1], span[1] - span[0])

@@ -2,9 +2,12 @@
 
 One hub owns one ``Mavsdk`` instance. ``run()`` (a named task in the service's TaskGroup, or
 ``async with TelemetryHub(cfg) as hub``) connects, waits for the first autopilot, and then runs
-one small task per MAVSDK stream whose only job is to stamp each sample with `time.monotonic()`
-and append it to the ring buffer (`sard.telemetry.buffer`). MAVSDK's asyncio generators feed
-**unbounded** queues from its own threads, so these tasks must never wait on anything else.
+one small task per MAVSDK stream whose only job is to stamp each sample and append it to the
+ring buffer (`sard.telemetry.buffer`). The pose messages come raw through MavlinkDirect and are
+stamped with their sender's ``time_boot_ms`` mapped to `time.monotonic()` (`sard.telemetry.raw`,
+`sard.telemetry.clock`); the rest (GPS fix, home, armed, mode…) through the Telemetry plugin,
+stamped on arrival. MAVSDK's asyncio generators feed **unbounded** queues from its own threads,
+so these tasks must never wait on anything else.
 
 Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
@@ -32,7 +35,6 @@ from mavsdk.asyncio import (
     MavsdkConnectionError,
     System,
 )
-from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
@@ -44,9 +46,9 @@ from sard.telemetry.buffer import (
     PoseBuffer,
     PositionSample,
     Series,
-    quat_from_euler_deg,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
+from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, StreamState
 from sard.telemetry.streams import StreamKeeper, wanted_streams
@@ -57,9 +59,6 @@ R = TypeVar("R")
 
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
-QUATERNION_GAP_S = 1.0
-"""With no ATTITUDE_QUATERNION this long, ATTITUDE feeds the pose's attitude: ArduPilot streams
-the quaternion only by SET_MESSAGE_INTERVAL, and MAVSDK derives none from ATTITUDE."""
 STREAM_GRACE_S = 1.2
 """After a (re)connection, watch what streams unasked this long before asking for anything:
 a stream already faster than sard needs (PX4 onboard) is left alone."""
@@ -90,7 +89,7 @@ class TelemetryHub:
         self._armed_evt = asyncio.Event()
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
-        self._quaternion_at = -math.inf
+        self.feed = PoseFeed(self.buffer, Stamper(config.timestamps), config.gimbal_id)
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
@@ -294,7 +293,6 @@ class TelemetryHub:
 
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
-        gimbal = GimbalAsync(system)
         direct = MavlinkDirectAsync(system)
         try:
             async with asyncio.TaskGroup() as tg:
@@ -302,9 +300,9 @@ class TelemetryHub:
                 tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
                 streams = [
-                    ("position", tel.subscribe_position(), self._on_position),
-                    ("attitude", tel.subscribe_attitude_quaternion(), self._on_attitude),
-                    ("gimbal", gimbal.subscribe_attitude(), self._on_gimbal),
+                    (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF
+                ]
+                streams += [
                     ("gps", tel.subscribe_gps_info(), self._on_gps),
                     ("home", tel.subscribe_home(), self._on_home),
                     ("armed", tel.subscribe_armed(), self._on_armed),
@@ -320,7 +318,6 @@ class TelemetryHub:
                 await self._drain_inflight()
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
-                gimbal.destroy()
                 direct.destroy()
 
     async def _consume(
@@ -377,40 +374,16 @@ class TelemetryHub:
                  connects=self._connects)  # fmt: skip
 
     # ------------------------------------------------------------------ handlers
-    def _on_position(self, t: float, p: Any) -> None:
-        s = PositionSample(
-            float(p.latitude_deg),
-            float(p.longitude_deg),
-            float(p.relative_altitude_m),
-            float(p.absolute_altitude_m),
-        )
-        if not self.buffer.add_position(t, s):
-            log.warning(
-                "telemetry_rejected",
-                stream="position",
-                sample=str(s),
-                total=self.buffer.position.rejected,
-            )
-
-    def _on_attitude(self, t: float, q: Any) -> None:
-        self._quaternion_at = t
-        if not self.buffer.add_attitude(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
-            log.warning(
-                "telemetry_rejected",
-                stream="attitude",
-                sample=str(q),
-                total=self.buffer.attitude.rejected,
-            )
-
-    def _on_gimbal(self, t: float, a: Any) -> None:
-        q = a.quaternion_north
-        if not self.buffer.add_gimbal(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
-            log.warning(
-                "telemetry_rejected",
-                stream="gimbal",
-                sample=str(q),
-                total=self.buffer.gimbal.rejected,
-            )
+    def _on_raw(self, t: float, msg: Any) -> None:
+        """A pose message from MavlinkDirect (`sard.telemetry.raw.PoseFeed`)."""
+        name = str(msg.message_name)
+        raw = parse(name, msg.system_id, msg.component_id, msg.fields_json)
+        if raw is not None and self.feed.take(raw, t):
+            return
+        series = self._series()[SERIES_OF.get(name, "position")]
+        if raw is None:
+            series.reject()  # unreadable JSON; take() counts the corrupt values itself
+        log.warning("telemetry_rejected", stream=series.name, message=name, total=series.rejected)
 
     def _on_gps(self, t: float, g: Any) -> None:
         self.buffer.add_gps(t, GpsSample(int(g.fix_type), int(g.num_satellites)))
@@ -444,8 +417,6 @@ class TelemetryHub:
         value = (float(e.roll_deg), float(e.pitch_deg), float(e.yaw_deg))
         if all(math.isfinite(v) for v in value):
             self._aux["euler"].append(t, value)
-            if t - self._quaternion_at > QUATERNION_GAP_S:  # ATTITUDE alone: REQUEST_DATA_STREAM
-                self.buffer.add_attitude(t, quat_from_euler_deg(value[2], value[1], value[0]))
         else:
             self._aux["euler"].reject()
 
