@@ -8,7 +8,7 @@ reason, never a wild coordinate: ``invalid`` for non-finite or out-of-range inpu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -19,7 +19,13 @@ from sard.geo.camera import intersect_ground, ray_directions
 from sard.geo.frames import ArrayLike, BoolArray, FloatArray, Orientation
 from sard.geo.intrinsics import Intrinsics
 from sard.geo.paper import paper_latlon, paper_offsets
-from sard.geo.uncertainty import NoiseModel, camera_covariance, major_sigma, paper_covariance
+from sard.geo.uncertainty import (
+    NoiseModel,
+    camera_covariance,
+    major_sigma,
+    paper_covariance,
+    timing_covariance,
+)
 
 Method = Literal["camera", "paper"]
 
@@ -63,6 +69,25 @@ class Fixes:
         for code, why in zip(self.status.tolist(), self.reason.tolist(), strict=True):
             out.append(f"invalid: {why}" if code == STATUS_INVALID else STATUS_NAMES[code])
         return out
+
+
+def with_timing(
+    fixes: Fixes, *, velocity_ne: tuple[float, float], turn_rate_dps: float, sigma_t_s: float
+) -> Fixes:
+    """``fixes`` with the frame-time term (`timing_covariance`) added to each good fix's
+    covariance and ``sigma_m``; unchanged when nothing moves or the time is exact."""
+    still = velocity_ne == (0.0, 0.0) and turn_rate_dps == 0.0
+    good = fixes.ok
+    if still or sigma_t_s == 0.0 or not good.any():
+        return fixes
+    cov = fixes.cov.copy()
+    cov[good] += timing_covariance(
+        fixes.north_m[good], fixes.east_m[good],
+        velocity_ne=velocity_ne, turn_rate_dps=turn_rate_dps, sigma_t_s=sigma_t_s,
+    )  # fmt: skip
+    sigma = fixes.sigma_m.copy()
+    sigma[good] = major_sigma(cov[good])
+    return replace(fixes, cov=cov, sigma_m=sigma)
 
 
 def _f64(x: ArrayLike, n: int) -> FloatArray:

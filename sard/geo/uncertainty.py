@@ -6,6 +6,7 @@ axis), height above ground, heading (a turn about down), the camera's pointing a
 (each axis). The fix is a smooth function of them away from the horizon, so its covariance is
 ``J·diag(σ²)·Jᵀ`` with the Jacobian J written out analytically for the ray cast (and by
 central differences for the paper's formula). ``sigma_m`` is the 1-σ of the major axis.
+`timing_covariance` adds what an uncertain frame time costs (speed and turn rate × its σ).
 """
 
 from __future__ import annotations
@@ -134,6 +135,27 @@ def paper_covariance(
         s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,))
         cov += (s**2)[:, None, None] * np.einsum("ni,nj->nij", j, j)
     return cov
+
+
+def timing_covariance(
+    north_m: FloatArray,
+    east_m: FloatArray,
+    *,
+    velocity_ne: tuple[float, float],
+    turn_rate_dps: float,
+    sigma_t_s: float,
+) -> FloatArray:
+    """Covariance (N, 2, 2) of the error a frame-time error of 1-σ ``sigma_t_s`` makes.
+
+    Taking the pose δt away from the exposure moves the camera by ``v·δt`` and turns its
+    footprint about the camera by ``ω·δt``, which moves a fix ``(north, east)`` from the camera
+    by ``ω·δt·(−east, north)``. Both come from the same δt, so the error is ``δt·u`` with
+    ``u = v + ω·(−east, north)`` and the covariance ``σt²·u·uᵀ``: the speed × σt and yaw rate
+    × σt × range of the fix, in quadrature with the other inputs once added to their covariance.
+    """
+    omega = np.deg2rad(turn_rate_dps)
+    u = np.stack([velocity_ne[0] - omega * east_m, velocity_ne[1] + omega * north_m], axis=-1)
+    return sigma_t_s**2 * np.einsum("ni,nj->nij", u, u)
 
 
 def major_sigma(cov: FloatArray) -> FloatArray:

@@ -293,7 +293,8 @@ class Service:
             seq = frame.seq
             self.metrics.frames.inc()
             self._progress.first_frame = True
-            pose, refusal = self._pose(hub, geolocator, frame.t_capture)
+            exposed = frame.t_capture - cfg.camera.latency_s  # arrival → exposure
+            pose, refusal = self._pose(hub, geolocator, exposed)
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
                     frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg

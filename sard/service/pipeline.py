@@ -16,7 +16,7 @@ from sard.config import SardConfig
 from sard.detect.masks import masked
 from sard.detect.postprocess import Detection
 from sard.geo.engine import Geolocator
-from sard.geo.fix import Fixes
+from sard.geo.fix import Fixes, with_timing
 from sard.geo.frames import Orientation
 from sard.geo.fusion import fuse_fixes
 from sard.geo.intrinsics import Intrinsics
@@ -41,6 +41,10 @@ class CameraPose:
     orientation: Orientation
     heading_deg: float
     alt_amsl_m: float = float("nan")
+    velocity_ne: tuple[float, float] = (0.0, 0.0)
+    """Ground velocity (m/s) and the camera's turn rate about down (deg/s) at ``t``: what an
+    uncertain frame time (``camera.latency_sigma_s``) costs each fix."""
+    turn_rate_dps: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,9 +129,13 @@ class FrameProcessor:
         zoom: float = 1.0,
     ) -> Fixes:
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
-        return self.at_size(width, height, zoom).fix_boxes(
+        fixes = self.at_size(width, height, zoom).fix_boxes(
             pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation
         )
+        return with_timing(
+            fixes, velocity_ne=pose.velocity_ne, turn_rate_dps=pose.turn_rate_dps,
+            sigma_t_s=self._cfg.camera.latency_sigma_s,
+        )  # fmt: skip
 
     def process(
         self,

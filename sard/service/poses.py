@@ -11,9 +11,10 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
     """The camera's pose for geolocation from the vehicle's pose at a frame's capture time.
 
     The height above ground follows ``[geo] datum`` (relative: above home; amsl: minus the
-    terrain). The telemetry's gimbal quaternion is earth-framed with yaw from north
-    (MAVSDK ``quaternion_north``); without a gimbal stream the camera is taken as mounted per
-    ``[camera] gimbal_frame`` looking straight down. Calibration biases are applied.
+    terrain). The telemetry's gimbal quaternion is earth-framed with yaw from north (a
+    vehicle-frame gimbal already composed with the heading at ``pose.t``); without a gimbal
+    stream the camera is taken as mounted per ``[camera] gimbal_frame`` looking straight down.
+    Calibration biases are applied.
     """
     alt = float(
         geolocator.height_above_ground(
@@ -36,4 +37,6 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
         orientation=orientation,
         heading_deg=pose.yaw_deg,
         alt_amsl_m=pose.alt_amsl_m,
+        velocity_ne=pose.velocity_ne,
+        turn_rate_dps=pose.turn_rate_dps,
     )
