@@ -207,8 +207,16 @@ class Series(Generic[T]):
         return len(self._t)
 
     def append(self, t: float, value: T) -> None:
+        """Add a sample; one that arrived out of order (a reordered datagram, stamped with its
+        own time) goes into its place, one older than everything held is rejected."""
         if self._t and t < self._t[-1]:
-            self.rejected += 1
+            if t < self._t[0] or len(self._t) == self._t.maxlen:
+                self.rejected += 1
+                return
+            i = bisect.bisect_right(self._t, t)
+            self._t.insert(i, t)
+            self._v.insert(i, value)
+            self.count += 1
             return
         self._t.append(t)
         self._v.append(value)

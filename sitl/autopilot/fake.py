@@ -61,11 +61,12 @@ async def wait_for(
 class FakeAutopilot:
     """A scripted MAVLink autopilot on its own thread; see the `sitl.autopilot` docstring.
 
-    ``scenario``, ``system_id``, ``mission_int``, ``gimbal``, ``gimbal_frame`` and ``profile``
+    ``scenario``, ``system_id``, ``mission_int``, ``gimbal``, ``gimbal_frame``, ``profile``
     (what streams unasked: ``lab``, everything; ``ardupilot``, nothing until asked;
-    ``px4-onboard``, fast and never slowed) describe the vehicle and are read at construction;
-    the fault hooks and test settings (`drop_fraction`, `fail_mission_download`,
-    `mission_item_delay_s`, `command_results`, `gcs_request_data_stream`) take effect at once.
+    ``px4-onboard``, fast and never slowed) and ``boot_offset_s`` describe the vehicle and are
+    read at construction; the fault hooks and test settings (`drop_fraction`, `link_delay_s`,
+    `link_jitter_s`, `fail_mission_download`, `mission_item_delay_s`, `command_results`,
+    `gcs_request_data_stream`) take effect at once.
     """
 
     def __init__(
@@ -78,9 +79,10 @@ class FakeAutopilot:
         mission_int: bool = True,
         gimbal: bool = True,
         rate_scale: float = 1.0,
-        gimbal_frame: Literal["earth", "vehicle"] = "earth",
+        gimbal_frame: Literal["earth", "vehicle"] | None = None,
         profile: Profile = "lab",
         withheld: frozenset[int] = frozenset(),
+        boot_offset_s: float = 30.0,
     ) -> None:
         self.scenario = scenario or Scenario()
         self.profile = check_profile(profile, self.scenario.autopilot)
@@ -90,11 +92,15 @@ class FakeAutopilot:
         self.system_id = system_id
         self.mission_int = mission_int
         self.gimbal = gimbal
-        self.gimbal_frame = gimbal_frame
+        self.gimbal_frame = gimbal_frame or ("vehicle" if profile == "ardupilot" else "earth")
         """GIMBAL_DEVICE_ATTITUDE_STATUS yaw: in the earth frame (PX4-style) or relative to the
-        vehicle's heading (``YAW_IN_VEHICLE_FRAME``, ArduPilot-style follow mode)."""
+        vehicle's heading (``YAW_IN_VEHICLE_FRAME``, ArduPilot-style follow mode: the default of
+        the ``ardupilot`` profile)."""
         self.t0 = time.monotonic()
         """`time.monotonic()` at scenario time 0: scenario time = monotonic − t0."""
+        self.boot_offset_s = boot_offset_s
+        """The autopilot booted this long before scenario time 0: its ``time_boot_ms`` is
+        (monotonic − t0 + boot_offset_s) × 1000, on no clock sard knows (until a `reboot`)."""
         self.reboots = 0
         mav = mav2.MAVLink(None, srcSystem=system_id, srcComponent=1)
         mav.robust_parsing = True
@@ -111,9 +117,10 @@ class FakeAutopilot:
             self._faults,
             t0=self.t0,
             gimbal=gimbal,
-            gimbal_frame=gimbal_frame,
+            gimbal_frame=self.gimbal_frame,
             mission_int=mission_int,
         )
+        self._telemetry.boot = self.t0 - boot_offset_s
         self._texts = StatusTextLog()
         self._mission = MissionServer(mav, self._link.send)
         self._commands = CommandServer(
@@ -207,6 +214,24 @@ class FakeAutopilot:
     @drop_fraction.setter
     def drop_fraction(self, fraction: float) -> None:
         self._faults.drop_fraction = fraction
+
+    @property
+    def link_delay_s(self) -> float:
+        """Transport delay of every message the fake sends (s)."""
+        return self._link.delay_s
+
+    @link_delay_s.setter
+    def link_delay_s(self, delay_s: float) -> None:
+        self._link.delay_s = delay_s
+
+    @property
+    def link_jitter_s(self) -> float:
+        """Up to this much more delay per message, uniformly drawn, order kept (s)."""
+        return self._link.jitter_s
+
+    @link_jitter_s.setter
+    def link_jitter_s(self, jitter_s: float) -> None:
+        self._link.jitter_s = jitter_s
 
     def pause_heartbeats(self, seconds: float) -> None:
         """Send no HEARTBEAT for ``seconds`` (everything else keeps flowing)."""
@@ -323,6 +348,8 @@ class FakeAutopilot:
             try:
                 self._tick(now)
                 next_due = self._schedule.next_due(default=now + IDLE_POLL_S)
+                held = self._link.next_held()
+                next_due = next_due if held is None else min(next_due, held)
                 timeout = max(0.0, next_due - time.monotonic())
                 if self._link.wait(min(timeout, IDLE_POLL_S)):
                     for msg, at in self._link.receive():
@@ -339,6 +366,7 @@ class FakeAutopilot:
     def _tick(self, now: float) -> None:
         """Close stale texts, move the mission transfers on, send every stream now due."""
         with self._lock:
+            self._link.flush(now)
             self._texts.flush(now)
             self._mission.tick(now)
             pose = pose_at_time(self.scenario, now - self.t0)

@@ -2,12 +2,15 @@
 
 Everything that crosses the wire goes through `Link`, so this is the one place that numbers
 frames (a sequence counter per component, as a real autopilot keeps), drops them for the
-`faults` (both directions) and counts what was sent, lost and received: the truth a test
-compares sard's loss figures against.
+`faults` (both directions), holds them back for a transport delay and jitter (`delay_s`,
+`jitter_s`: what sard's clock model must see through) and counts what was sent, lost and
+received: the truth a test compares sard's loss figures against.
 """
 
 from __future__ import annotations
 
+import heapq
+import random
 import select
 import socket
 import time
@@ -64,6 +67,13 @@ class Link:
         self.dropped = 0
         """Messages lost "in the air" (drop_fraction, black-hole, silence): the truth for loss."""
         self.received = 0
+        self.delay_s = 0.0
+        """Every message sent waits this long "in the air" (a radio, a router, a serial queue)."""
+        self.jitter_s = 0.0
+        """…plus a uniform 0…jitter_s more, drawn per message: a late one may be overtaken, as
+        over a radio modem or a busy router; the receiver sees both the spread and the order."""
+        self._held: list[tuple[float, int, bytes]] = []
+        self._rng = random.Random(1)
 
     def open(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -84,6 +94,7 @@ class Link:
     def reopen(self) -> None:
         """A rebooted autopilot: the old socket goes, a new one sends from a new port."""
         old, self._sock = self._sock, None
+        self._held.clear()
         if old is not None:
             old.close()
         self.open()
@@ -109,6 +120,25 @@ class Link:
         self._mav.srcComponent = src_comp
         self._mav.seq = seq
         data = msg.pack(self._mav)
+        if self.delay_s > 0 or self.jitter_s > 0 or self._held:
+            at = now + self.delay_s + self._rng.uniform(0.0, self.jitter_s)
+            heapq.heappush(self._held, (at, self.sent + len(self._held), data))
+            return
+        self._sendto(data)
+
+    def flush(self, now: float) -> None:
+        """Send the delayed messages due by ``now``."""
+        while self._held and self._held[0][0] <= now:
+            self._sendto(heapq.heappop(self._held)[2])
+
+    def next_held(self) -> float | None:
+        """When the next delayed message is due (None: none held)."""
+        return self._held[0][0] if self._held else None
+
+    def _sendto(self, data: bytes) -> None:
+        sock, peer = self._sock, self._peer
+        if sock is None or peer is None:
+            return
         try:
             sock.sendto(data, peer)
             self.sent += 1
