@@ -41,6 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--record", type=Path, help="write what was received as JSON at exit")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
     parser.add_argument("--drop", type=float, default=0.0, help="fraction of packets to drop")
+    parser.add_argument("--delay", type=float, default=0.0, help="hold each message S s back")
+    parser.add_argument(
+        "--jitter", type=float, default=0.0, help="and up to S s more, drawn per message"
+    )
     parser.add_argument("--system-id", type=int, default=1)
     parser.add_argument(
         "--profile",
@@ -62,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"{PROG}: error: {err}\n")
         return 2
     fake.drop_fraction = args.drop
+    fake.link_delay_s, fake.link_jitter_s = max(0.0, args.delay), max(0.0, args.jitter)
     done = threading.Event()
     previous = {
         sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)
