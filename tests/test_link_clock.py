@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from typing import Literal
 
 from hypothesis import given
 from hypothesis import strategies as st
@@ -136,8 +137,9 @@ def test_a_vehicle_frame_gimbal_takes_the_heading_at_its_own_time_through_a_dela
     """A 90°/s turn; every message is 0.3 s late, one by only 0.01 s. With the autopilot's time
     the camera's bearing at t is heading(t) + 20°; stamped on arrival it lags by 27°."""
     results = {}
-    for mode in ("autopilot", "arrival"):
-        feed = PoseFeed(PoseBuffer(require_gimbal=True), Stamper(mode), None)  # type: ignore[arg-type]
+    modes: tuple[Literal["autopilot", "arrival"], ...] = ("autopilot", "arrival")
+    for mode in modes:
+        feed = PoseFeed(PoseBuffer(require_gimbal=True), Stamper(mode), None)
         for i in range(40):
             boot_ms = 10_000 + i * 50
             t = 500.0 + i * 0.05  # the true monotonic time of the sample

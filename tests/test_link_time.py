@@ -8,7 +8,8 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import AsyncIterator
+from collections.abc import Iterator
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ SAMPLES = 25
 
 
 @pytest.fixture(name="fake")
-def fake_() -> AsyncIterator[FakeAutopilot]:
+def fake_() -> Iterator[FakeAutopilot]:
     url = f"udpout://127.0.0.1:{free_udp_port()}"
     with FakeAutopilot(url, scenario=TURN, profile="ardupilot", boot_offset_s=412.0) as fake:
         fake.link_delay_s, fake.link_jitter_s = DELAY_S, JITTER_S
@@ -60,7 +61,9 @@ def _error_m(geo: Geolocator, hub: TelemetryHub, fake: FakeAutopilot, t: float) 
     return float(np.mean(np.hypot(north, east)))
 
 
-async def _measure(fake: FakeAutopilot, timestamps: str) -> tuple[float, float, float]:
+async def _measure(
+    fake: FakeAutopilot, timestamps: Literal["autopilot", "arrival"]
+) -> tuple[float, float, float]:
     """(mean, max fix error in m, turn rate in deg/s) over `SAMPLES` moments 0.1 s apart."""
     cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{fake.port}", timestamps=timestamps)
     geo = Geolocator.from_config(SardConfig().geo, SardConfig().camera)
@@ -82,8 +85,13 @@ async def _measure(fake: FakeAutopilot, timestamps: str) -> tuple[float, float, 
             except PoseUnavailable:
                 pass
             await asyncio.sleep(0.1)
-        clocks = hub.feed.stamper.clocks
-        assert (len(clocks) == 1) == (timestamps == "autopilot")
+        clocks = hub.state().clocks
+        if timestamps == "autopilot":  # the fake booted 412 s before its scenario
+            assert list(clocks) == ["1/1"]
+            assert abs(clocks["1/1"] - (fake.t0 - 412.0)) < DELAY_S + 0.05
+        else:
+            assert clocks == {}
+        assert hub.state().unaligned == 0
     assert len(errors) >= SAMPLES - 3
     return float(np.mean(errors)), float(np.max(errors)), float(np.median(rates))
 

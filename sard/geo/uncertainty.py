@@ -155,7 +155,8 @@ def timing_covariance(
     """
     omega = np.deg2rad(turn_rate_dps)
     u = np.stack([velocity_ne[0] - omega * east_m, velocity_ne[1] + omega * north_m], axis=-1)
-    return sigma_t_s**2 * np.einsum("ni,nj->nij", u, u)
+    cov: FloatArray = sigma_t_s**2 * np.einsum("ni,nj->nij", u, u)
+    return cov
 
 
 def major_sigma(cov: FloatArray) -> FloatArray:

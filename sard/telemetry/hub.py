@@ -174,6 +174,12 @@ class TelemetryHub:
             heading_deg=None if heading is None else float(heading[1]),
             loss=None if self.loss is None else self.loss.stats(),
             socket=None if self._link is None else self._link.counters(),
+            clocks={
+                f"{s}/{c}": off
+                for (s, c), k in self.feed.stamper.clocks.items()
+                if (off := k.offset_s) is not None
+            },
+            unaligned=self.feed.stamper.unaligned,
         )
 
     def euler_deg(self) -> tuple[float, float, float] | None:

@@ -152,7 +152,6 @@ class Stamper:
     def __init__(self, mode: Literal["autopilot", "arrival"] = "autopilot") -> None:
         self.mode = mode
         self.clocks: dict[Source, BootClock] = {}
-        self.aligned = 0
         self.unaligned = 0
         """Samples stamped on arrival for want of a ``time_boot_ms`` (in ``autopilot`` mode)."""
 
@@ -169,7 +168,6 @@ class Stamper:
                 self.unaligned += 1
                 return arrival
             clock = self.clocks[raw.source] = BootClock()
-        self.aligned += 1
         return clock.observe(boot_ms, arrival)
 
 

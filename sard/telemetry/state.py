@@ -3,7 +3,7 @@ metrics and the CLI, and the error a command on a down link raises."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from sard.errors import RuntimeFailure
@@ -52,6 +52,11 @@ class LinkState:
     """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
     stale: tuple[str, ...] = ()
     """The pose streams that are not arriving (none when `fresh`)."""
+    clocks: dict[str, float] = field(default_factory=dict)
+    """Each sender's clock offset, ``"SYS/COMP"`` → monotonic − ``time_boot_ms`` (s, least
+    delay included; `sard.telemetry.clock`); empty with ``timestamps = "arrival"``."""
+    unaligned: int = 0
+    """Pose samples stamped on arrival for want of a ``time_boot_ms``."""
 
     @property
     def healthy(self) -> bool:
