@@ -6,6 +6,7 @@ import json
 import math
 from typing import Literal
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -109,6 +110,17 @@ def test_unreadable_messages_are_refused() -> None:
     assert not feed.take(_raw("GLOBAL_POSITION_INT", lat="x"), 1.0)
     assert not feed.take(_raw("GIMBAL_DEVICE_ATTITUDE_STATUS", q=[1, 0], flags=0), 1.0)
     assert feed.buffer.position.rejected == 1 and feed.buffer.gimbal.rejected == 1
+
+
+def test_a_clock_that_stands_still_falls_back_to_arrival_stamps() -> None:
+    """A gimbal that always reports time_boot_ms 0 would map every sample to the first one's
+    arrival: beyond a second behind, its samples are stamped on arrival, counted."""
+    stamper = Stamper()
+    raw = _raw("GIMBAL_DEVICE_ATTITUDE_STATUS", comp=154, q=[1, 0, 0, 0], flags=64,
+               time_boot_ms=0)  # fmt: skip
+    stamps = [stamper.stamp(raw, 100.0 + 0.1 * i) for i in range(30)]
+    assert stamps[5] == 100.0  # still believed: 0.5 s behind could be a late link
+    assert stamps[-1] == pytest.approx(102.9) and stamper.unaligned == 19
 
 
 def _gimbal(t_ms: int, device: int, yaw_rel_deg: float) -> Raw:

@@ -62,6 +62,8 @@ async def test_reboot_from_new_source_port_resumes(hub: TelemetryHub, fake: Fake
     # the rebooted autopilot forgot the quaternion rate: the hub asks again, streams resume
     await wait_for(lambda: hub.state().healthy, 6.0, "streams after reboot")
     await wait_for(lambda: _pose_now(hub), 1.0, "a pose after reboot", retry_on=(PoseUnavailable,))
+    # time_boot_ms started again from 0: the autopilot's clock was taken afresh, not bridged
+    assert hub.feed.stamper.clocks[(1, 1)].reboots == 1
     await wait_for(
         lambda: sum(1 for c in fake.commands if c.command == 511) > interval_requests,
         3.0,

@@ -81,7 +81,11 @@ async def _measure(
             t = time.monotonic() - 0.6  # inside the buffer in both modes
             try:
                 errors.append(_error_m(geo, hub, fake, t))
-                rates.append(hub.pose_at(t).turn_rate_dps)
+                pose = hub.pose_at(t)
+                rates.append(pose.turn_rate_dps)
+                if timestamps == "autopilot":  # (on arrival stamps the jitter spoils it)
+                    speed = math.hypot(*pose.velocity_ne)
+                    assert speed == pytest.approx(TURN.flight.speed_m_s, rel=0.1)
             except PoseUnavailable:
                 pass
             await asyncio.sleep(0.1)

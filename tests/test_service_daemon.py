@@ -17,11 +17,13 @@ from sard.config import SardConfig, parse_config
 from sard.errors import RuntimeFailure
 from sard.health import Check, Notifier
 from sard.service.daemon import Service
+from sard.service.pipeline import FrameOutcome
 from sitl.autopilot import FakeAutopilot, free_udp_port
 from sitl.scenario import Flight, Scenario
 
 pytestmark = pytest.mark.e2e
 
+LATENCY_S = 0.25
 HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=20.0))
 
 
@@ -54,6 +56,7 @@ def daemon_config(port: int, frames: Path, model: str, state: Path) -> SardConfi
                 "loop": True,
                 "width": 320,
                 "height": 240,
+                "latency_s": LATENCY_S,
             },
             "detect": {"model": model, "tiling": "off", "input_size": 320},
             "telemetry": {"connect": f"udpin://127.0.0.1:{port}"},
@@ -76,6 +79,7 @@ async def test_ready_health_watchdog_and_graceful_stop(
     cfg = daemon_config(port, frames_dir, model, tmp_path / "state")
     notifier = Notifier(notify_socket.getsockname(), watchdog_usec=1_000_000)
     service = Service(cfg, notifier=notifier)
+    service.outcomes = outcomes = asyncio.Queue[FrameOutcome](64)
     with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=HOVER):
         task = asyncio.create_task(service.run(), name="service under test")
         try:
@@ -102,6 +106,11 @@ async def test_ready_health_watchdog_and_graceful_stop(
             assert service.metrics.value("sard_detect_seconds_count") > 0
             assert 'sard_detect_frames_total{decision="off"}' in text
             assert "sard_inference_seconds" not in text and "sard_tiles_per_frame" not in text
+            # the pose is the one at the frame's exposure: its arrival − camera.latency_s
+            posed = None
+            while posed is None or posed.pose is None:
+                posed = await asyncio.wait_for(outcomes.get(), 5.0)
+            assert posed.pose.t == pytest.approx(posed.t - LATENCY_S)
         finally:
             service.stop()
             await asyncio.wait_for(task, timeout=10)

@@ -145,15 +145,22 @@ def mount_orientation(raw: Raw) -> GimbalReport | None:
     return GimbalReport(raw.source[1], quat_from_euler_deg(v[2], v[1], v[0]), "vehicle")
 
 
+MAX_LAG_S = 1.0
+"""A mapped time further than this before its arrival is not believed: a sender whose clock
+stands still or creeps (``time_boot_ms`` always 0, a broken proxy) would map ever further back."""
+
+
 class Stamper:
     """Each sender's `BootClock`; `stamp` gives a sample's time on the monotonic clock (its own
-    ``time_boot_ms`` mapped, or the arrival with ``timestamps = "arrival"`` or no boot time)."""
+    ``time_boot_ms`` mapped, or the arrival with ``timestamps = "arrival"``, without a boot time,
+    or when the mapping puts it more than `MAX_LAG_S` before its arrival)."""
 
     def __init__(self, mode: Literal["autopilot", "arrival"] = "autopilot") -> None:
         self.mode = mode
         self.clocks: dict[Source, BootClock] = {}
         self.unaligned = 0
-        """Samples stamped on arrival for want of a ``time_boot_ms`` (in ``autopilot`` mode)."""
+        """Samples stamped on arrival for want of a believable ``time_boot_ms`` (in
+        ``autopilot`` mode)."""
 
     def stamp(self, raw: Raw, arrival: float) -> float:
         boot_ms = raw.boot_ms
@@ -168,7 +175,11 @@ class Stamper:
                 self.unaligned += 1
                 return arrival
             clock = self.clocks[raw.source] = BootClock()
-        return clock.observe(boot_ms, arrival)
+        mapped = clock.observe(boot_ms, arrival)
+        if arrival - mapped > MAX_LAG_S:
+            self.unaligned += 1
+            return arrival
+        return mapped
 
 
 SERIES_OF = {
