@@ -13,6 +13,7 @@ from typing import Literal
 
 import numpy as np
 import pytest
+from link_support import pose_refused
 
 from sard.config import SardConfig
 from sard.config.link import TelemetryConfig
@@ -112,3 +113,45 @@ async def test_the_fix_is_better_with_the_autopilots_time_in_a_turn_over_a_late_
     assert 25.0 < rate < 33.0, numbers  # the orbit's 28.6°/s, measured by the pose
     assert aligned < 0.4 * arrival, numbers
     assert aligned < 0.6, numbers
+
+
+@pytest.fixture(name="fake_v1")
+def fake_v1_() -> Iterator[FakeAutopilot]:
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=TURN,
+                       gimbal_v1=True) as fake:  # fmt: skip
+        yield fake
+
+
+def _hub_for(fake: FakeAutopilot, gimbal_id: int | None) -> TelemetryHub:
+    return TelemetryHub(
+        TelemetryConfig(connect=f"udpin://127.0.0.1:{fake.port}", gimbal_id=gimbal_id)
+    )
+
+
+async def test_a_gimbal_v1_setup_reports_through_mount_orientation(fake_v1: FakeAutopilot) -> None:
+    """PX4's old vmount sends MOUNT_ORIENTATION (yaw from the nose) and no gimbal v2 message:
+    the pose's gimbal comes from it, composed with the heading at the sample's time."""
+    async with _hub_for(fake_v1, None) as hub:
+        await hub.wait_connected(timeout_s=8.0)
+        await wait_for(
+            lambda: hub.pose_at(time.monotonic() - 0.3).age_s < 0.06,  # between two samples
+            8.0,
+            "an interpolated pose",
+            retry_on=(PoseUnavailable,),
+        )
+        t = time.monotonic() - 0.3
+        pose, truth = hub.pose_at(t), fake_v1.true_pose(t)
+        assert hub.feed.gimbal_id == 1 and not hub.feed.gimbal_v2  # the autopilot's component
+        assert pose.gimbal_yaw_deg is not None and pose.gimbal_pitch_deg is not None
+        assert abs((pose.gimbal_yaw_deg - truth.gimbal_yaw_deg + 180) % 360 - 180) < 2.0
+        assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
+    await asyncio.get_running_loop().shutdown_default_executor()
+
+
+async def test_a_configured_gimbal_id_ignores_the_others(fake_v1: FakeAutopilot) -> None:
+    async with _hub_for(fake_v1, 7) as hub:
+        await hub.wait_connected(timeout_s=8.0)
+        await wait_for(lambda: hub.feed.ignored > 10, 8.0, "gimbal reports of gimbal 1")
+        await wait_for(lambda: pose_refused(hub, "gimbal"), 5.0, "a pose refused for the gimbal")
+        assert hub.state().streams["gimbal"].count == 0
+    await asyncio.get_running_loop().shutdown_default_executor()

@@ -63,7 +63,8 @@ class FakeAutopilot:
 
     ``scenario``, ``system_id``, ``mission_int``, ``gimbal``, ``gimbal_frame``, ``profile``
     (what streams unasked: ``lab``, everything; ``ardupilot``, nothing until asked;
-    ``px4-onboard``, fast and never slowed) and ``boot_offset_s`` describe the vehicle and are
+    ``px4-onboard``, fast and never slowed), ``boot_offset_s`` and ``gimbal_v1`` (the gimbal as
+    MOUNT_ORIENTATION, protocol v1, instead of v2's messages) describe the vehicle and are
     read at construction; the fault hooks and test settings (`drop_fraction`, `link_delay_s`,
     `link_jitter_s`, `fail_mission_download`, `mission_item_delay_s`, `command_results`,
     `gcs_request_data_stream`) take effect at once.
@@ -83,6 +84,7 @@ class FakeAutopilot:
         profile: Profile = "lab",
         withheld: frozenset[int] = frozenset(),
         boot_offset_s: float = 30.0,
+        gimbal_v1: bool = False,
     ) -> None:
         self.scenario = scenario or Scenario()
         self.profile = check_profile(profile, self.scenario.autopilot)
@@ -119,6 +121,7 @@ class FakeAutopilot:
             gimbal=gimbal,
             gimbal_frame=self.gimbal_frame,
             mission_int=mission_int,
+            gimbal_v1=gimbal_v1,
         )
         self._telemetry.boot = self.t0 - boot_offset_s
         self._texts = StatusTextLog()

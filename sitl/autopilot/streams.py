@@ -38,6 +38,7 @@ STREAMS: dict[int, tuple[str, float, float]] = {
         10.0,
         10.0,
     ),
+    mav2.MAVLINK_MSG_ID_MOUNT_ORIENTATION: ("mount_orientation", 10.0, 10.0),
 }
 
 CAPABILITIES = (
@@ -172,6 +173,7 @@ class Telemetry:
         gimbal: bool,
         gimbal_frame: Literal["earth", "vehicle"],
         mission_int: bool,
+        gimbal_v1: bool = False,
     ) -> None:
         self._mav = mav
         self._scenario = scenario
@@ -180,6 +182,7 @@ class Telemetry:
         self._gimbal = gimbal
         self._gimbal_frame = gimbal_frame
         self._mission_int = mission_int
+        self._gimbal_v1 = gimbal_v1
         self.boot = t0
         """When the autopilot (last) booted: ``time_boot_ms`` counts from here."""
         self._encoders: dict[int, Encoder] = {
@@ -193,6 +196,7 @@ class Telemetry:
             mav2.MAVLINK_MSG_ID_HOME_POSITION: lambda _p, _now: self.home(),
             mav2.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS: self._gimbal_manager_status,
             mav2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS: self._gimbal_device_attitude,
+            mav2.MAVLINK_MSG_ID_MOUNT_ORIENTATION: self._mount_orientation,
         }
 
     def encode(self, msg_id: int, pose: TruePose, now: float) -> Any | None:
@@ -304,7 +308,7 @@ class Telemetry:
         )
 
     def _gimbal_manager_status(self, p: TruePose, now: float) -> Any | None:
-        if not self._gimbal:
+        if not self._gimbal or self._gimbal_v1:
             return None
         return self._mav.gimbal_manager_status_encode(
             self.boot_ms(now), 0, GIMBAL_DEVICE_ID, 0, 0, 0, 0
@@ -313,7 +317,7 @@ class Telemetry:
     def _gimbal_device_attitude(self, p: TruePose, now: float) -> Any | None:
         """Roll/pitch to the horizon; yaw in the earth frame (PX4-style) or relative to the
         heading (``gimbal_frame="vehicle"``, ArduPilot follow mode)."""
-        if not self._gimbal:
+        if not self._gimbal or self._gimbal_v1:
             return None
         delta_yaw = math.radians(((p.gimbal_yaw_deg - p.yaw_deg + 180) % 360) - 180)
         earth = self._gimbal_frame == "earth"
@@ -347,6 +351,17 @@ class Telemetry:
             GIMBAL_DEVICE_ID,
         )
 
+    def _mount_orientation(self, p: TruePose, now: float) -> Any | None:
+        """Gimbal protocol v1 (``gimbal_v1``: PX4's old vmount): degrees, roll/pitch to the
+        horizon, yaw from the nose, ``yaw_absolute`` from north."""
+        if not (self._gimbal and self._gimbal_v1):
+            return None
+        delta_yaw = ((p.gimbal_yaw_deg - p.yaw_deg + 180) % 360) - 180
+        return self._mav.mount_orientation_encode(
+            self.boot_ms(now), p.gimbal_roll_deg, p.gimbal_pitch_deg, delta_yaw,
+            p.gimbal_yaw_deg % 360,
+        )  # fmt: skip
+
     # ------------------------------------------------------------------ on request
     def requested(self, msg_id: int, now: float) -> Any | None:
         """MAV_CMD_REQUEST_MESSAGE's answer, or None for a message this vehicle has not."""
@@ -363,7 +378,8 @@ class Telemetry:
             )
         if msg_id == mav2.MAVLINK_MSG_ID_HOME_POSITION:
             return self.home()
-        if msg_id == mav2.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION and self._gimbal:
+        v2 = self._gimbal and not self._gimbal_v1
+        if msg_id == mav2.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION and v2:
             caps = (
                 mav2.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
                 | mav2.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS
@@ -372,7 +388,7 @@ class Telemetry:
             return m.gimbal_manager_information_encode(
                 boot_ms, caps, GIMBAL_DEVICE_ID, 0.0, 0.0, -math.pi / 2, 0.5, -math.pi, math.pi
             )
-        if msg_id == mav2.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION and self._gimbal:
+        if msg_id == mav2.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION and v2:
             return m.gimbal_device_information_encode(
                 boot_ms,
                 b"sitl",
