@@ -163,3 +163,19 @@ def test_ring_is_pruned_to_its_horizon_and_refuses_time_travel() -> None:
     assert len(buf.gps) == 11 and buf.gps.rate_hz(9.95, window_s=1.0) == pytest.approx(10.0)
     buf.add_gps(5.0, GpsSample(3, 10))
     assert buf.gps.rejected == 1
+
+
+def test_motion_is_measured_also_past_the_newest_sample() -> None:
+    """A frame newer than the newest sample (a late link) still gets the vehicle's velocity
+    and turn rate, from the newest samples: the timing term does not vanish there."""
+    buf = PoseBuffer(require_gimbal=False)
+    for i in range(20):
+        t = i * 0.1
+        buf.add_position(t, PositionSample(47.0 + i * 0.1 * 10 / 111_195, 8.0, 50.0, 500.0))
+        buf.add_attitude(t, quat_from_euler_deg(30.0 * t, 0.0, 0.0))
+        buf.add_gps(t, GpsSample(3, 12))
+    for t in (1.0, 1.9, 2.2):  # inside, at the newest sample, 0.3 s past it
+        pose = buf.pose_at(t)
+        assert pose.velocity_ne[0] == pytest.approx(10.0, rel=0.01)
+        assert pose.velocity_ne[1] == pytest.approx(0.0, abs=1e-6)
+        assert pose.turn_rate_dps == pytest.approx(30.0, rel=0.01)

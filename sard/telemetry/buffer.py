@@ -232,11 +232,14 @@ class Series(Generic[T]):
         return (self._t[-1], self._v[-1]) if self._t else None
 
     def span(self, t: float, half_s: float) -> tuple[float, float] | None:
-        """``[t − half_s, t + half_s]`` clipped to the samples held; None when that is empty."""
-        if not self._t:
+        """``[t − half_s, t + half_s]`` slid into the samples held (``t`` past the newest: the
+        newest ``2·half_s``), shortened to what is held; None with less than two samples."""
+        if len(self._t) < 2:
             return None
-        a, b = max(t - half_s, self._t[0]), min(t + half_s, self._t[-1])
-        return (a, b) if b > a else None
+        first, last = self._t[0], self._t[-1]
+        width = min(2 * half_s, last - first)
+        a = min(max(t - half_s, first), last - width)
+        return (a, a + width) if width > 0 else None
 
     def rate_hz(self, now: float, window_s: float = 2.0) -> float:
         """Samples per second over the last ``window_s``."""
