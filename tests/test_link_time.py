@@ -121,8 +121,8 @@ async def test_the_fix_is_better_with_the_autopilots_time_in_a_turn_over_a_late_
     assert aligned < 0.6, numbers
 
 
-@pytest.fixture(name="fake_v1")
-def fake_v1_() -> Iterator[FakeAutopilot]:
+@pytest.fixture
+def fake_v1() -> Iterator[FakeAutopilot]:
     with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=TURN,
                        gimbal_v1=True) as fake:  # fmt: skip
         yield fake
