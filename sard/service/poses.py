@@ -13,7 +13,8 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
     The height above ground follows ``[geo] datum`` (relative: above home; amsl: minus the
     terrain). ``[camera] mount = "fixed"``: the vehicle's attitude turned by the mount angles
     (`fixed_mount_orientation`). On a gimbal, the telemetry's gimbal quaternion is earth-framed
-    with yaw from north (MAVSDK ``quaternion_north``); without a gimbal stream (only with
+    with yaw from north (a vehicle-frame gimbal already composed with the heading at
+    ``pose.t``); without a gimbal stream (only with
     ``telemetry.require_gimbal = false``) the camera is taken as mounted per
     ``[camera] gimbal_frame`` looking straight down. Calibration biases are applied.
     """
@@ -40,4 +41,6 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
         orientation=orientation,
         heading_deg=pose.yaw_deg,
         alt_amsl_m=pose.alt_amsl_m,
+        velocity_ne=pose.velocity_ne,
+        turn_rate_dps=pose.turn_rate_dps,
     )

@@ -2,9 +2,12 @@
 
 One hub owns one ``Mavsdk`` instance. ``run()`` (a named task in the service's TaskGroup, or
 ``async with TelemetryHub(cfg) as hub``) connects, waits for the first autopilot, and then runs
-one small task per MAVSDK stream whose only job is to stamp each sample with `time.monotonic()`
-and append it to the ring buffer (`sard.telemetry.buffer`). MAVSDK's asyncio generators feed
-**unbounded** queues from its own threads, so these tasks must never wait on anything else.
+one small task per MAVSDK stream whose only job is to stamp each sample and append it to the
+ring buffer (`sard.telemetry.buffer`). The pose messages come raw through MavlinkDirect and are
+stamped with their sender's ``time_boot_ms`` mapped to `time.monotonic()` (`sard.telemetry.raw`,
+`sard.telemetry.clock`); the rest (GPS fix, home, armed, mode…) through the Telemetry plugin,
+stamped on arrival. MAVSDK's asyncio generators feed **unbounded** queues from its own threads,
+so these tasks must never wait on anything else.
 
 Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
@@ -46,9 +49,9 @@ from sard.telemetry.buffer import (
     PoseBuffer,
     PositionSample,
     Series,
-    quat_from_euler_deg,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
+from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, StreamState
 from sard.telemetry.streams import StreamKeeper, wanted_streams
@@ -65,9 +68,6 @@ class _Destroyable(Protocol):
 
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
-QUATERNION_GAP_S = 1.0
-"""With no ATTITUDE_QUATERNION this long, ATTITUDE feeds the pose's attitude: ArduPilot streams
-the quaternion only by SET_MESSAGE_INTERVAL, and MAVSDK derives none from ATTITUDE."""
 STREAM_GRACE_S = 1.2
 """After a (re)connection, watch what streams unasked this long before asking for anything:
 a stream already faster than sard needs (PX4 onboard) is left alone."""
@@ -108,7 +108,7 @@ class TelemetryHub:
         self._armed_evt = asyncio.Event()
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
-        self._quaternion_at = -math.inf
+        self.feed = PoseFeed(self.buffer, Stamper(config.timestamps), config.gimbal_id)
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
@@ -212,6 +212,12 @@ class TelemetryHub:
             heading_deg=None if heading is None else float(heading[1]),
             loss=None if self.loss is None else self.loss.stats(),
             socket=None if self._link is None else self._link.counters(),
+            clocks={
+                f"{s}/{c}": off
+                for (s, c), k in self.feed.stamper.clocks.items()
+                if (off := k.offset_s) is not None
+            },
+            unaligned=self.feed.stamper.unaligned,
         )
 
     def euler_deg(self) -> tuple[float, float, float] | None:
@@ -336,17 +342,17 @@ class TelemetryHub:
 
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
-        gimbal = GimbalAsync(system)
         direct = MavlinkDirectAsync(system)
+        gimbal = GimbalAsync(system)  # its list of gimbal managers only: the mount check
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
                 tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
                 streams = [
-                    ("position", tel.subscribe_position(), self._on_position),
-                    ("attitude", tel.subscribe_attitude_quaternion(), self._on_attitude),
-                    ("gimbal", gimbal.subscribe_attitude(), self._on_gimbal),
+                    (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF
+                ]
+                streams += [
                     ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
                     ("gps", tel.subscribe_gps_info(), self._on_gps),
                     ("home", tel.subscribe_home(), self._on_home),
@@ -363,8 +369,8 @@ class TelemetryHub:
                 await self._drain_inflight()
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
-                gimbal.destroy()
                 direct.destroy()
+                gimbal.destroy()
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
@@ -421,40 +427,16 @@ class TelemetryHub:
                  connects=self._connects)  # fmt: skip
 
     # ------------------------------------------------------------------ handlers
-    def _on_position(self, t: float, p: Any) -> None:
-        s = PositionSample(
-            float(p.latitude_deg),
-            float(p.longitude_deg),
-            float(p.relative_altitude_m),
-            float(p.absolute_altitude_m),
-        )
-        if not self.buffer.add_position(t, s):
-            log.warning(
-                "telemetry_rejected",
-                stream="position",
-                sample=str(s),
-                total=self.buffer.position.rejected,
-            )
-
-    def _on_attitude(self, t: float, q: Any) -> None:
-        self._quaternion_at = t
-        if not self.buffer.add_attitude(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
-            log.warning(
-                "telemetry_rejected",
-                stream="attitude",
-                sample=str(q),
-                total=self.buffer.attitude.rejected,
-            )
-
-    def _on_gimbal(self, t: float, a: Any) -> None:
-        q = a.quaternion_north
-        if not self.buffer.add_gimbal(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
-            log.warning(
-                "telemetry_rejected",
-                stream="gimbal",
-                sample=str(q),
-                total=self.buffer.gimbal.rejected,
-            )
+    def _on_raw(self, t: float, msg: Any) -> None:
+        """A pose message from MavlinkDirect (`sard.telemetry.raw.PoseFeed`)."""
+        name = str(msg.message_name)
+        raw = parse(name, msg.system_id, msg.component_id, msg.fields_json)
+        if raw is not None and self.feed.take(raw, t):
+            return
+        series = self._series()[SERIES_OF.get(name, "position")]
+        if raw is None:
+            series.reject()  # unreadable JSON; take() counts the corrupt values itself
+        log.warning("telemetry_rejected", stream=series.name, message=name, total=series.rejected)
 
     def _on_gimbal_list(self, _t: float, found: Any) -> None:
         """MAVSDK discovers gimbal managers (GIMBAL_MANAGER_INFORMATION) by itself; a fixed mount
@@ -493,8 +475,6 @@ class TelemetryHub:
         value = (float(e.roll_deg), float(e.pitch_deg), float(e.yaw_deg))
         if all(math.isfinite(v) for v in value):
             self._aux["euler"].append(t, value)
-            if t - self._quaternion_at > QUATERNION_GAP_S:  # ATTITUDE alone: REQUEST_DATA_STREAM
-                self.buffer.add_attitude(t, quat_from_euler_deg(value[2], value[1], value[0]))
         else:
             self._aux["euler"].reject()
 
