@@ -131,8 +131,8 @@ async def test_the_daemon_counts_logs_and_reports_disagreeing_fixes() -> None:
     for k, (_true, told, det) in enumerate(_orbit_frames(15.0)):
         image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
         frame = Frame(image, k + 1, told.t, "test")
-        inbox.put_nowait((frame, told, None, DetectResult([det], TilePlan((), True, 1, 1, "off"),
-                                                          0.0, 0.0)))  # fmt: skip
+        found = DetectResult([det], TilePlan((), True, 1, 1, "off"), 0.0, 0.0)
+        inbox.put_nowait((frame, told, None, None, found))  # pose, refusal, drone, result
     with capture_logs() as logs:
         task = asyncio.create_task(service._track(processor, inbox, asyncio.Queue(), None))
         await wait_for(lambda: service.metrics.value("sard_frames_processed_total") == 12, 10,
