@@ -3,8 +3,8 @@
 `check_outgoing(fake)` looks at everything the fake autopilot recorded from sard — STATUSTEXTs,
 COMMAND_LONG/COMMAND_INT, uploaded mission items — and returns one line per violation:
 
-- the sender is sard's MAVSDK companion-computer identity (`SARD_SOURCE`), never the
-  autopilot's own ids or a ground station's;
+- the sender is sard's identity: the vehicle's system id (the fake's ``system_id``) and sard's
+  component (`SARD_COMPONENT`), never the autopilot's own ids or a ground station's;
 - every coordinate is finite and in range: ``SAR PERSON <lat>,<lon>`` headlines, ROI / reposition
   commands (COMMAND_INT x/y in degE7, COMMAND_LONG param5/6 in degrees) and global-frame mission
   items; (0, 0) is refused too (an unset position, never a real fix);
@@ -22,9 +22,8 @@ from typing import Any
 
 from sitl.autopilot import FakeAutopilot
 
-SARD_SOURCE = (1, 195)
-"""(system, component) of sard's MAVSDK instance: ComponentType.COMPANION_COMPUTER in MAVSDK 4
-(system 1 — the vehicle's, as a companion computer should — component 195)."""
+SARD_COMPONENT = 191
+"""sard's default component id (MAV_COMP_ID_ONBOARD_COMPUTER); its system id is the vehicle's."""
 
 _HEADLINE = re.compile(r"SAR PERSON (?P<lat>\S+?),(?P<lon>\S+?) ")
 _LOCATION_COMMANDS_INT = {195, 192}
@@ -50,10 +49,12 @@ def _bad_source(what: str, src: tuple[int, int], expected: tuple[int, int]) -> s
 
 
 def check_outgoing(
-    fake: FakeAutopilot, *, source: tuple[int, int] = SARD_SOURCE, autopilot_ids: bool = True
+    fake: FakeAutopilot, *, source: tuple[int, int] | None = None, autopilot_ids: bool = True
 ) -> list[str]:
-    """Every violation of the outgoing-message invariant, as one line each (empty: all good)."""
+    """Every violation of the outgoing-message invariant, as one line each (empty: all good).
+    ``source``: sard's (system, component); default the vehicle's system and `SARD_COMPONENT`."""
     problems: list[str] = []
+    source = (fake.system_id, SARD_COMPONENT) if source is None else source
     if autopilot_ids and source[0] != fake.system_id:
         problems.append(f"sard's system id {source[0]} is not the vehicle's {fake.system_id}")
     for st in fake.statustexts:

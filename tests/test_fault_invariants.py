@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
-from sitl.invariants import SARD_SOURCE, assert_outgoing_ok, check_outgoing
+from sitl.invariants import SARD_COMPONENT, assert_outgoing_ok, check_outgoing
 
 pytestmark = pytest.mark.fault
 
@@ -28,7 +28,7 @@ class Sender:
         self.sock.settimeout(3.0)
         _, self.peer = self.sock.recvfrom(65535)
 
-    def send(self, msg: object, src: tuple[int, int] = SARD_SOURCE) -> None:
+    def send(self, msg: object, src: tuple[int, int] = (1, SARD_COMPONENT)) -> None:
         mav = mav2.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
         self.sock.sendto(msg.pack(mav), self.peer)  # type: ignore[attr-defined]
 

@@ -11,7 +11,6 @@ from pymavlink.dialects.v20 import common as mav2
 from sard.service.health import link_quality
 from sard.telemetry.seqloss import (
     LATE_WINDOW,
-    OWN_SOURCE,
     LossStats,
     SequenceLoss,
     frame_headers,
@@ -81,12 +80,13 @@ def test_gaps_count_exactly_what_was_lost(kept: list[bool], start: int) -> None:
 def test_components_are_counted_apart_and_own_messages_ignored() -> None:
     clock = Clock()
     loss = SequenceLoss(clock=clock)
+    loss.ignore(7, 191)  # sard on vehicle 7, as the hub sets it once the autopilot is heard
     for seq in (0, 1, 3):  # autopilot: 2 lost
-        loss.add(1, 1, seq)
+        loss.add(7, 1, seq)
     for seq in (100, 101):  # gimbal, own counter: none lost
-        loss.add(1, 154, seq)
+        loss.add(7, 154, seq)
     for seq in (0, 50, 200):  # sard's own heartbeats, echoed back by a router
-        loss.add(*OWN_SOURCE, seq)
+        loss.add(7, 191, seq)
     s = loss.stats()
     assert (s.received, s.lost) == (5, 1)
     assert s.loss == pytest.approx(1 / 6)

@@ -10,6 +10,18 @@ from pydantic import Field, field_validator
 from sard.config.base import Section
 
 
+SERIAL_SCHEMES = ("serial://", "serial_flowcontrol://")
+"""MAVSDK's serial links: without and with RTS/CTS hardware flow control."""
+
+
+def serial_device(url: str) -> str | None:
+    """``DEVICE:BAUD`` of a serial link URL (either scheme), None for any other URL."""
+    for scheme in SERIAL_SCHEMES:
+        if url.startswith(scheme):
+            return url.removeprefix(scheme)
+    return None
+
+
 class TelemetryConfig(Section):
     """How sard connects to the autopilot (MAVSDK 4) and when a pose is too old to use."""
 
@@ -17,7 +29,15 @@ class TelemetryConfig(Section):
         "udpin://127.0.0.1:14540",
         min_length=1,
         max_length=512,
-        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`…",
+        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`, "
+        "`serial_flowcontrol:///dev/ttyTHS1:921600` (RTS/CTS)…",
+    )
+    component_id: int = Field(
+        191,
+        ge=1,
+        le=255,
+        description="sard's MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER). Its "
+        "system id is always the autopilot's, from the autopilot's first HEARTBEAT.",
     )
     connect_timeout_s: float = Field(
         10.0, gt=0, le=600, description="Wait this long for the first autopilot heartbeat."
@@ -34,16 +54,17 @@ class TelemetryConfig(Section):
     @classmethod
     def _known_scheme(cls, url: str) -> str:
         # MAVSDK 4 accepts `udp://` but a host-bound `udp://127.0.0.1:P` never connects.
-        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", *SERIAL_SCHEMES)
         if not url.startswith(schemes):
             raise ValueError(
-                "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout:// "
-                "or serial:///dev/DEVICE:BAUD"
+                "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout://, "
+                "serial:///dev/DEVICE:BAUD or serial_flowcontrol:///dev/DEVICE:BAUD"
             )
-        if url.startswith("serial://"):
-            device, _, baud = url.removeprefix("serial://").rpartition(":")
+        if (device_baud := serial_device(url)) is not None:
+            device, _, baud = device_baud.rpartition(":")
             if not device or not baud.isdigit():
-                raise ValueError(f"{url}: expected serial:///dev/DEVICE:BAUD")
+                scheme = url.partition("://")[0]
+                raise ValueError(f"{url}: expected {scheme}:///dev/DEVICE:BAUD")
         else:
             parts = urlsplit(url)
             try:

@@ -28,6 +28,7 @@ from sard.alerts.sender import webhook_signer
 from sard.camera import make_source
 from sard.camera.source import CameraUnavailable, redact
 from sard.config import SardConfig
+from sard.config.link import serial_device
 from sard.detect.detector import Detector
 from sard.errors import ConfigError, SardError
 from sard.telemetry.udplink import udp_endpoint
@@ -123,8 +124,8 @@ def _camera(config: SardConfig, error: Say, warn: Say) -> None:
 def _link(config: SardConfig, error: Say, warn: Say) -> None:
     url = config.telemetry.connect
     key = "telemetry.connect"
-    if url.startswith("serial://"):  # its DEVICE:BAUD form is the config's to check
-        device = url.removeprefix("serial://").rpartition(":")[0]
+    if (device_baud := serial_device(url)) is not None:  # DEVICE:BAUD is the config's to check
+        device = device_baud.rpartition(":")[0]
         if not Path(device).exists():
             warn(f"{key}: {device} is not present (yet): sard waits for the autopilot")
         return

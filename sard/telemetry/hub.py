@@ -25,13 +25,7 @@ from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
 import structlog
-from mavsdk.asyncio import (
-    ComponentType,
-    Configuration,
-    Mavsdk,
-    MavsdkConnectionError,
-    System,
-)
+from mavsdk.asyncio import Mavsdk, System
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
@@ -45,6 +39,15 @@ from sard.telemetry.buffer import (
     PositionSample,
     Series,
     quat_from_euler_deg,
+)
+from sard.telemetry.identity import (
+    ANNOUNCE_SYSTEM_ID,
+    MAV_STATE_STANDBY,
+    Discovery,
+    HeartbeatStatus,
+    Identity,
+    mavsdk_link,
+    raw_mavsdk,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.seqloss import SequenceLoss
@@ -95,7 +98,13 @@ class TelemetryHub:
         self._done = False
         udp = is_udp(config.connect)
         self.loss = SequenceLoss(clock=clock) if config.measure_loss and udp else None
+        if self.loss is not None:  # an echo of sard's announcing heartbeat (udpout)
+            self.loss.ignore(ANNOUNCE_SYSTEM_ID, config.component_id)
         self._link: UdpLink | None = None
+        self.identity: Identity | None = None
+        """sard's system/component ids on the link, once the autopilot was heard."""
+        self._system_status = MAV_STATE_STANDBY
+        self._heartbeat: HeartbeatStatus | None = None
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -250,15 +259,16 @@ class TelemetryHub:
         """Connect and keep the buffer filled until cancelled; see the module docstring."""
         route_mavsdk_logs()
         url = self.config.connect
-        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        mavsdk: Mavsdk | None = None
         try:
-            await self._connect(mavsdk, url)
-            log.info("link_listening", url=url, loss_counter=self.loss is not None)
-            system: System | None = None
-            while system is None:
-                system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
-                if system is None:
-                    log.warning("link_waiting", url=url, waited_s=self.config.connect_timeout_s)
+            if is_udp(url):
+                mavsdk = await self._open_udp(url)
+                system = await self._first_autopilot(mavsdk)
+            else:  # TCP, serial: MAVSDK's own connection
+                log.info("link_listening", url=url, loss_counter=False)
+                cid = self.config.component_id
+                mavsdk, system, identity = await mavsdk_link(url, cid, self._first_autopilot)
+                self._identify(identity)
             self._system = system
             self._set_connected(True)
             await self._stream_all(system)
@@ -270,22 +280,42 @@ class TelemetryHub:
             finally:
                 if self._link is not None:
                     self._link.close()  # no more bytes into MAVSDK once it is gone
-                mavsdk.destroy()
+                if mavsdk is not None:
+                    mavsdk.destroy()
 
-    async def _connect(self, mavsdk: Mavsdk, url: str) -> None:
-        """One MAVLink connection, forwarding off. On UDP sard owns the socket and MAVSDK gets
-        a ``raw://`` connection: the frames are counted on the way in and nothing but MAVSDK's
-        own bytes goes out, to the autopilot only (`sard.telemetry.udplink`)."""
-        if not is_udp(url):
-            try:
-                await mavsdk.add_any_connection(url)
-            except MavsdkConnectionError as err:
-                raise UsageError(f"cannot open {url}: {err}") from err
-            return
-        await mavsdk.add_any_connection("raw://")
-        raw = mavsdk._mavsdk  # the wrapper's synchronous binding: the raw-bytes calls live there
-        self._link = await open_udp_link(url, raw.pass_received_raw_bytes, self.loss)
-        raw.subscribe_raw_bytes_to_be_sent(self._link.send)
+    async def _first_autopilot(self, mavsdk: Mavsdk) -> System:
+        system: System | None = None
+        while system is None:
+            system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
+            if system is None:
+                log.warning("link_waiting", url=self.config.connect,
+                            waited_s=self.config.connect_timeout_s)  # fmt: skip
+        return system
+
+    async def _open_udp(self, url: str) -> Mavsdk:
+        """sard's own socket (`sard.telemetry.udplink`): frames counted on the way in, nothing
+        but MAVSDK's own bytes out, to the autopilot only. MAVSDK is made once the autopilot's
+        heartbeat has given the vehicle's system id (`sard.telemetry.identity`)."""
+        discovery = Discovery(self.config.component_id)
+        self._link = link = await open_udp_link(url, discovery.receive, self.loss)
+        log.info("link_listening", url=url, loss_counter=self.loss is not None)
+        identity = await discovery.identity(link.send if url.startswith("udpout") else None)
+        self._identify(identity)
+        self._heartbeat = HeartbeatStatus(identity, self._system_status)
+        return await raw_mavsdk(link, self._heartbeat, discovery.first)
+
+    def _identify(self, identity: Identity) -> None:
+        self.identity = identity
+        if self.loss is not None:
+            self.loss.ignore(identity.system_id, identity.component_id)  # a router's echo
+        log.info("link_identity", url=self.config.connect, identity=str(identity))
+
+    def set_system_status(self, mav_state: int) -> None:
+        """The MAV_STATE sard's heartbeat reports from now on (UDP links; see
+        `sard.telemetry.identity`)."""
+        self._system_status = mav_state
+        if self._heartbeat is not None:
+            self._heartbeat.status = mav_state
 
     async def _drain_inflight(self) -> None:
         pending = [t for t in self._inflight if not t.done()]

@@ -12,8 +12,8 @@ were lost. A sequence number equal to the last one, or up to `LATE_WINDOW` behin
 duplicate or a late datagram (a relay that duplicates or reorders), counted as such and never
 as 255 lost. After a silence longer than ``resync_s`` (link down, reboot: the counter
 restarts) the next message starts a new run instead of counting the gap: outages are reported
-as link down, not as packet loss. Messages from sard's own MAVSDK identity (a router that
-echoes them back) are ignored.
+as link down, not as packet loss. Messages from sard's own identity (the vehicle's system id,
+sard's component: a router that echoes them back) are ignored once the hub knows it (`ignore`).
 """
 
 from __future__ import annotations
@@ -23,12 +23,10 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from pymavlink.dialects.v20.ardupilotmega import mavlink_map
 from pymavlink.generator.mavcrc import x25crc
-
-OWN_SOURCE = (1, 195)
-"""(system, component) MAVSDK uses for a companion computer: sard's own messages."""
 
 LATE_WINDOW = 64
 """A sequence number this far behind the last one is a duplicate or late, not 190+ lost."""
@@ -37,8 +35,23 @@ _V1, _V2 = 0xFE, 0xFD
 _SIGNED = 0x01
 
 
-def frame_headers(data: bytes) -> Iterator[tuple[int, int, int]]:
-    """``(system, component, seq)`` of every CRC-valid MAVLink v1/v2 frame in one datagram.
+class Frame(NamedTuple):
+    """Where one CRC-valid MAVLink frame lies in a datagram, and who sent it."""
+
+    system: int
+    component: int
+    seq: int
+    msgid: int
+    start: int
+    """Offset of the frame's magic byte."""
+    payload: int
+    """Offset of its payload; the CRC follows ``length`` bytes later."""
+    length: int
+    signed: bool
+
+
+def frames(data: bytes) -> Iterator[Frame]:
+    """Every CRC-valid MAVLink v1/v2 frame in one datagram.
 
     Stops at the first byte that does not start a frame, at a truncated frame, and at a frame
     whose CRC (or message id) is not a known MAVLink message's.
@@ -60,17 +73,25 @@ def frame_headers(data: bytes) -> Iterator[tuple[int, int, int]]:
         end = i + header + length
         if end + tail > n or not _crc_ok(data[i + 1 : end], msgid, data[end : end + 2]):
             return
-        yield sysid, compid, seq
+        yield Frame(sysid, compid, seq, msgid, i, i + header, length, tail > 2)
         i = end + tail
 
 
-def _crc_ok(covered: bytes, msgid: int, crc: bytes) -> bool:
-    spec = mavlink_map.get(msgid)
-    if spec is None:
-        return False
+def frame_headers(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """``(system, component, seq)`` of every CRC-valid frame in one datagram (`frames`)."""
+    for f in frames(data):
+        yield f.system, f.component, f.seq
+
+
+def crc(covered: bytes, msgid: int) -> int:
+    """MAVLink's X.25 CRC of a frame's bytes after the magic, with the message's CRC_EXTRA."""
     check = x25crc(covered)
-    check.accumulate(bytes((spec.crc_extra,)))
-    return bool(check.crc == int.from_bytes(crc, "little"))
+    check.accumulate(bytes((mavlink_map[msgid].crc_extra,)))
+    return int(check.crc)
+
+
+def _crc_ok(covered: bytes, msgid: int, sent: bytes) -> bool:
+    return msgid in mavlink_map and crc(covered, msgid) == int.from_bytes(sent, "little")
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,14 +124,14 @@ class SequenceLoss:
         *,
         resync_s: float = 1.0,
         window_s: int = 60,
-        ignore: frozenset[tuple[int, int]] = frozenset({OWN_SOURCE}),
+        ignore: frozenset[tuple[int, int]] = frozenset(),
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (math.isfinite(resync_s) and resync_s > 0) or window_s < 1:
             raise ValueError("resync_s must be > 0 and window_s ≥ 1")
         self.resync_s = resync_s
         self.window_s = window_s
-        self._ignore = ignore
+        self._ignore = set(ignore)
         self._clock = clock
         self._last: dict[tuple[int, int], tuple[int, float]] = {}
         self.received = 0
@@ -118,6 +139,11 @@ class SequenceLoss:
         self.duplicates = 0
         self._buckets: deque[list[int]] = deque()
         """[second, received, lost] per second of the window, oldest first."""
+
+    def ignore(self, system: int, component: int) -> None:
+        """Count nothing from this sender: sard's own identity (`sard.telemetry.identity`),
+        known once the autopilot's heartbeat has given the system id."""
+        self._ignore.add((system, component))
 
     def add(self, system: int, component: int, seq: int) -> None:
         key = (system, component)

@@ -147,6 +147,10 @@ class UdpLink(asyncio.DatagramProtocol):
     def error_received(self, exc: Exception) -> None:
         log.debug("link_socket_error", error=str(exc))
 
+    def deliver_to(self, receive: Callable[[bytes], None]) -> None:
+        """Hand the datagrams to ``receive`` from now on (discovery first, then MAVSDK)."""
+        self._receive = receive
+
     # ------------------------------------------------------------------ MAVSDK side
     def send(self, data: bytes) -> None:
         """Queue MAVSDK's bytes for the peer (thread-safe; dropped before a peer is known)."""
