@@ -13,6 +13,7 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 
@@ -54,13 +55,15 @@ def fake_fixture(*, scenario: Scenario | None = None, seed: int = 0) -> Fixture:
 
 @asynccontextmanager
 async def connected_hub(
-    fake: FakeAutopilot, *, ready: Ready | None = None
+    fake: FakeAutopilot, *, ready: Ready | None = None, **telemetry: Any
 ) -> AsyncIterator[TelemetryHub]:
     """A `TelemetryHub` listening where ``fake`` sends, connected and past ``ready``. On the way
     out it checks the hub's run task is still running (it must end only when cancelled), and
     joins the loop's default executor, where mavsdk.asyncio runs its blocking calls: the
-    suite's thread-leak check then sees a clean test."""
-    cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{fake.port}", connect_timeout_s=5.0)
+    suite's thread-leak check then sees a clean test. ``telemetry``: more `TelemetryConfig`
+    settings (``connect`` included: a ``udpout`` hub for a fake that listens)."""
+    settings: dict[str, Any] = {"connect": f"udpin://127.0.0.1:{fake.port}", "connect_timeout_s": 5.0}
+    cfg = TelemetryConfig(**(settings | telemetry))
     async with TelemetryHub(cfg) as hub:
         await hub.wait_connected(timeout_s=8.0)
         if ready is not None:

@@ -41,7 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--record", type=Path, help="write what was received as JSON at exit")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
     parser.add_argument("--drop", type=float, default=0.0, help="fraction of packets to drop")
-    parser.add_argument("--system-id", type=int, default=1)
+    parser.add_argument(
+        "--system-id", "--sysid", type=int, default=1, help="the vehicle's MAVLink system id"
+    )
     parser.add_argument(
         "--profile",
         choices=PROFILES,

@@ -22,6 +22,7 @@ from sitl.autopilot.commands import CommandRecord, CommandServer, StreamRequest
 from sitl.autopilot.faults import Corruption, CorruptTarget, Faults
 from sitl.autopilot.link import Handler, Link
 from sitl.autopilot.mission import MissionServer
+from sitl.autopilot.peers import ComputerStatusRecord, HeartbeatRecord, NamedValueRecord, PeerLog
 from sitl.autopilot.profiles import Profile, boot_rates_hz, check_profile
 from sitl.autopilot.statustext import StatusTextLog, StatusTextRecord
 from sitl.autopilot.streams import Schedule, Telemetry, default_rates_hz
@@ -82,6 +83,8 @@ class FakeAutopilot:
         profile: Profile = "lab",
         withheld: frozenset[int] = frozenset(),
     ) -> None:
+        if not 1 <= system_id <= 255:
+            raise ValueError(f"system id {system_id}: MAVLink's are 1…255")
         self.scenario = scenario or Scenario()
         self.profile = check_profile(profile, self.scenario.autopilot)
         """What streams unasked and which requests it honours (`sitl.autopilot.profiles`)."""
@@ -115,6 +118,9 @@ class FakeAutopilot:
             mission_int=mission_int,
         )
         self._texts = StatusTextLog()
+        self._peers = PeerLog()
+        self.misaddressed = 0
+        """Messages addressed to another system (``target_system`` ≠ ours and ≠ 0): ignored."""
         self._mission = MissionServer(mav, self._link.send)
         self._commands = CommandServer(
             mav,
@@ -126,6 +132,7 @@ class FakeAutopilot:
         )
         self._handlers: dict[str, Handler] = {
             **self._texts.handlers(),
+            **self._peers.handlers(),
             **self._mission.handlers(),
             **self._commands.handlers(),
         }
@@ -284,6 +291,23 @@ class FakeAutopilot:
             return list(self._texts.records)
 
     @property
+    def heartbeats(self) -> list[HeartbeatRecord]:
+        """HEARTBEATs received from other components (sard's, a GCS's), with their source."""
+        with self._lock:
+            return list(self._peers.heartbeats)
+
+    @property
+    def named_values(self) -> list[NamedValueRecord]:
+        with self._lock:
+            return list(self._peers.named_values)
+
+    @property
+    def computer_status(self) -> list[ComputerStatusRecord]:
+        """ONBOARD_COMPUTER_STATUS messages received."""
+        with self._lock:
+            return list(self._peers.computer_status)
+
+    @property
     def commands(self) -> list[CommandRecord]:
         with self._lock:
             return list(self._commands.records)
@@ -312,6 +336,10 @@ class FakeAutopilot:
                 "mission": [dict(it) for it in self._mission.items],
                 "mission_uploads": [list(u) for u in self._mission.uploads],
                 "params": dict(self._commands.params),
+                "heartbeats": [asdict(h) for h in self._peers.heartbeats],
+                "named_values": [asdict(v) for v in self._peers.named_values],
+                "computer_status": [asdict(c) for c in self._peers.computer_status],
+                "misaddressed": self.misaddressed,
                 "sent": self.sent,
                 "received": self.received,
             }
@@ -353,6 +381,7 @@ class FakeAutopilot:
         """Hand ``msg`` to the part that serves its type, unless it is for another system."""
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.system_id):
+            self.misaddressed += 1
             return
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
