@@ -77,7 +77,10 @@ async def _texts(fake: FakeAutopilot, n: int, timeout_s: float = 3.0) -> list[St
 
 @pytest.mark.e2e
 async def test_report_arrives_chunked_with_severity(hub: TelemetryHub, fake: FakeAutopilot) -> None:
-    out = MavlinkOut(hub, MavlinkConfig(severity="critical", statustext_interval_s=10.0))
+    cfg = MavlinkConfig(
+        severity="critical", statustext_interval_s=10.0, statustext_global_interval_s=0.0
+    )
+    out = MavlinkOut(hub, cfg)
     outcome = await out.report_person(50.294249, 18.673323, 0.92, sigma_m=3.2, track_id=17)
     assert outcome.sent and outcome.mark is None
     [rec] = await _texts(fake, 1)
@@ -93,6 +96,30 @@ async def test_report_arrives_chunked_with_severity(hub: TelemetryHub, fake: Fak
     assert len(texts) == 2
     assert texts[1].chunks == ["SAR PERSON 50.294300,18.673400 80%".ljust(49) + "|", "trk 18"]
     assert out.stats.sent == 2 and out.stats.rate_limited == 1
+
+
+@pytest.mark.e2e
+async def test_first_report_warns_updates_notice_and_a_global_limit_spaces_the_tracks(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    """Issue 24 §5: ALERT every 10 s per track buried the autopilot's failsafe texts. A person's
+    first report goes out at WARNING, its updates at NOTICE, and however many tracks there are,
+    person texts are at least ``statustext_global_interval_s`` apart (a held-back first report
+    stays a first report)."""
+    now = [0.0]
+    cfg = MavlinkConfig(statustext_interval_s=10.0, statustext_global_interval_s=2.0)
+    out = MavlinkOut(hub, cfg, clock=lambda: now[0])
+    plan = [(0.0, 1, True), (0.5, 2, False), (1.9, 3, False), (2.1, 2, True), (4.2, 1, False),
+            (4.3, 3, True), (10.1, 1, True), (10.2, 2, False), (12.2, 2, True)]  # fmt: skip
+    for t, track, sent in plan:
+        now[0] = t
+        outcome = await out.report_person(50.2943 + track / 1e4, 18.6734, 0.8, track_id=track)
+        assert outcome.sent == sent, (t, track, outcome)
+        assert outcome.skipped == (None if sent else "rate-limited")
+    texts = await _texts(fake, 5)
+    heard = [(t.text.split("|")[1], t.severity) for t in texts]
+    assert heard == [("trk 1", 4), ("trk 2", 4), ("trk 3", 4), ("trk 1", 5), ("trk 2", 5)]
+    assert out.stats.rate_limited == 4
 
 
 @pytest.mark.e2e

@@ -95,6 +95,9 @@ class TelemetryConfig(Section):
     )
 
 
+Severity = Literal["emergency", "alert", "critical", "error", "warning", "notice", "info"]
+
+
 class MavlinkConfig(Section):
     """What sard tells the autopilot and ground station about a confirmed person."""
 
@@ -104,8 +107,20 @@ class MavlinkConfig(Section):
     statustext_interval_s: float = Field(
         10.0, ge=0, le=3600, description="Minimum seconds between STATUSTEXTs about one target."
     )
-    severity: Literal["emergency", "alert", "critical", "error", "warning", "notice", "info"] = (
-        Field("alert", description="STATUSTEXT severity of a person report.")
+    statustext_global_interval_s: float = Field(
+        2.0,
+        ge=0,
+        le=600,
+        description="Minimum seconds between any two person STATUSTEXTs, whichever target (0 = "
+        "off): many tracks must not bury the autopilot's own messages at the ground station.",
+    )
+    severity: Severity = Field(
+        "warning",
+        description="STATUSTEXT severity of the first report of a person (MAVProxy and QGC "
+        "show ALERT and CRITICAL like a failsafe: keep those for the autopilot).",
+    )
+    update_severity: Severity = Field(
+        "notice", description="STATUSTEXT severity of later reports of the same person."
     )
     waypoint_hold_s: float = Field(
         30.0, ge=0, le=3600, description="Hold time (s) of the waypoint appended at a fix."

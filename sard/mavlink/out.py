@@ -1,7 +1,9 @@
 """`MavlinkOut`: tell the autopilot and the ground station about a person.
 
-Every report sends a STATUSTEXT (rate-limited per target, `statustext`); the first report of a
-track also does the configured marking (`marking`: ROI or waypoint) and reports its outcome by a
+Every report sends a STATUSTEXT, rate-limited per target and across targets (`statustext`): at
+``severity`` (WARNING) for the first report of a person that goes out, at ``update_severity``
+(NOTICE) after that — ALERT every 10 s per track buried the autopilot's failsafe messages at the
+ground station. The first report of a track also does the configured marking (`marking`: ROI or waypoint) and reports its outcome by a
 second STATUSTEXT. The daemon defers the marking (``mark_now=False``) to `run_marks`, its own
 task: a mission transfer can take a minute on a slow link, and the text to the ground station
 must never wait on it. Nothing here raises on link loss: each call returns what happened, and
@@ -31,7 +33,12 @@ from sard.telemetry.state import LinkDown
 log = structlog.get_logger("sard.mavlink")
 
 RATE_LIMITED = "rate-limited"
-"""`ReportOutcome.skipped` of a report held back by ``statustext_interval_s``."""
+"""`ReportOutcome.skipped` of a report held back by ``statustext_interval_s`` or
+``statustext_global_interval_s``."""
+ANY_TARGET = "any target"
+"""The global limiter's one key."""
+MAX_REMEMBERED = 4096
+"""Targets remembered as reported (their next text is an update); the oldest are forgotten."""
 
 MAX_PENDING_MARKS = 16
 """Targets waiting for their ROI or waypoint; beyond that a report waits for the next one."""
@@ -79,6 +86,9 @@ class MavlinkOut:
         self.config = config
         self.stats = OutStats()
         self._limiter = RateLimiter(config.statustext_interval_s, clock=clock)
+        self._global = RateLimiter(config.statustext_global_interval_s, clock=clock)
+        self._reported: dict[Hashable, None] = {}
+        """Targets whose first report went out, oldest first."""
         self._plugins: _Plugins | None = None
         self._marked: set[Hashable] = set()
         self._mark_lock = asyncio.Lock()
@@ -138,7 +148,8 @@ class MavlinkOut:
         mark_now: bool = True,
         mark: bool = True,
     ) -> ReportOutcome:
-        """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track) and mark it once.
+        """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track, ≤ one per
+        ``statustext_global_interval_s`` in all) and mark it once.
 
         ``alt_m`` is the target's altitude above home (0 for a person on flat ground), used by
         the ROI. With ``mark_now=False`` the marking is queued for `run_marks` and the outcome's
@@ -150,10 +161,18 @@ class MavlinkOut:
         key: Hashable = (
             track_id if track_id is not None else ("fix", round(lat_deg, 4), round(lon_deg, 4))
         )
-        if not self._limiter.allow(key):
+        if not (self._limiter.ready(key) and self._global.ready(ANY_TARGET)):
             self.stats.rate_limited += 1
             return ReportOutcome(False, text, skipped=RATE_LIMITED)
-        sent = await self.send_text(text, self.config.severity)
+        self._limiter.take(key)
+        self._global.take(ANY_TARGET)
+        first = key not in self._reported
+        level = self.config.severity if first else self.config.update_severity
+        sent = await self.send_text(text, level)
+        if sent and first:
+            self._reported[key] = None
+            if len(self._reported) > MAX_REMEMBERED:
+                del self._reported[next(iter(self._reported))]
         log.info(
             "person_reported",
             lat=lat_deg,
@@ -162,6 +181,7 @@ class MavlinkOut:
             sigma_m=sigma_m,
             track=track_id,
             sent=sent,
+            severity=level,
         )
         marked = None
         if mark and self.config.mark != "none" and key not in self._marked:

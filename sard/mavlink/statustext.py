@@ -1,4 +1,4 @@
-"""STATUSTEXT wording, severity mapping and per-target rate limiting (pure, no I/O).
+"""STATUSTEXT wording, severity mapping and rate limiting (pure, no I/O).
 
 MAVLink's STATUSTEXT carries 50 characters; MAVSDK (``ServerUtility.send_status_text``) splits a
 longer text into 50-character chunks itself (MAVLink 2 ``id``/``chunk_seq``). Ground stations
@@ -115,13 +115,21 @@ class RateLimiter:
         self.suppressed = 0
 
     def allow(self, key: Hashable) -> bool:
-        now = self._clock()
-        last = self._last.get(key)
-        if last is not None and now - last < self.interval_s:
+        """`ready` and, if so, `take` (one call: a message goes out now)."""
+        if not self.ready(key):
             self.suppressed += 1
             return False
-        self._last[key] = now
+        self.take(key)
+        return True
+
+    def ready(self, key: Hashable) -> bool:
+        """Whether a message about ``key`` may go out now (nothing is counted)."""
+        last = self._last.get(key)
+        return last is None or self._clock() - last >= self.interval_s
+
+    def take(self, key: Hashable) -> None:
+        """A message about ``key`` goes out now."""
+        self._last[key] = self._clock()
         if len(self._last) > 4096:  # forget the oldest targets of a very long flight
             for k in sorted(self._last, key=self._last.__getitem__)[:1024]:
                 del self._last[k]
-        return True
