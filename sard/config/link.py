@@ -128,3 +128,24 @@ class MavlinkConfig(Section):
     command_timeout_s: float = Field(
         5.0, gt=0, le=60, description="Stop waiting for a STATUSTEXT send after (s)."
     )
+    computer_status_interval_s: float = Field(
+        1.0,
+        ge=0,
+        le=60,
+        description="Send ONBOARD_COMPUTER_STATUS (uptime, CPU, RAM, temperatures) every this "
+        "many seconds, at least 1 (0 = never).",
+    )
+    named_value_interval_s: float = Field(
+        5.0,
+        ge=0,
+        le=600,
+        description="Send NAMED_VALUE_INT `SARD_PERS` (persons confirmed) and NAMED_VALUE_FLOAT "
+        "`SARD_FPS` (frames per second) every this many seconds, at least 1 (0 = never).",
+    )
+
+    @field_validator("computer_status_interval_s", "named_value_interval_s")
+    @classmethod
+    def _at_most_1_hz(cls, interval_s: float) -> float:
+        if 0 < interval_s < 1:
+            raise ValueError("at most once a second: 0 (never) or ≥ 1")
+        return interval_s

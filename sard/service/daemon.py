@@ -35,7 +35,8 @@ from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.notify import watchdog_on_progress
-from sard.service.health import daemon_health
+from sard.mavlink.presence import Presence
+from sard.service.health import daemon_health, mav_state
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
@@ -136,6 +137,8 @@ class AlertSink(Protocol):
 @dataclass
 class _Progress:
     frames_processed: int = 0
+    persons: int = 0
+    """Tracks confirmed so far (NAMED_VALUE_INT ``SARD_PERS``)."""
     first_frame: bool = False
     model: str = ""
     started: float = field(default_factory=time.monotonic)
@@ -236,6 +239,7 @@ class Service:
                 "detect": self._detect(camera, hub, processor.geolocator, executor, detected),
                 "track+geolocate": self._track(processor, detected, confirmed, alerts),
                 "mavlink out": self._mavlink_out(confirmed, reporter),
+                "mavlink presence": self._presence(hub).run(),
                 **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
                 "systemd notifier": self._notify(),
@@ -344,6 +348,7 @@ class Service:
                 )
             for track in outcome.update.newly_confirmed:
                 self.metrics.tracks_confirmed.inc()
+                self._progress.persons += 1
                 with bound_contextvars(track=track.track_id):
                     log.info("person_confirmed", score=track.median_score, **_where(track))
             # Every confirmed person seen in this frame with a position goes out: STATUSTEXT is
@@ -392,6 +397,15 @@ class Service:
             elif ready:
                 self.notifier.status(self._status_line())
             await asyncio.sleep(1.0 if not ready else 5.0)
+
+    def _presence(self, hub: TelemetryHub) -> Presence:
+        """Heartbeat status, ONBOARD_COMPUTER_STATUS and NAMED_VALUEs (`sard.mavlink.presence`)."""
+        return Presence(
+            hub, self.config.mavlink,
+            status=lambda: mav_state(self.health(), ready=self._ready.is_set()),
+            persons=lambda: self._progress.persons,
+            frames=lambda: self._progress.frames_processed,
+        )  # fmt: skip
 
     async def _watchdog(self) -> None:
         """WATCHDOG=1 only after READY=1, and only while frames are being processed."""

@@ -11,6 +11,7 @@ from collections.abc import Iterable
 
 from sard.camera import CameraState
 from sard.health import Check, HealthReport
+from sard.telemetry.identity import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_STANDBY
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
 
@@ -47,6 +48,15 @@ def daemon_health(
         checks.append(link_health(link, staleness_s))
     checks.extend(alerts)
     return HealthReport(tuple(checks))
+
+
+def mav_state(report: HealthReport, *, ready: bool) -> int:
+    """sard's HEARTBEAT ``system_status``: STANDBY until the daemon is ready (model, link and a
+    first frame: systemd's READY=1), then ACTIVE while every check is ok and CRITICAL while any
+    is degraded or failed (the ground station shows a component that needs a look)."""
+    if not ready:
+        return MAV_STATE_STANDBY
+    return MAV_STATE_ACTIVE if report.status == "ok" else MAV_STATE_CRITICAL
 
 
 def link_health(link: LinkState, staleness_s: float) -> Check:
