@@ -62,7 +62,10 @@ async def connected_hub(
     joins the loop's default executor, where mavsdk.asyncio runs its blocking calls: the
     suite's thread-leak check then sees a clean test. ``telemetry``: more `TelemetryConfig`
     settings (``connect`` included: a ``udpout`` hub for a fake that listens)."""
-    settings: dict[str, Any] = {"connect": f"udpin://127.0.0.1:{fake.port}", "connect_timeout_s": 5.0}
+    settings: dict[str, Any] = {
+        "connect": f"udpin://127.0.0.1:{fake.port}",
+        "connect_timeout_s": 5.0,
+    }
     cfg = TelemetryConfig(**(settings | telemetry))
     async with TelemetryHub(cfg) as hub:
         await hub.wait_connected(timeout_s=8.0)

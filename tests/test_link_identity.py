@@ -49,7 +49,9 @@ def _decode(data: bytes) -> list[mav2.MAVLink_message]:
 def test_only_an_autopilot_heartbeat_gives_the_system_id() -> None:
     gcs = _heartbeat(255, 190, kind=mav2.MAV_TYPE_GCS, autopilot=mav2.MAV_AUTOPILOT_INVALID)
     other = _heartbeat(4, 191, kind=18, autopilot=mav2.MAV_AUTOPILOT_INVALID)
-    copter = _heartbeat(7, 1, kind=mav2.MAV_TYPE_QUADROTOR, autopilot=mav2.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    copter = _heartbeat(
+        7, 1, kind=mav2.MAV_TYPE_QUADROTOR, autopilot=mav2.MAV_AUTOPILOT_ARDUPILOTMEGA
+    )
     px4_gcs_typed = _heartbeat(9, 1, kind=mav2.MAV_TYPE_GCS, autopilot=mav2.MAV_AUTOPILOT_PX4)
     assert autopilot_system_id(gcs) is None
     assert autopilot_system_id(other) is None
@@ -65,7 +67,9 @@ def test_only_an_autopilot_heartbeat_gives_the_system_id() -> None:
     seq=st.integers(0, 255),
     system=st.integers(1, 255),
 )
-def test_the_status_rewrite_keeps_the_frame_valid(status: int, was: int, seq: int, system: int) -> None:
+def test_the_status_rewrite_keeps_the_frame_valid(
+    status: int, was: int, seq: int, system: int
+) -> None:
     mav = mav2.MAVLink(None, srcSystem=system, srcComponent=SARD)
     mav.seq = seq
     own = bytes(mav2.MAVLink_heartbeat_message(18, 8, 0, 0, was, 3).pack(mav))

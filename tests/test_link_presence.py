@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 from pathlib import Path
 
 import pytest
@@ -23,8 +24,8 @@ from sard.telemetry.identity import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_ST
 from sitl.autopilot import FakeAutopilot, wait_for
 
 SARD = (1, 191)
-STAT = "cpu  100 0 100 800 0 0 0 0 0 0\ncpu0 50 0 50 400 0 0 0 0 0 0\ncpu1 50 0 50 400 0 0 0 0\n"
-STAT2 = "cpu  200 0 200 1400 0 0 0 0 0 0\ncpu0 150 0 50 400 0 0 0 0 0 0\ncpu1 50 0 150 1000 0 0 0 0\n"
+STAT = "cpu  100 0 100 800 0 0 0 0\ncpu0 50 0 50 400 0 0 0 0\ncpu1 50 0 50 400 0 0 0 0\n"
+STAT2 = "cpu  200 0 200 1400 0 0 0 0\ncpu0 150 0 50 400 0 0 0 0\ncpu1 50 0 150 1000 0 0 0 0\n"
 
 
 def _machine(root: Path, stat: str) -> None:
@@ -100,8 +101,10 @@ async def test_status_and_named_values_arrive_from_sards_component(
         assert beats and beats[-1] == MAV_STATE_ACTIVE
         state[0] = MAV_STATE_CRITICAL
         await wait_for(
-            lambda: [h for h in fake.heartbeats if h.source == SARD][-1].system_status
-            == MAV_STATE_CRITICAL,
+            lambda: (
+                [h for h in fake.heartbeats if h.source == SARD][-1].system_status
+                == MAV_STATE_CRITICAL
+            ),
             3.5,
             "a CRITICAL heartbeat",
         )
@@ -112,7 +115,7 @@ async def test_status_and_named_values_arrive_from_sards_component(
     status = fake.computer_status
     assert {c.source for c in status} == {SARD}
     times = [c.t for c in status]
-    assert all(b - a >= 0.9 for a, b in zip(times, times[1:], strict=False))  # ≤ 1 Hz
+    assert all(b - a >= 0.9 for a, b in itertools.pairwise(times))  # ≤ 1 Hz
     last = status[-1].fields
     assert last["uptime"] > 0 and last["ram_total"] > 0 and len(last["cpu_cores"]) == 8
     named = fake.named_values

@@ -9,7 +9,6 @@ from pydantic import Field, field_validator
 
 from sard.config.base import Section
 
-
 SERIAL_SCHEMES = ("serial://", "serial_flowcontrol://")
 """MAVSDK's serial links: without and with RTS/CTS hardware flow control."""
 

@@ -3,12 +3,12 @@
 Every report sends a STATUSTEXT, rate-limited per target and across targets (`statustext`): at
 ``severity`` (WARNING) for the first report of a person that goes out, at ``update_severity``
 (NOTICE) after that — ALERT every 10 s per track buried the autopilot's failsafe messages at the
-ground station. The first report of a track also does the configured marking (`marking`: ROI or waypoint) and reports its outcome by a
-second STATUSTEXT. The daemon defers the marking (``mark_now=False``) to `run_marks`, its own
-task: a mission transfer can take a minute on a slow link, and the text to the ground station
-must never wait on it. Nothing here raises on link loss: each call returns what happened, and
-the counters in `stats` feed health and metrics; a text is not "sent" while the hub says the
-link is down.
+ground station. The first report of a track also does the configured marking (`marking`: ROI or
+waypoint) and reports its outcome by a second STATUSTEXT. The daemon defers the marking
+(``mark_now=False``) to `run_marks`, its own task: a mission transfer can take a minute on a
+slow link, and the text to the ground station must never wait on it. Nothing here raises on link
+loss: each call returns what happened, and the counters in `stats` feed health and metrics; a
+text is not "sent" while the hub says the link is down.
 """
 
 from __future__ import annotations

@@ -98,10 +98,15 @@ class Presence:
         await self._send("NAMED_VALUE_FLOAT", {"time_boot_ms": boot_ms, "name": FPS, "value": fps})
 
     async def _send(self, name: str, fields: dict[str, Any]) -> None:
+        # ids 0: MAVSDK fills in sard's own identity; no target: for whoever listens
         message = MavlinkMessage(
-            message_name=name, system_id=0, component_id=0, target_system_id=0,
-            target_component_id=0, fields_json=json.dumps(fields),
-        )  # fmt: skip  (ids 0: MAVSDK sends as sard's own identity)
+            message_name=name,
+            system_id=0,
+            component_id=0,
+            target_system_id=0,
+            target_component_id=0,
+            fields_json=json.dumps(fields),
+        )
         try:
             direct = self._plugin()
             await self.hub.call(

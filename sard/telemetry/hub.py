@@ -31,7 +31,6 @@ from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAs
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 
 from sard.config.link import TelemetryConfig
-from sard.errors import UsageError
 from sard.telemetry.buffer import (
     GpsSample,
     Pose,
