@@ -43,7 +43,6 @@ from sard.telemetry.udplink import UdpLink
 
 log = structlog.get_logger("sard.telemetry")
 
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
 ANNOUNCE_SYSTEM_ID = 1
 """The system id sard uses before any autopilot is heard (MAVLink's default vehicle)."""
 ANNOUNCE_EVERY_S = 1.0

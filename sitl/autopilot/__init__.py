@@ -10,7 +10,8 @@ EXTENDED_SYS_STATE, HOME_POSITION, and gimbal protocol v2 (GIMBAL_MANAGER_STATUS
 GIMBAL_DEVICE_ATTITUDE_STATUS; GIMBAL_MANAGER_INFORMATION, GIMBAL_DEVICE_INFORMATION and
 AUTOPILOT_VERSION with MISSION_INT on request). It answers COMMAND_LONG/COMMAND_INT with
 COMMAND_ACK, the mission protocol (upload, download, clear), parameters and TIMESYNC, and records
-every STATUSTEXT (chunks reassembled), command and mission upload.
+every STATUSTEXT (chunks reassembled), command and mission upload, and who sent it. ``--sysid N``
+flies as another vehicle (messages addressed to another system are counted and ignored).
 
 Tests import `FakeAutopilot`: a thread-owning object with ``start()``/``stop()`` (or ``with``),
 fault hooks (`pause_heartbeats`, `blackhole`, `drop_fraction`, `reboot`, `gps_loss`, `corrupt`,
@@ -19,7 +20,8 @@ fault hooks (`pause_heartbeats`, `blackhole`, `drop_fraction`, `reboot`, `gps_lo
 One concern per module: `link` (the UDP socket, framing, loss in the air), `streams` (what is
 sent unasked, and when; messages sent on request), `mission` (the mission protocol),
 `profiles` (what streams unasked), `commands` (COMMAND_*, PARAM_*, TIMESYNC,
-REQUEST_DATA_STREAM), `statustext` (texts received), `faults` (what a test
+REQUEST_DATA_STREAM), `statustext` (texts received), `peers` (heartbeats, ONBOARD_COMPUTER_STATUS
+and NAMED_VALUEs received, with their sender), `faults` (what a test
 can break), `fake` (the thread and the public surface), `cli` (``python -m sitl.autopilot``).
 """
 
