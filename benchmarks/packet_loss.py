@@ -62,6 +62,7 @@ async def lossy(fraction: float, seconds: float, baseline_s: float, seed: int) -
             await asyncio.sleep(baseline_s)
             base_rate = (hub.state().streams["position"].count - n0) / (time.monotonic() - t0)
             out = MavlinkOut(hub, MavlinkConfig(mark="roi", statustext_interval_s=0.0,
+                                                statustext_global_interval_s=0.0,
                                                 command_timeout_s=3.0))  # fmt: skip
             proxy.reset_stats()
             loss0 = hub.state().loss

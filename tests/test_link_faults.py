@@ -89,7 +89,13 @@ def _frames_since(hub: TelemetryHub, before: LossStats) -> int:
 
 async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None:
     out = MavlinkOut(
-        hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0, command_timeout_s=3.0)
+        hub,
+        MavlinkConfig(
+            mark="waypoint",
+            statustext_interval_s=0.0,
+            statustext_global_interval_s=0.0,
+            command_timeout_s=3.0,
+        ),
     )
     await wait_for(lambda: hub.state().loss is not None, 5.0, "the loss count")
     before, sent0, dropped0 = hub.state().loss, fake.sent, fake.dropped

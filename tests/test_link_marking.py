@@ -144,7 +144,7 @@ async def test_upload_refused_without_mission_int() -> None:
 async def test_roi_command_int_with_degE7_and_ack_checked(  # noqa: N802
     hub: TelemetryHub, fake: FakeAutopilot
 ) -> None:
-    out = MavlinkOut(hub, MavlinkConfig(mark="roi"))
+    out = MavlinkOut(hub, MavlinkConfig(mark="roi", statustext_global_interval_s=0.0))
     ok = await out.report_person(*FIX, 0.9, track_id=8)
     assert ok.mark is not None and ok.mark.ok
     [cmd] = [c for c in fake.commands if c.command == MAV_CMD_DO_SET_ROI_LOCATION]
@@ -165,7 +165,10 @@ async def test_a_slow_mission_transfer_never_holds_up_the_statustext(
     STATUSTEXT went out for 40 s. The daemon defers marking to `run_marks`, its own task."""
     fake.set_mission(EXISTING + [EXISTING[1]] * 15)  # 18 items at 0.5 s: a 9 s download
     fake.mission_item_delay_s = 0.5
-    out = MavlinkOut(hub, MavlinkConfig(mark="waypoint", statustext_interval_s=0.0))
+    out = MavlinkOut(
+        hub,
+        MavlinkConfig(mark="waypoint", statustext_interval_s=0.0, statustext_global_interval_s=0.0),
+    )
     marks = asyncio.create_task(out.run_marks(), name="mavlink marks")
     try:
         t0 = time.monotonic()
