@@ -185,20 +185,20 @@ class _TcpToUdp:
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
         assert task is not None
-        self._tasks.add(task)  # type: ignore[arg-type]
+        self._tasks.add(task)
         loop = asyncio.get_running_loop()
 
         class Back(asyncio.DatagramProtocol):
             def datagram_received(self, data: bytes, addr: object) -> None:
                 writer.write(data)
 
-        transport: asyncio.BaseTransport | None = None
+        transport: asyncio.DatagramTransport | None = None
         try:
             transport, _ = await loop.create_datagram_endpoint(
                 Back, remote_addr=("127.0.0.1", self.udp_port)
             )
             while data := await reader.read(4096):
-                transport.sendto(data)  # type: ignore[attr-defined]
+                transport.sendto(data)
         except OSError:
             pass  # MAVSDK's first instance, destroyed, resets its connection
         finally:
