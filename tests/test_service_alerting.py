@@ -16,6 +16,7 @@ from structlog.testing import capture_logs
 
 from sard.config import parse_config
 from sard.service.wiring import build_service
+from sard.telemetry.identity import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_STANDBY
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.demo import scenario_path
 from sitl.receiver import Receiver
@@ -26,6 +27,9 @@ pytestmark = pytest.mark.e2e
 
 SECRET = "whsec_" + "c2FyZC10ZXN0LXNlY3JldC0xMjM0NTY3ODkw"
 HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(pattern="hover", altitude_m=15.0))
+
+SARD = (1, 191)
+"""sard's identity on the fake's vehicle 1."""
 
 
 async def test_one_alert_per_session_and_statustext(
@@ -91,6 +95,13 @@ async def test_one_alert_per_session_and_statustext(
         assert reports["sent"] == sent
         assert sent - 1 <= received <= sent + reports["failed"], (received, reports)
         assert reports["rate_limited"] > 0
+        # the daemon's presence (sard.mavlink.presence), from sard's 1/191: its heartbeat's
+        # status left STANDBY once the daemon was ready; the companion's status and its values
+        ours = [h.system_status for h in fake.heartbeats if h.source == SARD]
+        assert ours and set(ours) <= {MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL}
+        assert {MAV_STATE_ACTIVE, MAV_STATE_CRITICAL} & set(ours), ours
+        assert fake.computer_status and {c.source for c in fake.computer_status} == {SARD}
+        assert {v.name for v in fake.named_values if v.source == SARD} == {"SARD_PERS", "SARD_FPS"}
         # one canonical line per alert, with the whole story; session and track bound through
         # contextvars reach the lines logged inside (the delivery's names its alert too)
         raised = [e for e in logs if e["event"] == "alert_raised"]
