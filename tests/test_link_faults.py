@@ -92,6 +92,7 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
         hub,
         MavlinkConfig(
             mark="waypoint",
+            mark_enabled=True,
             statustext_interval_s=0.0,
             statustext_global_interval_s=0.0,
             command_timeout_s=3.0,

@@ -77,7 +77,9 @@ def test_the_status_rewrite_keeps_the_frame_valid(
     own = bytes(mav2.MAVLink_heartbeat_message(18, 8, 0, 0, was, 3).pack(mav))
     text = bytes(mav2.MAVLink_statustext_message(4, b"SAR PERSON", 0, 0).pack(mav))
     foreign = _heartbeat(system, 1, kind=2, autopilot=3, status=was)
-    out = HeartbeatStatus(Identity(system, SARD), status).rewrite(own + text + foreign)
+    beats = HeartbeatStatus(status)
+    beats.identity = Identity(system, SARD)
+    out = beats.rewrite(own + text + foreign)
     beat, txt, other = _decode(out)
     assert beat.system_status == status and beat.get_seq() == seq
     assert (beat.get_srcSystem(), beat.get_srcComponent()) == (system, SARD)
@@ -114,7 +116,7 @@ async def test_a_second_vehicle_gets_everything_as_its_own_system_from_sards_com
     fake = vehicle7
     async with connected_hub(fake, ready=HEALTHY) as hub:
         assert hub.identity == Identity(7, SARD)
-        out = MavlinkOut(hub, MavlinkConfig(mark="waypoint"))
+        out = MavlinkOut(hub, MavlinkConfig(mark="waypoint", mark_enabled=True))
         outcome = await out.report_person(50.2951, 18.6742, 0.9, 3.0, track_id=1)
         assert outcome.sent and outcome.mark is not None and outcome.mark.ok, outcome
         await wait_for(lambda: len(fake.statustexts) >= 2, 5.0, "the report and the mark's text")
@@ -133,9 +135,9 @@ async def test_a_configured_component_id_and_the_heartbeat_status(vehicle7: Fake
     async with connected_hub(fake, component_id=250) as hub:
         await wait_for(lambda: _from(fake, me), 3.0, "sard's heartbeat")
         assert _from(fake, me)[-1] == MAV_STATE_STANDBY  # starting: nothing said it is healthy
-        hub.set_system_status(MAV_STATE_ACTIVE)
+        hub.heartbeat.status = MAV_STATE_ACTIVE
         await wait_for(lambda: _from(fake, me)[-1] == MAV_STATE_ACTIVE, 3.0, "ACTIVE")
-        hub.set_system_status(MAV_STATE_CRITICAL)
+        hub.heartbeat.status = MAV_STATE_CRITICAL
         await wait_for(lambda: _from(fake, me)[-1] == MAV_STATE_CRITICAL, 3.0, "CRITICAL")
         n = len(fake.heartbeats)
         await wait_for(lambda: len(fake.heartbeats) >= n + 2, 3.5, "two more heartbeats")

@@ -16,6 +16,7 @@ Calibration feeds real images through the detector's own letterbox.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -62,6 +63,10 @@ class QuantOptions:
     """Only quantize these op types (None = onnxruntime's defaults)."""
     exclude_ends: bool = False
     """Also keep float the stem (first) Conv and the convs that feed the tail directly."""
+    float_silu: bool = False
+    """Keep every SiLU (``Mul(x, Sigmoid(x))``) float: ONNX Runtime then fuses it into one
+    float kernel between the int8 convolutions' DequantizeLinear and QuantizeLinear, instead
+    of two unfused int8 passes (`QLinearSigmoid` + `QLinearMul`)."""
 
 
 def calibration_images(directory: Path, limit: int) -> list[Path]:
@@ -132,6 +137,21 @@ def tail_nodes(model: onnx.ModelProto) -> list[str]:
     return [n.name for i, n in enumerate(nodes) if not reaches_conv[i] and not _learned(n, fixed)]
 
 
+def silu_nodes(model: onnx.ModelProto) -> list[str]:
+    """Names of the Sigmoid and Mul nodes of every SiLU, ``Mul(x, Sigmoid(x))``."""
+    producer = {out: n for n in model.graph.node for out in n.output}
+    names: list[str] = []
+    for node in model.graph.node:
+        if node.op_type != "Mul" or len(node.input) != 2:
+            continue
+        for x, y in (node.input, node.input[::-1]):
+            sig = producer.get(y)
+            if sig is not None and sig.op_type == "Sigmoid" and sig.input[0] == x:
+                names += [sig.name, node.name]
+                break
+    return names
+
+
 def end_convs(model: onnx.ModelProto, tail: set[str]) -> list[str]:
     """The first Conv fed by the graph input, and every learned Conv whose output goes into
     the tail (the last layer of each head branch): the usual "keep first and last in float"."""
@@ -197,6 +217,26 @@ def _ensure_names(model: onnx.ModelProto) -> None:
             node.name = f"{node.op_type}_{i}"
 
 
+def check_output(src: Path, out: Path) -> None:
+    """Refuse an output that cannot be written before any work (calibration takes seconds to
+    minutes; a missing folder used to fail only at the end): ``out`` must be an ``.onnx`` file
+    in a writable folder that exists, and neither it nor its ``.json`` manifest the input."""
+    folder = out.parent
+    if out.suffix.lower() != ".onnx":
+        raise InputError(f"output {out}: must end in .onnx (its manifest is written beside it)")
+    if not folder.is_dir():
+        raise InputError(f"output {out}: no such folder {folder}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"output {out}: folder {folder} is not writable")
+    for target in (out, out.with_suffix(".json")):
+        if target.is_dir():
+            raise InputError(f"output {out}: {target} is a folder")
+        if target.exists() and src.exists() and os.path.samefile(target, src):
+            raise InputError(f"output {out}: {target} is the input model; name another file")
+        if target.exists() and not os.access(target, os.W_OK):
+            raise InputError(f"output {out}: {target} is not writable")
+
+
 def quantize(
     src: Path,
     out: Path,
@@ -212,6 +252,7 @@ def quantize(
     opts = options or QuantOptions()
     if not src.is_file():
         raise ModelError(f"{src}: no such model file")
+    check_output(src, out)
     try:
         model = onnx.load(str(src))
     except Exception as err:  # onnx raises DecodeError/ValueError on a damaged file
@@ -238,6 +279,8 @@ def quantize(
         exclude += [n.name for n in prepped.graph.node if n.op_type in opts.exclude_ops]
         if opts.exclude_ends:
             exclude += end_convs(prepped, set(tail_nodes(prepped)))
+        if opts.float_silu:
+            exclude += silu_nodes(prepped)
         input_name = manifest.input_name or prepped.graph.input[0].name
         reader = _Reader(images, manifest, size, input_name)
         quantize_static(

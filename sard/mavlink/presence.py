@@ -1,6 +1,6 @@
 """`Presence`: what a ground station shows of sard at work, all from sard's own component.
 
-- HEARTBEAT ``system_status``: `TelemetryHub.set_system_status` from ``status()`` once a
+- HEARTBEAT ``system_status``: ``TelemetryHub.heartbeat.status`` from ``status()`` once a
   second (MAVSDK sends the heartbeat; see `sard.telemetry.identity`).
 - ONBOARD_COMPUTER_STATUS every ``computer_status_interval_s`` (1 s): the companion's uptime,
   CPU load per core, RAM and temperatures where the machine has them (`sard.health.computer`;
@@ -72,7 +72,7 @@ class Presence:
 
     async def run(self) -> None:
         while True:
-            self.hub.set_system_status(self._status())
+            self.hub.heartbeat.status = self._status()
             now = self._clock()
             if self._is_due("computer", self.config.computer_status_interval_s, now):
                 sample = await asyncio.to_thread(self._probe.read)

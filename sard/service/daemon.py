@@ -34,6 +34,7 @@ from sard.detect.detector import Detector, DetectResult
 from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
+from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
 from sard.mavlink.presence import Presence
 from sard.service.health import daemon_health, mav_state
@@ -44,7 +45,7 @@ from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
-from sard.track import GroundPoint, Track
+from sard.track import GroundPoint, Track, preload_solver
 
 log = structlog.get_logger("sard.service")
 
@@ -105,7 +106,7 @@ class PersonReport:
     confidence: float
 
 
-Reported = Literal["sent", "rate_limited", "failed"]
+Reported = Literal["sent", "rate_limited", "off", "failed"]
 """What became of one person report's STATUSTEXT: sent with the link up, held back by
 ``mavlink.statustext_interval_s`` (the same track reported too recently), or failed."""
 
@@ -114,6 +115,11 @@ class Reporter(Protocol):
     """Tells the autopilot and ground station (STATUSTEXT, ROI/waypoint)."""
 
     async def report(self, person: PersonReport) -> Reported: ...
+
+    def score_threshold(self) -> float | None:
+        """The detector's score threshold in force (a ground station may change it), or None
+        for the configured one."""
+        ...
 
     async def run(self) -> None:
         """Work that must not hold up `report` (the marking), for as long as the service runs."""
@@ -159,7 +165,7 @@ class Service:
         self,
         config: SardConfig,
         *,
-        reporter_factory: Callable[[TelemetryHub], Reporter] | None = None,
+        reporter_factory: Callable[[TelemetryHub, Metrics], Reporter] | None = None,
         alerts_factory: Callable[[TelemetryHub, Metrics], AlertSink] | None = None,
         camera_factory: Callable[[], FrameReader] | None = None,
         detector_factory: Callable[[DetectConfig], Detector] | None = None,
@@ -173,7 +179,9 @@ class Service:
         self._alerts_factory = alerts_factory
         self._camera_factory = camera_factory or (lambda: open_source(config.camera))
         self._detector_factory = detector_factory or (
-            lambda d: Detector.from_config(d, kind=config.camera.kind)
+            lambda d: Detector.from_config(
+                d, kind=config.camera.kind, frame_size=(config.camera.width, config.camera.height)
+            )
         )
         self._stuck_inference_s = stuck_inference_s
         self._stop = asyncio.Event()
@@ -218,16 +226,18 @@ class Service:
         hub = TelemetryHub(cfg.telemetry)
         self._hub = hub
         self.metrics.watch_link(hub.state)
+        state_dir = resolve_state_dir(cfg.service.state_dir)
         async with (
-            lock_held(resolve_state_dir(cfg.service.state_dir)) as lock,
+            lock_held(state_dir) as lock,
             opened(self._camera_factory) as camera,
             Inference(
                 detector, self._stuck_inference_s, self.metrics.detector_restarts.inc
             ) as executor,
             serve_health(self.health, self.metrics, cfg.health.host, cfg.health.port) as port,
+            advertised(state_dir, cfg.health.host, port),  # for `sard health` without --config
         ):
             self._camera, self.health_port, self._inference = camera, port, executor
-            reporter = self._reporter_factory(hub) if self._reporter_factory else None
+            reporter = self._reporter_factory(hub, self.metrics) if self._reporter_factory else None
             self.reporter = reporter
             alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
             self._alerts = alerts
@@ -300,8 +310,9 @@ class Service:
             pose, refusal = self._pose(hub, geolocator, frame.t_capture)
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
-                    frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg
-                )
+                    frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg,
+                    conf=None if self.reporter is None else self.reporter.score_threshold(),
+                )  # fmt: skip
             if result is None:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
@@ -394,9 +405,14 @@ class Service:
                 self._ready.set()
                 self.notifier.ready(self._status_line())
                 log.info("service_ready")
+                # the tracker's solver for a contest of several people, loaded off the path
+                # to READY (a restart looks at its first frame ~0.4 s sooner)
+                await asyncio.to_thread(preload_solver)
             elif ready:
                 self.notifier.status(self._status_line())
-            await asyncio.sleep(1.0 if not ready else 5.0)
+            # before READY a short poll: the time from a restart to READY is what systemd,
+            # and the drone, wait for
+            await asyncio.sleep(0.1 if not ready else 5.0)
 
     def _presence(self, hub: TelemetryHub) -> Presence:
         """Heartbeat status, ONBOARD_COMPUTER_STATUS and NAMED_VALUEs (`sard.mavlink.presence`)."""

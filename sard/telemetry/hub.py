@@ -10,9 +10,8 @@ Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
 source port); the hub only reports it through `state()`. What to stream is asked for, checked
 and asked for again by `sard.telemetry.streams` (an autopilot may stream nothing until asked).
-Blocking MAVSDK calls (stream requests, and the
-`sard.mavlink` commands through `call`) run on executor threads that cannot be cancelled, so the
-hub tracks them and waits for them before it destroys MAVSDK.
+Blocking MAVSDK calls (stream requests, the `sard.mavlink` commands through `call`) run on
+executor threads that cannot be cancelled: the hub waits for them before it destroys MAVSDK.
 """
 
 from __future__ import annotations
@@ -22,13 +21,14 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import structlog
 from mavsdk.asyncio import Mavsdk, System
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
+from mavsdk.server_component import ServerComponent
 
 from sard.config.link import TelemetryConfig
 from sard.telemetry.buffer import (
@@ -41,10 +41,10 @@ from sard.telemetry.buffer import (
 )
 from sard.telemetry.identity import (
     ANNOUNCE_SYSTEM_ID,
-    MAV_STATE_STANDBY,
     Discovery,
     HeartbeatStatus,
     Identity,
+    first_autopilot,
     mavsdk_link,
     raw_mavsdk,
 )
@@ -56,6 +56,12 @@ from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
+P = TypeVar("P", bound="_Destroyable")
+
+
+class _Destroyable(Protocol):
+    def destroy(self) -> None: ...
+
 
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
@@ -102,8 +108,9 @@ class TelemetryHub:
         self._link: UdpLink | None = None
         self.identity: Identity | None = None
         """sard's system/component ids on the link, once the autopilot was heard."""
-        self._system_status = MAV_STATE_STANDBY
-        self._heartbeat: HeartbeatStatus | None = None
+        self.heartbeat = HeartbeatStatus()  # its ``status``: what sard's heartbeat says
+        self._mavsdk: Mavsdk | None = None
+        self._server_plugins: list[_Destroyable] = []
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -129,6 +136,20 @@ class TelemetryHub:
         if self._system is None or self._done:
             raise LinkDown("no autopilot connected")
         return self._system
+
+    def server_plugin(self, make: Callable[[ServerComponent], P]) -> P:
+        """A MAVSDK server plugin (``ParamServerAsync``…) on sard's own component, destroyed
+        with MAVSDK; `LinkDown` until `run` has created MAVSDK."""
+        if self._mavsdk is None or self._done:
+            raise LinkDown("MAVSDK not started")
+        # sard's own component (`telemetry.component_id`), whatever MAVSDK's component type;
+        # sync: the wrapper's is async
+        component = self._mavsdk._mavsdk.server_component_by_id(self.config.component_id)
+        if component is None:
+            raise LinkDown("MAVSDK has no server component")
+        plugin = make(component)
+        self._server_plugins.append(plugin)
+        return plugin
 
     def latest_position(self) -> PositionSample | None:
         latest = self.buffer.position.latest()
@@ -262,12 +283,13 @@ class TelemetryHub:
         try:
             if is_udp(url):
                 mavsdk = await self._open_udp(url)
-                system = await self._first_autopilot(mavsdk)
+                system = await first_autopilot(mavsdk, url, self.config.connect_timeout_s)
             else:  # TCP, serial: MAVSDK's own connection
                 log.info("link_listening", url=url, loss_counter=False)
-                cid = self.config.component_id
-                mavsdk, system, identity = await mavsdk_link(url, cid, self._first_autopilot)
-                self._identify(identity)
+                cfg = self.config
+                mavsdk, system, me = await mavsdk_link(url, cfg.component_id, cfg.connect_timeout_s)
+                self._identify(me)
+            self._mavsdk = mavsdk
             self._system = system
             self._set_connected(True)
             await self._stream_all(system)
@@ -279,17 +301,12 @@ class TelemetryHub:
             finally:
                 if self._link is not None:
                     self._link.close()  # no more bytes into MAVSDK once it is gone
+                plugins, self._server_plugins = self._server_plugins, []
+                for plugin in plugins:
+                    plugin.destroy()
+                self._mavsdk = None
                 if mavsdk is not None:
                     mavsdk.destroy()
-
-    async def _first_autopilot(self, mavsdk: Mavsdk) -> System:
-        system: System | None = None
-        while system is None:
-            system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
-            if system is None:
-                log.warning("link_waiting", url=self.config.connect,
-                            waited_s=self.config.connect_timeout_s)  # fmt: skip
-        return system
 
     async def _open_udp(self, url: str) -> Mavsdk:
         """sard's own socket (`sard.telemetry.udplink`): frames counted on the way in, nothing
@@ -300,21 +317,13 @@ class TelemetryHub:
         log.info("link_listening", url=url, loss_counter=self.loss is not None)
         identity = await discovery.identity(link.send if url.startswith("udpout") else None)
         self._identify(identity)
-        self._heartbeat = HeartbeatStatus(identity, self._system_status)
-        return await raw_mavsdk(link, self._heartbeat, discovery.first)
+        return await raw_mavsdk(link, identity, self.heartbeat, discovery.first)
 
     def _identify(self, identity: Identity) -> None:
         self.identity = identity
         if self.loss is not None:
             self.loss.ignore(identity.system_id, identity.component_id)  # a router's echo
         log.info("link_identity", url=self.config.connect, identity=str(identity))
-
-    def set_system_status(self, mav_state: int) -> None:
-        """The MAV_STATE sard's heartbeat reports from now on (UDP links; see
-        `sard.telemetry.identity`)."""
-        self._system_status = mav_state
-        if self._heartbeat is not None:
-            self._heartbeat.status = mav_state
 
     async def _drain_inflight(self) -> None:
         pending = [t for t in self._inflight if not t.done()]

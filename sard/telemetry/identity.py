@@ -30,7 +30,7 @@ and serial links the status stays MAVSDK's 0; ONBOARD_COMPUTER_STATUS still says
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import structlog
@@ -92,16 +92,20 @@ class HeartbeatStatus:
     `rewrite` runs on MAVSDK's thread; `status` is a plain int set from the event loop.
     """
 
-    def __init__(self, identity: Identity, status: int = MAV_STATE_STANDBY) -> None:
-        self.identity = identity
+    def __init__(self, status: int = MAV_STATE_STANDBY) -> None:
+        self.identity: Identity | None = None
+        """Whose heartbeats to rewrite: none until the autopilot was heard."""
         self.status = status
 
     def rewrite(self, data: bytes) -> bytes:
         """``data`` with the status byte (and CRC) of each of sard's own unsigned heartbeats
         set; anything else unchanged."""
+        me = self.identity
+        if me is None:
+            return data
         out: bytearray | None = None
         for f in frames(data):
-            own = (f.system, f.component) == (self.identity.system_id, self.identity.component_id)
+            own = (f.system, f.component) == (me.system_id, me.component_id)
             if f.msgid != HEARTBEAT or not own or f.signed or f.length <= _STATUS_AT:
                 continue
             if data[f.payload + _STATUS_AT] == self.status:
@@ -149,11 +153,14 @@ class Discovery:
         return Identity(self._found.result(), self.component_id)
 
 
-async def raw_mavsdk(link: UdpLink, heartbeat: HeartbeatStatus, first: bytes | None) -> Mavsdk:
-    """MAVSDK as ``heartbeat.identity`` on a ``raw://`` connection fed by ``link``: what it
-    sends leaves through `HeartbeatStatus.rewrite`; ``first`` (the discovery's datagram) is
-    its first input."""
-    mavsdk = make_mavsdk(heartbeat.identity)
+async def raw_mavsdk(
+    link: UdpLink, identity: Identity, heartbeat: HeartbeatStatus, first: bytes | None
+) -> Mavsdk:
+    """MAVSDK as ``identity`` on a ``raw://`` connection fed by ``link``: what it sends leaves
+    through ``heartbeat`` (`HeartbeatStatus.rewrite`, now for ``identity``); ``first`` (the
+    discovery's datagram) is its first input."""
+    heartbeat.identity = identity
+    mavsdk = make_mavsdk(identity)
     try:
         await mavsdk.add_any_connection("raw://")
         raw = mavsdk._mavsdk  # the wrapper's synchronous binding: the raw-bytes calls live there
@@ -167,8 +174,18 @@ async def raw_mavsdk(link: UdpLink, heartbeat: HeartbeatStatus, first: bytes | N
     return mavsdk
 
 
+async def first_autopilot(mavsdk: Mavsdk, url: str, timeout_s: float) -> System:
+    """MAVSDK's first autopilot; a warning every ``timeout_s`` while none is heard."""
+    system: System | None = None
+    while system is None:
+        system = await mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            log.warning("link_waiting", url=url, waited_s=timeout_s)
+    return system
+
+
 async def mavsdk_link(
-    url: str, component_id: int, first_autopilot: Callable[[Mavsdk], Awaitable[System]]
+    url: str, component_id: int, timeout_s: float
 ) -> tuple[Mavsdk, System, Identity]:
     """TCP or serial: MAVSDK's own connection (forwarding off), made as `ANNOUNCE_SYSTEM_ID`
     and made again, once, when the first autopilot has another system id."""
@@ -180,7 +197,7 @@ async def mavsdk_link(
                 await mavsdk.add_any_connection(url)
             except MavsdkConnectionError as err:
                 raise UsageError(f"cannot open {url}: {err}") from err
-            system = await first_autopilot(mavsdk)
+            system = await first_autopilot(mavsdk, url, timeout_s)
             vehicle = int(await system.get_system_id())
         except BaseException:
             mavsdk.destroy()
