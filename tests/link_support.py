@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
@@ -65,7 +66,7 @@ def fake_fixture(*, scenario: Scenario | None = None, seed: int = 0) -> Fixture:
 
 @asynccontextmanager
 async def connected_hub(
-    fake: FakeAutopilot, *, ready: Ready | None = None, **telemetry: Any
+    fake: FakeAutopilot, *, ready: Ready | None = None, mount: Mount = "gimbal", **telemetry: Any
 ) -> AsyncIterator[TelemetryHub]:
     """A `TelemetryHub` listening where ``fake`` sends, connected and past ``ready``. On the way
     out it checks the hub's run task is still running (it must end only when cancelled), and
@@ -77,7 +78,7 @@ async def connected_hub(
         "connect_timeout_s": 5.0,
     }
     cfg = TelemetryConfig(**(settings | telemetry))
-    async with TelemetryHub(cfg) as hub:
+    async with TelemetryHub(cfg, mount=mount) as hub:
         await hub.wait_connected(timeout_s=8.0)
         if ready is not None:
             await wait_for(lambda: ready.predicate(hub), ready.timeout_s, ready.what)

@@ -15,6 +15,7 @@ from structlog.contextvars import merge_contextvars
 from structlog.testing import capture_logs
 
 from sard.config import parse_config
+from sard.detect.manifest import sha256_file
 from sard.service.wiring import build_service
 from sard.telemetry.identity import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_STANDBY
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
@@ -86,14 +87,17 @@ async def test_one_alert_per_session_and_statustext(
         # sard_statustext_total is what the autopilot received (it counted every report: 143
         # for 15 received); the reports held back by statustext_interval_s are counted apart
         # (the last one sent may still be on its way when the fake stops; one sent while no
-        # heartbeat was heard arrives but counts as failed)
+        # heartbeat was heard arrives but counts as failed; one handed to MAVSDK as the service
+        # stopped is "interrupted": it may still arrive)
         received = len([s for s in fake.statustexts if s.text.startswith("SAR PERSON ")])
         metrics = service.metrics
         sent = metrics.value("sard_statustext_total")
         reports = {o: metrics.value("sard_statustext_reports_total", outcome=o)
-                   for o in ("sent", "rate_limited", "failed")}  # fmt: skip
+                   for o in ("sent", "rate_limited", "failed", "interrupted")}  # fmt: skip
         assert reports["sent"] == sent
-        assert sent - 1 <= received <= sent + reports["failed"], (received, reports)
+        assert reports["interrupted"] <= 1
+        assert sent - 1 <= received <= sent + reports["failed"] + reports["interrupted"], (
+            received, reports)  # fmt: skip
         assert reports["rate_limited"] > 0
         # the daemon's presence (sard.mavlink.presence), from sard's 1/191: its heartbeat's
         # status left STANDBY once the daemon was ready; the companion's status and its values
@@ -110,6 +114,9 @@ async def test_one_alert_per_session_and_statustext(
         assert (line["alert"], line["session"], line["track"]) == (
             payload["alert_id"], payload["session_id"], payload["track_id"])  # fmt: skip
         assert line["seen_at"] == payload["timestamp"] and line["model"] == payload["model"]
+        # the model by name and hash, never "default" (issue 16 §5): the file config named
+        digest = await asyncio.to_thread(sha256_file, Path(model))
+        assert payload["model"] == f"{Path(model).stem} sha256:{digest[:12]}"
         delivered = [e for e in logs if e["event"] == "alert_delivered"]
         assert [(e["alert"], e["session"]) for e in delivered] == [
             (payload["alert_id"], payload["session_id"])]  # fmt: skip

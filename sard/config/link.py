@@ -2,24 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Literal
-from urllib.parse import urlsplit
+from typing import Any, Literal
 
-from pydantic import Field, field_validator
+from pydantic import (
+    Field,
+    ModelWrapValidatorHandler,
+    PrivateAttr,
+    field_validator,
+    model_validator,
+)
 
 from sard.config.base import Section
-
-SERIAL_SCHEMES = ("serial://", "serial_flowcontrol://")
-"""MAVSDK's serial links: without and with RTS/CTS hardware flow control."""
-
-
-def serial_device(url: str) -> str | None:
-    """``DEVICE:BAUD`` of a serial link URL (either scheme), None for any other URL."""
-    for scheme in SERIAL_SCHEMES:
-        if url.startswith(scheme):
-            return url.removeprefix(scheme)
-    return None
-
+from sard.config.linkurl import read_link_url
 
 FlightModeName = Literal[
     "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD", "FOLLOW_ME",
@@ -40,7 +34,9 @@ class TelemetryConfig(Section):
         min_length=1,
         max_length=512,
         description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`, "
-        "`serial_flowcontrol:///dev/ttyTHS1:921600` (RTS/CTS)…",
+        "`serial_flowcontrol:///dev/ttyTHS1:921600` (RTS/CTS)… MAVProxy's spellings are read as "
+        "these, with a note (`udp:HOST:PORT` listens = `udpin://`, `tcp:` = `tcpout://`, "
+        "`/dev/ttyAMA0,921600`; docs/link.md).",
     )
     component_id: int = Field(
         191,
@@ -49,6 +45,7 @@ class TelemetryConfig(Section):
         description="sard's MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER). Its "
         "system id is always the autopilot's, from the autopilot's first HEARTBEAT.",
     )
+    _connect_note: str | None = PrivateAttr(None)
     connect_timeout_s: float = Field(
         10.0, gt=0, le=600, description="Wait this long for the first autopilot heartbeat."
     )
@@ -60,30 +57,32 @@ class TelemetryConfig(Section):
     )
     buffer_s: float = Field(10.0, gt=0, le=600, description="Seconds of telemetry history kept.")
 
+    @model_validator(mode="wrap")
+    @classmethod
+    def _mavsdk_url(cls, data: Any, handler: ModelWrapValidatorHandler[TelemetryConfig]) -> Any:
+        """A MAVProxy spelling becomes the MAVSDK URL; the note saying so is kept for preflight
+        (`connect_note`), which prints it where `sard check` and `sard run` print warnings."""
+        note = None
+        if isinstance(data, dict) and isinstance(data.get("connect"), str):
+            try:
+                url, note = read_link_url(data["connect"].strip())
+            except ValueError:
+                pass  # the field validator reports it, with its dotted path
+            else:
+                data = {**data, "connect": url}
+        config = handler(data)
+        config._connect_note = note
+        return config
+
     @field_validator("connect")
     @classmethod
     def _known_scheme(cls, url: str) -> str:
-        # MAVSDK 4 accepts `udp://` but a host-bound `udp://127.0.0.1:P` never connects.
-        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", *SERIAL_SCHEMES)
-        if not url.startswith(schemes):
-            raise ValueError(
-                "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout://, "
-                "serial:///dev/DEVICE:BAUD or serial_flowcontrol:///dev/DEVICE:BAUD"
-            )
-        if (device_baud := serial_device(url)) is not None:
-            device, _, baud = device_baud.rpartition(":")
-            if not device or not baud.isdigit():
-                scheme = url.partition("://")[0]
-                raise ValueError(f"{url}: expected {scheme}:///dev/DEVICE:BAUD")
-        else:
-            parts = urlsplit(url)
-            try:
-                port = parts.port
-            except ValueError:
-                port = None
-            if not parts.hostname or port is None or port == 0:
-                raise ValueError(f"{url}: expected HOST:PORT with a port in 1…65535")
-        return url
+        return read_link_url(url)[0]
+
+    @property
+    def connect_note(self) -> str | None:
+        """What a MAVProxy/pymavlink spelling of `connect` was read as (None: MAVSDK's own)."""
+        return self._connect_note
 
     position_rate_hz: float = Field(
         10.0, gt=0, le=200, description="Requested GLOBAL_POSITION_INT rate (Hz)."
@@ -95,7 +94,23 @@ class TelemetryConfig(Section):
         3, ge=0, le=6, description="Least GPS fix type a pose may use (3 = 3D, 6 = RTK fixed)."
     )
     require_gimbal: bool = Field(
-        True, description="Refuse a pose without gimbal attitude (false: fixed camera mount)."
+        True,
+        description='On a gimbal (`camera.mount = "gimbal"`): refuse a pose without gimbal '
+        'attitude. A hard-mounted camera is `camera.mount = "fixed"`, which needs none.',
+    )
+    timestamps: Literal["autopilot", "arrival"] = Field(
+        "autopilot",
+        description="Time of a pose sample: `autopilot` = its own `time_boot_ms` mapped to the "
+        "companion's clock (least-delay offset, `sard.telemetry.clock`), `arrival` = when it "
+        "reached sard (late by the link's delay and jitter).",
+    )
+    gimbal_id: int | None = Field(
+        None,
+        ge=1,
+        le=255,
+        description="Gimbal to use: GIMBAL_DEVICE_ATTITUDE_STATUS's `gimbal_device_id` (1–6, "
+        "a gimbal the autopilot drives) or the component id of a MAVLink gimbal that reports "
+        "id 0; unset = the first seen.",
     )
     measure_loss: bool = Field(
         True,

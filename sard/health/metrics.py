@@ -87,8 +87,26 @@ class Metrics:
             registry=r,
         )
         self.fixes = Counter("sard_fixes", "Ground fixes, by outcome.", ["status"], registry=r)
+        self.fix_terrain = Counter(
+            "sard_fix_terrain",
+            "Ground fixes made, by terrain source (dem, flat-home, flat-configured).",
+            ["terrain"],
+            registry=r,
+        )
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
+        )
+        self.persons_unlocated = Counter(
+            "sard_persons_unlocated",
+            "Confirmed persons reported without a fix (no camera pose, or no ground "
+            "intersection), each track once: STATUSTEXT and alert carry the drone's position.",
+            registry=r,
+        )
+        self.tracks_disagreeing = Counter(
+            "sard_tracks_disagreeing",
+            "Times a confirmed track's fixes began to scatter far beyond their 1-sigma (a "
+            "heading, gimbal or time offset suspect).",
+            registry=r,
         )
         self.reports_dropped = Counter(
             "sard_reports_dropped",

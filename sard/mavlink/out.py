@@ -35,7 +35,7 @@ from mavsdk.asyncio.plugins.server_utility.server_utility import ServerUtilityAs
 from sard.config.link import MavlinkConfig
 from sard.mavlink.marking import MarkOutcome, clear_roi, mark_roi, mark_waypoint
 from sard.mavlink.params import RuntimeSettings
-from sard.mavlink.statustext import RateLimiter, clean, person_text, severity
+from sard.mavlink.statustext import RateLimiter, clean, person_text, severity, unlocated_text
 from sard.telemetry.hub import TelemetryHub
 from sard.telemetry.state import LinkDown
 
@@ -208,6 +208,29 @@ class MavlinkOut:
                 self._pending.add(key)
                 self._marks.put_nowait((key, lat_deg, lon_deg, alt_m))
         return ReportOutcome(sent, text, skipped, marked)
+
+    async def report_unlocated(
+        self,
+        confidence: float,
+        track_id: int,
+        *,
+        drone: tuple[float, float] | None,
+        alt_m: float | None = None,
+        reason: str = "",
+    ) -> ReportOutcome:
+        """STATUSTEXT a person confirmed without a fix (`unlocated_text`: the drone's position
+        and the reason), rate-limited and at the severities of `report_person`; nothing to
+        mark."""
+        text = unlocated_text(confidence, drone=drone, track_id=track_id, alt_m=alt_m,
+                              reason=reason)  # fmt: skip
+        if not (self._limiter.ready(track_id) and self._global.ready(ANY_TARGET)):
+            self.stats.rate_limited += 1
+            return ReportOutcome(False, text, skipped=RATE_LIMITED)
+        sent = await self._report_text(track_id, text)
+        log.info("person_reported", unlocated=True, reason=reason, drone=drone,
+                 confidence=confidence, track=track_id, sent=sent)  # fmt: skip
+        skipped = None if sent else (self.stats.last_error if self.settings.statustext else OFF)
+        return ReportOutcome(sent, text, skipped)
 
     async def _report_text(self, key: Hashable, text: str) -> bool:
         """The person's STATUSTEXT, both limits taken: WARNING for a target's first that goes

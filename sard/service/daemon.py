@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import signal
 import time
 from collections.abc import Callable, Coroutine
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import structlog
@@ -37,11 +38,11 @@ from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag
 from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
 from sard.mavlink.presence import Presence
-from sard.service.health import daemon_health, mav_state
+from sard.service.health import SCATTER_HINT, daemon_health, mav_state, warn_on_mount_mismatch
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
-from sard.service.pipeline import CameraPose, FrameOutcome, FrameProcessor
+from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
@@ -98,15 +99,19 @@ class PersonReport:
     """A confirmed person, as the message stages need it."""
 
     track: Track
-    where: GroundPoint
-    """The track's position when it was reported (the track object keeps changing)."""
+    where: GroundPoint | None
+    """The track's position when it was reported (the track object keeps changing); None: the
+    person is confirmed but not located (``no_fix_reason``), and ``drone`` is where to look."""
     frame: Frame
     outcome: FrameOutcome
     pose: CameraPose | None
     confidence: float
+    drone: DroneAt | None = None
+    """Where the vehicle was at the frame (from ``pose`` where there is one)."""
+    no_fix_reason: str | None = None
 
 
-Reported = Literal["sent", "rate_limited", "off", "failed"]
+Reported = Literal["sent", "rate_limited", "off", "failed", "awaiting_fix"]
 """What became of one person report's STATUSTEXT: sent with the link up, held back by
 ``mavlink.statustext_interval_s`` (the same track reported too recently), or failed."""
 
@@ -129,8 +134,9 @@ class Reporter(Protocol):
 class AlertSink(Protocol):
     """Raises the webhook alert (once per session) and runs its durable sender.
 
-    ``raise_alert`` is called for every frame in which a confirmed person with a position is
-    seen; the sink decides whether this is the session's alert (and returns its id) or not.
+    ``raise_alert`` is called for every frame in which a confirmed person is seen (with a
+    position, or without: `PersonReport.where` None); the sink decides whether this is the
+    session's alert (and returns its id) or not.
     """
 
     async def raise_alert(self, person: PersonReport) -> str | None: ...
@@ -192,16 +198,26 @@ class Service:
         self._inference: Inference | None = None
         self._alerts: AlertSink | None = None
         self._detector: Detector | None = None
+        self._stop_reason = "requested"
         self.reporter: Reporter | None = None
         self.processor: FrameProcessor | None = None
         """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
+        self._unlocated_tracks: set[int] = set()
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
-    def stop(self) -> None:
-        """Ask for a graceful stop (safe to call from a signal handler)."""
-        log.info("stop_requested")
+    @property
+    def model(self) -> str:
+        """The loaded model's `Detector.label` (what alerts name); empty until it is loaded."""
+        return "" if self._detector is None else self._detector.label
+
+    def stop(self, reason: str = "requested") -> None:
+        """Ask for a graceful stop (safe to call from a signal handler); ``reason`` is logged
+        (`run_until_signalled` passes the signal's name)."""
+        if not self._stop.is_set():
+            self._stop_reason = reason
+            log.info("stop_requested", reason=reason)
         self._stop.set()
 
     async def stopped(self) -> None:
@@ -217,13 +233,14 @@ class Service:
         self._progress.model = (
             f"{detector.path.name} ({detector.manifest.head}, {detector.input_size} px)"
         )
-        processor = FrameProcessor(cfg)
-        self.processor = processor
-        detected: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]] = (
-            asyncio.Queue(QUEUE_DEPTH)
+        # [geo] dem opens files: off the event loop.
+        processor = (
+            await asyncio.to_thread(FrameProcessor, cfg) if cfg.geo.dem else FrameProcessor(cfg)
         )
+        self.processor = processor
+        detected: asyncio.Queue[_Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
-        hub = TelemetryHub(cfg.telemetry)
+        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount)
         self._hub = hub
         self.metrics.watch_link(hub.state)
         state_dir = resolve_state_dir(cfg.service.state_dir)
@@ -255,6 +272,7 @@ class Service:
                 "systemd notifier": self._notify(),
                 "systemd watchdog": self._watchdog(),
                 "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
+                "mount check": warn_on_mount_mismatch(cfg.camera.mount, hub.state),
                 "state lock": keep_lock(lock),
                 "stop": self._until_stopped(),
             }
@@ -262,8 +280,8 @@ class Service:
                 async with asyncio.TaskGroup() as tg:
                     for name, coro in tasks.items():
                         tg.create_task(_supervised(name, coro), name=name)
-            except* _StopRequested as group:
-                log.info("service_stopping", why=[repr(e) for e in group.exceptions])
+            except* _StopRequested:
+                log.info("service_stopping", reason=self._stop_reason)
             except* TaskFailed as group:
                 raise _first_failure(group) from group
             finally:
@@ -293,7 +311,7 @@ class Service:
         hub: TelemetryHub,
         geolocator: Geolocator,
         executor: Inference,
-        out: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
+        out: asyncio.Queue[_Detected],
     ) -> None:
         """Latest frame → its pose at capture time → detections (in the executor)."""
         seq = 0
@@ -307,7 +325,8 @@ class Service:
             seq = frame.seq
             self.metrics.frames.inc()
             self._progress.first_frame = True
-            pose, refusal = self._pose(hub, geolocator, frame.t_capture)
+            exposed = frame.t_capture - cfg.camera.latency_s  # arrival → exposure
+            pose, refusal, drone = self._pose(hub, geolocator, exposed)
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
                     frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg,
@@ -317,37 +336,54 @@ class Service:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
             self.metrics.detected(result)
-            _put_latest(out, (frame, pose, refusal, result),
+            _put_latest(out, (frame, pose, refusal, drone, result),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
     def _pose(
         self, hub: TelemetryHub, geolocator: Geolocator, t: float
-    ) -> tuple[CameraPose | None, str | None]:
-        """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…)."""
+    ) -> tuple[CameraPose | None, str | None, DroneAt | None]:
+        """The camera pose at ``t``, or why there is none (stale, no GPS fix, NaN…) and where
+        the vehicle was, where its position is known (a person seen then is reported so)."""
         try:
-            return camera_pose(hub.pose_at(t), geolocator), None
+            pose = camera_pose(hub.pose_at(t), geolocator)
         except PoseUnavailable as err:
-            return None, str(err)
+            try:
+                at, heading = hub.position_at(t)
+            except PoseUnavailable:
+                return None, str(err), None
+            return (
+                None,
+                str(err),
+                DroneAt(at.lat_deg, at.lon_deg, at.alt_rel_m, at.alt_amsl_m, heading),
+            )
+        return pose, None, None
 
     async def _track(
         self,
         processor: FrameProcessor,
-        inbox: asyncio.Queue[tuple[Frame, CameraPose | None, str | None, DetectResult]],
+        inbox: asyncio.Queue[_Detected],
         confirmed: asyncio.Queue[PersonReport],
         alerts: AlertSink | None,
     ) -> None:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
         while True:
-            frame, pose, refusal, result = await inbox.get()
-            outcome = processor.process(
-                frame.t_capture, width=frame.width, height=frame.height,
+            frame, pose, refusal, drone, result = await inbox.get()
+            process = functools.partial(
+                processor.process, frame.t_capture, width=frame.width, height=frame.height,
                 detections=result.detections, pose=pose, refusal=refusal,
             )  # fmt: skip
+            # A DEM's windows are read from disk: off the event loop.
+            dem = processor.geolocator.dem is not None
+            outcome = await asyncio.to_thread(process) if dem else process()
             self._progress.frames_processed += 1
             self.metrics.frames_processed.inc()
             if outcome.fixes is not None:
                 for status in outcome.fixes.status_text():
                     self.metrics.fixes.labels(status=status.split(":")[0]).inc()
+                terrain = outcome.fixes.terrain
+                if terrain is not None:
+                    for source in terrain[outcome.fixes.ok].tolist():
+                        self.metrics.fix_terrain.labels(terrain=source).inc()
             elif outcome.detections:
                 self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
             self.metrics.detections_masked.inc(outcome.masked)
@@ -362,17 +398,47 @@ class Service:
                 self._progress.persons += 1
                 with bound_contextvars(track=track.track_id):
                     log.info("person_confirmed", score=track.median_score, **_where(track))
-            # Every confirmed person seen in this frame with a position goes out: STATUSTEXT is
+            for track in outcome.newly_disagreeing:
+                self.metrics.tracks_disagreeing.inc()
+                scatter = processor.disagreeing[track.track_id]
+                with bound_contextvars(track=track.track_id):
+                    log.warning("track_fixes_disagree", chi2_per_dof=round(scatter.ratio, 2),
+                                fixes=len(track.fixes), hint=SCATTER_HINT)  # fmt: skip
+            # Every confirmed person seen in this frame goes out, located or not: STATUSTEXT is
             # rate-limited per track downstream, the alert is raised once per session.
             for track in outcome.update.hit:
-                where = track.position
-                if not track.confirmed or where is None:
+                if not track.confirmed:
                     continue
-                person = PersonReport(track, where, frame, outcome, pose, track.median_score)
+                person = PersonReport(track, track.position, frame, outcome, pose,
+                                      track.median_score, drone)  # fmt: skip
+                if person.where is None:
+                    person = self._unlocated(person)
                 with bound_contextvars(track=track.track_id):  # on every line the alert logs
                     _put_latest(confirmed, person, self._report_dropped)
                     if alerts is not None:
                         await alerts.raise_alert(person)
+
+    def _unlocated(self, person: PersonReport) -> PersonReport:
+        """A confirmed person without a fix: reported all the same, with the reason and the
+        drone's position; said once per track (``person_unlocated``) and counted."""
+        track = person.track.track_id
+        why = person.outcome.why_no_fix(track)
+        drone = person.drone or DroneAt.of_pose(person.pose)
+        if track not in self._unlocated_tracks:
+            if len(self._unlocated_tracks) >= 4096:
+                self._unlocated_tracks.clear()  # a very long flight: stay bounded
+            self._unlocated_tracks.add(track)
+            self.metrics.persons_unlocated.inc()
+            log.warning(
+                "person_unlocated",
+                track=track,
+                reason=why,
+                score=person.confidence,
+                drone_lat=None if drone is None else round(drone.lat_deg, 7),
+                drone_lon=None if drone is None else round(drone.lon_deg, 7),
+                hint="reported without a fix: check camera.mount and the gimbal",
+            )
+        return replace(person, no_fix_reason=why, drone=drone)
 
     def _report_dropped(self) -> None:
         """The MAVLink side fell 64 updates behind: the oldest goes, counted and said (the
@@ -388,8 +454,13 @@ class Service:
             person = await confirmed.get()
             if reporter is None:
                 continue
-            with bound_contextvars(track=person.track.track_id):
-                reported = await reporter.report(person)
+            try:
+                with bound_contextvars(track=person.track.track_id):
+                    reported = await reporter.report(person)
+            except asyncio.CancelledError:
+                # stopped mid-send: MAVSDK may still put it on the wire, so neither sent nor lost
+                self.metrics.statustext_reports.labels(outcome="interrupted").inc()
+                raise
             # what reached the autopilot, not every report (143 counted, 15 received)
             self.metrics.statustext_reports.labels(outcome=reported).inc()
             if reported == "sent":
@@ -447,7 +518,13 @@ class Service:
             link=None if self._hub is None else self._hub.state(),
             staleness_s=self.config.telemetry.staleness_s,
             alerts=() if self._alerts is None else self._alerts.checks(),
+            mount=self.config.camera.mount,
+            disagreeing={} if self.processor is None else self.processor.disagreeing,
         )
+
+
+_Detected = tuple[Frame, CameraPose | None, str | None, DroneAt | None, DetectResult]
+"""One frame through the detector: its pose, or why none and where the drone was."""
 
 
 def _where(track: Track) -> dict[str, float]:
@@ -465,7 +542,7 @@ async def run_until_signalled(service: Service) -> None:
     """
     loop = asyncio.get_running_loop()
     for sig in STOP_SIGNALS:
-        loop.add_signal_handler(sig, service.stop)
+        loop.add_signal_handler(sig, service.stop, sig.name)
     task = asyncio.create_task(service.run(), name="service")
     stopping = asyncio.create_task(service.stopped(), name="stop signal")
     try:

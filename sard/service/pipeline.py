@@ -7,8 +7,9 @@ feeds poses parsed from a DJI .SRT; both get the same fixes, tracks and confirma
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -16,9 +17,9 @@ from sard.config import SardConfig
 from sard.detect.masks import masked
 from sard.detect.postprocess import Detection
 from sard.geo.engine import Geolocator
-from sard.geo.fix import Fixes
+from sard.geo.fix import Fixes, with_timing
 from sard.geo.frames import Orientation
-from sard.geo.fusion import fuse_fixes
+from sard.geo.fusion import Scatter, fuse_fixes, scatter_test
 from sard.geo.intrinsics import Intrinsics
 from sard.track import FrameResult, GroundPoint, Observation, Track, Tracker
 
@@ -41,6 +42,29 @@ class CameraPose:
     orientation: Orientation
     heading_deg: float
     alt_amsl_m: float = float("nan")
+    velocity_ne: tuple[float, float] = (0.0, 0.0)
+    """Ground velocity (m/s) and the camera's turn rate about down (deg/s) at ``t``: what an
+    uncertain frame time (``camera.latency_sigma_s``) costs each fix."""
+    turn_rate_dps: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class DroneAt:
+    """Where the vehicle was at a frame that has no camera pose (a gimbal not reporting, a GPS
+    fix too poor…): what a person confirmed there is reported with instead of a fix."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_rel_m: float
+    alt_amsl_m: float
+    heading_deg: float | None = None
+
+    @classmethod
+    def of_pose(cls, pose: CameraPose | None) -> DroneAt | None:
+        """Where the drone was at a frame whose pose made no fix (a ray above the horizon)."""
+        if pose is None:
+            return None
+        return cls(pose.lat_deg, pose.lon_deg, math.nan, pose.alt_amsl_m, pose.heading_deg)
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,6 +80,18 @@ class FrameOutcome:
     refusal: str | None = None
     masked: int = 0
     """Detections dropped by ``detect.masks`` before tracking (not in ``detections``)."""
+    newly_disagreeing: list[Track] = field(default_factory=list)
+    """Confirmed tracks whose fixes began to scatter far beyond their 1-σ in this frame."""
+
+    def why_no_fix(self, track_id: int) -> str:
+        """Why this frame gave the track's detection no fix: the pose's refusal (``no pose:
+        gimbal: no sample received``), else the fix's status (``no_intersection``…)."""
+        if self.refusal is not None:
+            return self.refusal
+        ids = self.update.track_ids
+        if self.fixes is not None and track_id in ids:
+            return self.fixes.status_text()[ids.index(track_id)]
+        return "no fix"
 
 
 def fuse_points(
@@ -73,7 +109,24 @@ def fuse_points(
     )
     if fused.n_used == 0:
         return None
-    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m)
+    sources = {p.terrain for p in points}
+    terrain = sources.pop() if len(sources) == 1 else "mixed"
+    return GroundPoint(fused.lat, fused.lon, fused.cov, fused.sigma_m, terrain)
+
+
+def track_scatter(track: Track, common_sigma_m: float) -> Scatter | None:
+    """`scatter_test` of a track's fixes about its fused fix (None before there is one)."""
+    fused = track.fused
+    if fused is None or len(track.fixes) < 2:
+        return None
+    return scatter_test(
+        [p.lat_deg for p in track.fixes],
+        [p.lon_deg for p in track.fixes],
+        np.stack([p.cov_ne for p in track.fixes]),
+        fused.lat_deg,
+        fused.lon_deg,
+        common_sigma_m=common_sigma_m,
+    )
 
 
 class FrameProcessor:
@@ -90,6 +143,8 @@ class FrameProcessor:
         self._by_size: dict[tuple[int, int, float], Geolocator] = {}
         self.confirmed: dict[int, Track] = {}
         """Every track confirmed so far, also after the tracker dropped it (for reports)."""
+        self.disagreeing: dict[int, Scatter] = {}
+        """Live confirmed tracks whose fixes disagree now (`scatter_test`), by track id."""
 
     def at_size(self, width: int, height: int, zoom: float = 1.0) -> Geolocator:
         """The geolocator for frames of this size (focal lengths scale with the image) and
@@ -125,9 +180,14 @@ class FrameProcessor:
         zoom: float = 1.0,
     ) -> Fixes:
         boxes = np.array([d.box for d in detections], dtype=np.float64).reshape(-1, 4)
-        return self.at_size(width, height, zoom).fix_boxes(
-            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation
-        )
+        fixes = self.at_size(width, height, zoom).fix_boxes(
+            pose.lat_deg, pose.lon_deg, pose.alt_m, boxes, pose.orientation,
+            alt_amsl_m=pose.alt_amsl_m,
+        )  # fmt: skip
+        return with_timing(
+            fixes, velocity_ne=pose.velocity_ne, turn_rate_dps=pose.turn_rate_dps,
+            sigma_t_s=self._cfg.camera.latency_sigma_s,
+        )  # fmt: skip
 
     def process(
         self,
@@ -156,6 +216,7 @@ class FrameProcessor:
                 point = GroundPoint(
                     float(fixes.est_lat[i]), float(fixes.est_lon[i]),
                     fixes.cov[i].copy(), float(fixes.sigma_m[i]),
+                    None if fixes.terrain is None else str(fixes.terrain[i]),
                 )  # fmt: skip
             observations.append(Observation(det.box, det.score, point))
         update = self.tracker.update(t, observations)
@@ -166,5 +227,22 @@ class FrameProcessor:
         return FrameOutcome(
             t=t, detections=list(detections), fixes=fixes,
             update=update, pose=pose, refusal=refusal if pose is None else None,
-            masked=found - len(detections),
+            masked=found - len(detections), newly_disagreeing=self._check_scatter(update),
         )  # fmt: skip
+
+    def _check_scatter(self, update: FrameResult) -> list[Track]:
+        """Re-test the confirmed tracks hit in this frame; those newly flagged."""
+        for tid in update.dropped:
+            self.disagreeing.pop(tid, None)
+        newly = []
+        for track in update.hit:
+            if not track.confirmed:
+                continue
+            scatter = track_scatter(track, self._cfg.geo.sigma_gps_m)
+            if scatter is not None and scatter.disagree:
+                if track.track_id not in self.disagreeing:
+                    newly.append(track)
+                self.disagreeing[track.track_id] = scatter
+            else:
+                self.disagreeing.pop(track.track_id, None)
+        return newly

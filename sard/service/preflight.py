@@ -3,7 +3,9 @@
 `preflight` answers, without starting anything (no socket kept, no thread, no state lock):
 is the webhook's signing secret there and well-formed, does the model resolve and open in
 ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
-(and a ``udpin`` host belong to this machine). `sard run` calls it before loading the model,
+(and a ``udpin`` host belong to this machine; a MAVProxy spelling is a warning saying the
+MAVSDK URL it was read as), do the ``[geo] dem`` files open. `sard run` calls it before loading
+the model,
 so a config `sard check` passes is one the daemon starts with, and the reverse.
 
 A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
@@ -28,9 +30,10 @@ from sard.alerts.sender import webhook_signer
 from sard.camera import make_source
 from sard.camera.source import CameraUnavailable, redact
 from sard.config import SardConfig
-from sard.config.link import serial_device
+from sard.config.linkurl import serial_device
 from sard.detect.detector import Detector
 from sard.errors import ConfigError, SardError
+from sard.geo.dem import open_dem
 from sard.telemetry.udplink import udp_endpoint
 
 RTSP_PROBE_S = 1.0
@@ -61,6 +64,7 @@ def preflight(config: SardConfig, *, secret: SecretStr | None = None) -> Finding
     _model(config, error)
     _camera(config, error, warn)
     _link(config, error, warn)
+    _terrain(config, error)
     return found
 
 
@@ -121,9 +125,23 @@ def _camera(config: SardConfig, error: Say, warn: Say) -> None:
             source.close()
 
 
+def _terrain(config: SardConfig, error: Say) -> None:
+    """``[geo] dem``: every file and directory there and readable, a datum the daemon can use."""
+    try:
+        dem = open_dem(config.geo)
+    except ConfigError as err:
+        for line in err.errors:
+            error(f"{err.source}: {line}")
+        return
+    if dem is not None:
+        dem.close()
+
+
 def _link(config: SardConfig, error: Say, warn: Say) -> None:
     url = config.telemetry.connect
     key = "telemetry.connect"
+    if config.telemetry.connect_note is not None:  # a MAVProxy spelling: say what it became
+        warn(f"{key}: {config.telemetry.connect_note}")
     if (device_baud := serial_device(url)) is not None:  # DEVICE:BAUD is the config's to check
         device = device_baud.rpartition(":")[0]
         if not Path(device).exists():

@@ -15,6 +15,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 
+import numpy as np
 import structlog
 from pydantic import SecretStr
 from structlog.contextvars import bound_contextvars
@@ -45,6 +46,12 @@ log = structlog.get_logger("sard.service")
 
 ARMING_GRACE_S = 5.0
 """After the link is up, wait this long for an armed state before assuming none is reported."""
+UNLOCATED_ALERT_AFTER_S = 5.0
+"""A person without a fix is reported (STATUSTEXT "position unknown", the alert with no fix)
+only once tracked this long (from its first frame) without one: a pose missing for a moment
+(the gimbal's first samples after a restart mid-flight) must neither spend the session's alert
+on no fix seconds before a fix nor put a "position unknown" before the ground station's first
+real fix; a pose that stays missing is reported after it, never dropped."""
 
 
 class MavlinkReporter:
@@ -80,12 +87,24 @@ class MavlinkReporter:
 
     async def report(self, person: PersonReport) -> Reported:
         where = person.where
-        home = self._hub.state().home
-        outcome = await self._out.report_person(
-            where.lat_deg, where.lon_deg, person.confidence, where.sigma_m, person.track.track_id,
-            alt_m=ground_alt_above_home(self._geo, None if home is None else home[2]),
-            mark_now=False, mark=self._guard.check(where) is None,
-        )  # fmt: skip
+        if unlocated_too_soon(person):  # a fix may come in a moment: no "position unknown" yet
+            return "awaiting_fix"
+        if where is None:  # confirmed, not located: the drone's position and why
+            drone = person.drone
+            outcome = await self._out.report_unlocated(
+                person.confidence, person.track.track_id,
+                drone=None if drone is None else (drone.lat_deg, drone.lon_deg),
+                alt_m=None if drone is None else drone.alt_rel_m,
+                reason=person.no_fix_reason or "",
+            )  # fmt: skip
+        else:
+            home = self._hub.state().home
+            outcome = await self._out.report_person(
+                where.lat_deg, where.lon_deg, person.confidence, where.sigma_m,
+                person.track.track_id,
+                alt_m=ground_alt_above_home(self._geo, None if home is None else home[2]),
+                mark_now=False, mark=self._guard.check(where) is None,
+            )  # fmt: skip
         if outcome.sent:
             self.sent.append((outcome.text, person.frame.t_capture))
             return "sent"
@@ -139,6 +158,8 @@ class SessionAlerts:
         config: SardConfig,
         secret: SecretStr | None = None,
         guard: LaunchGuard | None = None,
+        *,
+        model: str,
     ) -> None:
         self._hub = hub
         self.guard = guard or LaunchGuard(hub, config.alerts)
@@ -147,7 +168,8 @@ class SessionAlerts:
         state_dir = resolve_state_dir(config.service.state_dir)
         self.service = AlertService(config.alerts, state_dir, secret=secret)
         self._sessions = SessionTracker(resume_s=config.alerts.session_resume_s)
-        self._model = config.detect.model or "default"
+        self._model = model
+        """The loaded detector's `Detector.label`: the payload's ``model``."""
         self._reported = {"delivered": 0, "failed": 0}
         self._withheld: Counter[Reason] = Counter()
         """Withheld counts already exported to the metric."""
@@ -204,23 +226,28 @@ class SessionAlerts:
         track_id = person.track.track_id
         if session is None or not session.open:
             return None
-        if (session.id, track_id) in self._seen:
+        if (session.id, track_id) in self._seen or unlocated_too_soon(person):
             return None
-        if self.guard.judge(track_id, where) is not None:
+        if self.guard.judge(track_id, where or _at_drone(person)) is not None:
             return None
         self._seen.add((session.id, track_id))
-        pose = person.pose
-        drone = (
-            DronePose(pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg)
-            if pose is not None
-            else DronePose(math.nan, math.nan)
-        )
+        pose, at = person.pose, person.drone
+        if pose is not None:
+            drone = DronePose(
+                pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg
+            )
+        elif at is not None:
+            drone = DronePose(at.lat_deg, at.lon_deg, at.alt_amsl_m, at.alt_rel_m, at.heading_deg)
+        else:
+            drone = DronePose(math.nan, math.nan)
         ids = person.outcome.update.track_ids
         boxes = [Box(*d.box, d.score, ids[i]) for i, d in enumerate(person.outcome.detections)]
         wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
         sighting = Sighting(
             track_id=track_id,
-            fix=Fix(where.lat_deg, where.lon_deg, where.sigma_m),
+            fix=None
+            if where is None
+            else Fix(where.lat_deg, where.lon_deg, where.sigma_m, where.terrain),
             confidence=person.confidence,
             detected_at=wall_at_capture,
             drone=drone,
@@ -228,6 +255,8 @@ class SessionAlerts:
             frame=person.frame.image,
             model=self._model,
             gsd_m=self._gsd_m(person),
+            image_up_deg=None if pose is None else float(pose.orientation.heading_deg[0]),
+            no_fix_reason=person.no_fix_reason,
         )
         with bound_contextvars(session=session.id):  # on every line the alert logs
             alert_id = await self.service.raise_alert(
@@ -243,7 +272,7 @@ class SessionAlerts:
     def _gsd_m(self, person: PersonReport) -> float | None:
         """Metres per pixel at the person: slant range over the focal length."""
         pose, where = person.pose, person.where
-        if pose is None:
+        if pose is None or where is None:
             return None
         drone = GroundPoint(pose.lat_deg, pose.lon_deg, where.cov_ne, 0.0)
         slant = math.hypot(ground_distance_m(drone, where), pose.alt_m)
@@ -277,6 +306,21 @@ class SessionAlerts:
         return out
 
 
+def unlocated_too_soon(person: PersonReport) -> bool:
+    """A person without a fix tracked for less than `UNLOCATED_ALERT_AFTER_S`: a fix may come."""
+    tracked_s = person.frame.t_capture - person.track.first_seen
+    return person.where is None and tracked_s < UNLOCATED_ALERT_AFTER_S
+
+
+def _at_drone(person: PersonReport) -> GroundPoint:
+    """The launch gate's point for a person without a fix: the drone's position, exactly
+    (sigma 0: ``near_home`` when the drone itself is within the exclusion radius), NaN where
+    even that is unknown (then only the in-air and height gates apply)."""
+    drone = person.drone
+    lat, lon = (math.nan, math.nan) if drone is None else (drone.lat_deg, drone.lon_deg)
+    return GroundPoint(lat, lon, np.zeros((2, 2)), 0.0)
+
+
 class _Guards:
     """One `LaunchGuard` per hub: the reporter and the alerts judge with the same take-off
     point (each factory is handed the hub the service made)."""
@@ -307,14 +351,18 @@ def build_service(
     ``detector_factory``, ``notifier`` and ``stuck_inference_s`` are for fault injection.
     """
     guards = _Guards(config)
-    return Service(
+
+    def alerts(hub: TelemetryHub, metrics: Metrics) -> SessionAlerts:
+        # called by `Service.run` once the detector is loaded: the alerts name that model
+        return SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+
+    service = Service(
         config,
         reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
-        alerts_factory=lambda hub, metrics: SessionAlerts(
-            hub, metrics, config, secret, guards.of(hub)
-        ),
+        alerts_factory=alerts,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,
         stuck_inference_s=stuck_inference_s,
     )
+    return service

@@ -2,9 +2,12 @@
 
 One hub owns one ``Mavsdk`` instance. ``run()`` (a named task in the service's TaskGroup, or
 ``async with TelemetryHub(cfg) as hub``) connects, waits for the first autopilot, and then runs
-one small task per MAVSDK stream whose only job is to stamp each sample with `time.monotonic()`
-and append it to the ring buffer (`sard.telemetry.buffer`). MAVSDK's asyncio generators feed
-**unbounded** queues from its own threads, so these tasks must never wait on anything else.
+one small task per MAVSDK stream whose only job is to stamp each sample and append it to the
+ring buffer (`sard.telemetry.buffer`). The pose messages come raw through MavlinkDirect and are
+stamped with their sender's ``time_boot_ms`` mapped to `time.monotonic()` (`sard.telemetry.raw`,
+`sard.telemetry.clock`); the rest (GPS fix, home, armed, mode…) through the Telemetry plugin,
+stamped on arrival. MAVSDK's asyncio generators feed **unbounded** queues from its own threads,
+so these tasks must never wait on anything else.
 
 Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
@@ -30,6 +33,7 @@ from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAs
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 from mavsdk.server_component import ServerComponent
 
+from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.telemetry.buffer import (
     GpsSample,
@@ -37,7 +41,6 @@ from sard.telemetry.buffer import (
     PoseBuffer,
     PositionSample,
     Series,
-    quat_from_euler_deg,
 )
 from sard.telemetry.identity import (
     ANNOUNCE_SYSTEM_ID,
@@ -49,6 +52,7 @@ from sard.telemetry.identity import (
     raw_mavsdk,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
+from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, StreamState
 from sard.telemetry.streams import StreamKeeper, wanted_streams
@@ -65,9 +69,6 @@ class _Destroyable(Protocol):
 
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
-QUATERNION_GAP_S = 1.0
-"""With no ATTITUDE_QUATERNION this long, ATTITUDE feeds the pose's attitude: ArduPilot streams
-the quaternion only by SET_MESSAGE_INTERVAL, and MAVSDK derives none from ATTITUDE."""
 STREAM_GRACE_S = 1.2
 """After a (re)connection, watch what streams unasked this long before asking for anything:
 a stream already faster than sard needs (PX4 onboard) is left alone."""
@@ -77,9 +78,17 @@ class TelemetryHub:
     """Connects to the autopilot and keeps `pose_at` and `state` current; see the module doc."""
 
     def __init__(
-        self, config: TelemetryConfig, *, clock: Callable[[], float] = time.monotonic
+        self,
+        config: TelemetryConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        mount: Mount = "gimbal",
     ) -> None:
+        """``mount`` is ``camera.mount``: on a ``fixed`` mount no gimbal stream is asked for,
+        required or used (`PoseBuffer` ``gimbal=False``); one that reports anyway is only seen
+        (`gimbal_seen`: the mount check of health)."""
         self.config = config
+        self.mount = mount
         self._clock = clock
         self.buffer = PoseBuffer(
             horizon_s=config.buffer_s,
@@ -87,6 +96,7 @@ class TelemetryHub:
             gps_staleness_s=config.gps_staleness_s,
             require_gimbal=config.require_gimbal,
             min_fix_type=config.min_fix_type,
+            gimbal=mount == "gimbal",
         )
         self._aux: dict[str, Series[Any]] = {n: Series(n, config.buffer_s) for n in STATE_STREAMS}
         self._system: System | None = None
@@ -95,19 +105,18 @@ class TelemetryHub:
         self._changed_at: float | None = None
         self._connected_evt = asyncio.Event()
         self._armed: bool | None = None
+        self._gimbals = 0
         self._armed_evt = asyncio.Event()
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
-        self._quaternion_at = -math.inf
+        self.feed = PoseFeed(self.buffer, Stamper(config.timestamps), config.gimbal_id)
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
-        self.loss = SequenceLoss(clock=clock) if config.measure_loss and udp else None
-        if self.loss is not None:  # an echo of sard's announcing heartbeat (udpout)
-            self.loss.ignore(ANNOUNCE_SYSTEM_ID, config.component_id)
+        echo = frozenset({(ANNOUNCE_SYSTEM_ID, config.component_id)})  # sard's announcement's
+        self.loss = SequenceLoss(clock=clock, ignore=echo) if config.measure_loss and udp else None
         self._link: UdpLink | None = None
-        self.identity: Identity | None = None
-        """sard's system/component ids on the link, once the autopilot was heard."""
+        self.identity: Identity | None = None  # sard's ids on the link, once the autopilot spoke
         self.heartbeat = HeartbeatStatus()  # its ``status``: what sard's heartbeat says
         self._mavsdk: Mavsdk | None = None
         self._server_plugins: list[_Destroyable] = []
@@ -116,6 +125,10 @@ class TelemetryHub:
     def pose_at(self, t: float) -> Pose:
         """The pose at monotonic time ``t``; raises `PoseUnavailable` (with the reason)."""
         return self.buffer.pose_at(t)
+
+    def position_at(self, t: float) -> tuple[PositionSample, float | None]:
+        """The vehicle's position (and heading) at ``t`` without a full pose; `PoseUnavailable`."""
+        return self.buffer.position_at(t)
 
     @property
     def connected(self) -> bool:
@@ -177,7 +190,7 @@ class TelemetryHub:
             "position": self.config.staleness_s,
             "attitude": self.config.staleness_s,
             "gps": self.config.gps_staleness_s,
-            **({"gimbal": self.config.staleness_s} if self.config.require_gimbal else {}),
+            **({"gimbal": self.config.staleness_s} if self.buffer.require_gimbal else {}),
         }
         stale = tuple(
             n for n, limit in needed.items() if (a := streams[n].age_s) is None or a > limit
@@ -192,6 +205,7 @@ class TelemetryHub:
             connected=self._connected,
             fresh=not stale,
             stale=stale,
+            gimbals=self._gimbals,
             connects=self._connects,
             since_change_s=None if self._changed_at is None else now - self._changed_at,
             streams=streams,
@@ -204,6 +218,12 @@ class TelemetryHub:
             heading_deg=None if heading is None else float(heading[1]),
             loss=None if self.loss is None else self.loss.stats(),
             socket=None if self._link is None else self._link.counters(),
+            clocks={
+                f"{s}/{c}": off
+                for (s, c), k in self.feed.stamper.clocks.items()
+                if (off := k.offset_s) is not None
+            },
+            unaligned=self.feed.stamper.unaligned,
         )
 
     def euler_deg(self) -> tuple[float, float, float] | None:
@@ -309,9 +329,8 @@ class TelemetryHub:
                     mavsdk.destroy()
 
     async def _open_udp(self, url: str) -> Mavsdk:
-        """sard's own socket (`sard.telemetry.udplink`): frames counted on the way in, nothing
-        but MAVSDK's own bytes out, to the autopilot only. MAVSDK is made once the autopilot's
-        heartbeat has given the vehicle's system id (`sard.telemetry.identity`)."""
+        """sard's own socket (`udplink`): frames counted in, MAVSDK's bytes out; MAVSDK is made
+        once the autopilot's heartbeat has given the vehicle's system id (`identity`)."""
         discovery = Discovery(self.config.component_id)
         self._link = link = await open_udp_link(url, discovery.receive, self.loss)
         log.info("link_listening", url=url, loss_counter=self.loss is not None)
@@ -332,17 +351,18 @@ class TelemetryHub:
 
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
-        gimbal = GimbalAsync(system)
         direct = MavlinkDirectAsync(system)
+        gimbal = GimbalAsync(system)  # its list of gimbal managers only: the mount check
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
                 tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
                 streams = [
-                    ("position", tel.subscribe_position(), self._on_position),
-                    ("attitude", tel.subscribe_attitude_quaternion(), self._on_attitude),
-                    ("gimbal", gimbal.subscribe_attitude(), self._on_gimbal),
+                    (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF
+                ]
+                streams += [
+                    ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
                     ("gps", tel.subscribe_gps_info(), self._on_gps),
                     ("home", tel.subscribe_home(), self._on_home),
                     ("armed", tel.subscribe_armed(), self._on_armed),
@@ -358,8 +378,8 @@ class TelemetryHub:
                 await self._drain_inflight()
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
-                gimbal.destroy()
                 direct.destroy()
+                gimbal.destroy()
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
@@ -377,7 +397,8 @@ class TelemetryHub:
         """Ask for what a pose and health need (`sard.telemetry.streams`), once a second, from
         `STREAM_GRACE_S` after each (re)connection: first see what streams unasked."""
         target = await system.get_system_id()
-        keeper = StreamKeeper(wanted_streams(self.config), self, direct, self.call, target)
+        wanted = wanted_streams(self.config, gimbal=self.mount == "gimbal")
+        keeper = StreamKeeper(wanted, self, direct, self.call, target)
         while True:
             now = self._clock()
             settled = self._changed_at is not None and now - self._changed_at >= STREAM_GRACE_S
@@ -415,40 +436,21 @@ class TelemetryHub:
                  connects=self._connects)  # fmt: skip
 
     # ------------------------------------------------------------------ handlers
-    def _on_position(self, t: float, p: Any) -> None:
-        s = PositionSample(
-            float(p.latitude_deg),
-            float(p.longitude_deg),
-            float(p.relative_altitude_m),
-            float(p.absolute_altitude_m),
-        )
-        if not self.buffer.add_position(t, s):
-            log.warning(
-                "telemetry_rejected",
-                stream="position",
-                sample=str(s),
-                total=self.buffer.position.rejected,
-            )
+    def _on_raw(self, t: float, msg: Any) -> None:
+        """A pose message from MavlinkDirect (`sard.telemetry.raw.PoseFeed`)."""
+        name = str(msg.message_name)
+        raw = parse(name, msg.system_id, msg.component_id, msg.fields_json)
+        if raw is not None and self.feed.take(raw, t):
+            return
+        series = self._series()[SERIES_OF.get(name, "position")]
+        if raw is None:
+            series.reject()  # unreadable JSON; take() counts the corrupt values itself
+        log.warning("telemetry_rejected", stream=series.name, message=name, total=series.rejected)
 
-    def _on_attitude(self, t: float, q: Any) -> None:
-        self._quaternion_at = t
-        if not self.buffer.add_attitude(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
-            log.warning(
-                "telemetry_rejected",
-                stream="attitude",
-                sample=str(q),
-                total=self.buffer.attitude.rejected,
-            )
-
-    def _on_gimbal(self, t: float, a: Any) -> None:
-        q = a.quaternion_north
-        if not self.buffer.add_gimbal(t, (float(q.w), float(q.x), float(q.y), float(q.z))):
-            log.warning(
-                "telemetry_rejected",
-                stream="gimbal",
-                sample=str(q),
-                total=self.buffer.gimbal.rejected,
-            )
+    def _on_gimbal_list(self, _t: float, found: Any) -> None:
+        """MAVSDK discovers gimbal managers (GIMBAL_MANAGER_INFORMATION) by itself; a fixed mount
+        reads no gimbal, but health says when one is there (`sard.service.health`)."""
+        self._gimbals = len(found.gimbals)
 
     def _on_gps(self, t: float, g: Any) -> None:
         self.buffer.add_gps(t, GpsSample(int(g.fix_type), int(g.num_satellites)))
@@ -482,8 +484,6 @@ class TelemetryHub:
         value = (float(e.roll_deg), float(e.pitch_deg), float(e.yaw_deg))
         if all(math.isfinite(v) for v in value):
             self._aux["euler"].append(t, value)
-            if t - self._quaternion_at > QUATERNION_GAP_S:  # ATTITUDE alone: REQUEST_DATA_STREAM
-                self.buffer.add_attitude(t, quat_from_euler_deg(value[2], value[1], value[0]))
         else:
             self._aux["euler"].reject()
 
