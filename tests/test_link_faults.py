@@ -93,7 +93,11 @@ async def _lossy(hub: TelemetryHub, fake: FakeAutopilot, seconds: float) -> None
     out = MavlinkOut(
         hub,
         MavlinkConfig(
-            mark="waypoint", mark_enabled=True, statustext_interval_s=0.0, command_timeout_s=3.0
+            mark="waypoint",
+            mark_enabled=True,
+            statustext_interval_s=0.0,
+            statustext_global_interval_s=0.0,
+            command_timeout_s=3.0,
         ),
     )
     await wait_for(lambda: hub.state().loss is not None, 5.0, "the loss count")

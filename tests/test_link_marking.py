@@ -247,7 +247,9 @@ async def test_roi_at_the_target_altitude_with_ack_checked_and_cleared_after_the
     hub: TelemetryHub, fake: FakeAutopilot
 ) -> None:
     """Issue 24: the ROI stayed on the target for the rest of the flight; now it is cleared."""
-    out = MavlinkOut(hub, enabled(mark="roi", mark_roi_clear_s=0.5))
+    out = MavlinkOut(
+        hub, enabled(mark="roi", mark_roi_clear_s=0.5, statustext_global_interval_s=0.0)
+    )
     marks = asyncio.create_task(out.run_marks(), name="mavlink marks")
     try:
         ok = await out.report_person(*FIX, 0.9, track_id=8, alt_m=-3.5)
@@ -296,7 +298,9 @@ async def test_a_slow_mission_transfer_never_holds_up_the_statustext(
     STATUSTEXT went out for 40 s. The daemon defers marking to `run_marks`, its own task."""
     fake.set_mission(EXISTING + [EXISTING[1]] * 15)  # 18 items at 0.5 s: a 9 s download
     fake.mission_item_delay_s = 0.5
-    out = MavlinkOut(hub, enabled(mark="waypoint", statustext_interval_s=0.0))
+    out = MavlinkOut(
+        hub, enabled(mark="waypoint", statustext_interval_s=0.0, statustext_global_interval_s=0.0)
+    )
     marks = asyncio.create_task(out.run_marks(), name="mavlink marks")
     try:
         t0 = time.monotonic()
@@ -317,3 +321,19 @@ async def test_a_slow_mission_transfer_never_holds_up_the_statustext(
         with contextlib.suppress(asyncio.CancelledError):
             await marks
     assert first.sent and second.sent and first.mark is None and took < 2.0, took
+
+
+@pytest.mark.e2e
+async def test_the_global_text_limit_never_holds_up_a_mark(
+    hub: TelemetryHub, fake: FakeAutopilot
+) -> None:
+    """A second target's STATUSTEXT held back by ``statustext_global_interval_s`` (another
+    target's just went out) still gets its ROI: the limit is for the ground station's screen."""
+    out = MavlinkOut(hub, enabled(mark="roi", statustext_global_interval_s=600.0))
+    first = await out.report_person(*FIX, 0.9, track_id=31)
+    second = await out.report_person(FIX[0] + 1e-3, FIX[1], 0.9, track_id=32)
+    assert first.sent and first.mark is not None and first.mark.ok, first
+    assert not second.sent and second.skipped == "rate-limited", second
+    assert second.mark is not None and second.mark.ok, second
+    rois = [c for c in fake.commands if c.command == MAV_CMD_DO_SET_ROI_LOCATION]
+    assert [round(c.params[4]) for c in rois] == [degE7(FIX[0]), degE7(FIX[0] + 1e-3)]

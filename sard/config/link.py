@@ -33,9 +33,17 @@ class TelemetryConfig(Section):
         "udpin://127.0.0.1:14540",
         min_length=1,
         max_length=512,
-        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`… "
-        "MAVProxy's spellings are read as these, with a note (`udp:HOST:PORT` listens = "
-        "`udpin://`, `tcp:` = `tcpout://`, `/dev/ttyAMA0,921600`; docs/link.md).",
+        description="MAVSDK connection URL: `udpin://HOST:PORT`, `serial:///dev/ttyACM0:921600`, "
+        "`serial_flowcontrol:///dev/ttyTHS1:921600` (RTS/CTS)… MAVProxy's spellings are read as "
+        "these, with a note (`udp:HOST:PORT` listens = `udpin://`, `tcp:` = `tcpout://`, "
+        "`/dev/ttyAMA0,921600`; docs/link.md).",
+    )
+    component_id: int = Field(
+        191,
+        ge=1,
+        le=255,
+        description="sard's MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER). Its "
+        "system id is always the autopilot's, from the autopilot's first HEARTBEAT.",
     )
     _connect_note: str | None = PrivateAttr(None)
     connect_timeout_s: float = Field(
@@ -112,6 +120,9 @@ class TelemetryConfig(Section):
     )
 
 
+Severity = Literal["emergency", "alert", "critical", "error", "warning", "notice", "info"]
+
+
 class MavlinkConfig(Section):
     """What sard tells the autopilot and ground station about a confirmed person."""
 
@@ -149,8 +160,20 @@ class MavlinkConfig(Section):
     statustext_interval_s: float = Field(
         10.0, ge=0, le=3600, description="Minimum seconds between STATUSTEXTs about one target."
     )
-    severity: Literal["emergency", "alert", "critical", "error", "warning", "notice", "info"] = (
-        Field("alert", description="STATUSTEXT severity of a person report.")
+    statustext_global_interval_s: float = Field(
+        2.0,
+        ge=0,
+        le=600,
+        description="Minimum seconds between any two person STATUSTEXTs, whichever target (0 = "
+        "off): many tracks must not bury the autopilot's own messages at the ground station.",
+    )
+    severity: Severity = Field(
+        "warning",
+        description="STATUSTEXT severity of the first report of a person (MAVProxy and QGC "
+        "show ALERT and CRITICAL like a failsafe: keep those for the autopilot).",
+    )
+    update_severity: Severity = Field(
+        "notice", description="STATUSTEXT severity of later reports of the same person."
     )
     waypoint_hold_s: float = Field(
         30.0, ge=0, le=3600, description="Hold time (s) of the waypoint inserted at a fix."
@@ -158,3 +181,24 @@ class MavlinkConfig(Section):
     command_timeout_s: float = Field(
         5.0, gt=0, le=60, description="Stop waiting for a STATUSTEXT send after (s)."
     )
+    computer_status_interval_s: float = Field(
+        1.0,
+        ge=0,
+        le=60,
+        description="Send ONBOARD_COMPUTER_STATUS (uptime, CPU, RAM, temperatures) every this "
+        "many seconds, at least 1 (0 = never).",
+    )
+    named_value_interval_s: float = Field(
+        5.0,
+        ge=0,
+        le=600,
+        description="Send NAMED_VALUE_INT `SARD_PERS` (persons confirmed) and NAMED_VALUE_FLOAT "
+        "`SARD_FPS` (frames per second) every this many seconds, at least 1 (0 = never).",
+    )
+
+    @field_validator("computer_status_interval_s", "named_value_interval_s")
+    @classmethod
+    def _at_most_1_hz(cls, interval_s: float) -> float:
+        if 0 < interval_s < 1:
+            raise ValueError("at most once a second: 0 (never) or ≥ 1")
+        return interval_s

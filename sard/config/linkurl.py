@@ -13,7 +13,9 @@ from __future__ import annotations
 
 from urllib.parse import urlsplit
 
-MAVSDK_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+SERIAL_SCHEMES = ("serial://", "serial_flowcontrol://")
+"""MAVSDK's serial links: without and with RTS/CTS hardware flow control."""
+MAVSDK_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", *SERIAL_SCHEMES)
 
 MAVPROXY_BAUD = 57600
 """MAVProxy's ``--baudrate`` default: what ``--master=/dev/ttyACM0`` alone runs at."""
@@ -28,9 +30,9 @@ _PREFIXES = {
 _UNSUPPORTED = ("udpbcast:", "mcast:", "uds:", "unix:", "ws:", "wss:", "wsserver:")
 
 EXPECTED = (
-    "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout:// "
-    "or serial:///dev/DEVICE:BAUD (MAVProxy's udp:, udpin:, udpout:, tcp:, tcpin:HOST:PORT "
-    "and /dev/DEVICE[,BAUD] are read as these)"
+    "use udpin://HOST:PORT (listen), udpout://HOST:PORT (send), tcpin://, tcpout://, "
+    "serial:///dev/DEVICE:BAUD or serial_flowcontrol:///dev/DEVICE:BAUD (MAVProxy's udp:, "
+    "udpin:, udpout:, tcp:, tcpin:HOST:PORT and /dev/DEVICE[,BAUD] are read as these)"
 )
 
 
@@ -70,13 +72,22 @@ def _serial(text: str) -> tuple[str, str]:
     return _checked(f"serial://{device}:{baud}", text), why
 
 
+def serial_device(url: str) -> str | None:
+    """``DEVICE:BAUD`` of a serial link URL (either scheme), None for any other URL."""
+    for scheme in SERIAL_SCHEMES:
+        if url.startswith(scheme):
+            return url.removeprefix(scheme)
+    return None
+
+
 def _checked(url: str, given: str | None = None) -> str:
     """``url`` if it is well formed; the error names what was ``given`` (default ``url``)."""
     given = given or url
-    if url.startswith("serial://"):
-        device, _, baud = url.removeprefix("serial://").rpartition(":")
+    if (device_baud := serial_device(url)) is not None:
+        device, _, baud = device_baud.rpartition(":")
         if not device or not baud.isdigit() or int(baud) == 0:
-            raise ValueError(f"{given}: expected serial:///dev/DEVICE:BAUD")
+            scheme = url.partition("://")[0]
+            raise ValueError(f"{given}: expected {scheme}:///dev/DEVICE:BAUD")
         return url
     parts = urlsplit(url)
     try:

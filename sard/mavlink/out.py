@@ -1,10 +1,13 @@
 """`MavlinkOut`: tell the autopilot and the ground station about a person.
 
-Every report sends a STATUSTEXT (rate-limited per target, `statustext`; none while the
-operator's ``SARD_STXT`` is 0); the first report of a track also does the configured marking
-(`marking`: ROI or waypoint) and reports its outcome by a second STATUSTEXT. The daemon defers
-the marking (``mark_now=False``) to `run_marks`, its own task: a mission transfer can take a
-minute on a slow link, and the text to the ground station must never wait on it.
+Every report sends a STATUSTEXT, rate-limited per target and across targets (`statustext`;
+none while the operator's ``SARD_STXT`` is 0): at ``severity`` (WARNING) for the first report of
+a person that goes out, at ``update_severity`` (NOTICE) after that — ALERT every 10 s per track
+buried the autopilot's failsafe messages at the ground station. The first report of a track
+also does the configured marking (`marking`: ROI or waypoint) and reports its outcome by a
+second STATUSTEXT. The daemon defers the marking (``mark_now=False``) to `run_marks`, its own
+task: a mission transfer can take a minute on a slow link, and the text to the ground station
+must never wait on it.
 
 Marking never surprises a pilot: it is refused unless the operator's switch (``SARD_MARK``,
 `sard.mavlink.params`) is 1, the vehicle is armed and in one of ``mark_modes``; a refusal is
@@ -39,7 +42,12 @@ from sard.telemetry.state import LinkDown
 log = structlog.get_logger("sard.mavlink")
 
 RATE_LIMITED = "rate-limited"
-"""`ReportOutcome.skipped` of a report held back by ``statustext_interval_s``."""
+"""`ReportOutcome.skipped` of a report held back by ``statustext_interval_s`` or
+``statustext_global_interval_s``."""
+ANY_TARGET = "any target"
+"""The global limiter's one key."""
+MAX_REMEMBERED = 4096
+"""Targets remembered as reported (their next text is an update); the oldest are forgotten."""
 OFF = "statustext off"
 """`ReportOutcome.skipped` while the operator's ``SARD_STXT`` is 0."""
 
@@ -102,6 +110,9 @@ class MavlinkOut:
         self._clock = clock
         self.stats = OutStats()
         self._limiter = RateLimiter(config.statustext_interval_s, clock=clock)
+        self._global = RateLimiter(config.statustext_global_interval_s, clock=clock)
+        self._reported: dict[Hashable, None] = {}
+        """Targets whose first report went out, oldest first."""
         self._plugins: _Plugins | None = None
         self._marked: set[Hashable] = set()
         self._mark_lock = asyncio.Lock()
@@ -164,7 +175,8 @@ class MavlinkOut:
         mark_now: bool = True,
         mark: bool = True,
     ) -> ReportOutcome:
-        """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track) and mark it once.
+        """STATUSTEXT the fix (≤ one per ``statustext_interval_s`` per track, ≤ one per
+        ``statustext_global_interval_s`` in all) and mark it once.
 
         ``alt_m`` is the target's ground in metres above home (0 where the ground is at home's
         height): the ROI's z, and the waypoint's ground under ``waypoint_height_m``. With
@@ -177,19 +189,17 @@ class MavlinkOut:
         key: Hashable = (
             track_id if track_id is not None else ("fix", round(lat_deg, 4), round(lon_deg, 4))
         )
-        if not self._limiter.allow(key):
+        if not self._limiter.ready(key):
             self.stats.rate_limited += 1
             return ReportOutcome(False, text, skipped=RATE_LIMITED)
-        sent = self.settings.statustext and await self.send_text(text, self.config.severity)
-        log.info(
-            "person_reported",
-            lat=lat_deg,
-            lon=lon_deg,
-            confidence=confidence,
-            sigma_m=sigma_m,
-            track=track_id,
-            sent=sent,
-        )
+        if self._global.ready(ANY_TARGET):
+            sent = await self._report_text(key, text)
+            skipped = None if sent else (self.stats.last_error if self.settings.statustext else OFF)
+            log.info("person_reported", lat=lat_deg, lon=lon_deg, confidence=confidence,
+                     sigma_m=sigma_m, track=track_id, sent=sent)  # fmt: skip
+        else:  # another target's text went out just now; the marking need not wait for it
+            self.stats.rate_limited += 1
+            sent, skipped = False, RATE_LIMITED
         marked = None
         if mark and self.config.mark != "none" and key not in self._marked:
             if mark_now:
@@ -197,7 +207,6 @@ class MavlinkOut:
             elif key not in self._pending and not self._marks.full():
                 self._pending.add(key)
                 self._marks.put_nowait((key, lat_deg, lon_deg, alt_m))
-        skipped = None if sent else (self.stats.last_error if self.settings.statustext else OFF)
         return ReportOutcome(sent, text, skipped, marked)
 
     async def report_unlocated(
@@ -210,17 +219,32 @@ class MavlinkOut:
         reason: str = "",
     ) -> ReportOutcome:
         """STATUSTEXT a person confirmed without a fix (`unlocated_text`: the drone's position
-        and the reason), rate-limited per track like `report_person`; nothing to mark."""
+        and the reason), rate-limited and at the severities of `report_person`; nothing to
+        mark."""
         text = unlocated_text(confidence, drone=drone, track_id=track_id, alt_m=alt_m,
                               reason=reason)  # fmt: skip
-        if not self._limiter.allow(track_id):
+        if not (self._limiter.ready(track_id) and self._global.ready(ANY_TARGET)):
             self.stats.rate_limited += 1
             return ReportOutcome(False, text, skipped=RATE_LIMITED)
-        sent = self.settings.statustext and await self.send_text(text, self.config.severity)
+        sent = await self._report_text(track_id, text)
         log.info("person_reported", unlocated=True, reason=reason, drone=drone,
                  confidence=confidence, track=track_id, sent=sent)  # fmt: skip
         skipped = None if sent else (self.stats.last_error if self.settings.statustext else OFF)
         return ReportOutcome(sent, text, skipped)
+
+    async def _report_text(self, key: Hashable, text: str) -> bool:
+        """The person's STATUSTEXT, both limits taken: WARNING for a target's first that goes
+        out, NOTICE after (``severity``, ``update_severity``)."""
+        self._limiter.take(key)
+        self._global.take(ANY_TARGET)
+        first = key not in self._reported
+        level = self.config.severity if first else self.config.update_severity
+        sent = self.settings.statustext and await self.send_text(text, level)
+        if sent and first:
+            self._reported[key] = None
+            if len(self._reported) > MAX_REMEMBERED:
+                del self._reported[next(iter(self._reported))]
+        return sent
 
     async def run_marks(self) -> None:
         """Mark the queued targets one at a time, and clear the ROI when due, for as long as

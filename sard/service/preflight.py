@@ -30,6 +30,7 @@ from sard.alerts.sender import webhook_signer
 from sard.camera import make_source
 from sard.camera.source import CameraUnavailable, redact
 from sard.config import SardConfig
+from sard.config.linkurl import serial_device
 from sard.detect.detector import Detector
 from sard.errors import ConfigError, SardError
 from sard.geo.dem import open_dem
@@ -141,8 +142,8 @@ def _link(config: SardConfig, error: Say, warn: Say) -> None:
     key = "telemetry.connect"
     if config.telemetry.connect_note is not None:  # a MAVProxy spelling: say what it became
         warn(f"{key}: {config.telemetry.connect_note}")
-    if url.startswith("serial://"):  # its DEVICE:BAUD form is the config's to check
-        device = url.removeprefix("serial://").rpartition(":")[0]
+    if (device_baud := serial_device(url)) is not None:  # DEVICE:BAUD is the config's to check
+        device = device_baud.rpartition(":")[0]
         if not Path(device).exists():
             warn(f"{key}: {device} is not present (yet): sard waits for the autopilot")
         return

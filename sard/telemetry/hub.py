@@ -13,9 +13,8 @@ Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
 source port); the hub only reports it through `state()`. What to stream is asked for, checked
 and asked for again by `sard.telemetry.streams` (an autopilot may stream nothing until asked).
-Blocking MAVSDK calls (stream requests, and the
-`sard.mavlink` commands through `call`) run on executor threads that cannot be cancelled, so the
-hub tracks them and waits for them before it destroys MAVSDK.
+Blocking MAVSDK calls (stream requests, the `sard.mavlink` commands through `call`) run on
+executor threads that cannot be cancelled: the hub waits for them before it destroys MAVSDK.
 """
 
 from __future__ import annotations
@@ -28,13 +27,7 @@ from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
 from typing import Any, Protocol, TypeVar
 
 import structlog
-from mavsdk.asyncio import (
-    ComponentType,
-    Configuration,
-    Mavsdk,
-    MavsdkConnectionError,
-    System,
-)
+from mavsdk.asyncio import Mavsdk, System
 from mavsdk.asyncio.plugins.gimbal.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
@@ -42,13 +35,21 @@ from mavsdk.server_component import ServerComponent
 
 from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
-from sard.errors import UsageError
 from sard.telemetry.buffer import (
     GpsSample,
     Pose,
     PoseBuffer,
     PositionSample,
     Series,
+)
+from sard.telemetry.identity import (
+    ANNOUNCE_SYSTEM_ID,
+    Discovery,
+    HeartbeatStatus,
+    Identity,
+    first_autopilot,
+    mavsdk_link,
+    raw_mavsdk,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
@@ -112,8 +113,11 @@ class TelemetryHub:
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
-        self.loss = SequenceLoss(clock=clock) if config.measure_loss and udp else None
+        echo = frozenset({(ANNOUNCE_SYSTEM_ID, config.component_id)})  # sard's announcement's
+        self.loss = SequenceLoss(clock=clock, ignore=echo) if config.measure_loss and udp else None
         self._link: UdpLink | None = None
+        self.identity: Identity | None = None  # sard's ids on the link, once the autopilot spoke
+        self.heartbeat = HeartbeatStatus()  # its ``status``: what sard's heartbeat says
         self._mavsdk: Mavsdk | None = None
         self._server_plugins: list[_Destroyable] = []
 
@@ -151,7 +155,9 @@ class TelemetryHub:
         with MAVSDK; `LinkDown` until `run` has created MAVSDK."""
         if self._mavsdk is None or self._done:
             raise LinkDown("MAVSDK not started")
-        component = self._mavsdk._mavsdk.server_component(0)  # sync: the wrapper's is async
+        # sard's own component (`telemetry.component_id`), whatever MAVSDK's component type;
+        # sync: the wrapper's is async
+        component = self._mavsdk._mavsdk.server_component_by_id(self.config.component_id)
         if component is None:
             raise LinkDown("MAVSDK has no server component")
         plugin = make(component)
@@ -293,16 +299,17 @@ class TelemetryHub:
         """Connect and keep the buffer filled until cancelled; see the module docstring."""
         route_mavsdk_logs()
         url = self.config.connect
-        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
-        self._mavsdk = mavsdk
+        mavsdk: Mavsdk | None = None
         try:
-            await self._connect(mavsdk, url)
-            log.info("link_listening", url=url, loss_counter=self.loss is not None)
-            system: System | None = None
-            while system is None:
-                system = await mavsdk.first_autopilot(timeout_s=self.config.connect_timeout_s)
-                if system is None:
-                    log.warning("link_waiting", url=url, waited_s=self.config.connect_timeout_s)
+            if is_udp(url):
+                mavsdk = await self._open_udp(url)
+                system = await first_autopilot(mavsdk, url, self.config.connect_timeout_s)
+            else:  # TCP, serial: MAVSDK's own connection
+                log.info("link_listening", url=url, loss_counter=False)
+                cfg = self.config
+                mavsdk, system, me = await mavsdk_link(url, cfg.component_id, cfg.connect_timeout_s)
+                self._identify(me)
+            self._mavsdk = mavsdk
             self._system = system
             self._set_connected(True)
             await self._stream_all(system)
@@ -318,22 +325,24 @@ class TelemetryHub:
                 for plugin in plugins:
                     plugin.destroy()
                 self._mavsdk = None
-                mavsdk.destroy()
+                if mavsdk is not None:
+                    mavsdk.destroy()
 
-    async def _connect(self, mavsdk: Mavsdk, url: str) -> None:
-        """One MAVLink connection, forwarding off. On UDP sard owns the socket and MAVSDK gets
-        a ``raw://`` connection: the frames are counted on the way in and nothing but MAVSDK's
-        own bytes goes out, to the autopilot only (`sard.telemetry.udplink`)."""
-        if not is_udp(url):
-            try:
-                await mavsdk.add_any_connection(url)
-            except MavsdkConnectionError as err:
-                raise UsageError(f"cannot open {url}: {err}") from err
-            return
-        await mavsdk.add_any_connection("raw://")
-        raw = mavsdk._mavsdk  # the wrapper's synchronous binding: the raw-bytes calls live there
-        self._link = await open_udp_link(url, raw.pass_received_raw_bytes, self.loss)
-        raw.subscribe_raw_bytes_to_be_sent(self._link.send)
+    async def _open_udp(self, url: str) -> Mavsdk:
+        """sard's own socket (`udplink`): frames counted in, MAVSDK's bytes out; MAVSDK is made
+        once the autopilot's heartbeat has given the vehicle's system id (`identity`)."""
+        discovery = Discovery(self.config.component_id)
+        self._link = link = await open_udp_link(url, discovery.receive, self.loss)
+        log.info("link_listening", url=url, loss_counter=self.loss is not None)
+        identity = await discovery.identity(link.send if url.startswith("udpout") else None)
+        self._identify(identity)
+        return await raw_mavsdk(link, identity, self.heartbeat, discovery.first)
+
+    def _identify(self, identity: Identity) -> None:
+        self.identity = identity
+        if self.loss is not None:
+            self.loss.ignore(identity.system_id, identity.component_id)  # a router's echo
+        log.info("link_identity", url=self.config.connect, identity=str(identity))
 
     async def _drain_inflight(self) -> None:
         pending = [t for t in self._inflight if not t.done()]

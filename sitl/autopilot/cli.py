@@ -45,7 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--jitter", type=float, default=0.0, help="and up to S s more, drawn per message"
     )
-    parser.add_argument("--system-id", type=int, default=1)
+    parser.add_argument(
+        "--system-id", "--sysid", type=int, default=1, help="the vehicle's MAVLink system id"
+    )
     parser.add_argument(
         "--profile",
         choices=PROFILES,
