@@ -135,7 +135,7 @@ def child_argv(peers: Peers) -> tuple[list[str], dict[str, str]]:
 def main(argv: list[str] | None = None) -> int:
     """The child: `sard run` with the scene camera (secret from ``$SARD_WEBHOOK_SECRET``)."""
     from sard.logs import configure_logging
-    from sard.service.daemon import run_until_signalled
+    from sard.service.signals import run_until_signalled
 
     parser = argparse.ArgumentParser(prog="python -m sitl.live")
     parser.add_argument("--config", type=Path, required=True)

@@ -15,9 +15,9 @@ from structlog.testing import capture_logs
 
 from sard.alerts.gate import LatLon
 from sard.config import parse_config
-from sard.service.daemon import PersonReport
 from sard.service.launch import LaunchGuard
 from sard.service.pipeline import DroneAt
+from sard.service.reports import PersonReport
 from sard.service.wiring import UNLOCATED_ALERT_AFTER_S, _at_drone, unlocated_too_soon
 from sard.telemetry.buffer import PositionSample
 from sard.telemetry.hub import TelemetryHub

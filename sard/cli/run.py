@@ -35,8 +35,8 @@ def run(args: argparse.Namespace) -> int:
     config = config_of(args)  # a bad config: every error listed, exit 2 (sard.cli.main)
     # The daemon logs to stdout (journald); CLI tools keep stdout for results.
     configure_logging(args.log_level or config.service.log_level, stream=sys.stdout)
-    from sard.service.daemon import run_until_signalled
     from sard.service.preflight import preflight
+    from sard.service.signals import run_until_signalled
     from sard.service.wiring import build_service  # the heavy imports only for `run`
 
     # What `sard check` checks, before the model loads: the same lines, the same exit 2.

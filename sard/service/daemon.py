@@ -9,20 +9,18 @@ Stages hand work on through small bounded queues; when a stage falls behind, the
 is dropped and counted, never queued without bound. I/O components restart themselves (the
 camera reader reconnects with backoff, MAVSDK resumes its subscriptions, the alert sender
 retries); a programming error ends the group, and `run` reports every task's exception with
-the task's name. SIGTERM/SIGINT/SIGHUP call `stop`, and the service is down within
-``service.stop_timeout_s``.
+the task's name. SIGTERM/SIGINT/SIGHUP call `stop` (`sard.service.signals`), and the service
+is down within ``service.stop_timeout_s``.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import functools
-import signal
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, Protocol
+from typing import Any
 
 import structlog
 from structlog.contextvars import bound_contextvars
@@ -34,7 +32,7 @@ from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
-from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
+from sard.health import HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
 from sard.service.health import SCATTER_HINT, daemon_health, warn_on_mount_mismatch
@@ -43,20 +41,15 @@ from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
 from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
+from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
-from sard.track import GroundPoint, Track, preload_solver
+from sard.track import Track, preload_solver
 
 log = structlog.get_logger("sard.service")
 
 QUEUE_DEPTH = 4
 """Items a stage may hold back before the oldest is dropped (frames are worth more fresh)."""
-
-
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
-"""Each a graceful stop. SIGHUP too: its default (exit 129, nothing flushed) reads as a clean
-exit to systemd, so `Restart=on-failure` would not restart it; sard has no reload, and a
-terminal that hangs up on a foreground `sard run` should stop it cleanly."""
 
 
 class _StopRequested(Exception):
@@ -93,58 +86,6 @@ def _first_failure(group: BaseExceptionGroup[TaskFailed]) -> SardError:
     return RuntimeFailure("; ".join(str(f) for f in failures) or "a task failed")
 
 
-@dataclass(frozen=True, slots=True)
-class PersonReport:
-    """A confirmed person, as the message stages need it."""
-
-    track: Track
-    where: GroundPoint | None
-    """The track's position when it was reported (the track object keeps changing); None: the
-    person is confirmed but not located (``no_fix_reason``), and ``drone`` is where to look."""
-    frame: Frame
-    outcome: FrameOutcome
-    pose: CameraPose | None
-    confidence: float
-    drone: DroneAt | None = None
-    """Where the vehicle was at the frame (from ``pose`` where there is one)."""
-    no_fix_reason: str | None = None
-
-
-Reported = Literal["sent", "rate_limited", "off", "failed", "awaiting_fix"]
-"""What became of one person report's STATUSTEXT: sent with the link up, held back by
-``mavlink.statustext_interval_s`` (the same track reported too recently), or failed."""
-
-
-class Reporter(Protocol):
-    """Tells the autopilot and ground station (STATUSTEXT, ROI/waypoint)."""
-
-    async def report(self, person: PersonReport) -> Reported: ...
-
-    def score_threshold(self) -> float | None:
-        """The detector's score threshold in force (a ground station may change it), or None
-        for the configured one."""
-        ...
-
-    async def run(self) -> None:
-        """Work that must not hold up `report` (the marking), for as long as the service runs."""
-        ...
-
-
-class AlertSink(Protocol):
-    """Raises the webhook alert (once per session) and runs its durable sender.
-
-    ``raise_alert`` is called for every frame in which a confirmed person is seen (with a
-    position, or without: `PersonReport.where` None); the sink decides whether this is the
-    session's alert (and returns its id) or not.
-    """
-
-    async def raise_alert(self, person: PersonReport) -> str | None: ...
-
-    async def run(self) -> None: ...
-
-    def checks(self) -> list[Check]: ...
-
-
 @dataclass
 class _Progress:
     frames_processed: int = 0
@@ -170,6 +111,7 @@ class Service:
         *,
         reporter_factory: Callable[[TelemetryHub, Metrics], Reporter] | None = None,
         alerts_factory: Callable[[TelemetryHub, Metrics], AlertSink] | None = None,
+        sinks_factory: Callable[[TelemetryHub, Metrics], Sequence[PersonSink]] | None = None,
         camera_factory: Callable[[], FrameReader] | None = None,
         detector_factory: Callable[[DetectConfig], Detector] | None = None,
         notifier: Notifier | None = None,
@@ -180,6 +122,7 @@ class Service:
         self.notifier = notifier or Notifier()
         self._reporter_factory = reporter_factory
         self._alerts_factory = alerts_factory
+        self._sinks_factory = sinks_factory
         self._camera_factory = camera_factory or (lambda: open_source(config.camera))
         self._detector_factory = detector_factory or (
             lambda d: Detector.from_config(
@@ -194,6 +137,7 @@ class Service:
         self._camera: FrameReader | None = None
         self._inference: Inference | None = None
         self._alerts: AlertSink | None = None
+        self._sinks: tuple[PersonSink, ...] = ()
         self._detector: Detector | None = None
         self._stop_reason = "requested"
         self.reporter: Reporter | None = None
@@ -255,6 +199,8 @@ class Service:
             self.reporter = reporter
             alerts = self._alerts_factory(hub, self.metrics) if self._alerts_factory else None
             self._alerts = alerts
+            sinks = tuple(self._sinks_factory(hub, self.metrics)) if self._sinks_factory else ()
+            self._sinks = sinks
             log.info("service_started", health_port=port, camera=cfg.camera.source,
                      link=cfg.telemetry.connect)  # fmt: skip
             tasks: dict[str, Coroutine[Any, Any, None]] = {
@@ -265,6 +211,7 @@ class Service:
                 "mavlink out": self._mavlink_out(confirmed, reporter),
                 **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
+                **{sink.name: sink.run() for sink in sinks},
                 "systemd notifier": self._notify(),
                 "systemd watchdog": self._watchdog(),
                 "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
@@ -410,6 +357,8 @@ class Service:
                     person = self._unlocated(person)
                 with bound_contextvars(track=track.track_id):  # on every line the alert logs
                     _put_latest(confirmed, person, self._report_dropped)
+                    for sink in self._sinks:  # each queues it (bounded): no await here
+                        sink.offer(person)
                     if alerts is not None:
                         await alerts.raise_alert(person)
 
@@ -503,7 +452,10 @@ class Service:
             camera=None if self._camera is None else self._camera.state(),
             link=None if self._hub is None else self._hub.state(),
             staleness_s=self.config.telemetry.staleness_s,
-            alerts=() if self._alerts is None else self._alerts.checks(),
+            alerts=[
+                *(() if self._alerts is None else self._alerts.checks()),
+                *(c for sink in self._sinks for c in sink.checks()),
+            ],
             mount=self.config.camera.mount,
             disagreeing={} if self.processor is None else self.processor.disagreeing,
         )
@@ -518,31 +470,3 @@ def _where(track: Track) -> dict[str, float]:
     if pos is None:
         return {}
     return {"lat": round(pos.lat_deg, 7), "lon": round(pos.lon_deg, 7), "sigma_m": pos.sigma_m}
-
-
-async def run_until_signalled(service: Service) -> None:
-    """Run ``service`` with `STOP_SIGNALS` wired to a graceful stop.
-
-    After the signal the service has ``service.stop_timeout_s`` to wind down; past that the
-    stop is reported as a `RuntimeFailure` (exit 1) rather than hanging until SIGKILL.
-    """
-    loop = asyncio.get_running_loop()
-    for sig in STOP_SIGNALS:
-        loop.add_signal_handler(sig, service.stop, sig.name)
-    task = asyncio.create_task(service.run(), name="service")
-    stopping = asyncio.create_task(service.stopped(), name="stop signal")
-    try:
-        await asyncio.wait({task, stopping}, return_when=asyncio.FIRST_COMPLETED)
-        if not task.done():
-            deadline = service.config.service.stop_timeout_s
-            try:
-                await asyncio.wait_for(asyncio.shield(task), deadline)
-            except TimeoutError as err:
-                task.cancel()
-                raise RuntimeFailure(f"service did not stop within {deadline:g} s") from err
-        await task
-    finally:
-        stopping.cancel()
-        for sig in STOP_SIGNALS:
-            with contextlib.suppress(Exception):
-                loop.remove_signal_handler(sig)

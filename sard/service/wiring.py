@@ -36,9 +36,10 @@ from sard.mavlink import MarkOutcome, MavlinkOut
 from sard.mavlink.out import OFF as STATUSTEXT_OFF
 from sard.mavlink.out import RATE_LIMITED
 from sard.mavlink.params import ParamService, RuntimeSettings
-from sard.service.daemon import PersonReport, Reported, Service
+from sard.service.daemon import Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
+from sard.service.reports import PersonReport, Reported
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
