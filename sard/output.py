@@ -24,6 +24,12 @@ def emit_line(text: str = "", *, stream: TextIO | None = None) -> None:
     print(text, file=stream or sys.stdout)
 
 
+def emit_text(text: str) -> None:
+    """Write a document as it is (a map file to stdout), without adding a newline."""
+    sys.stdout.write(text)
+    sys.stdout.flush()
+
+
 def emit_error(reason: str) -> None:
     """Write a one-line error to stderr."""
     print(f"sard: error: {reason}", file=sys.stderr)

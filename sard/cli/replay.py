@@ -138,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         "detect_s": res.detect_s, "wall_s": res.wall_s, "command_s": command_s, "tracks": tracks,
         "out": str(out), "report": str(report),
         "annotated_frames": [str(p) for p in res.annotated],
+        "map_files": [str(p) for p in res.map_files],
         "heading_offset_deg": args.heading_offset, "time_offset_s": args.time_offset,
         "self_calibration": res.self_calibration,
     }  # fmt: skip
@@ -154,4 +155,5 @@ def run(args: argparse.Namespace) -> int:
         if row["fixes_disagree"]:
             emit_line(f"track {row['track']}: {SCATTER_HINT} (χ²/dof {row['chi2_per_dof']:.1f})")
     emit_line(f"report: {report}")
+    emit_line(f"map files: {', '.join(str(p) for p in res.map_files)}")
     return EXIT_OK

@@ -35,6 +35,7 @@ from sard.detect.detector import Detector, DetectResult
 from sard.errors import InputError, RuntimeFailure
 from sard.geo.engine import Geolocator
 from sard.geo.fusion import Scatter
+from sard.replay.exports import replay_export, write_map_files
 from sard.replay.selfcal import SelfCalRows, fit_stationary
 from sard.replay.telemetry import FlightLog, Sample
 from sard.service.health import SCATTER_HINT
@@ -214,6 +215,8 @@ class ReplayResult:
     warnings: list[str] = field(default_factory=list)
     scatter: dict[int, Scatter] = field(default_factory=dict)
     """The scatter test of each confirmed track's fixes about its fused fix, at the end."""
+    map_files: list[Path] = field(default_factory=list)
+    """persons.gpx, .kml and .geojson (`sard.replay.exports`)."""
     self_calibration: dict[str, Any] | None = None
     """`fit_stationary` on the stationary confirmed tracks (reported, never applied)."""
 
@@ -353,6 +356,7 @@ def replay(
         if scatter is not None:
             res.scatter[track.track_id] = scatter
     _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, res)
+    res.map_files = write_map_files(out_dir, replay_export(video.name, res.confirmed, res.path))
     height = cfg.geo.center_height_m if cfg.geo.anchor == "center" else 0.0
     res.self_calibration = fit_stationary(
         rows, [k.track_id for k in res.confirmed], proc.geolocator.calibration, height

@@ -24,7 +24,7 @@ from sard.alerts.annotate import Box
 from sard.alerts.gate import Reason
 from sard.alerts.payload import DronePose, Fix
 from sard.alerts.service import AlertService, Sighting
-from sard.alerts.session import SessionTracker
+from sard.alerts.session import Session, SessionTracker
 from sard.alerts.state import resolve_state_dir
 from sard.camera import FrameReader
 from sard.config import SardConfig
@@ -39,7 +39,8 @@ from sard.mavlink.params import ParamService, RuntimeSettings
 from sard.service.daemon import Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
-from sard.service.reports import PersonReport, Reported
+from sard.service.reports import PersonReport, PersonSink, Reported
+from sard.service.sessionlog import SessionLog
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
@@ -176,6 +177,11 @@ class SessionAlerts:
         """Withheld counts already exported to the metric."""
         self._seen: set[tuple[str, int]] = set()
         """(session, track) pairs already handed to the alert service."""
+
+    @property
+    def session(self) -> Session | None:
+        """The current session (open, or the one that just ended); None before the first."""
+        return self._sessions.current
 
     async def run(self) -> None:
         """The durable sender, the session watcher and the alert metrics, together."""
@@ -352,15 +358,26 @@ def build_service(
     ``detector_factory``, ``notifier`` and ``stuck_inference_s`` are for fault injection.
     """
     guards = _Guards(config)
+    made: list[SessionAlerts] = []
 
     def alerts(hub: TelemetryHub, metrics: Metrics) -> SessionAlerts:
         # called by `Service.run` once the detector is loaded: the alerts name that model
-        return SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+        made.append(
+            SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+        )
+        return made[-1]
+
+    def sinks(hub: TelemetryHub, _metrics: Metrics) -> list[PersonSink]:
+        # after `alerts` (`Service.run`): the session log follows the alerts' sessions
+        session_alerts = made[-1]
+        state_dir = resolve_state_dir(config.service.state_dir)
+        return [SessionLog(state_dir, hub, lambda: session_alerts.session, model=service.model)]
 
     service = Service(
         config,
         reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
         alerts_factory=alerts,
+        sinks_factory=sinks,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,
