@@ -7,12 +7,17 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import time
+from collections import deque
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 from test_integrations_mapfiles import T0, check_geojson, check_gpx, check_kml, haversine_m
 
+from sard.alerts.session import Session
+from sard.camera import Frame
 from sard.cli.main import main
 from sard.config import parse_config
 from sard.integrations.mapfiles import MapPerson, PathPoint
@@ -25,8 +30,13 @@ from sard.integrations.sessions import (
     read_record,
     write_record,
 )
+from sard.service.pipeline import FrameOutcome
+from sard.service.reports import PersonReport
 from sard.service.sessionlog import SessionLog
 from sard.service.wiring import build_service
+from sard.telemetry.hub import TelemetryHub
+from sard.track import GroundPoint, Track
+from sard.track.tracker import FrameResult
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.demo import scenario_path
 from sitl.receiver import Receiver
@@ -188,4 +198,54 @@ async def test_a_live_flight_leaves_a_record_that_exports(
     check_gpx(files["gpx"][1], [found], None)  # a hover: its repeated positions are left out
     check_kml(files["kml"][1], [found])
     check_geojson(files["geojson"][1], [found])
+    await asyncio.get_running_loop().shutdown_default_executor()
+
+
+def report(track_id: int, lat: float | None, t_capture: float) -> PersonReport:
+    """A confirmed person as the tracking stage hands it over (None: confirmed, not located)."""
+    track = Track(track_id, (0, 0, 10, 10), t_capture - 1, t_capture, deque([0.9]), deque([True]),
+                  confirmed=True, hits=5)  # fmt: skip
+    where = None if lat is None else GroundPoint(lat, 8.0, np.eye(2), 2.5)
+    frame = Frame(np.zeros((4, 4, 3), np.uint8), 1, t_capture, "test")
+    outcome = FrameOutcome(t_capture, [], None, FrameResult([], [], [], []), None)
+    return PersonReport(track, where, frame, outcome, None, 0.9)
+
+
+def recording(log: SessionLog) -> SessionRecord | None:
+    """The open record (a call: mypy must not keep an earlier narrowing of the attribute)."""
+    return log.record
+
+
+async def test_the_log_follows_sessions_and_survives_a_refusing_disk(tmp_path: Path) -> None:
+    """A session that ends gets its end time; the next one its own record; a disk that refuses
+    the record turns the check degraded and the record is written once it takes it again."""
+    hub = TelemetryHub(parse_config({}).telemetry)  # never started: no position, no path
+    now = time.time()
+    current: list[Session | None] = [None]
+    blocked = tmp_path / "state"
+    blocked.write_text("a file where the state directory should be")
+    log = SessionLog(blocked, hub, lambda: current[0])
+    await log.step()
+    assert recording(log) is None  # outside a session nothing is recorded
+    log.offer(report(1, 47.0, time.monotonic()))  # queued: the session opening next takes it
+    current[0] = Session("ses_a", "armed", now)
+    log.offer(report(2, 47.1, time.monotonic()))
+    log.offer(report(2, None, time.monotonic()))  # an update without a fix: counted only
+    await log.step(final=True)
+    assert log.record is not None and sorted(log.record.persons) == [1, 2]
+    assert log.record.unlocated_updates == 1
+    (check,) = log.checks()
+    assert check.level == "degraded" and "cannot write" in check.reason
+    await asyncio.to_thread(blocked.unlink)
+    current[0] = Session("ses_a", "armed", now, ended_at=now + 30)  # disarmed
+    await log.step()
+    assert recording(log) is None and log.checks()[0].level == "ok"
+    ended = await asyncio.to_thread(read_record, blocked / "sessions" / "ses_a.json")
+    assert ended.ended_at == now + 30 and sorted(ended.persons) == [1, 2]
+    assert ended.persons[2].lat_deg == 47.1 and ended.persons[2].updates == 1
+    current[0] = Session("ses_b", "armed", now + 60)
+    log.offer(report(7, 46.0, time.monotonic()))
+    await log.step(final=True)
+    b = await asyncio.to_thread(read_record, blocked / "sessions" / "ses_b.json")
+    assert list(b.persons) == [7] and b.ended_at is None
     await asyncio.get_running_loop().shutdown_default_executor()
