@@ -139,10 +139,10 @@ class SessionLog:
 
     def checks(self) -> list[Check]:
         if self.problem is not None:
-            return [Check.degraded("session log", f"cannot write the session record: "
+            return [Check.degraded("session_log", f"cannot write the session record: "
                                    f"{self.problem}")]  # fmt: skip
         rec = self.record
         if rec is None:
-            return [Check.ok("session log", "no open session")]
-        return [Check.ok("session log", f"{rec.session}: {len(rec.persons)} person(s), "
+            return [Check.ok("session_log", "no open session")]
+        return [Check.ok("session_log", f"{rec.session}: {len(rec.persons)} person(s), "
                          f"{len(rec.path)} path point(s)")]  # fmt: skip
