@@ -157,6 +157,18 @@ class Metrics:
             ["param"],
             registry=r,
         )
+        self.cot_events = Counter(
+            "sard_cot_events",
+            "Cursor-on-Target events written to the [tak] transport, by kind: person, drone.",
+            ["kind"],
+            registry=r,
+        )
+        self.cot_dropped = Counter(
+            "sard_cot_dropped",
+            "CoT events dropped unsent: more markers waited for the TAK server than "
+            "[tak] queue_size (the oldest went).",
+            registry=r,
+        )
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r

@@ -39,7 +39,8 @@ from sard.mavlink.params import ParamService, RuntimeSettings
 from sard.service.daemon import Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
-from sard.service.reports import PersonReport, Reported
+from sard.service.reports import PersonReport, PersonSink, Reported
+from sard.service.tak import tak_sinks
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
@@ -357,10 +358,15 @@ def build_service(
         # called by `Service.run` once the detector is loaded: the alerts name that model
         return SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
 
+    def sinks(hub: TelemetryHub, metrics: Metrics) -> list[PersonSink]:
+        # TAK, MQTT, map files: each off unless its section enables it
+        return [*tak_sinks(config, hub, metrics, model=service.model)]
+
     service = Service(
         config,
         reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
         alerts_factory=alerts,
+        sinks_factory=sinks,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,
