@@ -83,9 +83,7 @@ class CotServer:
         if self._server is not None:
             self._server.close()
         for writer in list(self._clients):
-            writer.close()
-        for task in list(self._tasks):
-            task.cancel()
+            writer.close()  # the reader sees EOF: each client's task ends by itself
         await asyncio.gather(*self._tasks, return_exceptions=True)
         if self._server is not None:
             await self._server.wait_closed()
@@ -103,6 +101,8 @@ class CotServer:
                 data = await rx.readcot()
                 if data:
                     self.events.append(CotEvent.parse(data))
+        except ConnectionError:
+            pass  # the client went away mid-event: what a server sees of a drone lost
         finally:
             self._clients.discard(writer)
             self._tasks.discard(task)

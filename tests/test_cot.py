@@ -8,17 +8,18 @@ from datetime import datetime
 
 import numpy as np
 import pytest
+from cot_support import DRONE, NOW
+from cot_support import person as _person
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from sard.alerts.payload import DronePose, Fix
+from sard.alerts.payload import DronePose
 from sard.config import parse_config
 from sard.config.tak import TakConfig
 from sard.health import Metrics
 from sard.integrations.cot import (
     CE90_PER_SIGMA,
-    Person,
     ce90_m,
     drone_event,
     person_event,
@@ -26,14 +27,6 @@ from sard.integrations.cot import (
 )
 from sard.integrations.tak import CotSender
 from sitl.tak import CotEvent
-
-DRONE = DronePose(47.3977, 8.5456, 500.0, 15.0, 92.5)
-NOW = 1_800_000_000.0
-
-
-def _person(track_id: int = 3, sigma_m: float = 4.0, lat: float = 47.39771) -> Person:
-    return Person(track_id, Fix(lat, 8.54561, sigma_m, "flat-home"), 0.87, NOW - 0.4, DRONE,
-                  "yolo sha256:0123456789ab")  # fmt: skip
 
 
 def _t(iso: str) -> float:

@@ -11,6 +11,7 @@ transports and writes the events; its TLS context is built off the event loop (i
 from __future__ import annotations
 
 import asyncio
+import os
 import secrets
 import ssl
 import time
@@ -236,4 +237,7 @@ def _ssl_context(section: SectionProxy) -> ssl.SSLContext:
 
 
 def _why(err: BaseException) -> str:
+    """One line: the system's words for an errno ("Connection refused"), else the error's."""
+    if isinstance(err, OSError) and err.errno is not None and not isinstance(err, ssl.SSLError):
+        return os.strerror(err.errno)
     return str(err) or type(err).__name__
