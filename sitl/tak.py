@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
+import ssl as _ssl
 import struct
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -63,8 +64,9 @@ class CotServer:
     sends lands in ``events``. `stop` closes the port and drops every client (a server down);
     `start` opens the same port again."""
 
-    def __init__(self, port: int = 0) -> None:
+    def __init__(self, port: int = 0, *, ssl: _ssl.SSLContext | None = None) -> None:
         self.port = port
+        self.ssl = ssl
         self.events: list[CotEvent] = []
         self.connections = 0
         self._server: asyncio.Server | None = None
@@ -73,10 +75,12 @@ class CotServer:
 
     @property
     def url(self) -> str:
-        return f"tcp://127.0.0.1:{self.port}"
+        return f"{'tls' if self.ssl else 'tcp'}://127.0.0.1:{self.port}"
 
     async def start(self) -> None:
-        self._server = await asyncio.start_server(self._client, "127.0.0.1", self.port)
+        self._server = await asyncio.start_server(
+            self._client, "127.0.0.1", self.port, ssl=self.ssl
+        )
         self.port = self._server.sockets[0].getsockname()[1]
 
     async def stop(self) -> None:
@@ -101,7 +105,7 @@ class CotServer:
                 data = await rx.readcot()
                 if data:
                     self.events.append(CotEvent.parse(data))
-        except ConnectionError:
+        except (ConnectionError, _ssl.SSLError):
             pass  # the client went away mid-event: what a server sees of a drone lost
         finally:
             self._clients.discard(writer)

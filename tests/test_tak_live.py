@@ -8,6 +8,7 @@ import asyncio
 import math
 import re
 import socket
+import ssl
 from pathlib import Path
 
 import aiohttp
@@ -15,6 +16,7 @@ import cv2
 import pytest
 from cot_support import DRONE
 from cot_support import person as _person
+from tls_support import Pki, make_pki
 
 from sard.config import parse_config
 from sard.config.tak import TakConfig
@@ -174,3 +176,52 @@ async def test_the_daemon_puts_the_person_and_itself_on_the_tak_server(
     assert drone.course is not None and math.isfinite(drone.course)
     assert service.metrics.value("sard_cot_events_total", kind="person") >= 1
     await asyncio.get_running_loop().shutdown_default_executor()
+
+
+def _server_tls(pki: Pki) -> ssl.SSLContext:
+    """A TAK server's 8089: its certificate, and a client certificate from its CA required."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.load_cert_chain(pki.server_cert, pki.server_key)
+    ctx.load_verify_locations(pki.ca)
+    ctx.verify_mode = ssl.CERT_REQUIRED
+    return ctx
+
+
+async def test_tls_to_a_tak_server_with_a_client_certificate(tmp_path: Path) -> None:
+    pki = await asyncio.to_thread(make_pki, tmp_path)
+    ctx = await asyncio.to_thread(_server_tls, pki)
+    async with CotServer(ssl=ctx) as server:
+        sender, _ = _sender(server.url, tls_ca_file=str(pki.ca),
+                            tls_client_cert=str(pki.client_cert),
+                            tls_client_key=str(pki.client_key))  # fmt: skip
+        task = asyncio.create_task(sender.run())
+        try:
+            sender.offer_person(_person(5))
+            await wait_for(lambda: server.of("sard.person.") and server.of("sard.uav"), 10,
+                           "the person and the drone over TLS")  # fmt: skip
+            assert sender.checks()[0].level == "ok"
+        finally:
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task
+
+
+async def test_tls_with_a_certificate_the_server_does_not_trust_is_degraded(
+    tmp_path: Path,
+) -> None:
+    pki = await asyncio.to_thread(make_pki, tmp_path)
+    (tmp_path / "other").mkdir()
+    stranger = await asyncio.to_thread(make_pki, tmp_path / "other")  # another CA's client
+    ctx = await asyncio.to_thread(_server_tls, pki)
+    async with CotServer(ssl=ctx) as server:
+        sender, _ = _sender(server.url, tls_ca_file=str(pki.ca),
+                            tls_client_cert=str(stranger.client_cert),
+                            tls_client_key=str(stranger.client_key))  # fmt: skip
+        task = asyncio.create_task(sender.run())
+        try:
+            await wait_for(lambda: sender.checks()[0].level == "degraded", 10, "degraded")
+            assert not server.events
+        finally:
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task

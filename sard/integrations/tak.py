@@ -25,6 +25,7 @@ from urllib.parse import urlsplit
 import pytak
 import structlog
 from pytak.asyncio_dgram import TransportClosed
+from pytak.client_functions import get_ssl_ctx
 
 from sard.alerts.payload import DronePose
 from sard.camera.reader import RestartPolicy
@@ -233,7 +234,7 @@ async def _until_closed(reader: asyncio.StreamReader) -> None:
 def _ssl_context(section: SectionProxy) -> ssl.SSLContext:
     with warnings.catch_warnings():  # pytak warns for tls_verify = false: said in the docs
         warnings.simplefilter("ignore")
-        return pytak.get_ssl_ctx(section)  # type: ignore[no-any-return]
+        return get_ssl_ctx(section)  # type: ignore[no-any-return]
 
 
 def _why(err: BaseException) -> str:
