@@ -15,6 +15,8 @@ et, tb, exc_type, signum  # __exit__ / __aexit__ (type, value, traceback); signa
 model_config, model_post_init
 _._focal_pairs, _._plausible_distortion, _._ascii_fourcc, _._provider_names, _._tiling_form
 _._known_scheme, _._loopback, _._n_of_m, _._mask_polygons, _._mavsdk_url
+_._interface, _._tls  # [tak]
+optionxform  # ConfigParser: pytak's keys keep their case (sard.integrations.tak)
 
 # Dataclass fields read through dataclasses.asdict (JSON output, health, /metrics).
 run_ms_median, run_ms_p90, detect_ms_median, detect_ms_p90, overhead_ms_median, overhead_pct
