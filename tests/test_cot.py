@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from cot_support import person as _person
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
+from tls_support import make_pki
 
 from sard.alerts.payload import DronePose
 from sard.config import parse_config
@@ -26,6 +28,7 @@ from sard.integrations.cot import (
     person_uid,
 )
 from sard.integrations.tak import CotSender
+from sard.service.preflight import preflight
 from sitl.tak import CotEvent
 
 
@@ -155,3 +158,21 @@ def test_tak_is_off_by_default_and_the_default_is_the_sa_group() -> None:
     assert cfg.url == "udp+wo://239.2.3.1:6969" and cfg.multicast and cfg.multicast_ttl == 1
     tls = TakConfig(url="tls://tak:8089", tls_client_cert="c.pem", tls_client_key="k.pem")
     assert tls.scheme == "tls" and not tls.multicast
+
+
+def test_preflight_names_tak_files_that_do_not_load_and_a_foreign_interface(
+    tmp_path: Path,
+) -> None:
+    pki = make_pki(tmp_path)
+    good = {"enabled": True, "url": "tls://127.0.0.1:8089", "tls_client_cert": str(pki.client_cert),
+            "tls_client_key": str(pki.client_key), "tls_ca_file": str(pki.ca)}  # fmt: skip
+    assert not [e for e in _preflight_tak(good) if e.startswith("tak.")]
+    bad = good | {"tls_client_key": str(pki.server_key), "tls_ca_file": str(tmp_path / "no.pem"),
+                  "multicast_interface": "192.0.2.1"}  # fmt: skip
+    errors = [e for e in _preflight_tak(bad) if e.startswith("tak.")]
+    assert [e.split(":")[0] for e in errors] == [
+        "tak.tls_client_cert", "tak.tls_ca_file", "tak.multicast_interface"]  # fmt: skip
+
+
+def _preflight_tak(tak: dict[str, object]) -> list[str]:
+    return preflight(parse_config({"tak": tak})).errors

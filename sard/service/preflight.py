@@ -4,9 +4,9 @@
 is the webhook's signing secret there and well-formed, does the model resolve and open in
 ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
 (and a ``udpin`` host belong to this machine; a MAVProxy spelling is a warning saying the
-MAVSDK URL it was read as), do the ``[geo] dem`` files open. `sard run` calls it before loading
-the model,
-so a config `sard check` passes is one the daemon starts with, and the reverse.
+MAVSDK URL it was read as), do the ``[geo] dem`` files open, do ``[tak]``'s TLS files load.
+`sard run` calls it before loading the model, so a config `sard check` passes is one the
+daemon starts with, and the reverse.
 
 A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
 when it may resolve itself later: a ``/dev/video*`` or serial device not plugged in yet, an
@@ -19,6 +19,7 @@ It blocks (file checks, a model load, a short TCP probe): from async code, on a 
 from __future__ import annotations
 
 import socket
+import ssl
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +65,7 @@ def preflight(config: SardConfig, *, secret: SecretStr | None = None) -> Finding
     _camera(config, error, warn)
     _link(config, error, warn)
     _terrain(config, error)
+    _tak(config, error)
     return found
 
 
@@ -162,3 +164,31 @@ def _link(config: SardConfig, error: Say, warn: Say) -> None:
             probe.bind((host, 0))
     except OSError as err:
         error(f"{key}: cannot listen on {host}: {err.strerror or err}")
+
+
+def _tak(config: SardConfig, error: Say) -> None:
+    """``[tak]`` on: the TLS certificate and key load, the CA too; a multicast interface is an
+    address of this machine (the daemon would send nothing otherwise)."""
+    tak = config.tak
+    if not tak.enabled:
+        return
+    if tak.scheme == "tls":
+        ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+        try:
+            ctx.load_cert_chain(tak.tls_client_cert or "", tak.tls_client_key or "")
+        except (OSError, ValueError) as err:  # missing file, not PEM, key of another cert
+            error(f"tak.tls_client_cert: cannot load {tak.tls_client_cert} with "
+                  f"{tak.tls_client_key}: {getattr(err, 'strerror', None) or err}")  # fmt: skip
+        if tak.tls_ca_file is not None:
+            try:
+                ctx.load_verify_locations(tak.tls_ca_file)
+            except (OSError, ValueError) as err:
+                error(f"tak.tls_ca_file: cannot load {tak.tls_ca_file}: "
+                      f"{getattr(err, 'strerror', None) or err}")  # fmt: skip
+    if tak.multicast_interface is not None:
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                probe.bind((tak.multicast_interface, 0))
+        except OSError as err:
+            error(f"tak.multicast_interface: {tak.multicast_interface} is not an address of "
+                  f"this machine: {err.strerror or err}")  # fmt: skip
