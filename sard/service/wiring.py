@@ -41,6 +41,7 @@ from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
 from sard.service.reports import PersonReport, PersonSink, Reported
 from sard.service.sessionlog import SessionLog
+from sard.service.tak import tak_sinks
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
@@ -367,11 +368,15 @@ def build_service(
         )
         return made[-1]
 
-    def sinks(hub: TelemetryHub, _metrics: Metrics) -> list[PersonSink]:
-        # after `alerts` (`Service.run`): the session log follows the alerts' sessions
+    def sinks(hub: TelemetryHub, metrics: Metrics) -> list[PersonSink]:
+        # after `alerts` (`Service.run`): the session log follows the alerts' sessions; TAK,
+        # MQTT and the rest are off unless their section enables them
         session_alerts = made[-1]
         state_dir = resolve_state_dir(config.service.state_dir)
-        return [SessionLog(state_dir, hub, lambda: session_alerts.session, model=service.model)]
+        return [
+            SessionLog(state_dir, hub, lambda: session_alerts.session, model=service.model),
+            *tak_sinks(config, hub, metrics, model=service.model),
+        ]
 
     service = Service(
         config,
