@@ -43,6 +43,8 @@ from mavsdk.server_component import ServerComponent
 from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.errors import UsageError
+from sard.telemetry.camera_link import CameraLink
+from sard.telemetry.camera_proto import CameraGeometry
 from sard.telemetry.buffer import (
     GpsSample,
     Pose,
@@ -109,6 +111,8 @@ class TelemetryHub:
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
         self.feed = PoseFeed(self.buffer, Stamper(config.timestamps), config.gimbal_id)
+        self.camera = CameraLink(CameraGeometry(config.buffer_s), self.feed.stamper, clock)
+        """The MAVLink camera protocol: announced geometry, zoom and stream URI."""
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
@@ -348,6 +352,7 @@ class TelemetryHub:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
                 tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
+                tg.create_task(self.camera.run(direct, self.call), name="telemetry.camera")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
                 streams = [
                     (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF

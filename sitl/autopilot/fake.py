@@ -18,6 +18,7 @@ from typing import Any, Literal
 import structlog
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from sitl.autopilot.camera import CAMERA_COMPONENT, CameraSpec, FakeCamera
 from sitl.autopilot.commands import (
     CommandRecord,
     CommandServer,
@@ -73,6 +74,7 @@ class FakeAutopilot:
     read at construction; the fault hooks and test settings (`drop_fraction`, `link_delay_s`,
     `link_jitter_s`, `fail_mission_download`, `mission_item_delay_s`, `command_results`,
     `gcs_request_data_stream`, `gcs_upload_on_download`, `custom_mode`) take effect at once.
+    ``camera`` adds a MAVLink camera component (100, `sitl.autopilot.camera`; `set_zoom`).
     """
 
     def __init__(
@@ -90,6 +92,7 @@ class FakeAutopilot:
         withheld: frozenset[int] = frozenset(),
         boot_offset_s: float = 30.0,
         gimbal_v1: bool = False,
+        camera: CameraSpec | bool = False,
     ) -> None:
         self.scenario = scenario or Scenario()
         self.profile = check_profile(profile, self.scenario.autopilot)
@@ -130,6 +133,8 @@ class FakeAutopilot:
         )
         self._telemetry.boot = self.t0 - boot_offset_s
         self._texts = StatusTextLog()
+        spec = camera if isinstance(camera, CameraSpec) else CameraSpec() if camera else None
+        self._camera = None if spec is None else FakeCamera(spec, self._link.send, self.t0)
         self._mission = MissionServer(mav, self._link.send, self.scenario.autopilot)
         self._commands = CommandServer(
             mav,
@@ -355,6 +360,25 @@ class FakeAutopilot:
     def custom_mode(self, mode: int | None) -> None:
         self._telemetry.custom_mode = mode
 
+    def set_zoom(self, zoom: float) -> None:
+        """The camera component zooms to ``zoom``× (its FOV narrows; `sitl.autopilot.camera`)."""
+        if self._camera is None:
+            raise ValueError("no camera component: FakeAutopilot(camera=True)")
+        with self._lock:
+            self._camera.zoom = zoom
+
+    @property
+    def camera_hfov_deg(self) -> float | None:
+        """The camera component's field of view now (None: no camera)."""
+        with self._lock:
+            return None if self._camera is None else self._camera.hfov_deg()
+
+    @property
+    def camera_requests(self) -> list[int]:
+        """Message ids the camera component was asked for (MAV_CMD_REQUEST_MESSAGE)."""
+        with self._lock:
+            return [] if self._camera is None else list(self._camera.requests)
+
     # ---------------------------------------------------------------- records
     @property
     def statustexts(self) -> list[StatusTextRecord]:
@@ -423,6 +447,8 @@ class FakeAutopilot:
             self._texts.flush(now)
             self._mission.tick(now)
             pose = pose_at_time(self.scenario, now - self.t0)
+            if self._camera is not None:
+                self._camera.tick(now)
             for msg_id in self._schedule.due(now, connecting=not self._link.heard):
                 if msg_id in self.withheld:
                     continue
@@ -435,6 +461,10 @@ class FakeAutopilot:
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.system_id):
             return
+        if getattr(msg, "target_component", None) == CAMERA_COMPONENT:
+            if self._camera is not None and msg.get_type() == "COMMAND_LONG":
+                self._camera.command(msg, now, (msg.get_srcSystem(), msg.get_srcComponent()))
+            return  # for the camera: the autopilot does not answer it
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
             handler(msg, now, (msg.get_srcSystem(), msg.get_srcComponent()))
