@@ -12,6 +12,7 @@ import contextlib
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
+from sard.camera.announced import AnnouncedSource
 from sard.camera.files import ImageFolderSource, VideoFileSource
 from sard.camera.reader import CameraState, Frame, FrameReader, RestartPolicy
 from sard.camera.rtsp import RtspSource
@@ -30,6 +31,7 @@ from sard.errors import InputError
 
 __all__ = [
     "SYSTEM_CLOCK",
+    "AnnouncedSource",
     "CameraState",
     "CameraUnavailable",
     "Clock",
@@ -49,14 +51,21 @@ __all__ = [
 ]
 
 
-def make_source(cfg: CameraConfig, clock: Clock = SYSTEM_CLOCK) -> FrameSource:
+def make_source(
+    cfg: CameraConfig,
+    clock: Clock = SYSTEM_CLOCK,
+    announced: Callable[[], str | None] | None = None,
+) -> FrameSource:
     """The source ``cfg.source`` names: ``rtsp://``/``rtsps://`` → RTSP, ``/dev/…`` → V4L2,
-    a folder → image folder, a file → video file.
+    ``mavlink`` → the RTSP stream the MAVLink camera announces (``announced`` gives its URI,
+    `AnnouncedSource`), a folder → image folder, a file → video file.
 
     A missing device or an unreachable stream is not an error here (it may appear later: the
     reader keeps retrying); a missing file or folder, or an unknown scheme, is `InputError`.
     """
     src = cfg.source
+    if src == "mavlink":
+        return AnnouncedSource(cfg, announced or (lambda: None), clock)
     if src.lower().startswith(("rtsp://", "rtsps://")):
         return RtspSource(
             src,
@@ -86,14 +95,19 @@ def make_source(cfg: CameraConfig, clock: Clock = SYSTEM_CLOCK) -> FrameSource:
     raise InputError(f"camera source {src}: no such file or folder")
 
 
-def open_source(cfg: CameraConfig, *, clock: Clock = SYSTEM_CLOCK) -> FrameReader:
+def open_source(
+    cfg: CameraConfig,
+    *,
+    clock: Clock = SYSTEM_CLOCK,
+    announced: Callable[[], str | None] | None = None,
+) -> FrameReader:
     """Build the source ``cfg.source`` names and start its reader thread.
 
     Raises `sard.errors.InputError` for a missing file/folder or an unsupported scheme; an
     unreachable stream or an absent device is not an error (the reader keeps retrying and
     `FrameReader.state` says why it is offline).
     """
-    source = make_source(cfg, clock)
+    source = make_source(cfg, clock, announced)
     reader = FrameReader(
         source,
         fps=cfg.fps,

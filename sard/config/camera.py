@@ -25,7 +25,8 @@ class CameraConfig(Section):
         "/dev/video0",
         min_length=1,
         max_length=4096,
-        description="`/dev/videoN`, `rtsp://…`, a video file or an image folder.",
+        description="`/dev/videoN`, `rtsp://…`, a video file, an image folder, or `mavlink`: the "
+        "RTSP stream the MAVLink camera announces (VIDEO_STREAM_INFORMATION; docs/camera.md).",
     )
     width: int = Field(1920, gt=0, le=16384, description="Frame width in pixels.")
     height: int = Field(1080, gt=0, le=16384, description="Frame height in pixels.")
@@ -73,6 +74,20 @@ class CameraConfig(Section):
         default_factory=list,
         max_length=14,
         description="OpenCV distortion coefficients k1, k2, p1, p2[, k3…]; empty = none.",
+    )
+    follow_zoom: bool = Field(
+        True,
+        description="With a MAVLink camera (CAMERA_FOV_STATUS): each frame's focal lengths "
+        "follow the field of view it announced at the frame's time, relative to its widest "
+        "(the configured geometry is the camera at its widest); false = the configured "
+        "geometry always.",
+    )
+    fov_tolerance_deg: float = Field(
+        3.0,
+        gt=0,
+        le=45,
+        description="A MAVLink camera's announced widest hfov differing from the configured "
+        "one by more than this is a start-up warning and degrades health.",
     )
     mount: Mount = Field(
         "gimbal",

@@ -32,10 +32,16 @@ from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
 from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
-from sard.health import HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
+from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
-from sard.service.health import SCATTER_HINT, daemon_health, warn_on_mount_mismatch
+from sard.service.health import (
+    SCATTER_HINT,
+    daemon_health,
+    geometry_health,
+    warn_on_check,
+    warn_on_mount_mismatch,
+)
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
@@ -43,6 +49,7 @@ from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProces
 from sard.service.poses import camera_pose
 from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
 from sard.telemetry.buffer import PoseUnavailable
+from sard.telemetry.camera_proto import zoomed_hfov_deg
 from sard.telemetry.hub import TelemetryHub
 from sard.track import Track, preload_solver
 
@@ -123,7 +130,9 @@ class Service:
         self._reporter_factory = reporter_factory
         self._alerts_factory = alerts_factory
         self._sinks_factory = sinks_factory
-        self._camera_factory = camera_factory or (lambda: open_source(config.camera))
+        self._camera_factory = camera_factory or (
+            lambda: open_source(config.camera, announced=self._announced_uri)
+        )
         self._detector_factory = detector_factory or (
             lambda d: Detector.from_config(
                 d, kind=config.camera.kind, frame_size=(config.camera.width, config.camera.height)
@@ -216,6 +225,7 @@ class Service:
                 "systemd watchdog": self._watchdog(),
                 "loop lag": measure_loop_lag(self.metrics.loop_lag.observe),
                 "mount check": warn_on_mount_mismatch(cfg.camera.mount, hub.state),
+                "geometry check": warn_on_check(self._geometry, "camera_geometry_mismatch"),
                 "state lock": keep_lock(lock),
                 "stop": self._until_stopped(),
             }
@@ -270,16 +280,21 @@ class Service:
             self._progress.first_frame = True
             exposed = frame.t_capture - cfg.camera.latency_s  # arrival → exposure
             pose, refusal, drone = self._pose(hub, geolocator, exposed)
+            base_hfov = float(geolocator.intrinsics.hfov_deg[0])
+            zoom = (
+                hub.camera.geometry.zoom_at(exposed, base_hfov) if cfg.camera.follow_zoom else 1.0
+            )
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
-                    frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg,
+                    frame.image, alt_m=pose.alt_m if pose else None,
+                    hfov_deg=zoomed_hfov_deg(base_hfov, zoom),
                     conf=None if self.reporter is None else self.reporter.score_threshold(),
                 )  # fmt: skip
             if result is None:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
             self.metrics.detected(result)
-            _put_latest(out, (frame, pose, refusal, drone, result),
+            _put_latest(out, (frame, pose, refusal, drone, result, zoom),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
     def _pose(
@@ -310,10 +325,10 @@ class Service:
     ) -> None:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
         while True:
-            frame, pose, refusal, drone, result = await inbox.get()
+            frame, pose, refusal, drone, result, zoom = await inbox.get()
             process = functools.partial(
                 processor.process, frame.t_capture, width=frame.width, height=frame.height,
-                detections=result.detections, pose=pose, refusal=refusal,
+                detections=result.detections, pose=pose, refusal=refusal, zoom=zoom,
             )  # fmt: skip
             # A DEM's windows are read from disk: off the event loop.
             dem = processor.geolocator.dem is not None
@@ -457,12 +472,22 @@ class Service:
                 *(c for sink in self._sinks for c in sink.checks()),
             ],
             mount=self.config.camera.mount,
+            geometry=self._geometry(),
             disagreeing={} if self.processor is None else self.processor.disagreeing,
         )
 
+    def _geometry(self) -> Check | None:
+        hub = self._hub
+        return geometry_health(None if hub is None else hub.camera.geometry, self.config.camera)
 
-_Detected = tuple[Frame, CameraPose | None, str | None, DroneAt | None, DetectResult]
-"""One frame through the detector: its pose, or why none and where the drone was."""
+    def _announced_uri(self) -> str | None:
+        """``camera.source = "mavlink"``: the stream URI the camera announced (reader thread)."""
+        return None if self._hub is None else self._hub.camera.geometry.stream_uri
+
+
+_Detected = tuple[Frame, CameraPose | None, str | None, DroneAt | None, DetectResult, float]
+"""One frame through the detector: its pose, or why none and where the drone was, and its
+zoom (the focal-length factor of the MAVLink camera's announced FOV at the frame's time)."""
 
 
 def _where(track: Track) -> dict[str, float]:

@@ -13,9 +13,11 @@ from collections.abc import Callable, Iterable, Mapping
 import structlog
 
 from sard.camera import CameraState
-from sard.config.camera import Mount
+from sard.config.camera import CameraConfig, Mount
 from sard.geo.fusion import Scatter
+from sard.geo.intrinsics import Intrinsics
 from sard.health import Check, HealthReport
+from sard.telemetry.camera_proto import CameraGeometry
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
 
@@ -46,9 +48,10 @@ def daemon_health(
     alerts: Iterable[Check] = (),
     mount: Mount = "gimbal",
     disagreeing: Mapping[int, Scatter] | None = None,
+    geometry: Check | None = None,
 ) -> HealthReport:
     """The report of a daemon whose parts are in these states (None: not started yet);
-    ``mount`` is ``camera.mount`` (`mount_health`)."""
+    ``mount`` is ``camera.mount`` (`mount_health`), ``geometry`` the `geometry_health`."""
     if model is None:
         checks = [Check.failed("model", "not loaded")]
     elif slow is not None:
@@ -62,6 +65,8 @@ def daemon_health(
     if link is not None:
         checks.append(link_health(link, staleness_s))
         checks.append(mount_health(mount, link))
+    if geometry is not None:
+        checks.append(geometry)
     checks.extend(alerts)
     if disagreeing:
         checks.append(scatter_health(disagreeing))
@@ -98,6 +103,42 @@ def mount_health(mount: Mount, link: LinkState, grace_s: float = MOUNT_GRACE_S) 
             "camera.mount_pitch_deg",
         )
     return Check.ok("mount", "gimbal (not announced yet)")
+
+
+def geometry_health(geometry: CameraGeometry | None, camera: CameraConfig) -> Check | None:
+    """Does the configured camera (hfov from ``camera.hfov_deg`` or fx, width, height) agree
+    with what a MAVLink camera announced (`CameraGeometry.mismatches`)? Degraded naming each
+    difference: the per-frame FOV is then the configured one scaled by the announced zoom, and
+    a wrong configured hfov misplaces every fix in proportion. None (no check) while no MAVLink
+    camera has announced itself."""
+    if geometry is None or not geometry.announced or geometry.component is None:
+        return None
+    hfov = float(Intrinsics.from_config(camera).hfov_deg[0])
+    found = geometry.mismatches(hfov, camera.width, camera.height, camera.fov_tolerance_deg)
+    where = f"MAVLink camera {geometry.component[0]}/{geometry.component[1]}"
+    if found:
+        return Check.degraded(
+            "geometry",
+            f"configured camera disagrees with {where}: {'; '.join(found)}: "
+            "set camera.hfov_deg (or fx/fy), width and height to the camera's",
+        )
+    latest = geometry.fov.latest()
+    now = "" if latest is None else f", hfov now {latest[1][0]:.1f}°"
+    return Check.ok("geometry", f"agrees with {where}{now}")
+
+
+async def warn_on_check(
+    check: Callable[[], Check | None], event: str, every_s: float = 1.0
+) -> None:
+    """A start-up warning for a health rule: ``event`` logged once when ``check`` turns
+    degraded (and again with a new reason, or if it clears and comes back)."""
+    said: str | None = None
+    while True:
+        found = check()
+        if found is not None and found.level != "ok" and found.reason != said:
+            log.warning(event, check=found.name, reason=found.reason)
+        said = found.reason if found is not None and found.level != "ok" else None
+        await asyncio.sleep(every_s)
 
 
 def scatter_health(disagreeing: Mapping[int, Scatter]) -> Check:

@@ -138,7 +138,9 @@ class CameraLink:
     async def _consume(self, gen: AsyncGenerator[Any, None]) -> None:
         async with contextlib.aclosing(gen) as messages:
             async for m in messages:
-                self.take(str(m.message_name), int(m.system_id), int(m.component_id), str(m.fields_json))
+                self.take(
+                    str(m.message_name), int(m.system_id), int(m.component_id), str(m.fields_json)
+                )
 
     async def _ask_loop(self, direct: MavlinkDirectAsync, call: Call) -> None:
         while True:

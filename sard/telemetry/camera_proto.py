@@ -123,13 +123,13 @@ def _text(value: Any, limit: int) -> str | None:
     if isinstance(value, list):
         if not all(isinstance(b, int) and not isinstance(b, bool) and 0 <= b < 256 for b in value):
             return None
-        value = bytes(value).split(b"\0", 1)[0].decode("latin-1")
+        value = bytes(value).decode("latin-1")
     if not isinstance(value, str):
         return None
-    value = value.split("\0", 1)[0]
-    if len(value) > limit or not all(" " <= ch <= "~" for ch in value):
+    text: str = value.split("\0", 1)[0]
+    if len(text) > limit or not all(" " <= ch <= "~" for ch in text):
         return None
-    return value
+    return text
 
 
 def camera_information(raw: Raw) -> CameraInfo | None:
@@ -190,6 +190,11 @@ def zoom_factor(base_hfov_deg: float, hfov_deg: float) -> float:
     return math.tan(math.radians(base_hfov_deg) / 2) / math.tan(math.radians(hfov_deg) / 2)
 
 
+def zoomed_hfov_deg(base_hfov_deg: float, zoom: float) -> float:
+    """The hfov of a camera of ``base_hfov_deg`` with its focal length × ``zoom``."""
+    return math.degrees(2 * math.atan(math.tan(math.radians(base_hfov_deg) / 2) / zoom))
+
+
 class CameraGeometry:
     """What one camera component announced, and its field of view over time (see the module).
 
@@ -243,7 +248,8 @@ class CameraGeometry:
         if raw.name == "CAMERA_FOV_STATUS":
             fov = camera_fov_status(raw)
             if fov is None:
-                return self._reject()
+                self.rejected += 1
+                return None
             self.fov.append(t, (fov.hfov_deg, fov.vfov_deg))
             self.centre = fov.centre
             return raw.name
@@ -255,13 +261,15 @@ class CameraGeometry:
         if raw.name == "CAMERA_INFORMATION":
             info = camera_information(raw)
             if info is None:
-                return self._reject()
+                self.rejected += 1
+                return None
             self.info = info
             return raw.name
         if raw.name == "VIDEO_STREAM_INFORMATION":
             stream = video_stream_information(raw)
             if stream is None:
-                return self._reject()
+                self.rejected += 1
+                return None
             if self.stream is None or stream.uri or not self.stream.uri:
                 self.stream = stream  # a stream with a URI is not replaced by one without
             return raw.name
@@ -269,7 +277,6 @@ class CameraGeometry:
 
     def _reject(self) -> None:
         self.rejected += 1
-        return None
 
     def fov_at(self, t: float) -> tuple[float, float | None] | None:
         """(hfov, vfov) announced at or before ``t``; None before the first announcement."""

@@ -43,8 +43,6 @@ from mavsdk.server_component import ServerComponent
 from sard.config.camera import Mount
 from sard.config.link import TelemetryConfig
 from sard.errors import UsageError
-from sard.telemetry.camera_link import CameraLink
-from sard.telemetry.camera_proto import CameraGeometry
 from sard.telemetry.buffer import (
     GpsSample,
     Pose,
@@ -52,6 +50,8 @@ from sard.telemetry.buffer import (
     PositionSample,
     Series,
 )
+from sard.telemetry.camera_link import CameraLink
+from sard.telemetry.camera_proto import CameraGeometry
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
