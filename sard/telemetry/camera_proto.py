@@ -255,7 +255,7 @@ class CameraGeometry:
             return raw.name
         if raw.name == "CAMERA_SETTINGS":
             zoom = camera_settings(raw)
-            changed = zoom is not None and zoom != self.zoom_level
+            changed = None not in (zoom, self.zoom_level) and zoom != self.zoom_level
             self.zoom_level = zoom if zoom is not None else self.zoom_level
             return "zoom" if changed else raw.name
         if raw.name == "CAMERA_INFORMATION":

@@ -1,0 +1,121 @@
+"""The MAVLink camera protocol live: the fake autopilot's camera component (100) over real
+MAVLink/UDP, read by a `TelemetryHub` (`sard.telemetry.camera_link`). A zoom mid-flight changes
+the field of view the frame processor uses for frames after it (not before); a camera that
+disagrees with the configuration warns once; ``camera.source = "mavlink"`` resolves to the URI
+the camera announces."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+from link_support import connected_hub
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+from structlog.testing import capture_logs
+
+from sard.camera import make_source
+from sard.camera.announced import NOT_ANNOUNCED
+from sard.camera.source import CameraUnavailable
+from sard.config import SardConfig
+from sard.config.camera import CameraConfig
+from sard.service.health import geometry_health, warn_on_check
+from sard.service.pipeline import FrameProcessor
+from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
+from sitl.autopilot.camera import CameraSpec
+from sitl.scenario import Flight, Scenario
+
+HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(altitude_m=30.0))
+
+
+def _fake(camera: CameraSpec) -> FakeAutopilot:
+    return FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=HOVER, camera=camera)
+
+
+async def test_a_mid_flight_zoom_changes_the_hfov_sard_uses() -> None:
+    processor = FrameProcessor(SardConfig())
+    base = float(processor.geolocator.intrinsics.hfov_deg[0])
+    with _fake(CameraSpec()) as fake:
+        async with connected_hub(fake) as hub:
+            g = hub.camera.geometry
+            await wait_for(lambda: g.fov.count > 0 and g.info is not None, 10.0, "the camera")
+            before = time.monotonic()
+            assert abs(g.zoom_at(before, base) - 1.0) < 1e-6  # float32 on the wire
+            fake.set_zoom(4.0)
+            narrow = fake.camera_hfov_deg
+            assert narrow is not None and narrow < 25.0
+            await wait_for(lambda: abs(g.fov.latest()[1][0] - narrow) < 0.01, 10.0, "the zoom")  # type: ignore[index]
+            after = time.monotonic()
+            used = processor.intrinsics(1920, 1080, g.zoom_at(after, base)).hfov_deg
+            assert abs(float(used[0]) - narrow) < 0.01
+            wide = processor.intrinsics(1280, 720, g.zoom_at(before, base)).hfov_deg
+            assert abs(float(wide[0]) - 76.0) < 0.01  # a frame from before the zoom: wide
+
+
+async def test_a_camera_streaming_nothing_is_asked_for_everything() -> None:
+    with _fake(CameraSpec(stream_hz=0.0)) as fake:
+        async with connected_hub(fake) as hub:
+            g = hub.camera.geometry
+            await wait_for(
+                lambda: g.fov.count > 0 and g.info is not None and g.stream is not None,
+                10.0,
+                "the camera's answers",
+            )
+            asked = set(fake.camera_requests)
+            assert {
+                mav2.MAVLINK_MSG_ID_CAMERA_INFORMATION,
+                mav2.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION,
+                mav2.MAVLINK_MSG_ID_CAMERA_FOV_STATUS,
+            } <= asked
+            fake.set_zoom(2.0)  # not streamed: the stale FOV is asked for again
+            narrow = fake.camera_hfov_deg
+            assert narrow is not None
+            await wait_for(lambda: abs(g.fov.latest()[1][0] - narrow) < 0.01, 10.0, "the zoom")  # type: ignore[index]
+
+
+async def test_configured_and_announced_geometry_disagreeing_warns_once() -> None:
+    cfg = CameraConfig()  # 76°, 1920×1080
+    calls = 0
+    with _fake(CameraSpec(wide_hfov_deg=60.0, width=1280, height=720)) as fake:
+        async with connected_hub(fake) as hub:
+
+            def check() -> object:
+                nonlocal calls
+                calls += 1
+                return geometry_health(hub.camera.geometry, cfg)
+
+            with capture_logs() as logs:
+                task = asyncio.create_task(
+                    warn_on_check(check, "camera_geometry_mismatch", every_s=0.02)  # type: ignore[arg-type]
+                )
+                try:
+                    await wait_for(lambda: hub.camera.geometry.stream is not None, 10.0, "stream")
+                    await wait_for(lambda: any(e["event"] == "camera_geometry_mismatch"
+                                               for e in logs), 5.0, "the warning")  # fmt: skip
+                    seen = calls
+                    await wait_for(lambda: calls >= seen + 10, 5.0, "ten more checks")
+                finally:
+                    task.cancel()
+    warned = [e for e in logs if e["event"] == "camera_geometry_mismatch"]
+    assert len(warned) == 1
+    assert "hfov 76.0° configured, 60.0° announced" in warned[0]["reason"]
+    assert "resolution 1920×1080 configured, 1280×720 announced" in warned[0]["reason"]
+    health = geometry_health(hub.camera.geometry, cfg)
+    assert health is not None and health.level == "degraded"
+
+
+async def test_camera_source_mavlink_resolves_to_the_announced_uri() -> None:
+    uri = "rtsp://127.0.0.1:8554/zoomcam"
+    announced: list[str | None] = [None]
+    source = make_source(CameraConfig(source="mavlink"), announced=lambda: announced[0])
+    assert source.kind == "mavlink"
+    with pytest.raises(CameraUnavailable, match="no stream announced yet"):
+        source.open()  # nothing announced: the reader's health names why
+    assert NOT_ANNOUNCED.startswith('camera.source = "mavlink"')
+    with _fake(CameraSpec(uri=uri)) as fake:
+        async with connected_hub(fake) as hub:
+            g = hub.camera.geometry
+            await wait_for(lambda: g.stream_uri is not None, 10.0, "the announced stream")
+            announced[0] = g.stream_uri
+    assert announced[0] == uri
+    assert source.description == f"mavlink ({uri})"
