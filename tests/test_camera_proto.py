@@ -73,7 +73,8 @@ def test_the_image_centre_is_read_and_unknown_stays_unknown() -> None:
 @given(st.text(max_size=200))
 def test_a_stream_uri_is_bounded_printable_rtsp(uri: str) -> None:
     stream = video_stream_information(_raw("VIDEO_STREAM_INFORMATION", uri=uri))
-    printable = len(uri.split("\0")[0]) <= 160 and all(" " <= c <= "~" for c in uri.split("\0")[0])
+    text = uri.split("\0", maxsplit=1)[0]
+    printable = len(text) <= 160 and all(" " <= c <= "~" for c in text)
     assert (stream is not None) == printable
     if stream is not None and stream.uri:
         assert stream.uri.lower().startswith(("rtsp://", "rtsps://")) and len(stream.uri) <= 160

@@ -16,8 +16,12 @@ Tests import `FakeAutopilot`: a thread-owning object with ``start()``/``stop()``
 fault hooks (`pause_heartbeats`, `blackhole`, `drop_fraction`, `reboot`, `gps_loss`, `corrupt`,
 `fail_mission_download`) and thread-safe record accessors.
 
+With ``camera=True`` (or a `CameraSpec`) a MAVLink camera component (100) sends its HEARTBEAT,
+CAMERA_SETTINGS and CAMERA_FOV_STATUS and answers requests for CAMERA_INFORMATION and
+VIDEO_STREAM_INFORMATION; `set_zoom` zooms it mid-flight.
+
 One concern per module: `link` (the UDP socket, framing, loss in the air), `streams` (what is
-sent unasked, and when; messages sent on request), `mission` (the mission protocol),
+sent unasked, and when; messages sent on request), `camera` (the camera component), `mission` (the mission protocol),
 `profiles` (what streams unasked), `commands` (COMMAND_*, PARAM_*, TIMESYNC,
 REQUEST_DATA_STREAM), `statustext` (texts received), `faults` (what a test
 can break), `fake` (the thread and the public surface), `cli` (``python -m sitl.autopilot``).
