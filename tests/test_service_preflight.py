@@ -152,7 +152,7 @@ def test_a_secret_that_is_no_signing_key_is_an_error(
 def test_devices_and_streams_that_may_appear_later_are_warnings(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    for source in ("/dev/video99", "rtsp://user:pw@127.0.0.1:9/cam"):
+    for source in ("/dev/video99", "rtsp://user:pw@127.0.0.1:9/cam", "mavlink"):
         path = _config(
             tmp_path,
             "later",

@@ -10,7 +10,8 @@ so a config `sard check` passes is one the daemon starts with, and the reverse.
 
 A problem is an *error* when the daemon could never work with it (it exits 2), a *warning*
 when it may resolve itself later: a ``/dev/video*`` or serial device not plugged in yet, an
-RTSP camera not answering yet (the reader and the link keep retrying). Each is one line that
+RTSP camera not answering yet, a ``mavlink`` source whose stream is announced only once the
+link runs (the reader and the link keep retrying). Each is one line that
 starts with the config key it is about.
 
 It blocks (file checks, a model load, a short TCP probe): from async code, on a thread.
@@ -98,7 +99,12 @@ def _camera(config: SardConfig, error: Say, warn: Say) -> None:
     except SardError as err:
         error(f"{key}: {err}")
         return
-    if source.kind == "v4l2":
+    if source.kind == "mavlink":
+        warn(
+            f"{key}: mavlink: the stream URI comes from the camera's VIDEO_STREAM_INFORMATION "
+            "once the link is up (not checked here)"
+        )
+    elif source.kind == "v4l2":
         if not Path(src).exists():
             warn(f"{key}: {src} is not present (yet): sard waits for the device")
     elif source.kind == "rtsp":
