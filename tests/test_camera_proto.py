@@ -33,9 +33,9 @@ def _raw(message: str, source: tuple[int, int] = CAM, **fields: object) -> Raw:
 
 
 def _fov(hfov: float, vfov: float = 40.0, **extra: object) -> Raw:
-    fields = {"time_boot_ms": 1000, "lat_image": INT32_MAX, "lon_image": INT32_MAX}
-    fields.update(extra)
-    return _raw("CAMERA_FOV_STATUS", hfov=hfov, vfov=vfov, **fields)
+    fields: dict[str, object] = {"time_boot_ms": 1000, "lat_image": INT32_MAX}
+    fields.update({"lon_image": INT32_MAX, "hfov": hfov, "vfov": vfov, **extra})
+    return Raw("CAMERA_FOV_STATUS", CAM, fields)
 
 
 STREAM = _raw(

@@ -85,11 +85,15 @@ class CameraLink:
                     log.info("camera_component_seen", system=raw.source[0], component=raw.source[1])
                 self.cameras.add(raw.source)
             return
-        first = self.geometry.component is None
+        first, known = self.geometry.component is None, self.geometry.info
         changed = self.geometry.take(raw, self._stamper.stamp(raw, self._clock()))
         if first and self.geometry.component is not None:
             sysid, comp = self.geometry.component
             log.info("camera_chosen", system=sysid, component=comp, message=name)
+        info = self.geometry.info
+        if changed == "CAMERA_INFORMATION" and info is not None and info != known:
+            log.info("camera_information_received", vendor=info.vendor, model=info.model,
+                     width=info.width, height=info.height, hfov_deg=info.hfov_deg)  # fmt: skip
         if changed == "zoom":
             self._fov_wanted = True  # the FOV follows the zoom: ask for it now
         elif changed == "VIDEO_STREAM_INFORMATION" and self.geometry.stream_uri:

@@ -7,8 +7,8 @@ ring buffer (`sard.telemetry.buffer`). The pose messages come raw through Mavlin
 stamped with their sender's ``time_boot_ms`` mapped to `time.monotonic()` (`sard.telemetry.raw`,
 `sard.telemetry.clock`); the rest (GPS fix, home, armed, mode…) through the Telemetry plugin,
 stamped on arrival. A MAVLink camera's announcements (geometry, zoom, stream URI) are read and
-asked for by `camera` (`sard.telemetry.camera_link`). MAVSDK's asyncio generators feed **unbounded** queues from its own threads,
-so these tasks must never wait on anything else.
+asked for by `camera` (`sard.telemetry.camera_link`). MAVSDK's asyncio generators feed
+**unbounded** queues from its own threads, so these tasks must never wait on anything else.
 
 Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new

@@ -21,8 +21,8 @@ CAMERA_SETTINGS and CAMERA_FOV_STATUS and answers requests for CAMERA_INFORMATIO
 VIDEO_STREAM_INFORMATION; `set_zoom` zooms it mid-flight.
 
 One concern per module: `link` (the UDP socket, framing, loss in the air), `streams` (what is
-sent unasked, and when; messages sent on request), `camera` (the camera component), `mission` (the mission protocol),
-`profiles` (what streams unasked), `commands` (COMMAND_*, PARAM_*, TIMESYNC,
+sent unasked, and when; messages sent on request), `camera` (the camera component), `mission`
+(the mission protocol), `profiles` (what streams unasked), `commands` (COMMAND_*, PARAM_*, TIMESYNC,
 REQUEST_DATA_STREAM), `statustext` (texts received), `faults` (what a test
 can break), `fake` (the thread and the public surface), `cli` (``python -m sitl.autopilot``).
 """
