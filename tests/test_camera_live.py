@@ -7,8 +7,11 @@ the camera announces."""
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
+import numpy as np
+import pymap3d
 import pytest
 from link_support import connected_hub
 from pymavlink.dialects.v20 import ardupilotmega as mav2
@@ -21,15 +24,27 @@ from sard.config import SardConfig
 from sard.config.camera import CameraConfig
 from sard.service.health import geometry_health, warn_on_check
 from sard.service.pipeline import FrameProcessor
+from sard.service.poses import camera_pose
+from sard.telemetry import PoseUnavailable
+from sard.telemetry.camera_proto import CameraGeometry
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.autopilot.camera import CameraSpec
 from sitl.scenario import Flight, Scenario
+from sitl.scene.camera import SceneCamera, camera_axes
 
-HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(altitude_m=30.0))
+HOVER = Scenario(name="hover", arm_at_s=0.0, flight=Flight(altitude_m=30.0, climb_rate_m_s=20.0))
+"""At 30 m after 1.5 s, camera 45° down."""
+
+
+def _announced(g: CameraGeometry, hfov: float) -> bool:
+    """The camera has announced ``hfov`` by now."""
+    fov = g.fov_at(time.monotonic())
+    return fov is not None and abs(fov[0] - hfov) < 0.01
 
 
 def _fake(camera: CameraSpec) -> FakeAutopilot:
-    return FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=HOVER, camera=camera)
+    url = f"udpout://127.0.0.1:{free_udp_port()}"
+    return FakeAutopilot(url, scenario=HOVER, camera=camera)
 
 
 async def test_a_mid_flight_zoom_changes_the_hfov_sard_uses() -> None:
@@ -44,7 +59,7 @@ async def test_a_mid_flight_zoom_changes_the_hfov_sard_uses() -> None:
             fake.set_zoom(4.0)
             narrow = fake.camera_hfov_deg
             assert narrow is not None and narrow < 25.0
-            await wait_for(lambda: abs(g.fov.latest()[1][0] - narrow) < 0.01, 10.0, "the zoom")  # type: ignore[index]
+            await wait_for(lambda: _announced(g, narrow), 10.0, "the zoom")
             after = time.monotonic()
             used = processor.intrinsics(1920, 1080, g.zoom_at(after, base)).hfov_deg
             assert abs(float(used[0]) - narrow) < 0.01
@@ -70,7 +85,7 @@ async def test_a_camera_streaming_nothing_is_asked_for_everything() -> None:
             fake.set_zoom(2.0)  # not streamed: the stale FOV is asked for again
             narrow = fake.camera_hfov_deg
             assert narrow is not None
-            await wait_for(lambda: abs(g.fov.latest()[1][0] - narrow) < 0.01, 10.0, "the zoom")  # type: ignore[index]
+            await wait_for(lambda: _announced(g, narrow), 10.0, "the zoom")
 
 
 async def test_configured_and_announced_geometry_disagreeing_warns_once() -> None:
@@ -119,3 +134,58 @@ async def test_camera_source_mavlink_resolves_to_the_announced_uri() -> None:
             announced[0] = g.stream_uri
     assert announced[0] == uri
     assert source.description == f"mavlink ({uri})"
+
+
+def _ground_truth(fake: FakeAutopilot, t: float, u: float, v: float) -> tuple[float, float]:
+    """Where pixel (u, v) of the fake's camera, zoomed as it is now, meets the ground at ``t``:
+    the scene camera's own pinhole (`sitl.scene.camera`), not sard's."""
+    pose = fake.true_pose(t)
+    hfov = fake.camera_hfov_deg
+    assert hfov is not None
+    cam = SceneCamera(1920, 1080, hfov, 2 * math.degrees(math.atan(
+        math.tan(math.radians(hfov) / 2) * 1080 / 1920)))  # fmt: skip
+    o = fake.scenario.origin
+    n, e, d = pymap3d.geodetic2ned(
+        pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, o.lat_deg, o.lon_deg, o.alt_amsl_m
+    )
+    axes = camera_axes(pose.gimbal_yaw_deg, pose.gimbal_pitch_deg, pose.gimbal_roll_deg)
+    ray = axes.T @ np.array([(u - 960) / cam.fx, (v - 540) / cam.fy, 1.0])
+    s = -float(d) / ray[2]
+    lat, lon, _ = pymap3d.ned2geodetic(
+        float(n) + s * ray[0], float(e) + s * ray[1], 0.0, o.lat_deg, o.lon_deg, o.alt_amsl_m
+    )
+    return float(lat), float(lon)
+
+
+async def test_a_fix_on_a_zoomed_camera_lands_right() -> None:
+    """Known truth: at 3× (hfov 28.5°) a pixel off centre is located within 0.5 m of where
+    the scene camera says it looks; taking the wide geometry instead errs by metres."""
+    processor = FrameProcessor(SardConfig())
+    base = float(processor.geolocator.intrinsics.hfov_deg[0])
+    u, v = 1700.0, 900.0
+    with _fake(CameraSpec()) as fake:
+        async with connected_hub(fake) as hub:
+            g = hub.camera.geometry
+            await wait_for(lambda: fake.true_pose().alt_rel_m >= 30.0, 5.0, "hovering at 30 m")
+            fake.set_zoom(3.0)
+            narrow = fake.camera_hfov_deg
+            assert narrow is not None
+            await wait_for(lambda: _announced(g, narrow), 10.0, "the zoom")
+            t = time.monotonic()  # the zoom is announced by now
+            await wait_for(lambda: hub.pose_at(t).age_s < 0.05, 5.0, "a pose after the zoom",
+                           retry_on=(PoseUnavailable,))  # fmt: skip
+            truth = _ground_truth(fake, t, u, v)
+            errors = {}
+            for name, zoom in (("announced", g.zoom_at(t, base)), ("wide", 1.0)):
+                geolocator = processor.at_size(1920, 1080, zoom)
+                cp = camera_pose(hub.pose_at(t), geolocator)
+                fix = geolocator.fix_pixels(
+                    cp.lat_deg, cp.lon_deg, cp.alt_m, u, v, orientation=cp.orientation
+                )
+                assert bool(fix.ok[0])
+                n, e, _ = pymap3d.geodetic2ned(
+                    float(fix.est_lat[0]), float(fix.est_lon[0]), 0.0, truth[0], truth[1], 0.0
+                )
+                errors[name] = math.hypot(float(n), float(e))
+    assert errors["announced"] < 0.5, errors
+    assert errors["wide"] > 10.0, errors
