@@ -82,6 +82,9 @@ class FrameOutcome:
     """Detections dropped by ``detect.masks`` before tracking (not in ``detections``)."""
     newly_disagreeing: list[Track] = field(default_factory=list)
     """Confirmed tracks whose fixes began to scatter far beyond their 1-σ in this frame."""
+    zoom: float = 1.0
+    """The focal-length factor this frame was geolocated with (a DJI SRT's, a MAVLink
+    camera's announced FOV: `FrameProcessor.at_size`)."""
 
     def why_no_fix(self, track_id: int) -> str:
         """Why this frame gave the track's detection no fix: the pose's refusal (``no pose:
@@ -228,6 +231,7 @@ class FrameProcessor:
             t=t, detections=list(detections), fixes=fixes,
             update=update, pose=pose, refusal=refusal if pose is None else None,
             masked=found - len(detections), newly_disagreeing=self._check_scatter(update),
+            zoom=zoom,
         )  # fmt: skip
 
     def _check_scatter(self, update: FrameResult) -> list[Track]:
