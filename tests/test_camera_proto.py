@@ -168,3 +168,19 @@ def test_configured_and_announced_geometry_disagreeing_is_degraded() -> None:
     fx = float(np.asarray(Intrinsics.from_fov(1920, 1080, 60.0, 40.0).fx)[0])
     calibrated = geometry_health(g, CameraConfig(fx=fx, fy=fx))
     assert calibrated is not None and "hfov 60.0° configured" in calibrated.reason
+
+
+def test_the_fov_is_stamped_on_the_cameras_own_clock() -> None:
+    """A FOV announcement held up on the link keeps the time the camera measured it; the
+    messages that are no time series are not stamped (no "unaligned" samples counted)."""
+    arrival = [100.0]
+    stamper = Stamper("autopilot")
+    link = CameraLink(CameraGeometry(60.0), stamper, lambda: arrival[0])
+    link.take("CAMERA_FOV_STATUS", *CAM, json.dumps({"time_boot_ms": 1000, "hfov": 76.0}))
+    arrival[0] = 101.5  # measured 1 s later, arrived 1.5 s later: 0.5 s late
+    link.take("CAMERA_FOV_STATUS", *CAM, json.dumps({"time_boot_ms": 2000, "hfov": 30.0}))
+    latest = link.geometry.fov.latest()
+    assert latest is not None and latest[0] == 101.0
+    assert link.geometry.fov_at(100.9) == (76.0, None)
+    link.take("VIDEO_STREAM_INFORMATION", *CAM, json.dumps({"uri": "rtsp://h/x"}))
+    assert stamper.unaligned == 0

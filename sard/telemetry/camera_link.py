@@ -86,7 +86,9 @@ class CameraLink:
                 self.cameras.add(raw.source)
             return
         first, known = self.geometry.component is None, self.geometry.info
-        changed = self.geometry.take(raw, self._stamper.stamp(raw, self._clock()))
+        now = self._clock()  # only the FOV is a time series: the rest is not stamped
+        t = self._stamper.stamp(raw, now) if name == "CAMERA_FOV_STATUS" else now
+        changed = self.geometry.take(raw, t)
         if first and self.geometry.component is not None:
             sysid, comp = self.geometry.component
             log.info("camera_chosen", system=sysid, component=comp, message=name)
