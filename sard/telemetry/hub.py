@@ -6,8 +6,9 @@ one small task per MAVSDK stream whose only job is to stamp each sample and appe
 ring buffer (`sard.telemetry.buffer`). The pose messages come raw through MavlinkDirect and are
 stamped with their sender's ``time_boot_ms`` mapped to `time.monotonic()` (`sard.telemetry.raw`,
 `sard.telemetry.clock`); the rest (GPS fix, home, armed, mode…) through the Telemetry plugin,
-stamped on arrival. MAVSDK's asyncio generators feed **unbounded** queues from its own threads,
-so these tasks must never wait on anything else.
+stamped on arrival. A MAVLink camera's announcements (geometry, zoom, stream URI) are read and
+asked for by `camera` (`sard.telemetry.camera_link`). MAVSDK's asyncio generators feed
+**unbounded** queues from its own threads, so these tasks must never wait on anything else.
 
 Link loss is not an error: MAVSDK keeps the ``System`` and its subscriptions and resumes them
 when heartbeats return (verified in tests/test_link_faults.py, also after a reboot from a new
@@ -42,6 +43,8 @@ from sard.telemetry.buffer import (
     PositionSample,
     Series,
 )
+from sard.telemetry.camera_link import CameraLink
+from sard.telemetry.camera_proto import CameraGeometry
 from sard.telemetry.identity import (
     ANNOUNCE_SYSTEM_ID,
     Discovery,
@@ -110,6 +113,8 @@ class TelemetryHub:
         self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
         self.feed = PoseFeed(self.buffer, Stamper(config.timestamps), config.gimbal_id)
+        self.camera = CameraLink(CameraGeometry(config.buffer_s), self.feed.stamper, clock)
+        """The MAVLink camera protocol: announced geometry, zoom and stream URI."""
         self._task: asyncio.Task[None] | None = None
         self._done = False
         udp = is_udp(config.connect)
@@ -357,6 +362,7 @@ class TelemetryHub:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._watch_connection(system), name="telemetry.link")
                 tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
+                tg.create_task(self.camera.run(direct, self.call), name="telemetry.camera")
                 streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
                 streams = [
                     (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF
