@@ -78,3 +78,48 @@ class GeoConfig(Section):
         description="Fusion: 1-σ error shared by all fixes of a track (m), e.g. a GPS bias; "
         "added to the fused covariance, it does not average out.",
     )
+    self_calibration: Literal["off", "report", "apply"] = Field(
+        "off",
+        description="In flight, fit the gimbal-pitch and heading biases to confirmed tracks "
+        "that look stationary (docs/geolocation.md, Self-calibration): `off`; `report` (log, "
+        "`/healthz`, `/metrics`); `apply` (also used for the fixes from then on, once every "
+        "standard error is under `self_calibration_max_se_deg`).",
+    )
+    self_calibration_max_se_deg: float = Field(
+        1.0,
+        gt=0,
+        le=10,
+        description="Self-calibration: a fit is applied only when every bias's standard error "
+        "is below this (deg).",
+    )
+    self_calibration_min_heading_span_deg: float = Field(
+        90.0,
+        ge=10,
+        le=360,
+        description="Self-calibration: least camera-heading change across a track's fixes for "
+        "it to feed the fit (deg).",
+    )
+    self_calibration_min_fixes: int = Field(
+        8, ge=3, le=10000, description="Self-calibration: fewest fixes of a fed track."
+    )
+    self_calibration_interval_s: float = Field(
+        30.0,
+        ge=0.1,
+        le=3600,
+        description="Self-calibration: least time between two fits (s); each runs on a worker "
+        "thread over at most the newest 4000 fixes.",
+    )
+    self_calibration_warn_deg: float = Field(
+        3.0,
+        gt=0,
+        le=30,
+        description="Self-calibration: `/healthz` is degraded when a fitted bias differs from "
+        "the one in effect by more than this (deg) and by more than 3 standard errors.",
+    )
+    self_calibration_max_correction_deg: float = Field(
+        15.0,
+        gt=0,
+        le=30,
+        description="Self-calibration: `apply` never moves a bias further than this from the "
+        "configured `camera.*_bias_deg` (deg); a larger fit is reported, not applied.",
+    )

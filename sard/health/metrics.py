@@ -158,6 +158,29 @@ class Metrics:
             registry=r,
         )
         self.camera_online = Gauge("sard_camera_online", "1 while frames arrive.", registry=r)
+        self.self_calibration_fits = Counter(
+            "sard_self_calibration_fits",
+            "In-flight self-calibration fits, by outcome (fitted, refused).",
+            ["outcome"],
+            registry=r,
+        )
+        self.self_calibration_bias = Gauge(
+            "sard_self_calibration_bias_degrees",
+            "The last self-calibration fit's bias (whole, not a correction), by parameter.",
+            ["parameter"],
+            registry=r,
+        )
+        self.self_calibration_stderr = Gauge(
+            "sard_self_calibration_stderr_degrees",
+            "The last self-calibration fit's standard error, by parameter.",
+            ["parameter"],
+            registry=r,
+        )
+        self.self_calibration_applied = Gauge(
+            "sard_self_calibration_applied",
+            "1 once a self-calibration fit is applied to the fixes (geo.self_calibration = apply).",
+            registry=r,
+        )
         self.loop_lag = Histogram(
             "sard_loop_lag_seconds", "Event-loop scheduling lag.", buckets=_MS_BUCKETS, registry=r
         )

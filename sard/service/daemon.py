@@ -43,6 +43,7 @@ from sard.service.lock import keep as keep_lock
 from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
+from sard.service.selfcal import SelfCalibration
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.hub import TelemetryHub
 from sard.track import Track, preload_solver
@@ -148,6 +149,7 @@ class Service:
         """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
         self._unlocated_tracks: set[int] = set()
+        self.selfcal = SelfCalibration(config, self.metrics)
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
@@ -209,9 +211,10 @@ class Service:
             tasks: dict[str, Coroutine[Any, Any, None]] = {
                 "telemetry": hub.run(),
                 "camera": self._watch_camera(camera),
-                "detect": self._detect(camera, hub, processor.geolocator, executor, detected),
+                "detect": self._detect(camera, hub, processor, executor, detected),
                 "track+geolocate": self._track(processor, detected, confirmed, alerts),
                 "mavlink out": self._mavlink_out(confirmed, reporter),
+                **self.selfcal.tasks(processor),
                 "mavlink presence": self._presence(hub).run(),
                 **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
@@ -256,7 +259,7 @@ class Service:
         self,
         camera: FrameReader,
         hub: TelemetryHub,
-        geolocator: Geolocator,
+        processor: FrameProcessor,
         executor: Inference,
         out: asyncio.Queue[_Detected],
     ) -> None:
@@ -273,7 +276,7 @@ class Service:
             self.metrics.frames.inc()
             self._progress.first_frame = True
             exposed = frame.t_capture - cfg.camera.latency_s  # arrival → exposure
-            pose, refusal, drone = self._pose(hub, geolocator, exposed)
+            pose, refusal, drone = self._pose(hub, processor.geolocator, exposed)  # recalibrated
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
                     frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg,
@@ -334,6 +337,7 @@ class Service:
             elif outcome.detections:
                 self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
             self.metrics.detections_masked.inc(outcome.masked)
+            self.selfcal.add(outcome, processor, frame.width, frame.height)
             if self.outcomes is not None:
                 _put_latest(
                     self.outcomes,
@@ -472,6 +476,7 @@ class Service:
             ],
             mount=self.config.camera.mount,
             disagreeing={} if self.processor is None else self.processor.disagreeing,
+            self_calibration=self.selfcal.status(),
         )
 
 

@@ -16,6 +16,7 @@ from sard.camera import CameraState
 from sard.config.camera import Mount
 from sard.geo.fusion import Scatter
 from sard.health import Check, HealthReport
+from sard.service.selfcal import ANGLES, SelfCalStatus
 from sard.telemetry.identity import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_STANDBY
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
@@ -47,6 +48,7 @@ def daemon_health(
     alerts: Iterable[Check] = (),
     mount: Mount = "gimbal",
     disagreeing: Mapping[int, Scatter] | None = None,
+    self_calibration: SelfCalStatus | None = None,
 ) -> HealthReport:
     """The report of a daemon whose parts are in these states (None: not started yet);
     ``mount`` is ``camera.mount`` (`mount_health`)."""
@@ -66,6 +68,8 @@ def daemon_health(
     checks.extend(alerts)
     if disagreeing:
         checks.append(scatter_health(disagreeing))
+    if self_calibration is not None:
+        checks.append(self_calibration_health(self_calibration))
     return HealthReport(tuple(checks))
 
 
@@ -118,6 +122,31 @@ def scatter_health(disagreeing: Mapping[int, Scatter]) -> Check:
     )
     more = f" +{len(disagreeing) - 5} more" if len(disagreeing) > 5 else ""
     return Check.degraded("geo", f"{SCATTER_HINT}: {named}{more}")
+
+
+def self_calibration_health(status: SelfCalStatus) -> Check:
+    """``[geo] self_calibration`` on: ok with the last fit's biases (or why there is none);
+    degraded, in ``report`` as in ``apply``, when a fitted bias differs from the one in effect
+    by more than ``self_calibration_warn_deg`` and by more than 3 standard errors (the fixes
+    are off by that angle: apply it, or write it to ``[camera]``)."""
+    fit = status.fit
+    if fit is None:
+        return Check.ok("self_calibration", "no stationary track seen from enough headings yet")
+    if "refused" in fit:
+        return Check.ok("self_calibration", f"fit refused: {fit['refused']}")
+    fitted, se = fit["fitted"], fit["stderr"]
+    named = {p: f"{ANGLES[p]} {fitted[p]:+.1f} ± {se[p]:.1f}°" for p in ANGLES}
+    large = [
+        named[p]
+        for p in ANGLES
+        if abs(d := fitted[p] - getattr(status.in_effect, p)) > status.warn_deg
+        and abs(d) > 3 * se[p]
+    ]
+    if large:
+        why = f"; not applied: {status.not_applied}" if status.not_applied else ""
+        return Check.degraded("self_calibration", f"biases large: {', '.join(large)}{why}")
+    done = "applied" if status.applied else "reported"
+    return Check.ok("self_calibration", f"{', '.join(named.values())} ({done})")
 
 
 def link_health(link: LinkState, staleness_s: float) -> Check:

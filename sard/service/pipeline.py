@@ -21,9 +21,14 @@ from sard.geo.fix import Fixes, with_timing
 from sard.geo.frames import Orientation
 from sard.geo.fusion import Scatter, fuse_fixes, scatter_test
 from sard.geo.intrinsics import Intrinsics
+from sard.geo.observations import Calibration
 from sard.track import FrameResult, GroundPoint, Observation, Track, Tracker
 
 MAX_CONFIRMED_KEPT = 1000
+
+
+UNCALIBRATED = Calibration()
+"""No biases: a pose built without a `Geolocator` (tests, the demo)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +51,8 @@ class CameraPose:
     """Ground velocity (m/s) and the camera's turn rate about down (deg/s) at ``t``: what an
     uncertain frame time (``camera.latency_sigma_s``) costs each fix."""
     turn_rate_dps: float = 0.0
+    calibration: Calibration = UNCALIBRATED
+    """The biases ``orientation`` was built with (the self-calibration takes them out)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +174,11 @@ class FrameProcessor:
                 ins = replace(ins, fx=ins.fx * key[2], fy=ins.fy * key[2])
             self._by_size[key] = replace(base, intrinsics=ins)
         return self._by_size[key]
+
+    def recalibrate(self, calibration: Calibration) -> None:
+        """Fix with these biases from now on (the in-flight self-calibration's ``apply``)."""
+        self.geolocator = replace(self.geolocator, calibration=calibration)
+        self._by_size.clear()
 
     def intrinsics(self, width: int, height: int, zoom: float = 1.0) -> Intrinsics:
         return self.at_size(width, height, zoom).intrinsics

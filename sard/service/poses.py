@@ -43,4 +43,5 @@ def camera_pose(pose: Pose, geolocator: Geolocator) -> CameraPose:
         alt_amsl_m=pose.alt_amsl_m,
         velocity_ne=pose.velocity_ne,
         turn_rate_dps=pose.turn_rate_dps,
+        calibration=geolocator.calibration,
     )
