@@ -21,13 +21,15 @@ from sard.detect.detector import DetectResult
 from sard.detect.postprocess import Detection
 from sard.detect.tiling import TilePlan
 from sard.geo.camera import project
-from sard.geo.frames import orientation_from_angles
+from sard.geo.frames import euler_matrix, matrix_quaternion, orientation_from_angles
 from sard.geo.observations import Calibration
 from sard.geo.stationary import earth_angles
 from sard.service.daemon import Service
 from sard.service.health import self_calibration_health
 from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.service.poses import camera_pose
 from sard.service.selfcal import SelfCalibration
+from sard.telemetry.buffer import Pose
 from sitl.autopilot import wait_for
 
 LAT0, LON0 = 50.2942, 18.6733
@@ -207,14 +209,8 @@ async def _drive(mode: str) -> tuple[Service, FrameProcessor, list[Any]]:
         ]
         await wait_for(lambda: service.metrics.value("sard_frames_processed_total") == 24, 10,
                        "the orbit tracked")  # fmt: skip
-        await wait_for(
-            lambda: (
-                service.metrics.value("sard_self_calibration_fits_total", outcome="fitted") >= 1
-                and not service.selfcal._fresh
-            ),
-            20,
-            "a fit of the whole orbit",
-        )
+        await wait_for(lambda: (service.selfcal.fit or {}).get("n") == 24, 20,
+                       "a fit of the whole orbit")  # fmt: skip
         for task in tasks:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -237,9 +233,10 @@ async def test_the_daemon_reports_the_biases_and_degrades_its_health() -> None:
 
 async def test_the_daemon_applies_a_tight_fit_to_its_geolocator() -> None:
     service, processor, logs = await _drive("apply")
-    cal = processor.geolocator.calibration
-    assert cal.gimbal_pitch_bias_deg == pytest.approx(5.0, abs=0.2)
-    assert cal.heading_bias_deg == pytest.approx(-4.0, abs=0.3)
+    cal = processor.geolocator.calibration  # the first tight fit (maybe of part of the orbit)
+    assert cal.gimbal_pitch_bias_deg == pytest.approx(5.0, abs=0.5)
+    assert cal.heading_bias_deg == pytest.approx(-4.0, abs=0.5)
+    assert cal == service.selfcal.in_effect and cal.alt_scale == 1.0
     assert [e["event"] for e in logs].count("self_calibration_applied") == 1
     assert service.metrics.value("sard_self_calibration_applied") == 1
     (check,) = [c for c in service.health().checks if c.name == "self_calibration"]
@@ -252,3 +249,20 @@ def test_off_collects_nothing_and_has_no_health_check() -> None:
     assert len(cal.rows) == 0 and cal.status() is None
     names = [c.name for c in Service(SardConfig()).health().checks]
     assert "self_calibration" not in names
+
+
+def test_a_recalibrated_processor_builds_poses_whose_biases_come_out_again() -> None:
+    """What `apply` changes for the next frames: `_detect` builds each pose with the processor's
+    geolocator, so the pose carries the applied biases, and the rows take them out again."""
+    proc = FrameProcessor(SardConfig())
+    gimbal_q = tuple(matrix_quaternion(euler_matrix(30.0, -50.0, 0.0))[0].tolist())
+    tele = Pose(1.0, LAT0, LON0, 20.0, 300.0, (1.0, 0.0, 0.0, 0.0), 30.0, 0.0, 0.0, gimbal_q,
+                30.0, -50.0, 0.0, 3, 12, 0.0)  # fmt: skip
+    before = camera_pose(tele, proc.geolocator)
+    proc.recalibrate(Calibration(4.0, -3.0))
+    after = camera_pose(tele, proc.geolocator)
+    assert after.calibration == Calibration(4.0, -3.0) and before.calibration == Calibration()
+    assert after.orientation.heading_deg[0] == pytest.approx(27.0)
+    assert after.orientation.pitch_deg[0] == pytest.approx(-46.0)
+    for pose in (before, after):
+        assert earth_angles(pose.orientation, pose.calibration) == pytest.approx((30.0, -50.0, 0.0))

@@ -45,7 +45,6 @@ class SelfCalStatus:
     """What `sard.service.health.self_calibration_health` judges: the last fit (None: no
     track qualified yet), the biases in effect, and why ``apply`` did not take the fit."""
 
-    mode: str
     fit: dict[str, Any] | None
     in_effect: Calibration
     applied: bool
@@ -184,5 +183,5 @@ class SelfCalibration:
         """For the health (None while ``off``)."""
         if not self.enabled:
             return None
-        return SelfCalStatus(self.mode, self.fit, self.in_effect, self.applied, self.not_applied,
+        return SelfCalStatus(self.fit, self.in_effect, self.applied, self.not_applied,
                              self._geo.self_calibration_warn_deg)  # fmt: skip
