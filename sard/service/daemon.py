@@ -50,6 +50,7 @@ from sard.service.lock import keep as keep_lock
 from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
+from sard.service.selfcal import SelfCalibration
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.camera_proto import zoomed_hfov_deg
 from sard.telemetry.hub import TelemetryHub
@@ -158,6 +159,7 @@ class Service:
         """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
         self._unlocated_tracks: set[int] = set()
+        self.selfcal = SelfCalibration(config, self.metrics)
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
@@ -219,9 +221,10 @@ class Service:
             tasks: dict[str, Coroutine[Any, Any, None]] = {
                 "telemetry": hub.run(),
                 "camera": self._watch_camera(camera),
-                "detect": self._detect(camera, hub, processor.geolocator, executor, detected),
+                "detect": self._detect(camera, hub, processor, executor, detected),
                 "track+geolocate": self._track(processor, detected, confirmed, alerts),
                 "mavlink out": self._mavlink_out(confirmed, reporter),
+                **self.selfcal.tasks(processor),
                 "mavlink presence": self._presence(hub).run(),
                 **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
@@ -267,7 +270,7 @@ class Service:
         self,
         camera: FrameReader,
         hub: TelemetryHub,
-        geolocator: Geolocator,
+        processor: FrameProcessor,
         executor: Inference,
         out: asyncio.Queue[_Detected],
     ) -> None:
@@ -284,6 +287,7 @@ class Service:
             self.metrics.frames.inc()
             self._progress.first_frame = True
             exposed = frame.t_capture - cfg.camera.latency_s  # arrival → exposure
+            geolocator = processor.geolocator  # read per frame: self-calibration may replace it
             pose, refusal, drone = self._pose(hub, geolocator, exposed)
             base_hfov = float(geolocator.intrinsics.hfov_deg[0])
             zoom = (
@@ -350,6 +354,7 @@ class Service:
             elif outcome.detections:
                 self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
             self.metrics.detections_masked.inc(outcome.masked)
+            self.selfcal.add(outcome, processor, frame.width, frame.height)
             if self.outcomes is not None:
                 _put_latest(
                     self.outcomes,
@@ -489,6 +494,7 @@ class Service:
             mount=self.config.camera.mount,
             geometry=self._geometry(),
             disagreeing={} if self.processor is None else self.processor.disagreeing,
+            self_calibration=self.selfcal.status(),
         )
 
     def _geometry(self) -> Check | None:
