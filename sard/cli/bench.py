@@ -16,9 +16,10 @@ import cv2
 import numpy as np
 
 from sard.cli.args import finite
-from sard.cli.detect import add_model_args, detect_config
+from sard.cli.detect import add_model_args, cli_keys, detect_config
 from sard.detect.bench import Case, bench_interleaved
 from sard.detect.detector import Detector, Settings
+from sard.detect.operating import given_sources
 from sard.detect.quantize import quantize
 from sard.detect.store import resolve_model
 from sard.errors import EXIT_OK, InputError, UsageError
@@ -89,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         cases = [
             Case(
                 Detector.load(paths[mode], input_size=size, threads=cfg.threads,
-                              settings=Settings.from_config(cfg), providers=cfg.providers),
+                              settings=Settings.from_config(cfg), providers=cfg.providers,
+                              given={**given_sources(cfg, cli_keys(args)), "input_size": "cli"}),
                 tiling, mode, src.name,
             )
             for size in _ints(args.sizes)

@@ -30,51 +30,80 @@ from sard.cli.args import add_config, config_of, finite
 from sard.config import format_validation_errors
 from sard.config.camera import CameraConfig
 from sard.config.detect import DetectConfig
-from sard.detect.detector import Detector, DetectResult, Settings
-from sard.detect.store import resolve_model
+from sard.detect.detector import Detector, DetectResult
 from sard.errors import EXIT_OK, EXIT_USAGE, SardError, UsageError
-from sard.output import emit_json, emit_line
+from sard.output import emit_json, emit_line, emit_warning
 
 
 def add_model_args(parser: argparse.ArgumentParser, *, tiling: bool = True) -> None:
-    """The options `detect`, `eval` and `bench` share (defaults come from `[detect]`)."""
+    """The options `detect`, `eval` and `bench` share (defaults: `[detect]`, then the model's
+    operating point, then `[detect]`'s built-in defaults: `sard.detect.operating`)."""
     parser.add_argument("--model", help="ONNX model (default: detect.model, $SARD_MODEL, store)")
     parser.add_argument("--manifest", help="manifest JSON (default: sidecar/metadata/built-in)")
     add_config(parser, "sard TOML config whose [detect] section sets defaults")
-    parser.add_argument("--conf", type=finite, help="score threshold (default 0.25)")
-    parser.add_argument("--size", type=int, help="model input size (default: the manifest's)")
+    parser.add_argument(
+        "--conf", type=finite, help="score threshold (default: config, model, 0.25)"
+    )
+    parser.add_argument("--size", type=int, help="model input size (default: config, model)")
     parser.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default 2)")
     if tiling:
-        parser.add_argument("--tiling", help="off | auto | RxC (default: auto)")
+        parser.add_argument("--tiling", help="off | auto | RxC (default: config, model, auto)")
         parser.add_argument("--alt", type=finite, help="altitude above ground, m (auto tiling)")
         parser.add_argument("--hfov", type=finite, help="horizontal field of view, deg")
 
 
+_FLAGS = (
+    ("model", "model"),
+    ("manifest", "manifest"),
+    ("conf", "conf"),
+    ("size", "input_size"),
+    ("threads", "threads"),
+    ("tiling", "tiling"),
+)
+"""Command-line options and the `[detect]` keys they set."""
+
+
+def cli_keys(args: argparse.Namespace) -> set[str]:
+    """The `[detect]` keys this command line sets (they win over the config and the manifest)."""
+    return {key for opt, key in _FLAGS if getattr(args, opt, None) is not None}
+
+
 def detect_config(args: argparse.Namespace) -> DetectConfig:
-    """`[detect]` from ``--config`` (or defaults) with the command-line overrides applied."""
+    """`[detect]` from ``--config`` (or defaults) with the command-line overrides applied; the
+    keys neither sets stay unset (``model_fields_set``), for the manifest's operating point."""
     base = config_of(args).detect
-    overrides: dict[str, Any] = {}
-    for opt, key in (("model", "model"), ("manifest", "manifest"), ("conf", "conf"),
-                     ("size", "input_size"), ("threads", "threads"),
-                     ("tiling", "tiling")):  # fmt: skip
-        value = getattr(args, opt, None)
-        if value is not None:
-            overrides[key] = value
+    overrides = {key: getattr(args, opt) for opt, key in _FLAGS if key in cli_keys(args)}
     try:
-        return DetectConfig.model_validate({**base.model_dump(), **overrides})
+        return DetectConfig.model_validate({**base.model_dump(exclude_unset=True), **overrides})
     except ValidationError as err:
         raise UsageError(f"bad option: {'; '.join(format_validation_errors(err))}") from err
 
 
-def load_detector(cfg: DetectConfig, *, settings: Settings | None = None) -> Detector:
-    return Detector.load(
-        resolve_model(cfg.model),
-        manifest=cfg.manifest,
-        input_size=cfg.input_size,
-        threads=cfg.threads,
-        settings=settings or Settings.from_config(cfg),
-        providers=cfg.providers,
-    )
+def load_detector(cfg: DetectConfig, args: argparse.Namespace) -> Detector:
+    """The detector for `detect` and `eval`, at the manifest's operating point where neither a
+    flag nor the config sets a value.
+
+    ``auto`` tiling on still images needs the altitude and field of view (ground sampling
+    distance): a user who asked for it without ``--alt`` and ``--hfov`` is refused (exit 2,
+    before the model loads); the model's or the built-in ``auto`` runs one full-frame pass per
+    image, as the daemon does without altitude, and says so in one warning."""
+    cli = cli_keys(args)
+    no_gsd = None in (getattr(args, "alt", None), getattr(args, "hfov", None))
+    asked = "tiling" in cli or "tiling" in cfg.model_fields_set
+    if no_gsd and asked and cfg.tiling == "auto":
+        where = "--tiling auto" if "tiling" in cli else 'detect.tiling = "auto"'
+        raise UsageError(
+            f"{where} needs the altitude and field of view (--alt M --hfov DEG) to plan tiles; "
+            "pass them, or --tiling off or RxC such as 2x3"
+        )
+    detector = Detector.from_config(cfg, cli=cli)
+    if no_gsd and detector.settings.tiling == "auto":
+        emit_warning(
+            f"tiling auto ({detector.point.sources['tiling']}) without --alt and --hfov: one "
+            "full-frame pass per image, as in flight without altitude; pass --alt M --hfov DEG "
+            "or --tiling RxC for tiles"
+        )
+    return detector
 
 
 LIVE_FRAMES = 100
@@ -221,12 +250,14 @@ class _Run:
     def model(self) -> None:
         d = self.detector
         record = {"path": str(d.path), "name": d.manifest.name, "head": d.manifest.head,
-                  "input_size": d.input_size, "sha256": d.sha256[:12]}  # fmt: skip
+                  "input_size": d.input_size, "sha256": d.sha256[:12],
+                  "operating_point": d.point.as_dict()}  # fmt: skip
         if self.args.json:
             emit_json({"model": record})
         else:
             emit_line(f"model: {d.path} ({d.manifest.name or d.manifest.head}, "
                       f"{d.input_size} px, sha256 {d.sha256[:12]})")  # fmt: skip
+            emit_line(f"operating point: {d.point.describe()}")
 
     def frame(self, tally: _Tally, name: dict[str, Any], frame: np.ndarray[Any, Any],
               save_as: str) -> None:  # fmt: skip
@@ -304,7 +335,7 @@ class _Run:
 def run(args: argparse.Namespace) -> int:
     cfg = detect_config(args)
     camera = config_of(args).camera
-    detector = load_detector(cfg)
+    detector = load_detector(cfg, args)
     job = _Run(args, detector, camera)
     if job.save is not None:
         job.save.mkdir(parents=True, exist_ok=True)

@@ -20,7 +20,6 @@ from typing import Any
 from sard.cli.detect import add_model_args, detect_config, load_detector
 from sard.config.detect import DetectConfig
 from sard.detect.bootstrap import Bootstrap, ImageMatches, Interval, bootstrap, paired
-from sard.detect.detector import Settings
 from sard.detect.eval import EVAL_CONF, Sample, evaluate, load_dataset
 from sard.detect.matches import load_matches, save_matches
 from sard.errors import EXIT_OK, UsageError
@@ -63,20 +62,24 @@ Scored = tuple[dict[str, Any], tuple[ImageMatches, ...]]
 
 
 def _score(cfg: DetectConfig, samples: list[Sample], args: argparse.Namespace) -> Scored:
-    settings = dataclasses.replace(Settings.from_config(cfg), conf=EVAL_CONF, max_detections=300)
-    detector = load_detector(cfg, settings=settings)
+    detector = load_detector(cfg, args)
+    point = detector.settings  # the operating point: its threshold is where P/R are read
+    if not args.json:
+        emit_line(f"{detector.path.name}: operating point {detector.point.describe()}")
+    detector.settings = dataclasses.replace(point, conf=EVAL_CONF, max_detections=300)
 
     def detect(frame: Any) -> list[tuple[tuple[float, float, float, float], float]]:
         return [(d.box, d.score) for d in detector.detect(frame, args.alt, args.hfov)]
 
-    result = evaluate(detect, samples, cfg.conf, progress=not args.no_progress)
+    result = evaluate(detect, samples, point.conf, progress=not args.no_progress)
     record = {
         "dataset": args.dataset,
         "split": args.split,
         "model": detector.path.name,
         "size": detector.input_size,
-        "tiling": cfg.tiling,
+        "tiling": point.tiling,
         **result.as_dict(),
+        "operating_point": detector.point.as_dict(),
     }
     return record, result.matches
 
@@ -147,8 +150,8 @@ def run(args: argparse.Namespace) -> int:
         emit_json({**records[0], "against": records[1], "difference": difference}
                   if difference else records[0])  # fmt: skip
         return EXIT_OK
-    emit_table([{k: _range(v) for k, v in r.items() if k not in ("dataset", "split")}
-                for r in records])  # fmt: skip
+    hidden = ("dataset", "split", "operating_point")  # the point: the line before the table
+    emit_table([{k: _range(v) for k, v in r.items() if k not in hidden} for r in records])
     if difference is not None:
         names = f"{records[0]['model']} − {records[1]['model']}"
         for label, key in (("mAP@0.5", "map50"), ("mAP@0.5:0.95", "map50_95")):

@@ -146,6 +146,9 @@ def _inspect(args: argparse.Namespace) -> int:
     )
     persons = [m["classes"][i] for i in m["person_classes"]]
     emit_line(f"classes: {len(m['classes'])}  person classes: {m['person_classes']} {persons}")
+    point = {k: v for k, v in m["operating_point"].items() if v is not None}
+    emit_line("operating point: " + ("  ".join(f"{k} {v}" for k, v in point.items()) or "none "
+              "(the [detect] defaults)"))  # fmt: skip
     for kind in ("inputs", "outputs"):
         for t in record[kind]:
             emit_line(f"{kind[:-1]}: {t['name']} {t['shape']} {t['type']}")

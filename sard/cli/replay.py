@@ -140,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         "annotated_frames": [str(p) for p in res.annotated],
         "heading_offset_deg": args.heading_offset, "time_offset_s": args.time_offset,
         "self_calibration": res.self_calibration,
+        "operating_point": detector.point.as_dict(),
     }  # fmt: skip
     if args.json:
         emit_json(summary)
@@ -149,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
         f"{res.detections} detections, {res.fixes} fixes, {res.fps:.2f} frames/s in the loop, "
         f"{summary['fps_end_to_end']:.2f} end to end"
     )
+    emit_line(f"operating point: {detector.point.describe()}")
     emit_table(tracks, ["track", "hits", "fixes", "lat", "lon", "sigma_m", "error_m"])
     for row in tracks:
         if row["fixes_disagree"]:

@@ -9,7 +9,9 @@ from pydantic import Field, field_validator
 
 from sard.config.base import Section
 
-_TILING = re.compile(r"^(off|auto|[1-9][0-9]?x[1-9][0-9]?)$")
+TILING_PATTERN = r"^(off|auto|[1-9][0-9]?x[1-9][0-9]?)$"
+"""`detect.tiling` and a manifest's `operating_point.tiling`: ``off``, ``auto`` or ``RxC``."""
+_TILING = re.compile(TILING_PATTERN)
 _PROVIDER = re.compile(r"^[A-Z][A-Za-z0-9]*ExecutionProvider$")
 
 Merge = Literal["nms", "nmm"]

@@ -9,9 +9,10 @@ shared (onnxruntime releases the GIL) and each thread gets its own letterbox buf
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from sard.detect.heads import (
     decode_yolox,
 )
 from sard.detect.manifest import Manifest, sha256_file
+from sard.detect.operating import InForce, Source, given_sources, resolve
 from sard.detect.postprocess import Detection, clip, concat, nmm, nms, to_detections
 from sard.detect.preprocess import ImageArray, InputArray, Letterboxer
 from sard.detect.store import resolve_model
@@ -117,6 +119,8 @@ class Detector:
     output_transposed: bool = False
     """The graph's final transpose was dropped (`sard.detect.graph_output`): `run` returns
     the channel-first output as a transposed view, the layout the head decoder expects."""
+    point: InForce = field(default_factory=lambda: InForce({}, {}))
+    """The operating point in force and where each value came from (`sard.detect.operating`)."""
     _local: threading.local = field(default_factory=threading.local, repr=False)
 
     @classmethod
@@ -131,14 +135,24 @@ class Detector:
         providers: Sequence[str] = DEFAULT_PROVIDERS,
         warm_up: bool = True,
         frame_size: tuple[int, int] | None = None,
+        given: Mapping[str, Source] | None = None,
     ) -> Detector:
         """Open ``path`` on ``providers`` (`sard.detect.session`) and warm it up at the input
         shapes frames of ``frame_size`` = (width, height) will have (default: the square);
         every failure is a one-line `ModelError`. ``warm_up=False`` only opens it (manifest,
-        providers, input size): what `sard check` asks of a model without running it."""
+        providers, input size): what `sard check` asks of a model without running it.
+
+        The manifest's operating point replaces every setting not in ``given`` (the keys the
+        user set, by source: `from_config` passes them); without ``given``, ``settings`` when
+        passed are all taken as given, and ``input_size`` when not None."""
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: no such model file")
+        if given is None:
+            keys = {f.name for f in fields(Settings)} if settings else set()
+            if input_size is not None:
+                keys.add("input_size")
+            given = dict.fromkeys(keys, "config")
         settings = settings or Settings()
         digest = sha256_file(path)
         opened = sessions.open_model(
@@ -152,8 +166,10 @@ class Detector:
         man, uint8 = opened.manifest, opened.uint8_input
         name, dim_h, dim_w = sessions.input_dims(opened.session, man.input_name, uint8)
         size, free = sessions.input_size(path, man, dim_h, dim_w, input_size)
+        filled, point = resolve(dataclasses.asdict(settings), man, given, size)
+        settings = dataclasses.replace(settings, **filled)
         det = cls(path, man, opened.source, digest, opened.session, name, size, settings,
-                  free, uint8, opened.output_transposed)  # fmt: skip
+                  free, uint8, opened.output_transposed, point)  # fmt: skip
         if not warm_up:
             return det
         det._warm_up(frame_size)
@@ -167,6 +183,7 @@ class Detector:
             providers=opened.session.get_providers(),
             uint8_input=uint8,
             output_transposed=opened.output_transposed,
+            operating_point=point.describe(),
         )
         return det
 
@@ -178,9 +195,11 @@ class Detector:
         *,
         warm_up: bool = True,
         frame_size: tuple[int, int] | None = None,
+        cli: Collection[str] = (),
     ) -> Detector:
         """The detector the `[detect]` section describes (model via `resolve_model`, whose
-        last resort is the project's model for the camera ``kind``)."""
+        last resort is the project's model for the camera ``kind``), at the manifest's
+        operating point where ``cfg`` sets no value (``cli``: the keys set by flags)."""
         return cls.load(
             resolve_model(cfg.model, kind),
             manifest=cfg.manifest,
@@ -190,6 +209,7 @@ class Detector:
             providers=cfg.providers,
             warm_up=warm_up,
             frame_size=frame_size,
+            given=given_sources(cfg, cli),
         )
 
     def blank(self, shape: tuple[int, int] | None = None) -> InputArray:

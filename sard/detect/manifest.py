@@ -11,6 +11,10 @@ Example (the built-in YOLOX-nano manifest)::
      "channel_order": "bgr", "scale": "raw", "letterbox": "top-left", "pad_value": 114,
      "classes": ["person", ...], "person_classes": [0], "strides": [8, 16, 32],
      "sha256": "308d…", "licence": "Apache-2.0"}
+
+A manifest may carry the model's **operating point** (``operating_point``: score threshold,
+tiling, merge, the person size it was tuned for; with ``input_size`` it is what the model runs
+at unless a flag or the config says otherwise: `sard.detect.operating`).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from sard.config.detect import TILING_PATTERN, Merge
 from sard.errors import ModelError
 
 Head = Literal["ultralytics", "yolov5", "yolox"]
@@ -39,6 +44,26 @@ COCO_CLASSES: tuple[str, ...] = (
     "keyboard", "cell phone", "microwave", "oven", "toaster", "sink", "refrigerator", "book",
     "clock", "vase", "scissors", "teddy bear", "hair drier", "toothbrush",
 )  # fmt: skip
+
+
+class OperatingPoint(BaseModel):
+    """The `[detect]` values a model was tuned and measured at (each optional, each bounded as
+    its `[detect]` key): what `sard.detect.operating` fills in where the user set nothing."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    conf: float | None = Field(None, gt=0, le=1, description="Score threshold of a detection.")
+    tiling: str | None = Field(
+        None, pattern=TILING_PATTERN, description="`off`, `auto` (by ground sampling distance) "
+        "or `RxC`."
+    )  # fmt: skip
+    tile_merge: Merge | None = Field(None, description="Tile results merged by `nms` or `nmm`.")
+    merge_threshold: float | None = Field(
+        None, gt=0, le=1, description="`nmm`: intersection over the smaller box that merges."
+    )
+    min_person_px: float | None = Field(
+        None, gt=0, le=1024, description="Person height at model input it was tuned for (px)."
+    )
 
 
 class Manifest(BaseModel):
@@ -64,6 +89,10 @@ class Manifest(BaseModel):
     sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$", description="Hash of the file.")
     licence: str | None = Field(None, max_length=200, description="Licence of the weights.")
     name: str | None = Field(None, max_length=200, description="Human-readable model name.")
+    operating_point: OperatingPoint = Field(
+        default_factory=OperatingPoint,
+        description="The `[detect]` values it runs at unless told otherwise (with `input_size`).",
+    )
 
     def model_post_init(self, context: Any, /) -> None:
         bad = [c for c in self.person_classes if not 0 <= c < len(self.classes)]

@@ -149,6 +149,12 @@ class Service:
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
     @property
+    def threshold(self) -> float:
+        """The loaded detector's score threshold (its operating point: `sard.detect.operating`),
+        where a ground station's ``SARD_THRESH`` starts; `detect.conf` until it is loaded."""
+        return self.config.detect.conf if self._detector is None else self._detector.settings.conf
+
+    @property
     def model(self) -> str:
         """The loaded model's `Detector.label` (what alerts name); empty until it is loaded."""
         return "" if self._detector is None else self._detector.label
@@ -259,6 +265,8 @@ class Service:
         """Latest frame → its pose at capture time → detections (in the executor)."""
         seq = 0
         cfg = self.config
+        tiling = "" if self._detector is None else self._detector.settings.tiling
+        warned = False
         while True:
             frame = await camera.latest(after_seq=seq, timeout=1.0)
             if frame is None:
@@ -270,6 +278,10 @@ class Service:
             self._progress.first_frame = True
             exposed = frame.t_capture - cfg.camera.latency_s  # arrival → exposure
             pose, refusal, drone = self._pose(hub, geolocator, exposed)
+            if pose is None and not warned and tiling == "auto":
+                warned = True  # once a run: sard_detect_frames_total{decision="auto-no-gsd"} counts
+                log.warning("detect_auto_tiling_without_altitude", reason=refusal,
+                            action="one full-frame pass a frame until there is a pose")  # fmt: skip
             with bound_contextvars(frame=frame.seq):  # on the stuck/slow detector's lines
                 result = await executor.detect(
                     frame.image, alt_m=pose.alt_m if pose else None, hfov_deg=cfg.camera.hfov_deg,

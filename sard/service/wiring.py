@@ -69,12 +69,15 @@ class MavlinkReporter:
         config: SardConfig,
         guard: LaunchGuard,
         metrics: Metrics | None = None,
+        *,
+        threshold: float | None = None,
     ) -> None:
         self._hub = hub
         self._geo = config.geo
-        self.settings = RuntimeSettings(
-            mark=config.mavlink.mark_enabled, statustext=True, threshold=config.detect.conf
-        )
+        self.settings = RuntimeSettings(  # the detector's threshold in force, else detect.conf
+            mark=config.mavlink.mark_enabled, statustext=True,
+            threshold=config.detect.conf if threshold is None else threshold,
+        )  # fmt: skip
         self._metrics = metrics or Metrics()
         self._out = MavlinkOut(hub, config.mavlink, settings=self.settings, on_mark=self._counted)
         self.params = ParamService(
@@ -359,7 +362,9 @@ def build_service(
 
     service = Service(
         config,
-        reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
+        reporter_factory=lambda hub, metrics: MavlinkReporter(
+            hub, config, guards.of(hub), metrics, threshold=service.threshold
+        ),
         alerts_factory=alerts,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
