@@ -95,6 +95,7 @@ def test_detect_reads_folders_videos_and_cameras_and_sums_up_each(
     assert lines[0]["model"] == {
         "path": str(model), "name": lines[0]["model"]["name"], "head": "ultralytics",
         "input_size": 960, "sha256": sha256_file(model)[:12],
+        "operating_point": lines[0]["model"]["operating_point"],  # tests/test_detect_operating
     }  # fmt: skip
     summaries = {o["summary"]["source"]: o["summary"] for o in lines if "summary" in o}
     assert list(summaries) == sources
@@ -109,8 +110,9 @@ def test_detect_reads_folders_videos_and_cameras_and_sums_up_each(
     assert [o["image"] for o in lines if "image" in o] == [str(f) for f in frames]
     code = main(["detect", str(video), "--model", str(model)])  # the human form
     out = capsys.readouterr().out.splitlines()
-    assert code == 0 and out[0].startswith(f"model: {model} (") and len(out) == len(frames) + 2
-    assert out[1].startswith(f"{video} frame 0: 640x360 ")
+    assert code == 0 and out[0].startswith(f"model: {model} (") and len(out) == len(frames) + 3
+    assert out[1].startswith("operating point: input_size 960 (manifest), conf 0.25 (manifest)")
+    assert out[2].startswith(f"{video} frame 0: 640x360 ")
     assert re.fullmatch(
         rf"summary {re.escape(str(video))} \(video\): {len(frames)} frame\(s\), \d+ person\(s\) "
         rf"in {len(frames)} frame\(s\), \d+\.\d s",

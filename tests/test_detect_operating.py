@@ -9,11 +9,12 @@ import argparse
 import asyncio
 import json
 import shutil
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import pytest
-from data_support import rendered_dataset
+from data_support import REPO, rendered_dataset
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from model_support import bundled_model
@@ -48,7 +49,13 @@ def _layer() -> st.SearchStrategy[dict[str, Any]]:
 
 def test_every_operating_point_key_is_a_detect_key_and_reported() -> None:
     assert set(VALUES) == set(OperatingPoint.model_fields) <= set(DetectConfig.model_fields)
-    assert ("input_size", *VALUES) == POINT_KEYS
+    assert ("input_size", *VALUES) == POINT_KEYS  # reported in this order
+
+
+def test_the_example_config_leaves_the_model_its_point() -> None:
+    """A copy of docs/sard.example.toml set every key: no manifest could have filled one."""
+    example = tomllib.loads((REPO / "docs" / "sard.example.toml").read_text(encoding="utf-8"))
+    assert parse_config(example).detect.model_fields_set.isdisjoint(POINT_KEYS)
 
 
 @settings(max_examples=200, deadline=None)

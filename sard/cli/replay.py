@@ -150,10 +150,10 @@ def run(args: argparse.Namespace) -> int:
         f"{res.detections} detections, {res.fixes} fixes, {res.fps:.2f} frames/s in the loop, "
         f"{summary['fps_end_to_end']:.2f} end to end"
     )
-    emit_line(f"operating point: {detector.point.describe()}")
     emit_table(tracks, ["track", "hits", "fixes", "lat", "lon", "sigma_m", "error_m"])
     for row in tracks:
         if row["fixes_disagree"]:
             emit_line(f"track {row['track']}: {SCATTER_HINT} (χ²/dof {row['chi2_per_dof']:.1f})")
+    emit_line(f"operating point: {detector.point.describe()}")
     emit_line(f"report: {report}")
     return EXIT_OK

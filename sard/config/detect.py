@@ -17,12 +17,21 @@ _PROVIDER = re.compile(r"^[A-Z][A-Za-z0-9]*ExecutionProvider$")
 Merge = Literal["nms", "nmm"]
 """How tile results are merged (`sard.detect.postprocess`: ``nms`` or ``nmm``)."""
 
+POINT_KEYS = ("input_size", "conf", "tiling", "tile_merge", "merge_threshold", "min_person_px")
+"""The keys of a model's operating point: left unset, they take the model manifest's
+(`sard.detect.operating`); the example config leaves them commented out."""
+
 DEFAULT_PROVIDERS = ("CPUExecutionProvider",)
 """ONNX Runtime's own CPU provider: in every onnxruntime build."""
 
 
 class DetectConfig(Section):
-    """ONNX detector settings; the model is found via this, then `$SARD_MODEL`, then the store."""
+    """ONNX detector settings; the model is found via this, then `$SARD_MODEL`, then the store.
+
+    The keys of the model's operating point (`input_size`, `conf`, `tiling`, `tile_merge`,
+    `merge_threshold`, `min_person_px`) left unset here take the model manifest's
+    `operating_point` where it has one, else the defaults below (docs/detection.md).
+    """
 
     model: str | None = Field(
         None,
@@ -32,19 +41,29 @@ class DetectConfig(Section):
         "model list`); none = `$SARD_MODEL`, then the project's model for `camera.kind` (a "
         "source checkout), then the model store.",
     )
-    conf: float = Field(0.25, gt=0, le=1, description="Score threshold for a detection.")
+    conf: float = Field(
+        0.25, gt=0, le=1, description="Score threshold for a detection (unset: the model's)."
+    )
     iou: float = Field(0.45, gt=0, le=1, description="IoU threshold of non-max suppression.")
     input_size: int | None = Field(
-        None, ge=32, le=4096, description="Model input size for dynamic models (default: manifest)."
+        None,
+        ge=32,
+        le=4096,
+        description="Model input size for dynamic models (unset: the model's).",
     )
     tiling: str = Field(
-        "auto", description="`off`, `auto` (from ground sampling distance) or `RxC`, e.g. `2x3`."
+        "auto",
+        description="`off`, `auto` (from ground sampling distance) or `RxC`, e.g. `2x3` (unset: "
+        "the model's).",
     )
     tile_overlap: float = Field(0.2, ge=0, lt=0.9, description="Overlap between tiles (fraction).")
     max_tiles: int = Field(12, ge=1, le=64, description="Cap on tiles per frame in `auto` mode.")
     full_frame_pass: bool = Field(True, description="Also run the whole frame when tiling.")
     min_person_px: float = Field(
-        32.0, gt=0, le=1024, description="`auto` tiles until a 1.7 m person spans this many px."
+        32.0,
+        gt=0,
+        le=1024,
+        description="`auto` tiles until a 1.7 m person spans this many px (unset: the model's).",
     )
     max_detections: int = Field(100, ge=1, le=10000, description="Cap on detections per frame.")
     threads: int = Field(2, ge=1, le=64, description="onnxruntime intra-op threads.")
@@ -72,10 +91,14 @@ class DetectConfig(Section):
     tile_merge: Merge = Field(
         "nmm",
         description="How tile results are merged: `nms` (suppress) or `nmm` (greedy merge of "
-        "boxes cut by tile borders into their union).",
+        "boxes cut by tile borders into their union); unset: the model's.",
     )
     merge_threshold: float = Field(
-        0.5, gt=0, le=1, description="`nmm`: intersection over the smaller box that merges two."
+        0.5,
+        gt=0,
+        le=1,
+        description="`nmm`: intersection over the smaller box that merges two (unset: the "
+        "model's).",
     )
     providers: list[str] = Field(
         default_factory=lambda: list(DEFAULT_PROVIDERS),

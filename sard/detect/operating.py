@@ -15,13 +15,10 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from sard.config.detect import DetectConfig
-from sard.detect.manifest import Manifest, OperatingPoint
+from sard.config.detect import POINT_KEYS, DetectConfig
+from sard.detect.manifest import Manifest
 
 Source = Literal["cli", "config", "manifest", "default"]
-
-POINT_KEYS: tuple[str, ...] = ("input_size", *OperatingPoint.model_fields)
-"""The operating point's `[detect]` keys, in the order they are reported."""
 
 
 @dataclass(frozen=True, slots=True)
