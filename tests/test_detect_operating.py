@@ -24,9 +24,9 @@ from structlog.testing import capture_logs
 from sard.cli.detect import cli_keys, detect_config
 from sard.cli.main import main
 from sard.config import parse_config
-from sard.config.detect import DetectConfig
+from sard.config.detect import POINT_KEYS, DetectConfig
 from sard.detect.manifest import Manifest, OperatingPoint, read_manifest_file
-from sard.detect.operating import POINT_KEYS, given_sources, resolve
+from sard.detect.operating import given_sources, resolve
 from sard.service.daemon import Service
 from sard.service.pipeline import FrameOutcome
 from sitl.autopilot import free_udp_port
