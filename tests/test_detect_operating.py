@@ -27,8 +27,9 @@ from sard.config import parse_config
 from sard.config.detect import POINT_KEYS, DetectConfig
 from sard.detect.manifest import Manifest, OperatingPoint, read_manifest_file
 from sard.detect.operating import given_sources, resolve
-from sard.service.daemon import Service
 from sard.service.pipeline import FrameOutcome
+from sard.service.wiring import build_service
+from sard.track import preload_solver
 from sitl.autopilot import free_udp_port
 
 DEFAULT = DetectConfig()
@@ -112,6 +113,14 @@ def test_the_committed_models_carry_the_point_they_run_at() -> None:
         path = bundled_model(kind)
         point = read_manifest_file(path.with_suffix(".json")).operating_point
         assert point.model_dump() == {key: getattr(DEFAULT, key) for key in VALUES}
+
+
+def test_model_inspect_shows_the_point(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["model", "inspect", str(bundled_model("thermal"))]) == 0
+    assert (
+        "operating point: conf 0.25  tiling auto  tile_merge nmm  merge_threshold 0.5  "
+        "min_person_px 32.0\n"
+    ) in capsys.readouterr().out
 
 
 def _with_point(tmp_path: Path, **point: Any) -> Path:
@@ -201,24 +210,32 @@ def test_auto_tiling_asked_for_without_altitude_is_refused(
     assert "warning" not in capsys.readouterr().err
 
 
-async def test_the_daemon_warns_once_when_frames_have_no_altitude(tmp_path: Path) -> None:
-    """No autopilot: no pose, no altitude; ``auto`` tiling runs one pass and says so, once."""
+async def test_the_daemon_flies_the_manifest_point_and_warns_once_without_altitude(
+    tmp_path: Path,
+) -> None:
+    """No autopilot: no pose, no altitude; ``auto`` tiling runs one pass and says so, once. The
+    threshold a ground station's ``SARD_THRESH`` starts from is the model's, not `[detect]`'s
+    default (it once overrode the detector's own on every frame)."""
     frames = rendered_dataset(tmp_path / "orbit", frames=2) / "images"
     cfg = parse_config({
         "service": {"state_dir": str(tmp_path / "state")},
         "camera": {"source": str(frames), "fps": 20.0, "loop": True, "width": 640,
                    "height": 360},
-        "detect": {"model": str(bundled_model("rgb")), "input_size": 320},
+        "detect": {"model": str(_with_point(tmp_path, conf=0.4)), "input_size": 320},
         "telemetry": {"connect": f"udpin://127.0.0.1:{free_udp_port()}"},
         "health": {"port": 0},
     })  # fmt: skip
-    service = Service(cfg)
+    # without a link the daemon never gets READY, the moment it loads the tracker's solver off
+    # the loop: loaded here, or a contest of tracks imports scipy in the loop (blockbuster)
+    await asyncio.to_thread(preload_solver)
+    service = build_service(cfg)
     service.outcomes = outcomes = asyncio.Queue[FrameOutcome](64)
     with capture_logs() as logs:
         task = asyncio.create_task(service.run(), name="service under test")
         try:
             for _ in range(4):
                 await asyncio.wait_for(outcomes.get(), 30.0)
+            assert service.reporter is not None and service.reporter.score_threshold() == 0.4
         finally:
             service.stop()
             await asyncio.wait_for(task, timeout=10)
@@ -226,5 +243,5 @@ async def test_the_daemon_warns_once_when_frames_have_no_altitude(tmp_path: Path
     assert len(warned) == 1 and warned[0]["log_level"] == "warning"
     assert service.metrics.value("sard_detect_frames_total", decision="auto-no-gsd") >= 4
     loaded = next(e for e in logs if e["event"] == "detector_loaded")
-    assert "tiling auto (manifest)" in loaded["operating_point"]
+    assert "conf 0.4 (manifest), tiling auto (default)" in loaded["operating_point"]
     await asyncio.get_running_loop().shutdown_default_executor()
