@@ -141,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
         "map_files": [str(p) for p in res.map_files],
         "heading_offset_deg": args.heading_offset, "time_offset_s": args.time_offset,
         "self_calibration": res.self_calibration,
+        "operating_point": detector.point.as_dict(),
     }  # fmt: skip
     if args.json:
         emit_json(summary)
@@ -154,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
     for row in tracks:
         if row["fixes_disagree"]:
             emit_line(f"track {row['track']}: {SCATTER_HINT} (χ²/dof {row['chi2_per_dof']:.1f})")
+    emit_line(f"operating point: {detector.point.describe()}")
     emit_line(f"report: {report}")
     emit_line(f"map files: {', '.join(str(p) for p in res.map_files)}")
     return EXIT_OK
