@@ -126,7 +126,7 @@ def _read_until(read: Callable[[], bytes], marker: bytes, within_s: float) -> by
 
 def test_sard_run_on_a_terminal_logs_for_people_and_names_the_stop_signal(tmp_path: Path) -> None:
     """Issue 16 §5: on a TTY the console renderer, not JSON; the stop says which signal
-    (`stop_requested reason=SIGTERM`), not ``_StopRequested()``."""
+    (`stop_requested reason=SIGTERM`), not ``StopRequested()``."""
     main_fd, child_fd = pty.openpty()
     proc = _sard_run_until_started(_run_config(tmp_path), child_fd)
     os.close(child_fd)
@@ -157,7 +157,7 @@ def test_sard_run_on_a_terminal_logs_for_people_and_names_the_stop_signal(tmp_pa
     stop = [ln for ln in lines if "stop_requested" in ln]
     assert len(stop) == 1 and "[info" in stop[0] and "reason=SIGTERM" in stop[0], stop
     stopping = [ln for ln in lines if "service_stopping" in ln]
-    assert stopping and "reason=SIGTERM" in stopping[0] and "_StopRequested" not in text
+    assert stopping and "reason=SIGTERM" in stopping[0] and "StopRequested" not in text
 
 
 def test_sard_run_into_a_pipe_logs_json_lines_with_the_stop_reason(tmp_path: Path) -> None:

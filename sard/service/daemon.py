@@ -30,7 +30,6 @@ from sard.camera import Frame, FrameReader, open_source, opened
 from sard.config import SardConfig
 from sard.config.detect import DetectConfig
 from sard.detect.detector import Detector, DetectResult
-from sard.errors import RuntimeFailure, SardError
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.addr import advertised
@@ -51,6 +50,7 @@ from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProces
 from sard.service.poses import camera_pose
 from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
 from sard.service.selfcal import SelfCalibration
+from sard.service.supervise import StopRequested, TaskFailed, first_failure, supervised
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.camera_proto import zoomed_hfov_deg
 from sard.telemetry.hub import TelemetryHub
@@ -60,40 +60,6 @@ log = structlog.get_logger("sard.service")
 
 QUEUE_DEPTH = 4
 """Items a stage may hold back before the oldest is dropped (frames are worth more fresh)."""
-
-
-class _StopRequested(Exception):
-    """Raised inside the TaskGroup to cancel every task on a graceful stop."""
-
-
-class TaskFailed(Exception):
-    """A task of the service raised: ``task`` names it, ``__cause__`` is what it raised."""
-
-    def __init__(self, task: str, error: BaseException) -> None:
-        super().__init__(f"task {task!r} failed: {type(error).__name__}: {error}")
-        self.task = task
-        self.error = error
-
-
-async def _supervised(name: str, coro: Coroutine[Any, Any, None]) -> None:
-    """Run one task; an exception leaves it as `TaskFailed` naming the task (and is logged
-    with its traceback), so the service stops with context instead of a bare traceback."""
-    try:
-        await coro
-    except (_StopRequested, asyncio.CancelledError):
-        raise
-    except Exception as err:
-        log.exception("task_failed", task=name)
-        raise TaskFailed(name, err) from err
-
-
-def _first_failure(group: BaseExceptionGroup[TaskFailed]) -> SardError:
-    """What the CLI reports: a user-facing error of a task as is, else a runtime failure."""
-    failures = [e for e in group.exceptions if isinstance(e, TaskFailed)]
-    for failure in failures:
-        if isinstance(failure.error, SardError):
-            return failure.error
-    return RuntimeFailure("; ".join(str(f) for f in failures) or "a task failed")
 
 
 @dataclass
@@ -246,11 +212,11 @@ class Service:
             try:
                 async with asyncio.TaskGroup() as tg:
                     for name, coro in tasks.items():
-                        tg.create_task(_supervised(name, coro), name=name)
-            except* _StopRequested:
+                        tg.create_task(supervised(name, coro), name=name)
+            except* StopRequested:
                 log.info("service_stopping", reason=self._stop_reason)
             except* TaskFailed as group:
-                raise _first_failure(group) from group
+                raise first_failure(group) from group
             finally:
                 self.notifier.stopping()
 
@@ -483,7 +449,7 @@ class Service:
 
     async def _until_stopped(self) -> None:
         await self._stop.wait()
-        raise _StopRequested
+        raise StopRequested
 
     # ------------------------------------------------------------------ health
     def _status_line(self) -> str:

@@ -57,7 +57,7 @@ from sard.telemetry.identity import (
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
 from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
-from sard.telemetry.state import LinkDown, LinkState, StreamState
+from sard.telemetry.state import LinkDown, LinkState, stream_states
 from sard.telemetry.streams import StreamKeeper, wanted_streams
 from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
@@ -184,22 +184,12 @@ class TelemetryHub:
 
     def state(self) -> LinkState:
         now = self._clock()
-        series = self._series()
-        streams: dict[str, StreamState] = {}
-        for name, s in series.items():
-            latest = s.latest()
-            streams[name] = StreamState(
-                s.count, s.rejected, None if latest is None else now - latest[0], s.rate_hz(now)
-            )
-        needed = {
+        streams, stale = stream_states(self._series(), now, {
             "position": self.config.staleness_s,
             "attitude": self.config.staleness_s,
             "gps": self.config.gps_staleness_s,
             **({"gimbal": self.config.staleness_s} if self.buffer.require_gimbal else {}),
-        }
-        stale = tuple(
-            n for n, limit in needed.items() if (a := streams[n].age_s) is None or a > limit
-        )
+        })  # fmt: skip
         gps = self.buffer.gps.latest()
         home = self._aux["home"].latest()
         mode = self._aux["flight_mode"].latest()

@@ -3,12 +3,16 @@ metrics and the CLI, and the error a command on a down link raises."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sard.errors import RuntimeFailure
 from sard.telemetry.seqloss import LossStats
 from sard.telemetry.udplink import LinkCounters
+
+if TYPE_CHECKING:
+    from sard.telemetry.buffer import Series
 
 
 class LinkDown(RuntimeFailure):
@@ -72,3 +76,17 @@ class LinkState:
             d["loss"]["loss"] = self.loss.loss
             d["loss"]["window_loss"] = self.loss.window_loss
         return d
+
+
+def stream_states(
+    series: Mapping[str, Series[Any]], now: float, needed: Mapping[str, float]
+) -> tuple[dict[str, StreamState], tuple[str, ...]]:
+    """Each series' state at ``now``, and the ``needed`` streams (name → the age past which it
+    is stale) that are stale or have never arrived: what `LinkState.stale` names."""
+    streams: dict[str, StreamState] = {}
+    for name, s in series.items():
+        latest = s.latest()
+        age = None if latest is None else now - latest[0]
+        streams[name] = StreamState(s.count, s.rejected, age, s.rate_hz(now))
+    stale = tuple(n for n, limit in needed.items() if (a := streams[n].age_s) is None or a > limit)
+    return streams, stale
