@@ -22,7 +22,7 @@ from sard.geo.frames import orientation_from_angles
 from sard.geo.fusion import SCATTER_MIN_RATIO, chi2_quantile, scatter_test
 from sard.service.daemon import Service
 from sard.service.health import SCATTER_HINT, daemon_health
-from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.service.pipeline import CameraPose, Detected, FrameProcessor
 from sitl.autopilot import wait_for
 
 LAT0, LON0 = 50.2942, 18.6733
@@ -132,7 +132,7 @@ async def test_the_daemon_counts_logs_and_reports_disagreeing_fixes() -> None:
         image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
         frame = Frame(image, k + 1, told.t, "test")
         found = DetectResult([det], TilePlan((), True, 1, 1, "off"), 0.0, 0.0)
-        inbox.put_nowait((frame, told, None, None, found))  # pose, refusal, drone, result
+        inbox.put_nowait(Detected(frame, told, None, None, found))
     with capture_logs() as logs:
         task = asyncio.create_task(service._track(processor, inbox, asyncio.Queue(), None))
         await wait_for(lambda: service.metrics.value("sard_frames_processed_total") == 12, 10,

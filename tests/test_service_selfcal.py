@@ -26,7 +26,7 @@ from sard.geo.observations import Calibration
 from sard.geo.stationary import earth_angles
 from sard.service.daemon import Service
 from sard.service.health import self_calibration_health
-from sard.service.pipeline import CameraPose, FrameProcessor
+from sard.service.pipeline import CameraPose, Detected, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.service.selfcal import SelfCalibration
 from sard.telemetry.buffer import Pose
@@ -201,7 +201,7 @@ async def _drive(mode: str) -> tuple[Service, FrameProcessor, list[Any]]:
     for k, (pose, det) in enumerate(_orbit(pitch_bias=5.0, heading_bias=-4.0)):
         image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
         found = DetectResult([det], TilePlan((), True, 1, 1, "off"), 0.0, 0.0)
-        inbox.put_nowait((Frame(image, k + 1, pose.t, "test"), pose, None, None, found))
+        inbox.put_nowait(Detected(Frame(image, k + 1, pose.t, "test"), pose, None, None, found))
     with capture_logs() as logs:
         tasks = [
             asyncio.create_task(service._track(processor, inbox, asyncio.Queue(), None)),

@@ -26,10 +26,10 @@ import structlog
 from structlog.contextvars import bound_contextvars
 
 from sard.alerts.state import resolve_state_dir
-from sard.camera import Frame, FrameReader, open_source, opened
+from sard.camera import FrameReader, open_source, opened
 from sard.config import SardConfig
 from sard.config.detect import DetectConfig
-from sard.detect.detector import Detector, DetectResult
+from sard.detect.detector import Detector
 from sard.geo.engine import Geolocator
 from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag, serve_health
 from sard.health.addr import advertised
@@ -46,7 +46,7 @@ from sard.service.health import (
 from sard.service.inference import STUCK_INFERENCE_S, Inference
 from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
-from sard.service.pipeline import CameraPose, DroneAt, FrameOutcome, FrameProcessor
+from sard.service.pipeline import CameraPose, Detected, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
 from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
 from sard.service.selfcal import SelfCalibration
@@ -166,7 +166,7 @@ class Service:
             await asyncio.to_thread(FrameProcessor, cfg) if cfg.geo.dem else FrameProcessor(cfg)
         )
         self.processor = processor
-        detected: asyncio.Queue[_Detected] = asyncio.Queue(QUEUE_DEPTH)
+        detected: asyncio.Queue[Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
         hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount)
         self._hub = hub
@@ -244,7 +244,7 @@ class Service:
         hub: TelemetryHub,
         processor: FrameProcessor,
         executor: Inference,
-        out: asyncio.Queue[_Detected],
+        out: asyncio.Queue[Detected],
     ) -> None:
         """Latest frame → its pose at capture time → detections (in the executor)."""
         seq = 0
@@ -281,7 +281,7 @@ class Service:
                 self.metrics.frames_dropped.labels(stage="detector").inc()
                 continue
             self.metrics.detected(result)
-            _put_latest(out, (frame, pose, refusal, drone, result, zoom),
+            _put_latest(out, Detected(frame, pose, refusal, drone, result, zoom),
                         self.metrics.frames_dropped.labels(stage="track").inc)  # fmt: skip
 
     def _pose(
@@ -306,13 +306,21 @@ class Service:
     async def _track(
         self,
         processor: FrameProcessor,
-        inbox: asyncio.Queue[_Detected],
+        inbox: asyncio.Queue[Detected],
         confirmed: asyncio.Queue[PersonReport],
         alerts: AlertSink | None,
     ) -> None:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
         while True:
-            frame, pose, refusal, drone, result, zoom = await inbox.get()
+            d = await inbox.get()
+            frame, pose, refusal, drone, result, zoom = (
+                d.frame,
+                d.pose,
+                d.refusal,
+                d.drone,
+                d.result,
+                d.zoom,
+            )
             process = functools.partial(
                 processor.process, frame.t_capture, width=frame.width, height=frame.height,
                 detections=result.detections, pose=pose, refusal=refusal, zoom=zoom,
@@ -482,11 +490,6 @@ class Service:
     def _announced_uri(self) -> str | None:
         """``camera.source = "mavlink"``: the stream URI the camera announced (reader thread)."""
         return None if self._hub is None else self._hub.camera.geometry.stream_uri
-
-
-_Detected = tuple[Frame, CameraPose | None, str | None, DroneAt | None, DetectResult, float]
-"""One frame through the detector: its pose, or why none and where the drone was, and its
-zoom (the focal-length factor of the MAVLink camera's announced FOV at the frame's time)."""
 
 
 def _where(track: Track) -> dict[str, float]:

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from sard.camera import Frame
 from sard.config import SardConfig
+from sard.detect.detector import DetectResult
 from sard.detect.masks import masked
 from sard.detect.postprocess import Detection
 from sard.geo.engine import Geolocator
@@ -72,6 +74,20 @@ class DroneAt:
         if pose is None:
             return None
         return cls(pose.lat_deg, pose.lon_deg, math.nan, pose.alt_amsl_m, pose.heading_deg)
+
+
+@dataclass(frozen=True, slots=True)
+class Detected:
+    """One frame through the detector, as the daemon's tracking stage takes it: its pose, or
+    why there is none and where the drone was, and its zoom (the focal-length factor of the
+    MAVLink camera's announced field of view at the frame's time; 1 without one)."""
+
+    frame: Frame
+    pose: CameraPose | None
+    refusal: str | None
+    drone: DroneAt | None
+    result: DetectResult
+    zoom: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
