@@ -36,6 +36,7 @@ COMMANDS: dict[str, str] = {
     "model": "inspect, install and quantize detector models",
     "link": "probe the autopilot link, send a STATUSTEXT",
     "dataset": "convert, split and inspect labelled datasets",
+    "fleet": "merge several drones' persons from MQTT; serve a map",
 }
 """Subcommands in `--help` order with their one-line help (a test checks each module agrees).
 

@@ -10,6 +10,7 @@ from sard.config.camera import CameraConfig
 from sard.config.detect import DetectConfig
 from sard.config.geo import GeoConfig
 from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.mqtt import MqttConfig
 from sard.config.service import HealthConfig, ServiceConfig
 from sard.config.track import TrackConfig
 
@@ -28,3 +29,4 @@ class SardConfig(Section):
     track: TrackConfig = Field(default_factory=TrackConfig, description="Tracking.")
     alerts: AlertsConfig = Field(default_factory=AlertsConfig, description="Webhook alerts.")
     health: HealthConfig = Field(default_factory=HealthConfig, description="Health endpoint.")
+    mqtt: MqttConfig = Field(default_factory=MqttConfig, description="MQTT for a fleet.")

@@ -27,7 +27,7 @@ from sard.alerts.service import AlertService, Sighting
 from sard.alerts.session import SessionTracker
 from sard.alerts.state import resolve_state_dir
 from sard.camera import FrameReader
-from sard.config import SardConfig
+from sard.config import SardConfig, read_secret
 from sard.config.detect import DetectConfig
 from sard.config.geo import GeoConfig
 from sard.detect.detector import Detector
@@ -39,7 +39,9 @@ from sard.mavlink.params import ParamService, RuntimeSettings
 from sard.service.daemon import Service
 from sard.service.inference import STUCK_INFERENCE_S
 from sard.service.launch import LaunchGuard
-from sard.service.reports import PersonReport, Reported
+from sard.service.mqtt import mqtt_sinks
+from sard.service.reports import PersonReport, PersonSink, Reported
+from sard.service.sightings import sighting_of
 from sard.telemetry.hub import TelemetryHub
 from sard.track import GroundPoint, ground_distance_m
 
@@ -177,6 +179,12 @@ class SessionAlerts:
         self._seen: set[tuple[str, int]] = set()
         """(session, track) pairs already handed to the alert service."""
 
+    @property
+    def session_id(self) -> str | None:
+        """The open session's id (None outside one): what the person channels name."""
+        session = self._sessions.current
+        return session.id if session is not None and session.open else None
+
     async def run(self) -> None:
         """The durable sender, the session watcher and the alert metrics, together."""
         async with self.service:
@@ -232,33 +240,7 @@ class SessionAlerts:
         if self.guard.judge(track_id, where or _at_drone(person)) is not None:
             return None
         self._seen.add((session.id, track_id))
-        pose, at = person.pose, person.drone
-        if pose is not None:
-            drone = DronePose(
-                pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.alt_m, pose.heading_deg
-            )
-        elif at is not None:
-            drone = DronePose(at.lat_deg, at.lon_deg, at.alt_amsl_m, at.alt_rel_m, at.heading_deg)
-        else:
-            drone = DronePose(math.nan, math.nan)
-        ids = person.outcome.update.track_ids
-        boxes = [Box(*d.box, d.score, ids[i]) for i, d in enumerate(person.outcome.detections)]
-        wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
-        sighting = Sighting(
-            track_id=track_id,
-            fix=None
-            if where is None
-            else Fix(where.lat_deg, where.lon_deg, where.sigma_m, where.terrain),
-            confidence=person.confidence,
-            detected_at=wall_at_capture,
-            drone=drone,
-            detections=boxes,
-            frame=person.frame.image,
-            model=self._model,
-            gsd_m=self._gsd_m(person),
-            image_up_deg=None if pose is None else float(pose.orientation.heading_deg[0]),
-            no_fix_reason=person.no_fix_reason,
-        )
+        sighting = sighting_of(person, self._cfg, self._model)
         with bound_contextvars(session=session.id):  # on every line the alert logs
             alert_id = await self.service.raise_alert(
                 session.id,
@@ -269,17 +251,6 @@ class SessionAlerts:
         if alert_id is not None:  # (its one canonical line, `alert_raised`, is the service's)
             self._metrics.alerts.labels(state="queued").inc()
         return alert_id
-
-    def _gsd_m(self, person: PersonReport) -> float | None:
-        """Metres per pixel at the person: slant range over the focal length."""
-        pose, where = person.pose, person.where
-        if pose is None or where is None:
-            return None
-        drone = GroundPoint(pose.lat_deg, pose.lon_deg, where.cov_ne, 0.0)
-        slant = math.hypot(ground_distance_m(drone, where), pose.alt_m)
-        cam = self._cfg.camera
-        fx = cam.fx or (person.frame.width / 2) / math.tan(math.radians(cam.hfov_deg) / 2)
-        return slant / fx
 
     def checks(self) -> list[Check]:
         state = self.service.state()
@@ -353,14 +324,30 @@ def build_service(
     """
     guards = _Guards(config)
 
+    made: list[SessionAlerts] = []
+
     def alerts(hub: TelemetryHub, metrics: Metrics) -> SessionAlerts:
         # called by `Service.run` once the detector is loaded: the alerts name that model
-        return SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+        made.append(SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model))
+        return made[-1]
+
+    def session_id() -> str | None:
+        return made[-1].session_id if made else None
+
+    def sinks(hub: TelemetryHub, metrics: Metrics) -> list[PersonSink]:
+        # after `alerts`: the person channels name its session
+        return [
+            *mqtt_sinks(config, hub, metrics, model=lambda: service.model,
+                        session_id=session_id, password=mqtt_password),
+        ]  # fmt: skip
+
+    mqtt_password = read_secret("mqtt_password") if config.mqtt.enabled else None
 
     service = Service(
         config,
         reporter_factory=lambda hub, metrics: MavlinkReporter(hub, config, guards.of(hub), metrics),
         alerts_factory=alerts,
+        sinks_factory=sinks,
         camera_factory=camera_factory,
         detector_factory=detector_factory,
         notifier=notifier,

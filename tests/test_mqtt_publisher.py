@@ -1,0 +1,141 @@
+"""The MQTT publisher against a real Mosquitto (started by the test on loopback): the durable
+queue through a broker outage and a restart of sard (none lost, in order), the retained status
+and the broker's last will for a connection that dies without a goodbye."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from mqtt_support import Collector, Mosquitto, running_broker
+
+from sard.config.mqtt import MqttConfig
+from sard.mqtt.publisher import Publisher
+from sard.mqtt.queue import Message, MqttQueue
+from sitl.autopilot import wait_for
+
+pytestmark = pytest.mark.integrations
+
+
+@pytest.fixture
+def broker(tmp_path: Path) -> Iterator[Mosquitto]:
+    yield from running_broker(tmp_path / "broker")
+
+
+def _messages(first: int, n: int) -> list[Message]:
+    return [
+        Message("sard/v1/person", json.dumps({"n": i}).encode(), time.time(), f"alert_{i:011x}")
+        for i in range(first, first + n)
+    ]
+
+
+async def _publishing(publisher: Publisher, vehicle: str) -> asyncio.Task[None]:
+    return asyncio.create_task(publisher.run(vehicle), name="publisher under test")
+
+
+async def _stop(task: asyncio.Task[None]) -> None:
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+
+
+async def test_a_broker_outage_and_a_restart_lose_nothing(broker: Mosquitto, tmp_path: Path) -> None:
+    cfg = MqttConfig(enabled=True, port=broker.port, retry_max_s=0.5, max_queued=1000)
+    state = tmp_path / "state"
+    async with Collector(broker.port, ("sard/+/person",), identifier="ground") as rx:
+        await wait_for(lambda: rx.subscribed, 10, "the ground's subscription")
+        queue = MqttQueue(state, max_queued=cfg.max_queued)
+        await queue.open()
+        publisher = Publisher(cfg, queue)
+        task = await _publishing(publisher, "v1")
+        await queue.add(_messages(0, 3))
+        publisher.wakeup.set()
+        await wait_for(lambda: len(rx.on("sard/v1/person")) == 3, 10, "the first three")
+        # the broker goes away; sard keeps queueing
+        await asyncio.to_thread(broker.stop)
+        await wait_for(lambda: not publisher.state().connected, 10, "the outage noticed")
+        await queue.add(_messages(3, 20))
+        publisher.wakeup.set()
+        assert queue.queued == 20
+        # …and sard restarts during the outage: the queue is on disk
+        await _stop(task)
+        await queue.close()
+        queue = MqttQueue(state, max_queued=cfg.max_queued)
+        await queue.open()
+        assert queue.queued == 20
+        publisher = Publisher(cfg, queue)
+        task = await _publishing(publisher, "v1")
+        await queue.add(_messages(23, 2))
+        await asyncio.to_thread(broker.start)
+        try:
+            await wait_for(lambda: len(rx.on("sard/v1/person")) >= 25, 20, "every message")
+            await wait_for(lambda: queue.queued == 0, 10, "the queue emptied")
+        finally:
+            await _stop(task)
+            await queue.close()
+    got = [json.loads(p)["n"] for p in rx.on("sard/v1/person")]
+    assert got == list(range(25)), got
+
+
+async def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path: Path) -> None:
+    queue = MqttQueue(tmp_path, max_queued=10)
+    await queue.open()
+    try:
+        await queue.add(_messages(0, 15))
+        assert (queue.queued, queue.trimmed) == (10, 5)
+        assert [json.loads(m.payload)["n"] for m in await queue.head(100)] == list(range(5, 15))
+    finally:
+        await queue.close()
+
+
+CHILD = """
+import asyncio, sys
+from pathlib import Path
+from sard.config.mqtt import MqttConfig
+from sard.mqtt.publisher import Publisher
+from sard.mqtt.queue import MqttQueue
+
+async def main():
+    queue = MqttQueue(Path(sys.argv[2]), max_queued=10)
+    await queue.open()
+    await Publisher(MqttConfig(enabled=True, port=int(sys.argv[1])), queue).run("doomed")
+
+asyncio.run(main())
+"""
+
+
+async def test_status_is_retained_and_the_last_will_says_offline(
+    broker: Mosquitto, tmp_path: Path
+) -> None:
+    child = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", CHILD, str(broker.port), str(tmp_path / "child"),
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])},
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        async with Collector(broker.port, ("sard/doomed/status",)) as rx:
+            await wait_for(lambda: rx.messages, 20, "the status")
+            # a subscriber that comes later still learns it: retained
+            async with Collector(broker.port, ("sard/doomed/status",)) as late:
+                await wait_for(lambda: late.messages, 10, "the retained status")
+            _, payload, retain = late.messages[0]
+            assert retain and json.loads(payload)["state"] == "online"
+            child.send_signal(signal.SIGKILL)  # no DISCONNECT: the broker's will speaks
+            await child.wait()
+            await wait_for(lambda: len(rx.messages) >= 2, 10, "the last will")
+        doc = json.loads(rx.messages[-1][1])
+        assert (doc["vehicle"], doc["state"]) == ("doomed", "offline")
+        async with Collector(broker.port, ("sard/doomed/status",)) as after:
+            await wait_for(lambda: after.messages, 10, "the retained will")
+        assert json.loads(after.messages[0][1])["state"] == "offline"
+    finally:
+        if child.returncode is None:
+            child.kill()
+            await child.wait()
