@@ -153,6 +153,7 @@ async def test_three_drones_on_one_broker_merge_into_one_list(
                 == {"sysid-1", "sysid-2", "sysid-3"},
                 120, "a located person from every drone",
             )  # fmt: skip
+        await wait_for(lambda: set(state.status.values()) == {"offline"}, 10, "offline, all")
         async with serving(state, "127.0.0.1", 0) as port:
             async with aiohttp.ClientSession() as http:
                 async with http.get(f"http://127.0.0.1:{port}/persons") as resp:
@@ -165,7 +166,7 @@ async def test_three_drones_on_one_broker_merge_into_one_list(
     await asyncio.get_running_loop().shutdown_default_executor()
     assert "<svg" in page
     persons = doc["persons"]
-    assert doc["vehicles"] == {"sysid-1": "offline", "sysid-2": "offline", "sysid-3": "offline"}
+    assert doc["vehicles"] == {"sysid-1": "offline", "sysid-2": "offline", "sysid-3": "offline"}, doc
     by_drones = sorted(tuple(p["vehicles"]) for p in persons)
     assert by_drones == [("sysid-1", "sysid-2"), ("sysid-3",)], persons
     both = next(p for p in persons if len(p["vehicles"]) == 2)
