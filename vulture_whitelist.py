@@ -15,6 +15,7 @@ et, tb, exc_type, signum  # __exit__ / __aexit__ (type, value, traceback); signa
 model_config, model_post_init
 _._focal_pairs, _._plausible_distortion, _._ascii_fourcc, _._provider_names, _._tiling_form
 _._known_scheme, _._loopback, _._n_of_m, _._mask_polygons, _._mavsdk_url
+_._topic_safe  # [mqtt] vehicle_id
 
 # Dataclass fields read through dataclasses.asdict (JSON output, health, /metrics).
 run_ms_median, run_ms_p90, detect_ms_median, detect_ms_p90, overhead_ms_median, overhead_pct
@@ -27,6 +28,7 @@ _.intra_op_num_threads, _.inter_op_num_threads, _.execution_mode, _.graph_optimi
 _.log_severity_level, _.enable_profiling, _.profile_file_prefix, _.maxDets, _.iouThrs
 _.monitor_interval, _.ir_version, _.robust_parsing, _.srcComponent
 _.secret_key, _.link_id, _.sign_outgoing  # pymavlink signing state (tests/test_seqloss.py)
+_.ContentType, _.UserProperty  # paho's MQTT v5 PUBLISH properties (sard.mqtt.publisher)
 
 # Methods other libraries call: ORT's CalibrationDataReader, prometheus Collector, asyncio's
 # DatagramProtocol.

@@ -49,8 +49,9 @@ class Mosquitto:
 
     def start(self) -> None:
         assert MOSQUITTO is not None
-        self._proc = subprocess.Popen([MOSQUITTO, "-c", str(self.conf)], stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        quiet = subprocess.DEVNULL
+        self._proc = subprocess.Popen([MOSQUITTO, "-c", str(self.conf)], stdin=quiet,
+                                      stdout=quiet, stderr=quiet)  # fmt: skip
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
             if self._proc.poll() is not None:

@@ -39,10 +39,6 @@ sightings = st.lists(
 )
 
 
-def _canon(persons: list[object]) -> list[tuple[str, frozenset[tuple[str, int | None]]]]:
-    return [(p.id, frozenset((s.vehicle, s.track_id) for s in p.sightings)) for p in persons]  # type: ignore[attr-defined]
-
-
 @settings(max_examples=200, deadline=None)
 @given(sightings, st.randoms(use_true_random=False))
 def test_the_merge_does_not_depend_on_the_order(items: list[FleetSighting], rnd: object) -> None:
@@ -73,7 +69,9 @@ def test_every_sighting_is_in_exactly_one_person(items: list[FleetSighting]) -> 
 
 
 @given(st.floats(0, 5.9), st.floats(0.5, 10), st.floats(0, 360))
-def test_a_person_seen_by_two_drones_is_one_person(frac: float, sigma: float, bearing: float) -> None:
+def test_a_person_seen_by_two_drones_is_one_person(
+    frac: float, sigma: float, bearing: float
+) -> None:
     """Within the gate (3·sqrt(σ1²+σ2²)): one person with both sightings."""
     d = frac / 6 * 3 * math.sqrt(2) * max(1.0, sigma)  # ≤ 0.98 of the gate
     n, e = d * math.cos(math.radians(bearing)), d * math.sin(math.radians(bearing))

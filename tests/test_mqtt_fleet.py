@@ -111,7 +111,7 @@ async def test_a_live_service_publishes_status_persons_and_snapshots(
         await wait_for(lambda: len(rx.on("sard/sysid-7/status")) >= 2, 10, "offline")
     await asyncio.get_running_loop().shutdown_default_executor()
     status = [json.loads(p) for p in rx.on("sard/sysid-7/status")]
-    assert [s["state"] for s in status][0] == "online" and status[-1]["state"] == "offline"
+    assert status[0]["state"] == "online" and status[-1]["state"] == "offline"
     persons = [json.loads(p) for p in rx.on("sard/sysid-7/person")]
     for doc in persons:
         jsonschema.validate(doc, schema)  # the webhook's document, image null
@@ -154,19 +154,20 @@ async def test_three_drones_on_one_broker_merge_into_one_list(
                 120, "a located person from every drone",
             )  # fmt: skip
         await wait_for(lambda: set(state.status.values()) == {"offline"}, 10, "offline, all")
-        async with serving(state, "127.0.0.1", 0) as port:
-            async with aiohttp.ClientSession() as http:
-                async with http.get(f"http://127.0.0.1:{port}/persons") as resp:
-                    doc = await resp.json()
-                async with http.get(f"http://127.0.0.1:{port}/") as resp:
-                    page = await resp.text()
+        async with serving(state, "127.0.0.1", 0) as port, aiohttp.ClientSession() as http:
+            async with http.get(f"http://127.0.0.1:{port}/persons") as resp:
+                doc = await resp.json()
+            async with http.get(f"http://127.0.0.1:{port}/") as resp:
+                page = await resp.text()
     finally:
         fleet.cancel()
         await asyncio.gather(fleet, return_exceptions=True)
     await asyncio.get_running_loop().shutdown_default_executor()
     assert "<svg" in page
     persons = doc["persons"]
-    assert doc["vehicles"] == {"sysid-1": "offline", "sysid-2": "offline", "sysid-3": "offline"}, doc
+    assert doc["vehicles"] == {"sysid-1": "offline", "sysid-2": "offline", "sysid-3": "offline"}, (
+        doc
+    )
     by_drones = sorted(tuple(p["vehicles"]) for p in persons)
     assert by_drones == [("sysid-1", "sysid-2"), ("sysid-3",)], persons
     both = next(p for p in persons if len(p["vehicles"]) == 2)

@@ -46,7 +46,9 @@ async def _stop(task: asyncio.Task[None]) -> None:
     await asyncio.gather(task, return_exceptions=True)
 
 
-async def test_a_broker_outage_and_a_restart_lose_nothing(broker: Mosquitto, tmp_path: Path) -> None:
+async def test_a_broker_outage_and_a_restart_lose_nothing(
+    broker: Mosquitto, tmp_path: Path
+) -> None:
     cfg = MqttConfig(enabled=True, port=broker.port, retry_max_s=0.5, max_queued=1000)
     state = tmp_path / "state"
     async with Collector(broker.port, ("sard/+/person",), identifier="ground") as rx:

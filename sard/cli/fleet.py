@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import signal
 
 from sard.cli.args import add_config, config_of, finite
@@ -32,7 +33,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.add_argument("--broker-port", metavar="PORT", type=int,
                         help="the broker's port (overrides --config)")  # fmt: skip
     parser.add_argument("--host", default="127.0.0.1",
-                        help="address of the web page and /persons (default 127.0.0.1)")  # fmt: skip
+                        help="address of the page and /persons (default 127.0.0.1)")  # fmt: skip
     parser.add_argument("--port", type=int, default=8790,
                         help="TCP port of the web page (default 8790; 0 = any free)")  # fmt: skip
     parser.add_argument("--gate", type=finite, default=DEFAULT_GATE,
@@ -67,8 +68,6 @@ def run(args: argparse.Namespace) -> int:
         except OSError as err:
             raise RuntimeFailure(f"cannot listen on {args.host}:{args.port}: {err}") from err
 
-    try:
+    with contextlib.suppress(asyncio.CancelledError):  # SIGINT/SIGTERM: a clean stop
         asyncio.run(main())
-    except asyncio.CancelledError:
-        pass
     return EXIT_OK

@@ -31,7 +31,11 @@ async def subscribe(
     subscribed: asyncio.Event | None = None,
 ) -> None:
     """Feed ``state`` from the broker for ever (reconnecting with capped backoff)."""
-    tls = await asyncio.to_thread(ssl.create_default_context, cafile=config.ca_file) if config.tls else None
+    tls = (
+        await asyncio.to_thread(ssl.create_default_context, cafile=config.ca_file)
+        if config.tls
+        else None
+    )
     backoff = 1.0
     while True:
         client = aiomqtt.Client(

@@ -40,7 +40,12 @@ def _num(doc: dict[str, Any], key: str, lo: float, hi: float) -> float | None:
 
 def vehicle_of(topic: str, leaf: str) -> str:
     parts = topic.split("/")
-    if len(parts) != 3 or parts[0] != "sard" or parts[2] != leaf or not VEHICLE_ID.fullmatch(parts[1]):
+    if (
+        len(parts) != 3
+        or parts[0] != "sard"
+        or parts[2] != leaf
+        or not VEHICLE_ID.fullmatch(parts[1])
+    ):
         raise BadMessage(f"topic {topic[:120]!r} is not sard/<vehicle>/{leaf}")
     return parts[1]
 

@@ -1,1 +1,2 @@
-"""MQTT for a fleet: the durable queue and the publisher (`sard/<vehicle>/…`; docs/integrations.md)."""
+"""MQTT for a fleet: the durable queue and the publisher (``sard/<vehicle>/…``;
+docs/integrations.md)."""

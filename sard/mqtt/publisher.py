@@ -18,6 +18,7 @@ import ssl
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import aiomqtt
 import structlog
@@ -208,9 +209,10 @@ async def _until(wakeup: asyncio.Event, client: aiomqtt.Client) -> None:
     """Until ``wakeup`` is set, or `aiomqtt.MqttError` when the connection is lost meanwhile:
     an idle publisher notices a broker gone (health) without waiting for its next message."""
     lost: asyncio.Future[None] = client._disconnected  # aiomqtt's own "connection lost"
-    waiter = asyncio.ensure_future(wakeup.wait())
+    waiter: asyncio.Future[object] = asyncio.ensure_future(wakeup.wait())
+    watch: set[asyncio.Future[Any]] = {waiter, lost}
     try:
-        await asyncio.wait({waiter, lost}, return_when=asyncio.FIRST_COMPLETED)
+        await asyncio.wait(watch, return_when=asyncio.FIRST_COMPLETED)
     finally:
         waiter.cancel()
     if lost.done():

@@ -130,7 +130,7 @@ class MqttSink:
         try:
             if self.vehicle is None:
                 await self._hub.wait_connected(None)
-                system_id = await self._hub.call(lambda: self._hub.system.get_system_id())
+                system_id = await self._hub.call(self._hub.system.get_system_id)
                 self.vehicle = f"sysid-{int(system_id)}"
                 log.info("mqtt_vehicle_named", vehicle=self.vehicle, source="autopilot")
             async with asyncio.TaskGroup() as tg:

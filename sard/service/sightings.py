@@ -31,7 +31,9 @@ def sighting_of(
     wall_at_capture = time.time() - (time.monotonic() - person.frame.t_capture)
     return Sighting(
         track_id=person.track.track_id,
-        fix=None if where is None else Fix(where.lat_deg, where.lon_deg, where.sigma_m, where.terrain),
+        fix=None
+        if where is None
+        else Fix(where.lat_deg, where.lon_deg, where.sigma_m, where.terrain),
         confidence=person.confidence,
         detected_at=wall_at_capture,
         drone=drone,

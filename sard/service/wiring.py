@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 from collections import Counter, deque
 from collections.abc import Callable
 
@@ -20,10 +19,8 @@ import structlog
 from pydantic import SecretStr
 from structlog.contextvars import bound_contextvars
 
-from sard.alerts.annotate import Box
 from sard.alerts.gate import Reason
-from sard.alerts.payload import DronePose, Fix
-from sard.alerts.service import AlertService, Sighting
+from sard.alerts.service import AlertService
 from sard.alerts.session import SessionTracker
 from sard.alerts.state import resolve_state_dir
 from sard.camera import FrameReader
@@ -43,7 +40,7 @@ from sard.service.mqtt import mqtt_sinks
 from sard.service.reports import PersonReport, PersonSink, Reported
 from sard.service.sightings import sighting_of
 from sard.telemetry.hub import TelemetryHub
-from sard.track import GroundPoint, ground_distance_m
+from sard.track import GroundPoint
 
 log = structlog.get_logger("sard.service")
 
@@ -328,7 +325,9 @@ def build_service(
 
     def alerts(hub: TelemetryHub, metrics: Metrics) -> SessionAlerts:
         # called by `Service.run` once the detector is loaded: the alerts name that model
-        made.append(SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model))
+        made.append(
+            SessionAlerts(hub, metrics, config, secret, guards.of(hub), model=service.model)
+        )
         return made[-1]
 
     def session_id() -> str | None:
