@@ -84,7 +84,8 @@ class MqttSink:
         self._dropped = Counter(
             "sard_mqtt_dropped",
             "MQTT person updates dropped, by where: pending (the sink behind), queue (over "
-            "mqtt.max_queued while the broker was down).",
+            "mqtt.max_queued while the broker was down), disk (held while the disk refused "
+            "them).",
             ["where"],
             registry=r,
         )
@@ -156,7 +157,10 @@ class MqttSink:
                 )
             try:
                 await self.queue.add(held)
-            except StoreDown:
+            except StoreDown:  # the disk refuses: held in memory, bounded, tried again
+                if len(held) > 4 * PENDING:
+                    self._dropped.labels(where="disk").inc(len(held) - 4 * PENDING)
+                    held = held[-4 * PENDING :]
                 await asyncio.sleep(5.0)
                 continue
             held = []
