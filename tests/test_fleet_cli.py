@@ -62,11 +62,14 @@ async def test_sard_fleet_serves_what_the_broker_carries(broker: Mosquitto) -> N
 @pytest.mark.parametrize(
     "argv", [["fleet", "--gate", "0"], ["fleet", "--gate", "nan"], ["fleet", "--port", "70000"]]
 )
-def test_bad_arguments_are_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exit_info:
-        assert main(argv) == 2
-        raise SystemExit(2)
-    assert exit_info.value.code == 2
+def test_bad_arguments_are_usage_errors(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    try:
+        code = main(argv)
+    except SystemExit as stop:  # argparse's own usage errors
+        code = int(str(stop.code))
+    assert code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
 

@@ -9,9 +9,11 @@ three full-size detectors would not keep up)."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 from collections.abc import AsyncIterator, Iterator
 from contextlib import AsyncExitStack, asynccontextmanager
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +67,7 @@ def _config(workdir: Path, frames: Path, model: str, link: int, mqtt_port: int) 
                        "exclusion_radius_m": 0.0},
             "health": {"port": 0},
             "mqtt": {"enabled": True, "port": mqtt_port, "retry_max_s": 1.0,
-                     "person_interval_s": 0.5, "snapshot_interval_s": 5.0},
+                     "person_interval_s": 1.0, "snapshot_interval_s": 5.0},
         }
     )  # fmt: skip
 
@@ -105,7 +107,7 @@ async def test_a_live_service_publishes_status_persons_and_snapshots(
         async with live(tmp_path / "a", frames, model, broker, system_id=7,
                         origin=Origin()) as service:  # fmt: skip
             await wait_for(lambda: rx.on("sard/sysid-7/snapshot"), 60, "a snapshot")
-            await wait_for(lambda: len(rx.on("sard/sysid-7/person")) >= 2, 20, "updates")
+            await wait_for(lambda: len(rx.on("sard/sysid-7/person")) >= 3, 20, "updates")
             health = await _health(service)
             metrics = service.metrics
         await wait_for(lambda: len(rx.on("sard/sysid-7/status")) >= 2, 10, "offline")
@@ -117,6 +119,11 @@ async def test_a_live_service_publishes_status_persons_and_snapshots(
         jsonschema.validate(doc, schema)  # the webhook's document, image null
         assert doc["image"] is None and doc["fix"] is not None and doc["fix"]["sigma_m"] > 0
     assert len({d["alert_id"] for d in persons}) == len(persons)  # each message its own id
+    # one update per track per person_interval_s (1 s) although frames come every 0.5 s
+    for track in {d["track_id"] for d in persons}:
+        times = [datetime.fromisoformat(d["timestamp"]) for d in persons if d["track_id"] == track]
+        gaps = [(b - a).total_seconds() for a, b in itertools.pairwise(times)]
+        assert all(g >= 0.95 for g in gaps), gaps
     jpeg = rx.on("sard/sysid-7/snapshot")[0]
     assert jpeg[:3] == b"\xff\xd8\xff"
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -17,9 +18,13 @@ from pathlib import Path
 import pytest
 from mqtt_support import Collector, Mosquitto, running_broker
 
+from sard.config import parse_config
 from sard.config.mqtt import MqttConfig
+from sard.health import Metrics
 from sard.mqtt.publisher import Publisher
 from sard.mqtt.queue import Message, MqttQueue
+from sard.service.mqtt import MqttSink
+from sard.telemetry.hub import TelemetryHub
 from sitl.autopilot import wait_for
 
 pytestmark = pytest.mark.integrations
@@ -100,7 +105,9 @@ async def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path: Path) -> 
 CHILD = """
 import asyncio, sys
 from pathlib import Path
+from sard.config import parse_config
 from sard.config.mqtt import MqttConfig
+from sard.health import Metrics
 from sard.mqtt.publisher import Publisher
 from sard.mqtt.queue import MqttQueue
 
@@ -141,3 +148,35 @@ async def test_status_is_retained_and_the_last_will_says_offline(
         if child.returncode is None:
             child.kill()
             await child.wait()
+
+
+async def test_health_says_the_broker_is_down_with_age_and_queue(
+    broker: Mosquitto, tmp_path: Path
+) -> None:
+    cfg = parse_config({
+        "service": {"state_dir": str(tmp_path / "state")},
+        "mqtt": {"enabled": True, "port": broker.port, "vehicle_id": "v9", "retry_max_s": 0.5},
+    })  # fmt: skip
+    metrics = Metrics()
+    sink = MqttSink(cfg, TelemetryHub(cfg.telemetry), metrics, model=lambda: "m")
+    await asyncio.to_thread(broker.stop)
+    task = asyncio.create_task(sink.run(), name="mqtt sink under test")
+    try:
+        await wait_for(lambda: sink.checks()[0].level == "degraded", 10, "degraded")
+        await sink.queue.add(_messages(0, 3))
+        reason = sink.checks()[0].reason
+        assert re.fullmatch(
+            rf"broker 127\.0\.0\.1:{broker.port} down for \d+ s \(.+\); 3 queued, oldest \d+ s",
+            reason,
+        ), reason
+        await wait_for(lambda: metrics.value("sard_mqtt_queued") == 3, 5, "the gauge")
+        await asyncio.to_thread(broker.start)
+        await wait_for(lambda: sink.checks()[0].level == "ok", 20, "ok again")
+        sink.publisher.wakeup.set()
+        await wait_for(lambda: sink.queue.queued == 0, 10, "delivered")
+        await wait_for(
+            lambda: metrics.value("sard_mqtt_messages_total", topic="person") == 3, 5, "counted"
+        )
+        assert "connected to" in sink.checks()[0].reason and "as v9" in sink.checks()[0].reason
+    finally:
+        await _stop(task)
