@@ -32,7 +32,7 @@ class Mosquitto:
     """One broker process; `stop` and `start` again keep its port and its persisted sessions
     (an outage the clients live through)."""
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, extra: str = "allow_anonymous true\n") -> None:
         if MOSQUITTO is None:
             pytest.skip("mosquitto not installed (apt-get install mosquitto)")
         self.port = free_tcp_port()
@@ -40,9 +40,9 @@ class Mosquitto:
         folder.mkdir(parents=True, exist_ok=True)
         self.conf = folder / "mosquitto.conf"
         self.conf.write_text(
-            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence true\n"
+            f"listener {self.port} 127.0.0.1\n{extra}persistence true\n"
             f"persistence_location {folder}/\nlog_dest file {folder}/mosquitto.log\n"
-            "log_type all\n",
+            "log_type all\nuser root\n",  # started as root: no change of user
             encoding="utf-8",
         )
         self._proc: subprocess.Popen[bytes] | None = None
@@ -75,8 +75,8 @@ class Mosquitto:
         return path.read_text("utf-8", "replace")[-4000:] if path.exists() else ""
 
 
-def running_broker(folder: Path) -> Iterator[Mosquitto]:
-    broker = Mosquitto(folder)
+def running_broker(folder: Path, extra: str = "allow_anonymous true\n") -> Iterator[Mosquitto]:
+    broker = Mosquitto(folder, extra)
     broker.start()
     try:
         yield broker
@@ -127,3 +127,25 @@ class Collector:
         self._task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await self._task
+
+
+def tls_and_users(folder: Path, user: str, password: str) -> str:
+    """A CA, a server certificate for 127.0.0.1 and a password file: the broker's config lines
+    for a TLS listener that refuses anonymous clients (``folder/ca.pem`` is the CA)."""
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def run(*argv: str) -> None:
+        subprocess.run(argv, cwd=folder, check=True, capture_output=True, timeout=60)
+
+    run("openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key",
+        "-out", "ca.pem", "-days", "2", "-subj", "/CN=sard-test-ca")  # fmt: skip
+    run("openssl", "req", "-newkey", "rsa:2048", "-nodes", "-keyout", "server.key",
+        "-out", "server.csr", "-subj", "/CN=127.0.0.1")  # fmt: skip
+    (folder / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n", encoding="utf-8")
+    run("openssl", "x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "server.pem", "-days", "2", "-extfile", "san.ext")  # fmt: skip
+    run("mosquitto_passwd", "-c", "-b", "passwd", user, password)
+    return (
+        f"certfile {folder}/server.pem\nkeyfile {folder}/server.key\n"
+        f"allow_anonymous false\npassword_file {folder}/passwd\n"
+    )

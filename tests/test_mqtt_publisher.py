@@ -16,9 +16,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from mqtt_support import Collector, Mosquitto, running_broker
+from mqtt_support import Collector, Mosquitto, running_broker, tls_and_users
+from pydantic import SecretStr
 
-from sard.config import parse_config
+from sard.config import parse_config, read_secret
 from sard.config.mqtt import MqttConfig
 from sard.health import Metrics
 from sard.mqtt.publisher import Publisher
@@ -105,7 +106,7 @@ async def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path: Path) -> 
 CHILD = """
 import asyncio, sys
 from pathlib import Path
-from sard.config import parse_config
+from sard.config import parse_config, read_secret
 from sard.config.mqtt import MqttConfig
 from sard.health import Metrics
 from sard.mqtt.publisher import Publisher
@@ -180,3 +181,38 @@ async def test_health_says_the_broker_is_down_with_age_and_queue(
         assert "connected to" in sink.checks()[0].reason and "as v9" in sink.checks()[0].reason
     finally:
         await _stop(task)
+
+
+async def test_tls_and_a_password_from_the_environment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A broker that speaks only TLS and refuses anonymous clients: the password from
+    ``$SARD_MQTT_PASSWORD`` (as `build_service` reads it), the CA from ``mqtt.ca_file``."""
+    extra = await asyncio.to_thread(tls_and_users, tmp_path / "pki", "drone1", "s3cret")
+    broker = Mosquitto(tmp_path / "broker", extra)
+    await asyncio.to_thread(broker.start)
+    monkeypatch.setenv("SARD_MQTT_PASSWORD", "s3cret")
+    try:
+        base = {"enabled": True, "port": broker.port, "tls": True, "retry_max_s": 0.5,
+                "ca_file": str(tmp_path / "pki" / "ca.pem")}  # fmt: skip
+
+        async def attempt(password: SecretStr | None, connects: bool) -> None:
+            cfg = MqttConfig(**base, username="drone1")
+            queue = MqttQueue(tmp_path / f"state-{connects}", max_queued=10)
+            await queue.open()
+            publisher = Publisher(cfg, queue, password=password)
+            task = await _publishing(publisher, "v1")
+            try:
+                if connects:
+                    await wait_for(lambda: publisher.state().connected, 20, "connected")
+                else:
+                    await wait_for(lambda: publisher.state().last_error, 20, "refused")
+                    assert not publisher.state().connected
+            finally:
+                await _stop(task)
+                await queue.close()
+
+        await attempt(read_secret("mqtt_password"), True)
+        await attempt(SecretStr("wrong"), False)
+    finally:
+        await asyncio.to_thread(broker.stop)

@@ -148,12 +148,19 @@ class Publisher:
     async def _say_offline(self, client: aiomqtt.Client, vehicle: str) -> None:
         """A clean stop: ``offline`` now (the broker does not send the will on a DISCONNECT)."""
         payload = status_payload(vehicle, "offline", time.time())
-        with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
-            await asyncio.wait_for(
-                client.publish(topic(vehicle, "status"), payload, qos=1, retain=True,
-                               properties=_properties("application/json")),
-                STOP_PUBLISH_S,
-            )  # fmt: skip
+        publish = asyncio.ensure_future(
+            client.publish(topic(vehicle, "status"), payload, qos=1, retain=True,
+                           properties=_properties("application/json"))
+        )  # fmt: skip
+        # asyncio.wait, not wait_for: a publish that will not end is left behind, not awaited
+        done, _ = await asyncio.wait({publish}, timeout=STOP_PUBLISH_S)
+        if not done:
+            publish.cancel()
+            log.warning("mqtt_offline_unconfirmed", vehicle=vehicle)
+            return
+        if publish.exception() is not None:
+            log.warning("mqtt_offline_unconfirmed", vehicle=vehicle, error=str(publish.exception()))
+            return
         log.info("mqtt_offline_published", vehicle=vehicle)
 
     async def _drain(self, client: aiomqtt.Client) -> None:
