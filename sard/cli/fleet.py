@@ -49,8 +49,11 @@ def run(args: argparse.Namespace) -> int:
                                        and not 1 <= args.broker_port <= 65535):  # fmt: skip
         raise UsageError("a port must be in 0–65535 (the broker's in 1–65535)")
     mqtt = config_of(args).mqtt
-    changes = {k: v for k, v in (("host", args.broker), ("port", args.broker_port)) if v}
-    mqtt = mqtt.model_copy(update=changes)
+    changes: dict[str, object] = {
+        k: v for k, v in (("host", args.broker), ("port", args.broker_port)) if v
+    }
+    # never the drone's client id: the broker would drop one of the two connections
+    mqtt = mqtt.model_copy(update={**changes, "client_id": None})
     state = FleetState(gate=args.gate)
     password = read_secret("mqtt_password")
 
