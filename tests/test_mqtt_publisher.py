@@ -89,7 +89,9 @@ async def test_a_broker_outage_and_a_restart_lose_nothing(
             await _stop(task)
             await queue.close()
     got = [json.loads(p)["n"] for p in rx.on("sard/v1/person")]
-    assert got == list(range(25)), got
+    # QoS 1 is at least once: one in flight when the broker stopped may come again (the
+    # reader deduplicates on alert_id); none lost, in order
+    assert list(dict.fromkeys(got)) == list(range(25)), got
 
 
 async def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path: Path) -> None:
