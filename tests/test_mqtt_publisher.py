@@ -19,6 +19,7 @@ import pytest
 from mqtt_support import Collector, Mosquitto, running_broker, tls_and_users
 from pydantic import SecretStr
 
+from sard.alerts.durable import StoreDown
 from sard.config import parse_config, read_secret
 from sard.config.mqtt import MqttConfig
 from sard.health import Metrics
@@ -108,6 +109,7 @@ async def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path: Path) -> 
 CHILD = """
 import asyncio, sys
 from pathlib import Path
+from sard.alerts.durable import StoreDown
 from sard.config import parse_config, read_secret
 from sard.config.mqtt import MqttConfig
 from sard.health import Metrics
@@ -218,3 +220,20 @@ async def test_tls_and_a_password_from_the_environment(
         await attempt(SecretStr("wrong"), False)
     finally:
         await asyncio.to_thread(broker.stop)
+
+
+async def test_a_queue_whose_disk_fails_is_degraded_then_recovers(tmp_path: Path) -> None:
+    blocked = tmp_path / "state"
+    await asyncio.to_thread(blocked.write_text, "not a directory")  # the state dir is a file
+    queue = MqttQueue(blocked, max_queued=10)
+    await queue.open()  # never raises on the disk
+    try:
+        assert queue.degraded is not None and "storage error" in queue.degraded
+        with pytest.raises(StoreDown):
+            await queue.add(_messages(0, 1))
+        await asyncio.to_thread(blocked.unlink)
+        await asyncio.to_thread(blocked.mkdir)
+        await queue.add(_messages(0, 2))
+        assert (queue.degraded, queue.queued) == (None, 2)
+    finally:
+        await queue.close()
