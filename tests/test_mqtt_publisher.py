@@ -234,6 +234,7 @@ async def test_a_queue_whose_disk_fails_is_degraded_then_recovers(tmp_path: Path
         await asyncio.to_thread(blocked.unlink)
         await asyncio.to_thread(blocked.mkdir)
         await queue.add(_messages(0, 2))
-        assert (queue.degraded, queue.queued) == (None, 2)
+        assert queue.queued == 2
+        assert queue.degraded is None
     finally:
         await queue.close()
