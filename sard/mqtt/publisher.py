@@ -36,9 +36,6 @@ log = structlog.get_logger("sard.mqtt")
 
 STORE_RETRY_S = 5.0
 """A queue that cannot be read (disk trouble) is tried again this often."""
-STOP_PUBLISH_S = 2.0
-"""On a clean stop, how long ``offline`` may take before the connection just closes (the
-broker's will says it then)."""
 
 
 def topic(vehicle: str, leaf: str) -> str:
@@ -134,7 +131,7 @@ class Publisher:
                     try:
                         await self._drain(client)
                     except asyncio.CancelledError:
-                        await self._say_offline(client, vehicle)
+                        self._say_offline(client, vehicle)
                         raise
             except aiomqtt.MqttError as err:
                 self._set_connected(False, str(err))
@@ -145,23 +142,17 @@ class Publisher:
     def _tls_context(self) -> ssl.SSLContext:
         return ssl.create_default_context(cafile=self.config.ca_file)
 
-    async def _say_offline(self, client: aiomqtt.Client, vehicle: str) -> None:
-        """A clean stop: ``offline`` now (the broker does not send the will on a DISCONNECT)."""
+    def _say_offline(self, client: aiomqtt.Client, vehicle: str) -> None:
+        """A clean stop: ``offline`` (the broker sends no will after a DISCONNECT). Handed to
+        paho without waiting for its PUBACK: it goes out before the DISCONNECT that leaving
+        ``async with`` sends, and a stop never waits on a broker that does not answer (an
+        awaited publish here once held a stop for 120 s)."""
         payload = status_payload(vehicle, "offline", time.time())
-        publish = asyncio.ensure_future(
-            client.publish(topic(vehicle, "status"), payload, qos=1, retain=True,
-                           properties=_properties("application/json"))
+        info = client._client.publish(  # paho's own call: queued in order, no await
+            topic(vehicle, "status"), payload, qos=1, retain=True,
+            properties=_properties("application/json"),
         )  # fmt: skip
-        # asyncio.wait, not wait_for: a publish that will not end is left behind, not awaited
-        done, _ = await asyncio.wait({publish}, timeout=STOP_PUBLISH_S)
-        if not done:
-            publish.cancel()
-            log.warning("mqtt_offline_unconfirmed", vehicle=vehicle)
-            return
-        if publish.exception() is not None:
-            log.warning("mqtt_offline_unconfirmed", vehicle=vehicle, error=str(publish.exception()))
-            return
-        log.info("mqtt_offline_published", vehicle=vehicle)
+        log.info("mqtt_offline_published", vehicle=vehicle, rc=info.rc)
 
     async def _drain(self, client: aiomqtt.Client) -> None:
         while True:
