@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "link": "probe the autopilot link, send a STATUSTEXT",
     "dataset": "convert, split and inspect labelled datasets",
     "session": "list the daemon's sessions, export one as GPX, KML or GeoJSON",
+    "fleet": "merge several drones' persons from MQTT; serve a map",
 }
 """Subcommands in `--help` order with their one-line help (a test checks each module agrees).
 

@@ -10,6 +10,7 @@ from sard.config.camera import CameraConfig
 from sard.config.detect import DetectConfig
 from sard.config.geo import GeoConfig
 from sard.config.link import MavlinkConfig, TelemetryConfig
+from sard.config.mqtt import MqttConfig
 from sard.config.service import HealthConfig, ServiceConfig
 from sard.config.tak import TakConfig
 from sard.config.track import TrackConfig
@@ -30,3 +31,4 @@ class SardConfig(Section):
     alerts: AlertsConfig = Field(default_factory=AlertsConfig, description="Webhook alerts.")
     health: HealthConfig = Field(default_factory=HealthConfig, description="Health endpoint.")
     tak: TakConfig = Field(default_factory=TakConfig, description="Cursor-on-Target to TAK.")
+    mqtt: MqttConfig = Field(default_factory=MqttConfig, description="MQTT for a fleet.")

@@ -1,0 +1,2 @@
+"""MQTT for a fleet: the durable queue and the publisher (``sard/<vehicle>/…``;
+docs/integrations.md)."""
