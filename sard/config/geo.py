@@ -47,6 +47,14 @@ class GeoConfig(Section):
         "Copernicus, the datum of the autopilot's AMSL altitude) or `ellipsoid` (WGS84 "
         "heights: refused by the daemon, which has no geoid model to convert with).",
     )
+    terrain_check_m: float = Field(
+        15.0,
+        ge=0,
+        le=1000,
+        description="ArduPilot's TERRAIN_REPORT against the `dem`: `/healthz` check `terrain` is "
+        "degraded when its terrain height or its height above terrain differs from the DEM's by "
+        "more than this (m; 0 = no check).",
+    )
     center_height_m: float = Field(
         0.9,
         ge=0,

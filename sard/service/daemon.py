@@ -51,6 +51,7 @@ from sard.service.poses import camera_pose
 from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
 from sard.service.selfcal import SelfCalibration
 from sard.service.supervise import StopRequested, TaskFailed, first_failure, supervised
+from sard.service.terrain import TerrainCrossCheck
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.camera_proto import zoomed_hfov_deg
 from sard.telemetry.hub import TelemetryHub
@@ -126,6 +127,7 @@ class Service:
         self.health_port: int | None = None
         self._unlocated_tracks: set[int] = set()
         self.selfcal = SelfCalibration(config, self.metrics)
+        self.terrain = TerrainCrossCheck(config.geo.terrain_check_m)  # TERRAIN_REPORT vs DEM
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
@@ -197,6 +199,7 @@ class Service:
                 "track+geolocate": self._track(processor, detected, confirmed, alerts),
                 "mavlink out": self._mavlink_out(confirmed, reporter),
                 **self.selfcal.tasks(processor),
+                "terrain check": self.terrain.run(hub, processor.geolocator.dem),
                 "mavlink presence": self._presence(hub).run(),
                 **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
@@ -473,6 +476,7 @@ class Service:
             geometry=self._geometry(),
             disagreeing={} if self.processor is None else self.processor.disagreeing,
             self_calibration=self.selfcal.status(),
+            terrain=self.terrain.check(),
         )
 
     def _geometry(self) -> Check | None:

@@ -16,6 +16,7 @@ from sard.camera import CameraState
 from sard.config.camera import CameraConfig, Mount
 from sard.geo.fusion import Scatter
 from sard.geo.intrinsics import Intrinsics
+from sard.geo.terrain_check import TerrainComparison
 from sard.health import Check, HealthReport
 from sard.service.selfcal import ANGLES, SelfCalStatus
 from sard.telemetry.camera_proto import CameraGeometry
@@ -52,9 +53,11 @@ def daemon_health(
     disagreeing: Mapping[int, Scatter] | None = None,
     geometry: Check | None = None,
     self_calibration: SelfCalStatus | None = None,
+    terrain: Check | None = None,
 ) -> HealthReport:
     """The report of a daemon whose parts are in these states (None: not started yet);
-    ``mount`` is ``camera.mount`` (`mount_health`), ``geometry`` the `geometry_health`."""
+    ``mount`` is ``camera.mount`` (`mount_health`), ``geometry`` the `geometry_health`,
+    ``terrain`` the `terrain_health`."""
     if model is None:
         checks = [Check.failed("model", "not loaded")]
     elif slow is not None:
@@ -75,6 +78,8 @@ def daemon_health(
         checks.append(scatter_health(disagreeing))
     if self_calibration is not None:
         checks.append(self_calibration_health(self_calibration))
+    if terrain is not None:
+        checks.append(terrain)
     return HealthReport(tuple(checks))
 
 
@@ -153,6 +158,25 @@ async def warn_on_check(
             log.warning(event, check=found.name, reason=found.reason)
         said = found.reason if found is not None and found.level != "ok" else None
         await asyncio.sleep(every_s)
+
+
+def terrain_health(found: TerrainComparison | None, threshold_m: float) -> Check | None:
+    """ArduPilot's TERRAIN_REPORT against the DEM and the altitude (`sard.geo.terrain_check`):
+    degraded with both numbers when they differ by more than ``threshold_m`` (the DEM, the
+    autopilot's terrain database or its altitude is off, and the fixes with it); ok with the
+    differences; None (no check) without a DEM, a report, or with the check off."""
+    if found is None or threshold_m <= 0:
+        return None
+    if found.disagrees(threshold_m):
+        return Check.degraded(
+            "terrain",
+            f"{found.describe()}: beyond {threshold_m:g} m: the DEM or the altitude is off",
+        )
+    return Check.ok(
+        "terrain",
+        f"agrees with TERRAIN_REPORT: ground {found.ground_diff_m:+.1f} m, "
+        f"height above terrain {found.height_diff_m:+.1f} m",
+    )
 
 
 def scatter_health(disagreeing: Mapping[int, Scatter]) -> Check:

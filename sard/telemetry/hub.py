@@ -55,7 +55,7 @@ from sard.telemetry.identity import (
     raw_mavsdk,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
-from sard.telemetry.raw import SERIES_OF, PoseFeed, Stamper, parse
+from sard.telemetry.raw import SERIES_OF, PoseFeed, Raw, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, stream_states
 from sard.telemetry.streams import StreamKeeper, wanted_streams
@@ -125,6 +125,7 @@ class TelemetryHub:
         self.heartbeat = HeartbeatStatus()  # its ``status``: what sard's heartbeat says
         self._mavsdk: Mavsdk | None = None
         self._server_plugins: list[_Destroyable] = []
+        self.terrain: tuple[float, Raw | None] | None = None  # TERRAIN_REPORT: when, what
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -358,6 +359,7 @@ class TelemetryHub:
                     (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF
                 ]
                 streams += [
+                    ("terrain", direct.subscribe_message("TERRAIN_REPORT"), self._on_terrain),
                     ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
                     ("gps", tel.subscribe_gps_info(), self._on_gps),
                     ("home", tel.subscribe_home(), self._on_home),
@@ -442,6 +444,9 @@ class TelemetryHub:
         if raw is None:
             series.reject()  # unreadable JSON; take() counts the corrupt values itself
         log.warning("telemetry_rejected", stream=series.name, message=name, total=series.rejected)
+
+    def _on_terrain(self, t: float, m: Any) -> None:  # `sard.service.terrain` reads it
+        self.terrain = (t, parse(str(m.message_name), m.system_id, m.component_id, m.fields_json))
 
     def _on_gimbal_list(self, _t: float, found: Any) -> None:
         """MAVSDK discovers gimbal managers (GIMBAL_MANAGER_INFORMATION) by itself; a fixed mount

@@ -1,9 +1,8 @@
 """`FakeAutopilot`: the parts of the fake (link, streams, mission, commands, texts, faults)
 on one thread, behind the public surface the tests, benchmarks and the demo use.
 
-The parts own their state and know nothing of threads; this class owns the thread, the one
-lock that makes the record accessors safe from the test's thread, and the loop that ticks the
-streams and hands each received message to the part that serves its type.
+The parts own their state and know nothing of threads; this class owns the thread, the lock
+of the record accessors, and the loop that ticks the streams and dispatches what arrives.
 """
 
 from __future__ import annotations
@@ -106,14 +105,11 @@ class FakeAutopilot:
         self.mission_int = mission_int
         self.gimbal = gimbal
         self.gimbal_frame = gimbal_frame or ("vehicle" if profile == "ardupilot" else "earth")
-        """GIMBAL_DEVICE_ATTITUDE_STATUS yaw: in the earth frame (PX4-style) or relative to the
-        vehicle's heading (``YAW_IN_VEHICLE_FRAME``, ArduPilot-style follow mode: the default of
-        the ``ardupilot`` profile)."""
-        self.t0 = time.monotonic()
-        """`time.monotonic()` at scenario time 0: scenario time = monotonic − t0."""
+        """GIMBAL_DEVICE_ATTITUDE_STATUS yaw: earth frame (PX4-style) or vehicle frame
+        (``YAW_IN_VEHICLE_FRAME``, ArduPilot's follow mode: the ``ardupilot`` profile's)."""
+        self.t0 = time.monotonic()  # at scenario time 0: scenario time = monotonic − t0
         self.boot_offset_s = boot_offset_s
-        """The autopilot booted this long before scenario time 0: its ``time_boot_ms`` is
-        (monotonic − t0 + boot_offset_s) × 1000, on no clock sard knows (until a `reboot`)."""
+        """Booted this long before scenario time 0: ``time_boot_ms`` on no clock sard knows."""
         self.reboots = 0
         mav = mav2.MAVLink(None, srcSystem=system_id, srcComponent=1)
         mav.robust_parsing = True
@@ -270,6 +266,10 @@ class FakeAutopilot:
     def corrupt(self, target: CorruptTarget, kind: Corruption | None) -> None:
         """Send NaN/inf/absurd values in one stream (``None`` restores it)."""
         self._faults.corrupt(target, kind)
+
+    def offset_terrain(self, metres: float) -> None:
+        """TERRAIN_REPORT's terrain height off by ``metres`` (a database that disagrees)."""
+        self._faults.terrain_offset_m = metres
 
     def reboot(self, downtime_s: float = 1.0) -> None:
         """Go silent for ``downtime_s``, then come back from a new source port with a new boot:

@@ -34,6 +34,8 @@ class Faults:
         self.heartbeats_paused_until = 0.0
         self.gps_lost_until = 0.0
         self.corruption: dict[CorruptTarget, Corruption] = {}
+        self.terrain_offset_m = 0.0
+        """Added to TERRAIN_REPORT's terrain height (the ground's true AMSL height)."""
 
     def pause_heartbeats(self, seconds: float) -> None:
         self.heartbeats_paused_until = time.monotonic() + seconds

@@ -34,7 +34,10 @@ ARDUPILOT_GROUPS: dict[int, tuple[int, ...]] = {
     ),
     _M.MAV_DATA_STREAM_POSITION: (_M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
     _M.MAV_DATA_STREAM_EXTRA1: (_M.MAVLINK_MSG_ID_ATTITUDE,),
-    _M.MAV_DATA_STREAM_EXTRA3: (_M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS,),
+    _M.MAV_DATA_STREAM_EXTRA3: (
+        _M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS,
+        _M.MAVLINK_MSG_ID_TERRAIN_REPORT,
+    ),
 }
 """REQUEST_DATA_STREAM group → the fake's streams in it, after ArduCopter's ``STREAM_*_msgs``
 (the groups hold more messages there: MEMINFO, AHRS, VFR_HUD… which the fake does not send).

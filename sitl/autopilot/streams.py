@@ -39,6 +39,7 @@ STREAMS: dict[int, tuple[str, float, float]] = {
         10.0,
     ),
     mav2.MAVLINK_MSG_ID_MOUNT_ORIENTATION: ("mount_orientation", 10.0, 10.0),
+    mav2.MAVLINK_MSG_ID_TERRAIN_REPORT: ("terrain_report", 1.0, 0.0),  # PX4 has none
 }
 
 CAPABILITIES = (
@@ -199,6 +200,7 @@ class Telemetry:
             mav2.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS: self._gimbal_manager_status,
             mav2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS: self._gimbal_device_attitude,
             mav2.MAVLINK_MSG_ID_MOUNT_ORIENTATION: self._mount_orientation,
+            mav2.MAVLINK_MSG_ID_TERRAIN_REPORT: self._terrain_report,
         }
 
     def encode(self, msg_id: int, pose: TruePose, now: float) -> Any | None:
@@ -365,6 +367,13 @@ class Telemetry:
             self.boot_ms(now), p.gimbal_roll_deg, p.gimbal_pitch_deg, delta_yaw,
             p.gimbal_yaw_deg % 360,
         )  # fmt: skip
+
+    def _terrain_report(self, p: TruePose, now: float) -> Any:
+        """ArduPilot's terrain database: the ground is flat at home's altitude here, off by the
+        test's ``terrain_offset_m`` (a wrong database, or a DEM that disagrees with it)."""
+        ground = p.alt_amsl_m - p.alt_rel_m + self._faults.terrain_offset_m
+        lat, lon = round(p.lat_deg * 1e7), round(p.lon_deg * 1e7)
+        return self._mav.terrain_report_encode(lat, lon, 100, ground, p.alt_amsl_m - ground, 0, 504)
 
     # ------------------------------------------------------------------ on request
     def requested(self, msg_id: int, now: float) -> Any | None:
