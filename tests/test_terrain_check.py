@@ -40,7 +40,7 @@ def flat_dem(directory: Path, height_m: float) -> Dem:
     return Dem.open([directory])
 
 
-def test_report_fields_are_degE7_and_bad_ones_are_refused() -> None:
+def test_report_fields_are_deg_e7_and_bad_ones_are_refused() -> None:
     r = report()
     assert (r.lat_deg, r.lon_deg) == pytest.approx((50.294249, 18.673323))
     assert TerrainReport.from_fields(FIELDS | {"current_height": math.nan}) is None
@@ -102,9 +102,9 @@ def test_disagreement_is_exactly_the_offset_of_the_ground(
 
 def test_threshold_is_bounded() -> None:
     assert GeoConfig().terrain_check_m == 15.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="terrain_check_m"):
         GeoConfig(terrain_check_m=-1)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="terrain_check_m"):
         GeoConfig(terrain_check_m=5000)
 
 
