@@ -15,7 +15,7 @@ flies as another vehicle (messages addressed to another system are counted and i
 
 Tests import `FakeAutopilot`: a thread-owning object with ``start()``/``stop()`` (or ``with``),
 fault hooks (`pause_heartbeats`, `blackhole`, `drop_fraction`, `reboot`, `gps_loss`, `corrupt`,
-`fail_mission_download`) and thread-safe record accessors.
+`fail_mission_download`, `offset_terrain`) and thread-safe record accessors.
 
 With ``camera=True`` (or a `CameraSpec`) a MAVLink camera component (100) sends its HEARTBEAT,
 CAMERA_SETTINGS and CAMERA_FOV_STATUS and answers requests for CAMERA_INFORMATION and
