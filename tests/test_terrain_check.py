@@ -125,8 +125,10 @@ async def test_live_terrain_report_checks_the_dem(
             task = asyncio.create_task(check.run(hub, dem))
             try:
                 await wait_for(lambda: check.check() is not None, 8.0, "a terrain check")
-                found = check.check()
+                found, first = check.check(), check.latest
                 assert found is not None and found.level == level, found
+                # a second report, still disagreeing or not: the episode is logged once
+                await wait_for(lambda: check.latest is not first, 5.0, "a second comparison")
             finally:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
