@@ -48,14 +48,14 @@ from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
 from sard.service.pipeline import CameraPose, Detected, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
-from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
+from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter, where_fields
 from sard.service.selfcal import SelfCalibration
 from sard.service.supervise import StopRequested, TaskFailed, first_failure, supervised
 from sard.service.terrain import TerrainCrossCheck
 from sard.telemetry.buffer import PoseUnavailable
 from sard.telemetry.camera_proto import zoomed_hfov_deg
 from sard.telemetry.hub import TelemetryHub
-from sard.track import Track, preload_solver
+from sard.track import preload_solver
 
 log = structlog.get_logger("sard.service")
 
@@ -354,7 +354,7 @@ class Service:
                 self.metrics.tracks_confirmed.inc()
                 self._progress.persons += 1
                 with bound_contextvars(track=track.track_id):
-                    log.info("person_confirmed", score=track.median_score, **_where(track))
+                    log.info("person_confirmed", score=track.median_score, **where_fields(track))
             for track in outcome.newly_disagreeing:
                 self.metrics.tracks_disagreeing.inc()
                 scatter = processor.disagreeing[track.track_id]
@@ -494,10 +494,3 @@ class Service:
     def _announced_uri(self) -> str | None:
         """``camera.source = "mavlink"``: the stream URI the camera announced (reader thread)."""
         return None if self._hub is None else self._hub.camera.geometry.stream_uri
-
-
-def _where(track: Track) -> dict[str, float]:
-    pos = track.position
-    if pos is None:
-        return {}
-    return {"lat": round(pos.lat_deg, 7), "lon": round(pos.lon_deg, 7), "sigma_m": pos.sigma_m}

@@ -83,3 +83,11 @@ class PersonSink(Protocol):
     async def run(self) -> None: ...
 
     def checks(self) -> list[Check]: ...
+
+
+def where_fields(track: Track) -> dict[str, float]:
+    """A track's fused position as log fields (none while it has no position)."""
+    pos = track.position
+    if pos is None:
+        return {}
+    return {"lat": round(pos.lat_deg, 7), "lon": round(pos.lon_deg, 7), "sigma_m": pos.sigma_m}
