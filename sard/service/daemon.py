@@ -314,6 +314,9 @@ class Service:
         alerts: AlertSink | None,
     ) -> None:
         """Detections + pose → fixes → tracks; a newly confirmed person → messages and alert."""
+        # the solver for a contest of several people (~0.4 s to import): on a thread while the
+        # first frame is detected, never on the loop mid-flight, and off the path to READY
+        await asyncio.to_thread(preload_solver)
         while True:
             d = await inbox.get()
             frame, pose, refusal, drone, result, zoom = (
@@ -435,9 +438,6 @@ class Service:
                 self._ready.set()
                 self.notifier.ready(self._status_line())
                 log.info("service_ready")
-                # the tracker's solver for a contest of several people, loaded off the path
-                # to READY (a restart looks at its first frame ~0.4 s sooner)
-                await asyncio.to_thread(preload_solver)
             elif ready:
                 self.notifier.status(self._status_line())
             # before READY a short poll: the time from a restart to READY is what systemd,

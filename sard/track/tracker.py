@@ -222,7 +222,7 @@ def _assign(cost: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.int
     """The minimum-cost assignment of rows to columns. One track or one detection — nearly
     every frame of a search — is its row's (column's) cheapest entry; only a real contest of
     several tracks and detections imports scipy's solver (its import costs ~0.4 s, not paid at
-    start-up: `sard.service` loads it in the background once the daemon is ready)."""
+    start-up: the daemon's tracking stage loads it on a thread before its first frame)."""
     if cost.shape[0] == 1:
         return np.zeros(1, np.intp), np.array([int(np.argmin(cost[0]))], np.intp)
     if cost.shape[1] == 1:
