@@ -66,7 +66,12 @@ def fake_fixture(*, scenario: Scenario | None = None, seed: int = 0) -> Fixture:
 
 @asynccontextmanager
 async def connected_hub(
-    fake: FakeAutopilot, *, ready: Ready | None = None, mount: Mount = "gimbal", **telemetry: Any
+    fake: FakeAutopilot,
+    *,
+    ready: Ready | None = None,
+    mount: Mount = "gimbal",
+    terrain: bool = False,
+    **telemetry: Any,
 ) -> AsyncIterator[TelemetryHub]:
     """A `TelemetryHub` listening where ``fake`` sends, connected and past ``ready``. On the way
     out it checks the hub's run task is still running (it must end only when cancelled), and
@@ -78,7 +83,7 @@ async def connected_hub(
         "connect_timeout_s": 5.0,
     }
     cfg = TelemetryConfig(**(settings | telemetry))
-    async with TelemetryHub(cfg, mount=mount) as hub:
+    async with TelemetryHub(cfg, mount=mount, terrain=terrain) as hub:
         await hub.wait_connected(timeout_s=8.0)
         if ready is not None:
             await wait_for(lambda: ready.predicate(hub), ready.timeout_s, ready.what)

@@ -138,6 +138,22 @@ async def test_live_terrain_report_checks_the_dem(
     assert len(said) == (1 if level == "degraded" else 0)
 
 
+@pytest.mark.parametrize("dem", [True, False])
+async def test_with_a_dem_sard_asks_stock_ardupilot_for_terrain_reports(dem: bool) -> None:
+    """ArduPilot's `ardupilot` profile streams nothing unasked: without the request there is no
+    TERRAIN_REPORT, and the cross-check never runs on a stock autopilot."""
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=Scenario(),
+                       profile="ardupilot") as fake:  # fmt: skip
+        async with connected_hub(fake, ready=POSITION, terrain=dem) as hub:
+            if dem:
+                await wait_for(lambda: hub.terrain is not None, 8.0, "a TERRAIN_REPORT")
+            else:
+                await asyncio.sleep(3.0)  # what the request would take: nothing may come
+                assert hub.terrain is None
+    asked = [c for c in fake.commands if c.command == 511 and c.params[0] == 136]
+    assert bool(asked) == dem
+
+
 async def test_without_a_dem_the_check_ends_at_once() -> None:
     check = TerrainCrossCheck(15.0)
     await asyncio.wait_for(check.run(None, None), 1.0)  # type: ignore[arg-type]

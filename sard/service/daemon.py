@@ -170,7 +170,7 @@ class Service:
         self.processor = processor
         detected: asyncio.Queue[Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
-        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount)
+        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount, terrain=bool(cfg.geo.dem))
         self._hub = hub
         self.metrics.watch_link(hub.state)
         state_dir = resolve_state_dir(cfg.service.state_dir)

@@ -86,12 +86,13 @@ class TelemetryHub:
         *,
         clock: Callable[[], float] = time.monotonic,
         mount: Mount = "gimbal",
+        terrain: bool = False,
     ) -> None:
         """``mount`` is ``camera.mount``: on a ``fixed`` mount no gimbal stream is asked for,
-        required or used (`PoseBuffer` ``gimbal=False``); one that reports anyway is only seen
-        (`gimbal_seen`: the mount check of health)."""
-        self.config = config
-        self.mount = mount
+        required or used (`PoseBuffer` ``gimbal=False``; one that reports anyway is only seen:
+        health's mount check); ``terrain`` (a DEM is set): TERRAIN_REPORT is asked for too."""
+        self.config, self.mount = config, mount
+        self._wanted = wanted_streams(config, gimbal=mount == "gimbal", terrain=terrain)
         self._clock = clock
         self.buffer = PoseBuffer(
             horizon_s=config.buffer_s,
@@ -395,8 +396,7 @@ class TelemetryHub:
         """Ask for what a pose and health need (`sard.telemetry.streams`), once a second, from
         `STREAM_GRACE_S` after each (re)connection: first see what streams unasked."""
         target = await system.get_system_id()
-        wanted = wanted_streams(self.config, gimbal=self.mount == "gimbal")
-        keeper = StreamKeeper(wanted, self, direct, self.call, target)
+        keeper = StreamKeeper(self._wanted, self, direct, self.call, target)
         while True:
             now = self._clock()
             settled = self._changed_at is not None and now - self._changed_at >= STREAM_GRACE_S

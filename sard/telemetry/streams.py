@@ -61,13 +61,16 @@ class Wanted:
     """ArduPilot's REQUEST_DATA_STREAM group holding it; None where only an interval brings it."""
 
 
-def wanted_streams(config: TelemetryConfig, *, gimbal: bool = True) -> tuple[Wanted, ...]:
+def wanted_streams(
+    config: TelemetryConfig, *, gimbal: bool = True, terrain: bool = False
+) -> tuple[Wanted, ...]:
     """What sard asks for, at what rate. ATTITUDE is asked for next to ATTITUDE_QUATERNION
     because it is the attitude REQUEST_DATA_STREAM can bring (EXTRA1), and MAVSDK derives the
     quaternion from it. ``gimbal=False`` (a fixed camera mount): the gimbal's attitude is not
-    asked for (nothing uses it)."""
+    asked for (nothing uses it). ``terrain`` (a DEM is set): TERRAIN_REPORT at 1 Hz, the
+    DEM's cross-check (`sard.service.terrain`; ArduPilot only, in its EXTRA3 group)."""
     att = config.attitude_rate_hz
-    wanted = (
+    wanted: tuple[Wanted, ...] = (
         Wanted(
             "GLOBAL_POSITION_INT", 33, "position", config.position_rate_hz, DATA_STREAM_POSITION
         ),
@@ -79,6 +82,8 @@ def wanted_streams(config: TelemetryConfig, *, gimbal: bool = True) -> tuple[Wan
         Wanted("HOME_POSITION", 242, "home", 0.5, None),
         Wanted("SYS_STATUS", 1, None, 1.0, DATA_STREAM_EXTENDED_STATUS),
     )
+    if terrain:
+        wanted += (Wanted("TERRAIN_REPORT", 136, None, 1.0, DATA_STREAM_EXTRA3),)
     return wanted if gimbal else tuple(w for w in wanted if w.series != "gimbal")
 
 
