@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sard.telemetry.buffer import PoseBuffer, euler_deg, quat_from_euler_deg
-from sard.telemetry.clock import BootClock
+from sard.telemetry.clock import CONFIRM, BootClock
 from sard.telemetry.motion import earth_from_vehicle_frame, turn_rate_dps
 from sard.telemetry.raw import PoseFeed, Raw, Stamper, gimbal_device, gimbal_frame, parse
 
@@ -43,10 +43,53 @@ def test_a_mapped_time_is_never_after_its_arrival_nor_before_its_sample(
 
 @given(delays, st.floats(-900.0, 900.0))
 def test_the_error_is_the_least_delay_seen_so_far(ds: list[float], offset: float) -> None:
-    """Within the window the estimate is late by exactly the smallest delay so far."""
-    clock = BootClock(window_s=1e6)
+    """Within the window the minimum filter alone (no step confirmation) is late by exactly
+    the smallest delay so far."""
+    clock = BootClock(window_s=1e6, step_s=math.inf)
     for i, (true, _arrival, mapped) in enumerate(_run(clock, ds, offset=offset)):
         assert math.isclose(mapped - true, min(ds[: i + 1]), abs_tol=2e-3)  # ms quantisation
+
+
+@given(
+    st.floats(0.0, 0.2),
+    st.floats(0.11, 1.9),
+    st.integers(1, 40),
+    st.floats(-900.0, 900.0),
+)
+def test_one_timestamp_ahead_of_the_truth_moves_no_other_sample(
+    delay: float, ahead: float, at: int, offset: float
+) -> None:
+    """A single sample whose time_boot_ms runs ``ahead`` s early (a bug, a mangled message with
+    a valid CRC) would drag the minimum down and every later pose into the past; it is stamped
+    on its arrival instead, and the others keep their own time."""
+    clock = BootClock()
+    for i in range(60):
+        t = 1000.0 + i * 0.05
+        boot_ms = math.floor((t - offset + (ahead if i == at else 0.0)) * 1000)
+        mapped = clock.observe(boot_ms, t + delay)
+        if i == at:
+            assert mapped == t + delay  # its arrival
+        else:
+            assert math.isclose(mapped - t, delay, abs_tol=2e-3)
+    assert clock.suspect == 1
+
+
+@given(st.floats(0.15, 0.5), st.floats(-900.0, 900.0))
+def test_a_real_step_down_is_taken_once_confirmed(slow: float, offset: float) -> None:
+    """The link's queue drains: from sample 20 on, every other sample is quicker by ``slow``.
+    Once `CONFIRM` quick samples agree the clock follows them, so the slow ones after that map
+    to their own time (the old minimum would leave them ``slow`` late); never before the truth."""
+    clock = BootClock()
+    errors = []
+    for i in range(60):
+        t = 1000.0 + i * 0.05
+        delay = slow if i < 20 or i % 2 else 0.0
+        mapped = clock.observe(math.floor((t - offset) * 1000), t + delay)
+        assert mapped >= t - 1e-3
+        errors.append(mapped - t)
+    confirmed = 20 + 2 * (CONFIRM - 1)  # the CONFIRM-th quick sample
+    assert all(math.isclose(e, 0.0, abs_tol=2e-3) for e in errors[confirmed:])
+    assert clock.suspect == CONFIRM - 1
 
 
 @given(st.lists(st.floats(0.0, 0.3), min_size=50, max_size=300), st.floats(-1e-4, 1e-4))
