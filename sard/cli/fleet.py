@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import signal
 
 from sard.cli.args import add_config, config_of, finite
@@ -59,18 +58,33 @@ def run(args: argparse.Namespace) -> int:
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
-        task = asyncio.current_task()
-        assert task is not None
+        stop = asyncio.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, task.cancel)
+            loop.add_signal_handler(sig, stop.set)
         try:
             async with serving(state, args.host, args.port) as port:
                 emit_line(f"sard fleet: http://{args.host}:{port}/ (persons at /persons), "
                           f"broker {mqtt.host}:{mqtt.port}")  # fmt: skip
-                await subscribe(mqtt, state, password=password)
+                feed = asyncio.create_task(subscribe(mqtt, state, password=password))
+                stopping = asyncio.create_task(stop.wait())
+                await asyncio.wait({feed, stopping}, return_when=asyncio.FIRST_COMPLETED)
+                stopping.cancel()
+                if feed.done():
+                    feed.result()  # it ended on its own: its error
+                await _cancelled(feed)
         except OSError as err:
             raise RuntimeFailure(f"cannot listen on {args.host}:{args.port}: {err}") from err
 
-    with contextlib.suppress(asyncio.CancelledError):  # SIGINT/SIGTERM: a clean stop
-        asyncio.run(main())
+    asyncio.run(main())  # SIGINT/SIGTERM: a clean stop, exit 0
     return EXIT_OK
+
+
+async def _cancelled(task: asyncio.Task[None], within_s: float = 5.0) -> None:
+    """Cancel ``task`` until it ends (a library may swallow one cancellation: Python 3.11's
+    `asyncio.wait_for` drops it when its future completes at the same moment), bounded."""
+    deadline = asyncio.get_running_loop().time() + within_s
+    while not task.done() and asyncio.get_running_loop().time() < deadline:
+        task.cancel()
+        await asyncio.wait({task}, timeout=0.5)
+    if not task.done():
+        raise RuntimeFailure(f"the broker subscription did not stop within {within_s:g} s")

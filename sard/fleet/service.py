@@ -17,10 +17,15 @@ from pydantic import SecretStr
 
 from sard.config.mqtt import MqttConfig
 from sard.fleet.state import MAX_PAYLOAD, FleetState
+from sard.mqtt.publisher import still_running
 
 log = structlog.get_logger("sard.fleet")
 
 TOPICS = ("sard/+/person", "sard/+/status")
+
+
+GOODBYE_S = 2.0
+"""How long a stop waits for the broker to acknowledge the DISCONNECT."""
 
 
 async def subscribe(
@@ -47,19 +52,29 @@ async def subscribe(
         )  # fmt: skip
         try:
             async with client:
-                for t in TOPICS:
-                    await client.subscribe(t, qos=1)
-                log.info("fleet_subscribed", broker=f"{config.host}:{config.port}", topics=TOPICS)
-                backoff = 1.0
-                if subscribed is not None:
-                    subscribed.set()
-                async for message in client.messages:
-                    payload = message.payload
-                    if not isinstance(payload, bytes | bytearray) or len(payload) > MAX_PAYLOAD:
-                        state.bad += 1
-                        continue
-                    state.on_message(message.topic.value, bytes(payload))
+                try:
+                    for t in TOPICS:
+                        await client.subscribe(t, qos=1)
+                        still_running()
+                    log.info("fleet_subscribed", broker=f"{config.host}:{config.port}",
+                             topics=TOPICS)  # fmt: skip
+                    backoff = 1.0
+                    if subscribed is not None:
+                        subscribed.set()
+                    async for message in client.messages:
+                        payload = message.payload
+                        if not isinstance(payload, bytes | bytearray) or len(payload) > MAX_PAYLOAD:
+                            state.bad += 1
+                            continue
+                        state.on_message(message.topic.value, bytes(payload))
+                except asyncio.CancelledError:
+                    client.timeout = GOODBYE_S  # a stop waits this long for the broker, no more
+                    raise
         except aiomqtt.MqttError as err:
+            task = asyncio.current_task()
+            if task is not None and task.cancelling():
+                # the goodbye timed out during a stop: stop, do not reconnect
+                raise asyncio.CancelledError from err
             log.warning("fleet_broker_lost", broker=f"{config.host}:{config.port}", error=str(err))
         await asyncio.sleep(min(config.retry_max_s, backoff) * (0.5 + random.random() / 2))
         backoff = min(config.retry_max_s, backoff * 2)
@@ -88,7 +103,10 @@ def app(state: FleetState, html: bytes) -> web.Application:
 @asynccontextmanager
 async def serving(state: FleetState, host: str, port: int) -> AsyncIterator[int]:
     """The web server up; yields the port it bound (``port`` 0: any free one)."""
-    runner = web.AppRunner(app(state, await asyncio.to_thread(page)), access_log=None)
+    # a stop closes open connections within GOODBYE_S (aiohttp's default waits 60 s for them)
+    runner = web.AppRunner(
+        app(state, await asyncio.to_thread(page)), access_log=None, shutdown_timeout=GOODBYE_S
+    )
     await runner.setup()
     try:
         site = web.TCPSite(runner, host, port)

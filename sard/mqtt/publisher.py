@@ -34,6 +34,20 @@ from sard.mqtt.queue import Message, MqttQueue
 
 log = structlog.get_logger("sard.mqtt")
 
+
+def still_running() -> None:
+    """Re-raise a cancellation an aiomqtt round trip swallowed: on Python 3.11 an
+    `asyncio.wait_for` whose future completes as the task is cancelled returns the result and
+    drops the cancellation, and a stop then never ends (seen: `sard fleet` ignoring SIGTERM)."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError
+
+
+GOODBYE_S = 2.0
+"""How long a stop waits for the broker to acknowledge the DISCONNECT (a stop that waited
+the client's 10 s timeout used to be taken for a lost broker and reconnect)."""
+
 STORE_RETRY_S = 5.0
 """A queue that cannot be read (disk trouble) is tried again this often."""
 
@@ -132,8 +146,13 @@ class Publisher:
                         await self._drain(client)
                     except asyncio.CancelledError:
                         self._say_offline(client, vehicle)
+                        client.timeout = GOODBYE_S  # a stop waits this long for the broker
                         raise
             except aiomqtt.MqttError as err:
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():
+                    # the goodbye timed out during a stop: stop, never reconnect
+                    raise asyncio.CancelledError from err
                 self._set_connected(False, str(err))
             delay = min(cfg.retry_max_s, backoff) * (0.5 + random.random() / 2)
             backoff = min(cfg.retry_max_s, backoff * 2)
@@ -156,6 +175,7 @@ class Publisher:
 
     async def _drain(self, client: aiomqtt.Client) -> None:
         while True:
+            still_running()
             self.wakeup.clear()
             try:
                 batch = await self.queue.head()
@@ -182,6 +202,7 @@ class Publisher:
             message.topic, message.payload, qos=1,
             properties=_properties(kind, message.alert_id),
         )  # fmt: skip
+        still_running()
         self._published += 1
         self._on_published(leaf)
         try:
