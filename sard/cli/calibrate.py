@@ -126,6 +126,17 @@ def _stats(errors: FloatArray) -> dict[str, float]:
     }
 
 
+def _write_or_json(args: argparse.Namespace, cal: Calibration, report: dict[str, Any]) -> bool:
+    """``--write`` the fitted biases (the report says where); True when ``--json`` printed
+    the report and the human table is not wanted: the tail both calibrations share."""
+    if args.write:
+        write_calibration(args.write, cal)
+        report["written"] = args.write
+    if args.json:
+        emit_json(report)
+    return bool(args.json)
+
+
 def _parse_fit(text: str | None, default: Sequence[str]) -> list[str]:
     if text is None:
         return list(default)
@@ -181,11 +192,7 @@ def run(args: argparse.Namespace) -> int:
             }
             for f in folds
         ]
-    if args.write:
-        write_calibration(args.write, cal)
-        report["written"] = args.write
-    if args.json:
-        emit_json(report)
+    if _write_or_json(args, cal, report):
         return EXIT_OK
     emit_table([{"parameter": p, "value": getattr(cal, p), "fitted": p in fit} for p in PARAMETERS])
     emit_line()
@@ -256,11 +263,7 @@ def run_self(args: argparse.Namespace) -> int:
         "success": res.success,
         "message": res.message,
     }
-    if args.write:
-        write_calibration(args.write, cal)
-        report["written"] = args.write
-    if args.json:
-        emit_json(report)
+    if _write_or_json(args, cal, report):
         return EXIT_OK
     emit_table(
         [
