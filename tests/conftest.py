@@ -127,8 +127,20 @@ async def _loop_guard(blockbuster: BlockBuster) -> AsyncIterator[None]:
             f"test left asyncio tasks pending: {[t.get_name() for t in pending]}", pytrace=False
         )
     if errors:
-        messages = [str(c.get("exception") or c.get("message")) for c in errors]
+        messages = [_described(c) for c in errors]
         pytest.fail(f"unhandled exception in the event loop: {messages}", pytrace=False)
+
+
+def _described(context: dict[str, Any]) -> str:
+    """The loop's message, the exception's type and text, and the task or future it came from:
+    an exception whose text is empty (a bare `TimeoutError`) must still say what it was."""
+    parts = [str(context.get("message", ""))]
+    if (exc := context.get("exception")) is not None:
+        parts.append(repr(exc))
+    for key in ("task", "future", "handle"):
+        if (what := context.get(key)) is not None:
+            parts.append(f"{key}={what!r}"[:300])
+    return "; ".join(p for p in parts if p)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

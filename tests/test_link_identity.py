@@ -170,6 +170,7 @@ class _TcpToUdp:
         self.port = 0
         self._server: asyncio.Server | None = None
         self._tasks: set[asyncio.Task[None]] = set()
+        self._writers: set[asyncio.StreamWriter] = set()
 
     async def __aenter__(self) -> _TcpToUdp:
         self._server = await asyncio.start_server(self._client, "127.0.0.1", 0)
@@ -179,15 +180,19 @@ class _TcpToUdp:
     async def __aexit__(self, *exc: object) -> None:
         assert self._server is not None
         self._server.close()
-        for task in self._tasks:
-            task.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        # Close each client rather than cancel its task: Python 3.11's done-callback for a
+        # `start_server` client task calls `task.exception()`, which raises on a cancelled task
+        # ("Exception in callback StreamReaderProtocol.connection_made.<locals>.callback").
+        for writer in self._writers:
+            writer.close()  # the reader sees EOF: the task ends by itself
+        await asyncio.wait_for(asyncio.gather(*self._tasks, return_exceptions=True), 5.0)
         await self._server.wait_closed()
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
         assert task is not None
         self._tasks.add(task)
+        self._writers.add(writer)
         loop = asyncio.get_running_loop()
 
         class Back(asyncio.DatagramProtocol):
