@@ -99,12 +99,25 @@ def test_ray_cast_inverts_projection_to_a_millimetre(c: dict[str, Any]) -> None:
     fix = ground_fix(LAT, LON, c["alt"], u, v, orientation=o, intrinsics=ins)
     assert fix.status[0] == STATUS_OK, fix.reason[0]
     assert np.hypot(fix.north_m[0] - ground[0], fix.east_m[0] - ground[1]) < 1e-3
-    n, e, _ = pymap3d.geodetic2ned(fix.est_lat[0], fix.est_lon[0], 0.0, LAT, LON, 0.0)
-    assert np.hypot(n - ground[0], e - ground[1]) < 1e-3
+    # the target, on the ground, seen from the camera at its height (`alt` above that ground)
+    n, e, _ = pymap3d.geodetic2ned(fix.est_lat[0], fix.est_lon[0], 0.0, LAT, LON, c["alt"])
+    assert np.hypot(n - ground[0], e - ground[1]) < 1e-3  # (d: less the Earth's curvature)
     # And sard's own forward projection agrees with the test's.
     pu, pv, front = project(ground[0], ground[1], ground[2], o, ins)
     assert front[0]
     assert np.hypot(pu[0] - u, pv[0] - v) < 1e-6 * max(w, 1)
+
+
+def test_the_fix_is_converted_from_the_camera_at_its_height() -> None:
+    """At 6 km a 45° ray meets the ground 6 km out: converted from a tangent plane at height 0
+    the latitude was ~6 m short (height/R of the range); from the camera it is exact."""
+    ins = Intrinsics.from_fov(1920, 1080, 70.0, 43.0)
+    o = orientation_from_angles(0.0, 0.0, 0.0, gimbal_pitch_deg=-45.0, gimbal_frame="earth")
+    fix = ground_fix(LAT, LON, 6000.0, 960, 540, orientation=o, intrinsics=ins, max_range_m=1e4)
+    assert fix.status[0] == STATUS_OK
+    assert fix.north_m[0] == pytest.approx(6000.0, abs=1e-6)
+    n, e, _ = pymap3d.geodetic2ned(fix.est_lat[0], fix.est_lon[0], 0.0, LAT, LON, 6000.0)
+    assert np.hypot(n - 6000.0, e) < 0.01
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -131,7 +144,7 @@ def test_nadir_level_camera_matches_the_paper(
     offset = float(np.hypot(cam.north_m[0], cam.east_m[0]))
     assert np.hypot(n, e)[0] < 0.01 * offset + 1e-3
     if 40 <= abs(lat) <= 60:
-        assert np.hypot(n, e)[0] < 0.02
+        assert np.hypot(n, e)[0] < 0.025
 
 
 def test_status_for_every_bad_fix_and_the_rest_go_on() -> None:

@@ -220,8 +220,11 @@ def ground_fix(
         if method == "paper":
             la, lo = paper_latlon(lat[good], lon[good], north[good], east[good])
         else:
+            # From the camera at its height down to the target's plane: at height 0 the
+            # tangent plane's offset maps to an arc short by height/R (6 m at 6 km over 6 km).
+            camera_h = alt[good] * alt_scale
             la, lo, _ = pymap3d.ned2geodetic(
-                north[good], east[good], 0.0, lat[good], lon[good], 0.0
+                north[good], east[good], height[good], lat[good], lon[good], camera_h
             )
         est_lat[good], est_lon[good] = la, lo
     sigma = np.full(n, np.nan)

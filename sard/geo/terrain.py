@@ -126,8 +126,7 @@ def terrain_fix(
     reason[below] = "camera at or below the DEM"
     ok_dem = on_dem & (status == STATUS_OK)
     if ok_dem.any():
-        # The crossing's own geodetic position, from the camera's (`ground_fix` converts at
-        # height 0, which is 0.1 % short of the arc at 6 km up).
+        # The crossing's own geodetic position, from the camera's, as `ground_fix` does.
         la, lo, _ = pymap3d.ned2geodetic(
             out.north_m[ok_dem], out.east_m[ok_dem], drop[ok_dem],
             lat[ok_dem], lon[ok_dem], alt[ok_dem],
