@@ -37,6 +37,7 @@ from onnxruntime.quantization import (
 )
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
+from sard.detect import graph_dfl
 from sard.detect.manifest import METADATA_KEY, Manifest, find_manifest, sha256_file
 from sard.detect.preprocess import Letterboxer
 from sard.errors import InputError, ModelError
@@ -312,6 +313,7 @@ def quantize(
             },
         )
     qmodel = onnx.load(str(out))
+    dfl = graph_dfl.softmax_last_axis(qmodel)  # the float tail's DFL softmax, on its last axis
     base = manifest.model_copy(
         update={
             "sha256": None,
@@ -330,6 +332,7 @@ def quantize(
         mode=mode,
         calib=len(images),
         excluded=len(exclude),
+        dfl_last_axis=dfl is None,
         size_in=src.stat().st_size,
         size_out=out.stat().st_size,
     )

@@ -141,13 +141,31 @@ def _quote(arg: str) -> str:
     return arg if safe and arg else "'" + arg.replace("'", "'\\''") + "'"
 
 
+def _copy_export(exported: Path, dest: Path) -> None:
+    """The export, its DFL softmax moved to the last axis (`sard.detect.graph_dfl`: the same
+    outputs, faster); a graph onnx cannot read or without the pattern is copied as it is."""
+    import onnx  # here, not at import: `sard model train --help` stays light
+
+    from sard.detect import graph_dfl
+
+    try:
+        model = onnx.load(str(exported))
+    except Exception:  # DecodeError, ValueError…: the file is copied, the manifest step judges it
+        shutil.copyfile(exported, dest)
+        return
+    if graph_dfl.softmax_last_axis(model) is None:
+        onnx.save(model, str(dest))
+    else:
+        shutil.copyfile(exported, dest)
+
+
 def finish(plan: Plan) -> dict[str, Any]:
     """After the subprocess steps: copy the export, write its manifest and model card."""
     exported = Path(plan.steps[-3].outputs[0])
     if not exported.is_file():
         raise InputError(f"{exported}: the ONNX export is missing")
     plan.onnx.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(exported, plan.onnx)
+    _copy_export(exported, plan.onnx)
     digest = sha256_file(plan.onnx)
     classes = read_names(plan.data[-1])
     data = manifest_dict(
