@@ -20,6 +20,7 @@ from typing import Any
 from sard.cli.detect import add_model_args, detect_config, load_detector
 from sard.config.detect import DetectConfig
 from sard.detect.bootstrap import Bootstrap, ImageMatches, Interval, bootstrap, paired
+from sard.detect.detector import Detector
 from sard.detect.eval import EVAL_CONF, Sample, evaluate, load_dataset
 from sard.detect.matches import load_matches, save_matches
 from sard.errors import EXIT_OK, UsageError
@@ -62,7 +63,12 @@ Scored = tuple[dict[str, Any], tuple[ImageMatches, ...]]
 
 
 def _score(cfg: DetectConfig, samples: list[Sample], args: argparse.Namespace) -> Scored:
-    detector = load_detector(cfg, args)
+    return score_detector(load_detector(cfg, args), samples, args)
+
+
+def score_detector(detector: Detector, samples: list[Sample], args: argparse.Namespace) -> Scored:
+    """One eval run of ``detector`` at its operating point: the record and per-image matches
+    (`sard model tune` sweeps thresholds over the matches)."""
     point = detector.settings  # the operating point: its threshold is where P/R are read
     if not args.json:
         emit_line(f"{detector.path.name}: operating point {detector.point.describe()}")

@@ -9,7 +9,8 @@ rule `detect.model` follows).
   model's inputs and outputs;
 - ``install PATH|URL --sha256 H`` copies or downloads (resumable) into the model store and
   refuses a file whose hash differs;
-- ``quantize MODEL --mode int8|w8a16 --calib DIR --out OUT`` (static QDQ, see docs/detection.md).
+- ``quantize MODEL --mode int8|w8a16 --calib DIR --out OUT`` (static QDQ, see docs/detection.md);
+- ``tune MODEL DATASET --split val [--write]`` chooses the operating point on validation data.
 """
 
 from __future__ import annotations
@@ -79,6 +80,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_quantize)
 
+    from sard.cli.tune import register as register_tune
+
+    register_tune(msub)
+
     from sard.train.cli import register_train  # its parser only; Ultralytics runs as a child
 
     register_train(msub)
@@ -86,7 +91,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _usage(args: argparse.Namespace) -> int:
-    raise UsageError("sard model: choose an action: list, inspect, install, quantize")
+    raise UsageError("sard model: choose an action: list, inspect, install, quantize, tune")
 
 
 def _list(args: argparse.Namespace) -> int:

@@ -1,0 +1,111 @@
+"""Choosing a model's operating point on validation data: recall first, precision held.
+
+A search-and-rescue detector's costly error is the missed person; a false one costs an
+operator a glance, and the tracker's confirmation already drops most single-frame ghosts. So
+the point chosen is the one with the highest recall whose precision stays at or above a floor
+(`MIN_PRECISION`); where none reaches the floor, the highest F2 (recall weighted four times
+precision). Ties go to the cheaper candidate (fewer tile passes, smaller input).
+
+Each (input size, tiling) is run once at `EVAL_CONF`; precision and recall at every threshold
+come from the same per-image matches (`ImageMatches`), so a threshold sweep costs no inference.
+The selection is made on a validation split, never on an evaluation set (the CLI refuses a
+split named ``eval`` or ``test``), and written to the model's sidecar manifest with `write`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sard.detect.bootstrap import ImageMatches
+from sard.detect.manifest import Manifest, OperatingPoint
+
+MIN_PRECISION = 0.5
+"""Below this, more than every other alert-worthy box would be a false one."""
+
+CONFS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+"""Score thresholds swept by default."""
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """One (size, tiling, threshold) scored on the validation split."""
+
+    size: int
+    tiling: str
+    conf: float
+    precision: float
+    recall: float
+    f2: float
+    map50: float
+    ms_per_image: float
+
+
+def at_thresholds(
+    matches: Sequence[ImageMatches], confs: Sequence[float]
+) -> list[tuple[float, float, float]]:
+    """(conf, precision, recall) at IoU 0.5 for each threshold, from one run's matches."""
+    scores = np.concatenate([m.scores for m in matches]) if matches else np.zeros(0)
+    hits = (
+        np.concatenate([np.atleast_2d(m.tp)[0] for m in matches]) if matches else np.zeros(0, bool)
+    )
+    instances = sum(m.instances for m in matches)
+    out = []
+    for conf in confs:
+        above = scores >= conf
+        shown = int(above.sum())
+        tp = int((hits & above).sum())
+        out.append((conf, tp / shown if shown else 0.0, tp / instances if instances else 0.0))
+    return out
+
+
+def f_beta(precision: float, recall: float, beta: float = 2.0) -> float:
+    b2 = beta * beta
+    denom = b2 * precision + recall
+    return (1 + b2) * precision * recall / denom if denom else 0.0
+
+
+def passes(tiling: str) -> int:
+    """Detector passes per frame: a grid's tiles plus the full frame, one untiled."""
+    rows, _, cols = tiling.partition("x")
+    return int(rows) * int(cols) + 1 if rows.isdigit() and cols.isdigit() else 1
+
+
+def choose(
+    cands: Sequence[Candidate], min_precision: float = MIN_PRECISION
+) -> tuple[Candidate, str]:
+    """The point to fly and why (see the module doc)."""
+    if not cands:
+        raise ValueError("no candidates")
+
+    def cost(c: Candidate) -> tuple[int, int, float]:
+        return (passes(c.tiling), c.size, -c.conf)
+
+    held = [c for c in cands if c.precision >= min_precision]
+    if held:
+        best = max(held, key=lambda c: (round(c.recall, 6), tuple(-x for x in cost(c))))
+        return best, f"highest recall with precision ≥ {min_precision:g}"
+    best = max(cands, key=lambda c: (round(c.f2, 6), tuple(-x for x in cost(c))))
+    return best, f"no candidate reaches precision {min_precision:g}: highest F2"
+
+
+def write(path: Path, manifest: Manifest, chosen: Candidate) -> dict[str, Any]:
+    """``manifest`` with the chosen size, threshold and tiling, written to ``path`` (the
+    model's sidecar JSON); the other operating-point keys are kept."""
+    point = manifest.operating_point.model_dump(exclude_none=True)
+    point.update(conf=chosen.conf, tiling=chosen.tiling)
+    updated = manifest.model_copy(
+        update={"input_size": chosen.size, "operating_point": OperatingPoint(**point)}
+    )
+    data: dict[str, Any] = json.loads(updated.model_dump_json(exclude_none=True))
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    return data
+
+
+def as_row(c: Candidate) -> dict[str, Any]:
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in asdict(c).items()}
