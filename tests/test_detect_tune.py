@@ -102,6 +102,8 @@ def test_the_written_point_is_what_eval_then_measures(
         (["--split", "val", "--tilings", "auto"], "auto needs"),
         (["--split", "val", "--confs", "0,0.5"], "thresholds in (0, 1]"),
         (["--split", "val", "--min-precision", "2"], "expected 0 … 1"),
+        (["--split", "val", "--max-ms", "0"], "expected a positive budget"),
+        (["--split", "val", "--max-ms", "1e-9"], "the fastest candidate took"),
     ],
 )
 def test_bad_requests_are_refused_in_one_line(

@@ -2,12 +2,13 @@
 validation data and, with ``--write``, put it in the model's manifest.
 
 Each input size × tiling is run once on the split; precision and recall at every threshold of
-``--confs`` come from the same matches. The point chosen has the highest recall whose
-precision is at least ``--min-precision`` (else the highest F2), the cheaper one on a tie
-(`sard.detect.tune`). A split named ``eval`` or ``test`` is refused: a selection made on an
-evaluation set would make its later report meaningless. ``--write`` rewrites the sidecar
-``MODEL.json`` (input size, threshold, tiling; the other keys kept); the model card, if there
-is one, is text for people: say the new point there.
+``--confs`` come from the same matches; ``--max-ms`` keeps the sizes × tilings that fit the
+CPU budget (milliseconds per image, as the run measured them). The point chosen has the
+highest recall whose precision is at least ``--min-precision`` (else the highest F2), the
+cheaper one on a tie (`sard.detect.tune`). A split named ``eval`` or ``test`` is refused: a
+selection made on an evaluation set would make its later report meaningless. ``--write``
+rewrites the sidecar ``MODEL.json`` (input size, threshold, tiling; the other keys kept); the
+model card, if there is one, is text for people: say the new point there.
 """
 
 from __future__ import annotations
@@ -55,6 +56,10 @@ def register(msub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--min-precision", type=float, default=MIN_PRECISION,
         help=f"precision the chosen point must keep (default {MIN_PRECISION:g})",
     )  # fmt: skip
+    p.add_argument(
+        "--max-ms", type=float,
+        help="only sizes x tilings whose eval took at most this per image (the CPU budget)",
+    )  # fmt: skip
     p.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default 2)")
     p.add_argument("--limit", type=int, help="an evenly spread subset of N images")
     p.add_argument("--write", action="store_true", help="write the point to MODEL.json")
@@ -80,6 +85,8 @@ def _parsed(args: argparse.Namespace) -> tuple[list[int | None], list[str], list
                              "each frame's altitude)")  # fmt: skip
     if not confs or not all(0 < c <= 1 for c in confs):
         raise UsageError(f"--confs {args.confs}: thresholds in (0, 1]")
+    if args.max_ms is not None and not args.max_ms > 0:
+        raise UsageError(f"--max-ms {args.max_ms:g}: expected a positive budget")
     if not 0 <= args.min_precision <= 1:
         raise UsageError(f"--min-precision {args.min_precision:g}: expected 0 … 1")
     return sizes, tilings or ["off"], confs
@@ -106,7 +113,12 @@ def run(args: argparse.Namespace) -> int:
                     f_beta(precision, recall), float(record["map50"]), ms,
                 ))  # fmt: skip
     assert detector is not None  # sizes and tilings are never empty
-    chosen, why = choose(cands, args.min_precision)
+    affordable = [c for c in cands if args.max_ms is None or c.ms_per_image <= args.max_ms]
+    if not affordable:
+        fastest = min(c.ms_per_image for c in cands)
+        raise UsageError(f"--max-ms {args.max_ms:g}: the fastest candidate took {fastest:.0f} ms "
+                         "per image")  # fmt: skip
+    chosen, why = choose(affordable, args.min_precision)
     written = None
     if args.write:
         target = sidecar_paths(detector.path)[0]
