@@ -238,3 +238,28 @@ async def test_a_queue_whose_disk_fails_is_degraded_then_recovers(tmp_path: Path
         assert queue.degraded is None
     finally:
         await queue.close()
+
+
+def test_preflight_names_a_ca_bundle_that_does_not_load_or_is_unused(tmp_path: Path) -> None:
+    """`sard check` and `sard run` see a bad ``mqtt.ca_file`` before the first connection in
+    flight would (a real CA made by `make_pki`, and a file that is not PEM)."""
+    from tls_support import make_pki
+
+    from sard.service.preflight import preflight
+
+    pki = make_pki(tmp_path)
+    not_pem = tmp_path / "ca.txt"
+    not_pem.write_text("not a certificate\n")
+
+    def found(**mqtt: object) -> tuple[list[str], list[str]]:
+        got = preflight(parse_config({"mqtt": {"enabled": True, **mqtt}}))
+        return ([e for e in got.errors if e.startswith("mqtt.")],
+                [w for w in got.warnings if w.startswith("mqtt.")])  # fmt: skip
+
+    assert found(tls=True, ca_file=str(pki.ca)) == ([], [])
+    [missing], _ = found(tls=True, ca_file=str(tmp_path / "none.pem"))
+    assert missing.startswith("mqtt.ca_file: cannot load") and "No such file" in missing
+    [garbage], _ = found(tls=True, ca_file=str(not_pem))
+    assert garbage.startswith("mqtt.ca_file: cannot load")
+    assert found(tls=False, ca_file=str(pki.ca)) == (
+        [], [f"mqtt.ca_file: {pki.ca} is not used: mqtt.tls is false"])  # fmt: skip

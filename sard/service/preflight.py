@@ -4,7 +4,8 @@
 is the webhook's signing secret there and well-formed, does the model resolve and open in
 ONNX Runtime (not run), does a file camera source exist and open, does the link URL parse
 (and a ``udpin`` host belong to this machine; a MAVProxy spelling is a warning saying the
-MAVSDK URL it was read as), do the ``[geo] dem`` files open, do ``[tak]``'s TLS files load.
+MAVSDK URL it was read as), do the ``[geo] dem`` files open, do ``[tak]``'s TLS files and
+``[mqtt]``'s CA bundle load.
 `sard run` calls it before loading the model, so a config `sard check` passes is one the
 daemon starts with, and the reverse.
 
@@ -68,6 +69,7 @@ def preflight(config: SardConfig, *, secret: SecretStr | None = None) -> Finding
     _link(config, error, warn)
     _terrain(config, error)
     _tak(config, error)
+    _mqtt(config, error, warn)
     return found
 
 
@@ -199,3 +201,18 @@ def _tak(config: SardConfig, error: Say) -> None:
         except OSError as err:
             error(f"tak.multicast_interface: {tak.multicast_interface} is not an address of "
                   f"this machine: {err.strerror or err}")  # fmt: skip
+
+
+def _mqtt(config: SardConfig, error: Say, warn: Say) -> None:
+    """``[mqtt]`` on: a CA bundle given for TLS loads (the publisher would otherwise fail at
+    its first connection, in flight); one given without ``tls`` is said to be unused."""
+    mqtt = config.mqtt
+    if not mqtt.enabled or mqtt.ca_file is None:
+        return
+    if not mqtt.tls:
+        warn(f"mqtt.ca_file: {mqtt.ca_file} is not used: mqtt.tls is false")
+        return
+    try:
+        ssl.create_default_context(cafile=mqtt.ca_file)
+    except (OSError, ValueError, ssl.SSLError) as err:
+        error(f"mqtt.ca_file: cannot load {mqtt.ca_file}: {getattr(err, 'strerror', None) or err}")
