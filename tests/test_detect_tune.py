@@ -88,6 +88,8 @@ def test_the_written_point_is_what_eval_then_measures(
     manifest = parse_manifest(json.loads(model.with_suffix(".json").read_text()), "sidecar")
     assert (manifest.operating_point.conf, manifest.operating_point.tiling) == (0.15, "off")
     assert manifest.input_size == 64 and manifest.head == "yolov5"
+    written = json.loads(model.with_suffix(".json").read_text())
+    assert set(written) == set(tiny_manifest()) | {"operating_point"}  # its own keys kept
     assert main(["eval", str(ds), "--split", "eval", "--model", str(model), "--no-progress",
                  "--json"]) == 0  # fmt: skip
     record = json.loads(capsys.readouterr().out)

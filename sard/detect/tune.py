@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from sard.detect.bootstrap import ImageMatches
-from sard.detect.manifest import Manifest, OperatingPoint
+from sard.detect.manifest import Manifest
 
 MIN_PRECISION = 0.5
 """Below this, more than every other alert-worthy box would be a false one."""
@@ -95,14 +95,17 @@ def choose(
 
 
 def write(path: Path, manifest: Manifest, chosen: Candidate) -> dict[str, Any]:
-    """``manifest`` with the chosen size, threshold and tiling, written to ``path`` (the
-    model's sidecar JSON); the other operating-point keys are kept."""
-    point = manifest.operating_point.model_dump(exclude_none=True)
+    """The model's sidecar JSON at ``path`` with the chosen size, threshold and tiling: an
+    existing file keeps its own keys and layout (only ``input_size`` and those two points
+    change); otherwise ``manifest`` is written out. Validated before it is written."""
+    if path.is_file():
+        data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    else:
+        data = json.loads(manifest.model_dump_json(exclude_none=True))
+    point = dict(data.get("operating_point") or {})
     point.update(conf=chosen.conf, tiling=chosen.tiling)
-    updated = manifest.model_copy(
-        update={"input_size": chosen.size, "operating_point": OperatingPoint(**point)}
-    )
-    data: dict[str, Any] = json.loads(updated.model_dump_json(exclude_none=True))
+    data.update(input_size=chosen.size, operating_point=point)
+    Manifest.model_validate(data)  # a sidecar sard would then refuse is never written
     path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     return data
 
