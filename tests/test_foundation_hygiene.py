@@ -62,7 +62,10 @@ def test_guards_catch_each_leak(pytester: pytest.Pytester) -> None:
     result.stdout.fnmatch_lines_random(
         [
             "test left asyncio tasks pending: ?'leaky'?",
-            "unhandled exception in the event loop: ?'boom'?",
+            # the message, the exception's repr (a bare TimeoutError() still says what it
+            # was) and the task it came from
+            'unhandled exception in the event loop: ?"Task exception was never retrieved; '
+            "RuntimeError('boom'); future=<Task finished*",
             "test left threads running: ?'sleepy'?",
             "test left sockets open: *",
             "*BlockingError: Blocking call to os.mkdir*",
