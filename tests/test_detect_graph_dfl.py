@@ -86,14 +86,15 @@ def test_a_graph_it_must_not_touch_is_left_as_it_was(model: onnx.ModelProto, why
 @pytest.mark.parametrize(
     "path", ["models/rgb/yolo11n-wise-rgb.onnx", "models/thermal/yolo11n-hituav-thermal.onnx"]
 )
-def test_the_projects_models_give_the_same_outputs(path: str) -> None:
+def test_the_projects_models_carry_the_last_axis_dfl(path: str) -> None:
+    """Rewritten in session 11 (outputs bit-identical on 32 real frames: the model cards);
+    quantizing them keeps the DFL float, since its MatMul is in the tail."""
     model = onnx.load(str(ROOT / path))
-    x = np.random.default_rng(1).random((1, 3, 320, 320), dtype=np.float32)
-    before = _run(model, {"images": x})[0]
-    assert softmax_last_axis(model) is None
-    after = _run(model, {"images": x})[0]
-    assert after.shape == before.shape
-    np.testing.assert_allclose(after, before, rtol=1e-5, atol=1e-4)
-    # quantizing the rewritten file keeps the DFL float: its MatMul is in the tail
+    softmax = [n for n in model.graph.node if n.op_type == "Softmax" and "dfl" in n.name]
+    assert [a.i for n in softmax for a in n.attribute if a.name == "axis"] == [-1]
+    assert softmax_last_axis(model) is not None  # nothing left to rewrite
     matmul = next(n.name for n in model.graph.node if n.name.endswith("__matmul"))
     assert matmul in tail_nodes(model)
+    x = np.random.default_rng(1).random((1, 3, 320, 320), dtype=np.float32)
+    boxes = _run(model, {"images": x})[0][0, :4]
+    assert np.isfinite(boxes).all() and (boxes >= 0).all()  # centres and sizes in pixels

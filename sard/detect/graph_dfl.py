@@ -7,8 +7,9 @@ largest node after the convolutions (6.8 ms fp32, 9.4 ms int8; docs/detection.md
 The same numbers come out of ``Transpose [0, 1, 3, 2] → Softmax(axis=-1) → MatMul (16 × 1)``:
 bit-identical outputs, 1.06× (fp32) and 1.09× (int8) the whole model's speed.
 
-Applied where a model file is written (`sard.train.artefacts`, `sard model quantize`), never
-at load: reading the graph at load would cost the `onnx` import that start-up no longer pays.
+Applied where a model file is written (`sard.train.artefacts`, `sard model quantize`; the two
+committed models once, in session 11), never at load: reading the graph at load would cost the
+`onnx` import that start-up no longer pays.
 A graph without the exact pattern is left as it was, with the reason.
 """
 
