@@ -24,6 +24,7 @@ import pytest
 import structlog
 from blockbuster import BlockBuster, blockbuster_ctx
 from data_support import SHARED
+from hypothesis import settings
 from model_support import bundled_model
 
 TRACEBACK_RENDERING = (
@@ -32,6 +33,15 @@ TRACEBACK_RENDERING = (
 )
 """A crash logged with its traceback reads the source lines from disk: once per crash, the
 price of a readable journal, not a loop that blocks (blockbuster lets these through)."""
+
+settings.register_profile("ci", derandomize=True)
+settings.register_profile("thorough", max_examples=2000, deadline=None)
+if os.environ.get("CI"):
+    # CI runs the same examples every time: a property that fails there fails the same way on
+    # a rerun and a developer's machine, never by the luck of a seed (session 11: a fresh
+    # clone's random examples found a float edge no run before had). Locally the examples stay
+    # random, and `pytest --hypothesis-profile=thorough` hunts with 2000 of them.
+    settings.load_profile("ci")
 
 THREAD_GRACE_S = 2.0
 ALLOWED_THREAD_PREFIXES: tuple[str, ...] = ()

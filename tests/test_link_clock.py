@@ -15,6 +15,10 @@ from sard.telemetry.clock import CONFIRM, BootClock
 from sard.telemetry.motion import earth_from_vehicle_frame, turn_rate_dps
 from sard.telemetry.raw import PoseFeed, Raw, Stamper, gimbal_device, gimbal_frame, parse
 
+MS = 1e-3 + 1e-9
+"""time_boot_ms is whole milliseconds (a floor), plus the float error of seconds near 1000 s:
+the fresh-clone run's hypothesis found a sample mapped 1.00000000009 ms early."""
+
 delays = st.lists(st.floats(0.0, 0.5), min_size=2, max_size=200)
 
 
@@ -37,7 +41,7 @@ def test_a_mapped_time_is_never_after_its_arrival_nor_before_its_sample(
 ) -> None:
     for true, arrival, mapped in _run(BootClock(), ds, offset=offset):
         assert mapped <= arrival + 1e-9
-        assert mapped >= true - 1e-3  # a delay is never negative: never earlier than the truth
+        assert mapped >= true - MS  # a delay is never negative: never earlier than the truth
         # (but for time_boot_ms's whole milliseconds)
 
 
@@ -85,7 +89,7 @@ def test_a_real_step_down_is_taken_once_confirmed(slow: float, offset: float) ->
         t = 1000.0 + i * 0.05
         delay = slow if i < 20 or i % 2 else 0.0
         mapped = clock.observe(math.floor((t - offset) * 1000), t + delay)
-        assert mapped >= t - 1e-3
+        assert mapped >= t - MS
         errors.append(mapped - t)
     confirmed = 20 + 2 * (CONFIRM - 1)  # the CONFIRM-th quick sample
     assert all(math.isclose(e, 0.0, abs_tol=2e-3) for e in errors[confirmed:])
