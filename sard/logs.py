@@ -18,6 +18,7 @@ times in 46 s, like journald's own ``RateLimitBurst``).
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -38,24 +39,48 @@ BURST_WINDOW_S = 10.0
 
 
 class SafeStream:
-    """A text stream whose failed writes are dropped and counted, never raised."""
+    """A text stream whose failed writes are dropped and counted, never raised.
+
+    A broken pipe (the journal or a reader gone for good) also points the stream's descriptor
+    at ``/dev/null``: the lines still buffered in ``inner`` would otherwise fail again at the
+    interpreter's final flush, which makes Python exit 120 instead of the service's own code."""
 
     def __init__(self, inner: TextIO) -> None:
         self.inner = inner
         self.dropped = 0
+        self.gone = False
 
     def write(self, text: str) -> int:
+        if self.gone:
+            self.dropped += 1
+            return 0
         try:
             return self.inner.write(text)
-        except (OSError, ValueError):  # a closed pipe or file: the line is lost, not the service
-            self.dropped += 1
+        except (
+            OSError,
+            ValueError,
+        ) as err:  # a closed pipe or file: the line is lost, not the service
+            self._lost(err)
             return 0
 
     def flush(self) -> None:
         try:
             self.inner.flush()
-        except (OSError, ValueError):
-            self.dropped += 1
+        except (OSError, ValueError) as err:
+            self._lost(err)
+
+    def _lost(self, err: Exception) -> None:
+        self.dropped += 1
+        if isinstance(err, BrokenPipeError) and not self.gone:
+            self.gone = True
+            try:
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                try:
+                    os.dup2(devnull, self.inner.fileno())
+                finally:
+                    os.close(devnull)
+            except (OSError, ValueError):  # no descriptor (a StringIO): nothing left to flush
+                pass
 
     def isatty(self) -> bool:
         try:

@@ -179,3 +179,21 @@ def test_sard_run_into_a_pipe_logs_json_lines_with_the_stop_reason(tmp_path: Pat
     stop = [e for e in events if e["event"] in ("stop_requested", "service_stopping")]
     assert [(e["event"], e["reason"]) for e in stop] == [
         ("stop_requested", "SIGTERM"), ("service_stopping", "SIGTERM")]  # fmt: skip
+
+
+def test_a_broken_pipe_leaves_nothing_for_the_final_flush() -> None:
+    """The journal's end of stdout gone: the lines still buffered failed again at Python's
+    final flush, which exits 120 instead of the service's own code (the fresh-clone run of
+    `test_a_closed_log_pipe_never_stops_the_service`). After the first broken pipe the
+    descriptor points at /dev/null, so that flush succeeds."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader went away
+    inner = io.TextIOWrapper(io.BufferedWriter(io.FileIO(write_end, "w"), buffer_size=1 << 16))
+    stream = SafeStream(inner)
+    stream.write("a line\n")
+    stream.flush()  # EPIPE: dropped and counted
+    assert stream.dropped == 1 and stream.gone
+    assert stream.write("later\n") == 0 and stream.dropped == 2
+    inner.write("what the interpreter flushes at exit\n")
+    inner.flush()  # raised BrokenPipeError before the fix
+    inner.close()

@@ -212,6 +212,7 @@ class Service:
                 "state lock": keep_lock(lock),
                 "stop": self._until_stopped(),
             }
+            failed: ExceptionGroup[TaskFailed] | None = None
             try:
                 async with asyncio.TaskGroup() as tg:
                     for name, coro in tasks.items():
@@ -219,9 +220,11 @@ class Service:
             except* StopRequested:
                 log.info("service_stopping", reason=self._stop_reason)
             except* TaskFailed as group:
-                raise first_failure(group) from group
+                failed = group  # raised below: Python < 3.11.4 wraps a raise in here in a group
             finally:
                 self.notifier.stopping()
+            if failed is not None:
+                raise first_failure(failed) from failed
 
     async def _watch_camera(self, camera: FrameReader) -> None:
         """Camera state into metrics, and one log line per online/offline change."""
