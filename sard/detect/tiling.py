@@ -182,9 +182,13 @@ def plan(
             overlap=overlap,
             full_frame=full_frame,
         )
-    match = _GRID.match(spec)
-    if match is None:
+    grid = grid_of(spec)
+    if grid is None:
         raise ValueError(f"tiling {spec!r}: expected off, auto or RxC such as 2x3")
-    return grid_plan(
-        width, height, int(match[1]), int(match[2]), overlap=overlap, full_frame=full_frame
-    )
+    return grid_plan(width, height, *grid, overlap=overlap, full_frame=full_frame)
+
+
+def grid_of(spec: str) -> tuple[int, int] | None:
+    """(rows, cols) of an ``RxC`` tiling; None for ``off``, ``auto`` or anything else."""
+    match = _GRID.match(spec)
+    return None if match is None else (int(match[1]), int(match[2]))

@@ -24,6 +24,7 @@ import numpy as np
 
 from sard.detect.bootstrap import ImageMatches
 from sard.detect.manifest import Manifest
+from sard.detect.tiling import grid_of
 
 MIN_PRECISION = 0.5
 """Below this, more than every other alert-worthy box would be a false one."""
@@ -72,8 +73,8 @@ def f_beta(precision: float, recall: float, beta: float = 2.0) -> float:
 
 def passes(tiling: str) -> int:
     """Detector passes per frame: a grid's tiles plus the full frame, one untiled."""
-    rows, _, cols = tiling.partition("x")
-    return int(rows) * int(cols) + 1 if rows.isdigit() and cols.isdigit() else 1
+    grid = grid_of(tiling)
+    return 1 if grid is None else grid[0] * grid[1] + 1
 
 
 def choose(
