@@ -14,24 +14,15 @@ model card, if there is one, is text for people: say the new point there.
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
 from sard.cli.detect import detect_config, load_detector
 from sard.cli.eval import score_detector
-from sard.config.detect import TILING_PATTERN
+from sard.detect.bootstrap import at_thresholds, f_beta
 from sard.detect.eval import load_dataset
 from sard.detect.manifest import sidecar_paths
-from sard.detect.tune import (
-    CONFS,
-    MIN_PRECISION,
-    Candidate,
-    as_row,
-    at_thresholds,
-    choose,
-    f_beta,
-    write,
-)
+from sard.detect.tiling import grid_of
+from sard.detect.tune import CONFS, MIN_PRECISION, Candidate, as_row, choose, write
 from sard.errors import EXIT_OK, UsageError
 from sard.output import emit_json, emit_line, emit_table
 
@@ -80,7 +71,7 @@ def _parsed(args: argparse.Namespace) -> tuple[list[int | None], list[str], list
         raise UsageError(f"--sizes/--confs: {err}") from err
     tilings = [t for t in args.tilings.split(",") if t]
     for t in tilings:
-        if not re.match(TILING_PATTERN, t) or t == "auto":
+        if t != "off" and grid_of(t) is None:
             raise UsageError(f"--tilings {t}: expected off or RxC such as 2x3 (auto needs "
                              "each frame's altitude)")  # fmt: skip
     if not confs or not all(0 < c <= 1 for c in confs):
@@ -110,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
             for conf, precision, recall in at_thresholds(matches, confs):
                 cands.append(Candidate(
                     int(record["size"]), tiling, conf, precision, recall,
-                    f_beta(precision, recall), float(record["map50"]), ms,
+                    f_beta(precision, recall, 2.0), float(record["map50"]), ms,
                 ))  # fmt: skip
     assert detector is not None  # sizes and tilings are never empty
     affordable = [c for c in cands if args.max_ms is None or c.ms_per_image <= args.max_ms]

@@ -92,6 +92,36 @@ def average_precision(scores: NDArray[np.float64], tp: NDArray[np.bool_], instan
     return float(envelope[at[reached]].sum() / RECALL_POINTS.size)
 
 
+def precision_recall(
+    scores: NDArray[np.float64], hits: NDArray[np.bool_], instances: int, conf: float
+) -> tuple[float, float]:
+    """Precision and recall of the detections scoring at least ``conf`` (``hits``: their
+    verdicts at IoU 0.5; ``instances``: the persons there are)."""
+    above = scores >= conf
+    tp = int(np.count_nonzero(hits & above))
+    shown = int(np.count_nonzero(above))
+    return (tp / shown if shown else 0.0, tp / instances if instances else 0.0)
+
+
+def f_beta(precision: float, recall: float, beta: float = 1.0) -> float:
+    """The F score; ``beta`` 2 weighs recall four times precision (`sard.detect.tune`)."""
+    b2 = beta * beta
+    denom = b2 * precision + recall
+    return (1 + b2) * precision * recall / denom if denom else 0.0
+
+
+def at_thresholds(
+    images: Sequence[ImageMatches], confs: Sequence[float]
+) -> list[tuple[float, float, float]]:
+    """(conf, precision, recall) for each threshold, from one run's matches: a threshold sweep
+    that costs no inference."""
+    if not images:
+        return [(conf, 0.0, 0.0) for conf in confs]
+    pool = _Pool(images)
+    scores, tp, instances = pool.take(np.arange(pool.size))
+    return [(conf, *precision_recall(scores, tp[0], instances, conf)) for conf in confs]
+
+
 class _Pool:
     """The images' matches as flat arrays, so a resample is one fancy index."""
 
@@ -115,11 +145,7 @@ class _Pool:
     def stats(self, draw: NDArray[np.int64], conf: float) -> tuple[float, float, float, float]:
         """mAP@0.5, mAP@0.5:0.95 (NaN without every threshold's verdicts), precision, recall."""
         scores, tp, instances = self.take(draw)
-        above = scores >= conf
-        hits = int(np.count_nonzero(tp[0] & above))
-        shown = int(np.count_nonzero(above))
-        precision = hits / shown if shown else 0.0
-        recall = hits / instances if instances else 0.0
+        precision, recall = precision_recall(scores, tp[0], instances, conf)
         aps = [average_precision(scores, row, instances) for row in tp]
         strict = float(np.mean(aps)) if len(aps) == IOU_THRESHOLDS.size else float("nan")
         return aps[0], strict, precision, recall

@@ -21,7 +21,7 @@ import numpy as np
 from faster_coco_eval import COCO, COCOeval_faster
 from tqdm import tqdm
 
-from sard.detect.bootstrap import IOU_THRESHOLDS, ImageMatches
+from sard.detect.bootstrap import IOU_THRESHOLDS, ImageMatches, f_beta
 from sard.detect.quantize import IMAGE_EXT
 from sard.errors import InputError
 
@@ -203,7 +203,7 @@ def evaluate(
     tp = sum(1 for i in above if i in verdicts[0])
     precision = tp / len(above) if above else 0.0
     recall = tp / len(gts) if gts else 0.0
-    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    f1 = f_beta(precision, recall)
     matches = tuple(
         ImageMatches(
             np.array([d["score"] for d in dts[lo:hi]], dtype=np.float64),

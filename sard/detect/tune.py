@@ -7,7 +7,8 @@ the point chosen is the one with the highest recall whose precision stays at or 
 precision). Ties go to the cheaper candidate (fewer tile passes, smaller input).
 
 Each (input size, tiling) is run once at `EVAL_CONF`; precision and recall at every threshold
-come from the same per-image matches (`ImageMatches`), so a threshold sweep costs no inference.
+come from the same per-image matches (`sard.detect.bootstrap.at_thresholds`), so a threshold
+sweep costs no inference.
 The selection is made on a validation split, never on an evaluation set (the CLI refuses a
 split named ``eval`` or ``test``), and written to the model's sidecar manifest with `write`.
 """
@@ -20,9 +21,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from sard.detect.bootstrap import ImageMatches
 from sard.detect.manifest import Manifest
 from sard.detect.tiling import grid_of
 
@@ -45,30 +43,6 @@ class Candidate:
     f2: float
     map50: float
     ms_per_image: float
-
-
-def at_thresholds(
-    matches: Sequence[ImageMatches], confs: Sequence[float]
-) -> list[tuple[float, float, float]]:
-    """(conf, precision, recall) at IoU 0.5 for each threshold, from one run's matches."""
-    scores = np.concatenate([m.scores for m in matches]) if matches else np.zeros(0)
-    hits = (
-        np.concatenate([np.atleast_2d(m.tp)[0] for m in matches]) if matches else np.zeros(0, bool)
-    )
-    instances = sum(m.instances for m in matches)
-    out = []
-    for conf in confs:
-        above = scores >= conf
-        shown = int(above.sum())
-        tp = int((hits & above).sum())
-        out.append((conf, tp / shown if shown else 0.0, tp / instances if instances else 0.0))
-    return out
-
-
-def f_beta(precision: float, recall: float, beta: float = 2.0) -> float:
-    b2 = beta * beta
-    denom = b2 * precision + recall
-    return (1 + b2) * precision * recall / denom if denom else 0.0
 
 
 def passes(tiling: str) -> int:
