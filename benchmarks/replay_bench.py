@@ -74,6 +74,13 @@ def main() -> int:
     ap.add_argument("--size", default="1920x1080")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--threads", type=int, default=None, help="onnxruntime threads ([detect])")
+    ap.add_argument("--imgsz", type=int, default=None, help="model input size ([detect])")
+    ap.add_argument(
+        "--reference",
+        metavar="PYTHON",
+        default=None,
+        help="also time the paper's loop (ultralytics_reference.py) with this Python",
+    )
     args = ap.parse_args()
     configure_logging("warning", stream=sys.stderr)
     w, h = (int(x) for x in args.size.split("x"))
@@ -91,7 +98,11 @@ def main() -> int:
     clip = write_video(r, tmp / "clip.avi", 5.0, 5.0 + args.frames / fps, fps=fps)
     srt = write_dji_srt(clip.poses, tmp / "clip.SRT", fps)
     flight = read_flight_log(srt)
-    cfg = parse_config({"detect": {"threads": args.threads}} if args.threads else {})
+    detect: dict[str, Any] = {"threads": args.threads, "input_size": args.imgsz}
+    if args.reference:  # the reference runs one full-frame pass at a fixed threshold
+        detect |= {"tiling": "off", "conf": 0.25}
+    detect = {k: v for k, v in detect.items() if v is not None}
+    cfg = parse_config({"detect": detect})
     det = Detector.from_config(cfg.detect.model_copy(update={"model": args.model}))
     frames = list(_read(clip.video))
     n = len(frames)
@@ -148,9 +159,22 @@ def main() -> int:
     command = [sys.executable, "-m", "sard", "replay", "--video", str(clip.video), "--srt",
                str(srt), "--model", args.model, "--out", str(tmp / "cli"), "--no-progress",
                "--no-annotate", "--json"]  # fmt: skip
-    if args.threads:
-        (tmp / "bench.toml").write_text(f"[detect]\nthreads = {args.threads}\n", "utf-8")
+    if detect:
+        toml = "".join(f"{k} = {v!r}\n" if isinstance(v, str) else f"{k} = {v}\n"
+                       for k, v in detect.items())  # fmt: skip
+        (tmp / "bench.toml").write_text("[detect]\n" + toml.replace("'", '"'), "utf-8")
         command += ["--config", str(tmp / "bench.toml")]
+    reference = [args.reference or "", str(ROOT / "benchmarks/ultralytics_reference.py"),
+                 "--model", str(Path(args.model).resolve()), "--video", str(clip.video),
+                 "--srt", str(srt),
+                 "--out", str(tmp / "reference.csv"), "--conf", "0.25",
+                 "--imgsz", str(cfg.detect.input_size or det.input_size),
+                 "--hfov", str(hfov)]  # fmt: skip
+
+    def paper_loop() -> int:
+        env = os.environ | {"YOLO_OFFLINE": "1", "YOLO_CONFIG_DIR": str(tmp / "yolo")}
+        subprocess.run(reference, check=True, capture_output=True, cwd=tmp, env=env, timeout=900)
+        return n
 
     def end_to_end() -> int:
         subprocess.run(command, check=True, capture_output=True, cwd=ROOT, timeout=600)
@@ -160,6 +184,8 @@ def main() -> int:
              "replay": full_replay, "sard replay, exec→exit": end_to_end,
              "sequential": sequential,
              "decode alone": decode_alone, "core alone": core_alone}  # fmt: skip
+    if args.reference:
+        modes["paper loop, exec→exit"] = paper_loop
     wall: dict[str, list[float]] = {k: [] for k in modes}
     cpu: dict[str, list[float]] = {k: [] for k in modes}
     for _ in range(args.rounds):
@@ -185,6 +211,10 @@ def main() -> int:
     e2e = med["sard replay, exec→exit"]
     print(f"  wall: end to end / replay loop = {e2e / rp:.3f} ({n} frames: the fixed start-up "
           "cost spread over the clip)")  # fmt: skip
+    if args.reference:
+        ref = med["paper loop, exec→exit"]
+        print(f"  wall: sard replay / paper loop, both exec→exit = {e2e / ref:.3f}; "
+              f"replay loop / paper loop = {rp / ref:.3f}")  # fmt: skip
     dc, rc = mcpu["detector alone"], mcpu["replay"]
     print(f"  CPU:  replay / detector alone = {rc / dc:.3f} (decode + geolocate + track + CSV)")
     return 0
