@@ -62,6 +62,7 @@ def test_recall_first_at_the_precision_floor(
     got = {c["conf"]: (c["precision"], c["recall"]) for c in out["candidates"]}
     assert got == {0.1: (0.5, 1.0), 0.15: (0.6667, 1.0), 0.25: (0.5, 0.5), 0.4: (1.0, 0.5)}
     assert out["chosen"]["conf"] == 0.15 and "highest recall" in out["criterion"]
+    assert out["warnings"] == []  # 0.1 was swept below it
     # a higher floor gives up the second person
     assert _tune(capsys, *base, "--min-precision", "0.7")["chosen"]["conf"] == 0.4
     # no candidate holds the floor: the best F2 (0.15: 0.909 against 0.833)
@@ -95,6 +96,17 @@ def test_the_written_point_is_what_eval_then_measures(
     record = json.loads(capsys.readouterr().out)
     assert record["conf"] == 0.15 and record["operating_point"]["conf"]["source"] == "manifest"
     assert (record["precision"], record["recall"]) == (pytest.approx(2 / 3), 1.0)
+
+
+def test_a_point_at_the_lowest_threshold_swept_is_flagged(
+    setup: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    model, ds = setup
+    assert main(["model", "tune", str(model), str(ds), "--split", "val", "--confs",
+                 "0.15,0.25,0.4", "--min-precision", "0.6"]) == 0  # fmt: skip
+    out, err = capsys.readouterr()
+    assert "chosen: size 64, tiling off, conf 0.15" in out
+    assert err.count("\n") == 1 and "warning: the chosen threshold 0.15 is the lowest swept" in err
 
 
 @pytest.mark.parametrize(

@@ -5,7 +5,8 @@ Each input size × tiling is run once on the split; precision and recall at ever
 ``--confs`` come from the same matches; ``--max-ms`` keeps the sizes × tilings that fit the
 CPU budget (milliseconds per image, as the run measured them). The point chosen has the
 highest recall whose precision is at least ``--min-precision`` (else the highest F2), the
-cheaper one on a tie (`sard.detect.tune`). A split named ``eval`` or ``test`` is refused: a
+cheaper one on a tie (`sard.detect.tune`); a point at the lowest threshold swept is a
+warning (``warnings`` in ``--json``): the sweep may have stopped short of it. A split named ``eval`` or ``test`` is refused: a
 selection made on an evaluation set would make its later report meaningless. ``--write``
 rewrites the sidecar ``MODEL.json`` (input size, threshold, tiling; the other keys kept); the
 model card, if there is one, is text for people: say the new point there.
@@ -22,9 +23,9 @@ from sard.detect.bootstrap import at_thresholds, f_beta
 from sard.detect.eval import load_dataset
 from sard.detect.manifest import sidecar_paths
 from sard.detect.tiling import grid_of
-from sard.detect.tune import CONFS, MIN_PRECISION, Candidate, as_row, choose, write
+from sard.detect.tune import CONFS, MIN_PRECISION, Candidate, as_row, at_edge, choose, write
 from sard.errors import EXIT_OK, UsageError
-from sard.output import emit_json, emit_line, emit_table
+from sard.output import emit_error, emit_json, emit_line, emit_table
 
 EVALUATION_SPLITS = ("eval", "test")
 
@@ -110,6 +111,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--max-ms {args.max_ms:g}: the fastest candidate took {fastest:.0f} ms "
                          "per image")  # fmt: skip
     chosen, why = choose(affordable, args.min_precision)
+    edge = at_edge(chosen, confs)
+    if edge:
+        emit_error(f"warning: {edge}")
     written = None
     if args.write:
         target = sidecar_paths(detector.path)[0]
@@ -118,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json({"model": detector.path.name, "dataset": args.dataset, "split": args.split,
                    "criterion": why, "chosen": as_row(chosen),
-                   "candidates": [as_row(c) for c in cands], "written": written})  # fmt: skip
+                   "candidates": [as_row(c) for c in cands], "written": written,
+                   "warnings": [edge] if edge else []})  # fmt: skip
         return EXIT_OK
     emit_table([{**as_row(c), "chosen": "*" if c == chosen else ""} for c in cands])
     emit_line(

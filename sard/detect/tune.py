@@ -69,6 +69,15 @@ def choose(
     return best, f"no candidate reaches precision {min_precision:g}: highest F2"
 
 
+def at_edge(chosen: Candidate, confs: Sequence[float]) -> str | None:
+    """Why the sweep may have stopped short: the threshold chosen is the lowest one swept
+    (recall might still rise below it with precision held), else None."""
+    if len(confs) > 1 and chosen.conf == min(confs):
+        return (f"the chosen threshold {chosen.conf:g} is the lowest swept: recall may rise "
+                "further below it; sweep lower with --confs before trusting the point")  # fmt: skip
+    return None
+
+
 def write(path: Path, manifest: Manifest, chosen: Candidate) -> dict[str, Any]:
     """The model's sidecar JSON at ``path`` with the chosen size, threshold and tiling: an
     existing file keeps its own keys and layout (only ``input_size`` and those two points
