@@ -6,8 +6,9 @@ Each input size × tiling is run once on the split; precision and recall at ever
 CPU budget (milliseconds per image, as the run measured them). The point chosen has the
 highest recall whose precision is at least ``--min-precision`` (else the highest F2), the
 cheaper one on a tie (`sard.detect.tune`); a point at the lowest threshold swept is a
-warning (``warnings`` in ``--json``): the sweep may have stopped short of it. A split named ``eval`` or ``test`` is refused: a
-selection made on an evaluation set would make its later report meaningless. ``--write``
+warning (``warnings`` in ``--json``): the sweep may have stopped short of it. A split named
+``eval`` or ``test`` is refused: a selection made on an evaluation set would make its later
+report meaningless. ``--write``
 rewrites the sidecar ``MODEL.json`` (input size, threshold, tiling; the other keys kept); the
 model card, if there is one, is text for people: say the new point there.
 """
