@@ -24,6 +24,7 @@ against both detector rows.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import statistics
@@ -159,15 +160,14 @@ def main() -> int:
     command = [sys.executable, "-m", "sard", "replay", "--video", str(clip.video), "--srt",
                str(srt), "--model", args.model, "--out", str(tmp / "cli"), "--no-progress",
                "--no-annotate", "--json"]  # fmt: skip
-    if detect:
-        toml = "".join(f"{k} = {v!r}\n" if isinstance(v, str) else f"{k} = {v}\n"
-                       for k, v in detect.items())  # fmt: skip
-        (tmp / "bench.toml").write_text("[detect]\n" + toml.replace("'", '"'), "utf-8")
+    if detect:  # JSON numbers and plain strings are TOML values too
+        toml = "".join(f"{k} = {json.dumps(v)}\n" for k, v in detect.items())
+        (tmp / "bench.toml").write_text("[detect]\n" + toml, "utf-8")
         command += ["--config", str(tmp / "bench.toml")]
     reference = [args.reference or "", str(ROOT / "benchmarks/ultralytics_reference.py"),
                  "--model", str(Path(args.model).resolve()), "--video", str(clip.video),
                  "--srt", str(srt),
-                 "--out", str(tmp / "reference.csv"), "--conf", "0.25",
+                 "--out", str(tmp / "reference.csv"), "--conf", str(cfg.detect.conf),
                  "--imgsz", str(cfg.detect.input_size or det.input_size),
                  "--hfov", str(hfov)]  # fmt: skip
 

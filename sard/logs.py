@@ -56,11 +56,8 @@ class SafeStream:
             return 0
         try:
             return self.inner.write(text)
-        except (
-            OSError,
-            ValueError,
-        ) as err:  # a closed pipe or file: the line is lost, not the service
-            self._lost(err)
+        except (OSError, ValueError) as err:
+            self._lost(err)  # a closed pipe or file: the line is lost, not the service
             return 0
 
     def flush(self) -> None:
