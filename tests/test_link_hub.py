@@ -7,9 +7,13 @@ import functools
 import math
 import time
 
+import mavsdk.mavsdk as sync_mavsdk
 import pytest
 from link_support import connected_hub, fake_fixture, hub_fixture, pose_refused
 
+from sard.config.link import MavlinkConfig
+from sard.mavlink import MavlinkOut
+from sard.mavlink.presence import Presence
 from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.buffer import euler_deg
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
@@ -142,3 +146,38 @@ async def test_gimbal_yaw_in_vehicle_frame_comes_out_in_earth_frame() -> None:
     assert pose.gimbal_yaw_deg is not None and pose.gimbal_pitch_deg is not None
     assert _angle_diff(pose.gimbal_yaw_deg, truth.gimbal_yaw_deg) < 3.0
     assert abs(pose.gimbal_pitch_deg - truth.gimbal_pitch_deg) < 1.0
+
+
+async def test_no_plugin_sard_made_is_alive_when_mavsdk_is_destroyed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Found by a native abort in a full run of the suite (the fuzz test's core): MAVSDK 4
+    aborts the process when a plugin still exists as it is destroyed, and a plugin left to the
+    garbage collector can be mid-destruction on another thread just then. So every plugin sard
+    makes (`MavlinkOut`'s, `Presence`'s) must already be destroyed when the hub destroys MAVSDK;
+    before the fix `MavlinkOut`'s three were still alive, left to the wrapper and the collector.
+    """
+    alive: list[str] = []
+    destroys: list[int] = []
+    original = sync_mavsdk.Mavsdk.destroy
+
+    def destroy(self: sync_mavsdk.Mavsdk) -> None:
+        if self._handle:
+            destroys.append(1)
+            for child in list(self._children):  # its systems, then their plugins (weakly held)
+                plugins = list(getattr(child, "_plugins", ()))
+                alive.extend(type(p).__name__ for p in plugins if getattr(p, "_handle", None))
+        original(self)
+
+    monkeypatch.setattr(sync_mavsdk.Mavsdk, "destroy", destroy)
+    with FakeAutopilot(f"udpout://127.0.0.1:{free_udp_port()}", scenario=ORBIT) as fake:
+        async with connected_hub(fake) as hub:
+            out = MavlinkOut(hub, MavlinkConfig())
+            assert await out.send_text("plugins then MAVSDK")
+            zero = functools.partial(int, 0)
+            presence = Presence(hub, MavlinkConfig(), status=zero, persons=zero, frames=zero)
+            named = {"time_boot_ms": 0, "name": "SARD_TEST", "value": 1}
+            await presence._send("NAMED_VALUE_INT", named)
+            assert presence.sent == 1
+    assert destroys == [1]
+    assert alive == [], alive  # out and presence are still referenced here: nothing collected

@@ -125,16 +125,17 @@ class MavlinkOut:
         self._roi_set = asyncio.Event()
 
     def _get_plugins(self) -> _Plugins:
-        # Plugins live as long as the hub's System: MAVSDK destroys them with it, after the
-        # hub has waited for their in-flight calls. Destroying them here could free one that
-        # an executor thread is still inside.
+        # The hub owns them (`TelemetryHub.plugin`) and destroys them after their in-flight
+        # calls and before MAVSDK; destroying them here could free one that an executor thread
+        # is still inside, and leaving them to the garbage collector can abort the process.
         system = self.hub.system
         if self._plugins is None or self._plugins.system is not system:
+            hub = self.hub
             self._plugins = _Plugins(
                 system,
-                ServerUtilityAsync(system),
-                MissionRawAsync(system),
-                MavlinkDirectAsync(system),
+                hub.plugin(ServerUtilityAsync),
+                hub.plugin(MissionRawAsync),
+                hub.plugin(MavlinkDirectAsync),
             )
         return self._plugins
 

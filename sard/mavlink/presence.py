@@ -121,10 +121,10 @@ class Presence:
         self.sent += 1
 
     def _plugin(self) -> MavlinkDirectAsync:
-        # lives as long as the hub's System (as `MavlinkOut`'s plugins do)
+        # owned by the hub, as `MavlinkOut`'s plugins are (`TelemetryHub.plugin`)
         system = self.hub.system
         if self._direct is None or self._direct[0] is not system:
-            self._direct = (system, MavlinkDirectAsync(system))
+            self._direct = (system, self.hub.plugin(MavlinkDirectAsync))
         return self._direct[1]
 
 

@@ -25,7 +25,7 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
-from typing import Any, Protocol, TypeVar
+from typing import Any, TypeVar
 
 import structlog
 from mavsdk.asyncio import Mavsdk, System
@@ -55,6 +55,7 @@ from sard.telemetry.identity import (
     raw_mavsdk,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
+from sard.telemetry.owned import Owned, P
 from sard.telemetry.raw import SERIES_OF, PoseFeed, Raw, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, stream_states
@@ -63,13 +64,6 @@ from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
 R = TypeVar("R")
-P = TypeVar("P", bound="_Destroyable")
-
-
-class _Destroyable(Protocol):
-    def destroy(self) -> None: ...
-
-
 POSE_STREAMS = ("position", "attitude", "gimbal", "gps")
 STATE_STREAMS = ("home", "armed", "in_air", "flight_mode", "heading", "euler")
 STREAM_GRACE_S = 1.2
@@ -111,7 +105,6 @@ class TelemetryHub:
         self._armed: bool | None = None
         self._gimbals = 0
         self._armed_evt = asyncio.Event()
-        self._inflight: set[asyncio.Task[Any]] = set()
         self._reask = True
         self.feed = PoseFeed(self.buffer, Stamper(config.timestamps), config.gimbal_id)
         self.camera = CameraLink(CameraGeometry(config.buffer_s), self.feed.stamper, clock)
@@ -125,7 +118,7 @@ class TelemetryHub:
         self.identity: Identity | None = None  # sard's ids on the link, once the autopilot spoke
         self.heartbeat = HeartbeatStatus()  # its ``status``: what sard's heartbeat says
         self._mavsdk: Mavsdk | None = None
-        self._server_plugins: list[_Destroyable] = []
+        self._owned = Owned()  # calls in flight, plugins: ended before MAVSDK is destroyed
         self.terrain: tuple[float, Raw | None] | None = None  # TERRAIN_REPORT: when, what
 
     # ------------------------------------------------------------------ queries
@@ -167,9 +160,12 @@ class TelemetryHub:
         component = self._mavsdk._mavsdk.server_component_by_id(self.config.component_id)
         if component is None:
             raise LinkDown("MAVSDK has no server component")
-        plugin = make(component)
-        self._server_plugins.append(plugin)
-        return plugin
+        return self._owned.adopt(make(component))
+
+    def plugin(self, make: Callable[[System], P]) -> P:
+        """A MAVSDK plugin on the autopilot's `system`, destroyed by the hub before MAVSDK, never
+        by the garbage collector (`sard.telemetry.owned`); `LinkDown` before the first heartbeat."""
+        return self._owned.adopt(make(self.system))
 
     def latest_position(self) -> PositionSample | None:
         latest = self.buffer.position.latest()
@@ -264,21 +260,9 @@ class TelemetryHub:
 
     # ------------------------------------------------------------------ blocking calls
     async def call(self, fn: Callable[[], Awaitable[R]], *, timeout_s: float | None = None) -> R:
-        """Run one blocking MAVSDK call (``lambda: plugin.method(...)``), tracked.
-
-        The call runs to its own end on MAVSDK's executor thread even if the caller is cancelled
-        or times out, and the hub waits for it before destroying MAVSDK.
-        """
-
-        async def wrapped() -> R:
-            return await fn()
-
-        task = asyncio.ensure_future(wrapped())
-        self._inflight.add(task)
-        task.add_done_callback(self._inflight.discard)
-        task.add_done_callback(_consume_exception)
-        async with asyncio.timeout(timeout_s):
-            return await asyncio.shield(task)
+        """Run one blocking MAVSDK call (``lambda: plugin.method(...)``), tracked: it runs to its
+        own end even if the caller gives up, and the hub waits for it before destroying MAVSDK."""
+        return await self._owned.call(fn, timeout_s=timeout_s)
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> TelemetryHub:
@@ -314,13 +298,11 @@ class TelemetryHub:
             self._done = True
             self._set_connected(False, quiet=True)
             try:
-                await self._drain_inflight()
+                await self._owned.drain()
             finally:
                 if self._link is not None:
                     self._link.close()  # no more bytes into MAVSDK once it is gone
-                plugins, self._server_plugins = self._server_plugins, []
-                for plugin in plugins:
-                    plugin.destroy()
+                self._owned.destroy_plugins()
                 self._mavsdk = None
                 if mavsdk is not None:
                     mavsdk.destroy()
@@ -340,11 +322,6 @@ class TelemetryHub:
         if self.loss is not None:
             self.loss.ignore(identity.system_id, identity.component_id)  # a router's echo
         log.info("link_identity", url=self.config.connect, identity=str(identity))
-
-    async def _drain_inflight(self) -> None:
-        pending = [t for t in self._inflight if not t.done()]
-        if pending:
-            await asyncio.wait(pending, timeout=30.0)
 
     async def _stream_all(self, system: System) -> None:
         tel = TelemetryAsync(system)
@@ -374,7 +351,7 @@ class TelemetryHub:
                     tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
         finally:
             try:  # a rate request may still be inside `tel` on an executor thread
-                await self._drain_inflight()
+                await self._owned.drain()
             finally:
                 tel.destroy()  # release the C plugins now, not whenever the GC runs
                 direct.destroy()
@@ -493,8 +470,3 @@ class TelemetryHub:
             self._aux[name].append(t, cast(value))
 
         return handle
-
-
-def _consume_exception(task: asyncio.Task[Any]) -> None:
-    if not task.cancelled():
-        task.exception()  # retrieved by the caller if it is still waiting; never "unhandled"
