@@ -1,6 +1,11 @@
 """Fuzz: 10⁶ mutated MAVLink frames into sard's MAVLink input while the real link runs.
 
     nice -n 10 .venv/bin/python benchmarks/fuzz_mavlink.py [--frames 1000000] [--rate 5000]
+    nice -n 10 .venv/bin/python benchmarks/fuzz_mavlink.py --frames 2000 --runs 400
+
+``--runs N``: N short runs in one process, seeds ``--seed`` on, each a start and a stop of the
+hub under fuzz (MAVSDK made and destroyed N times: how the teardown abort of docs/reliability.md
+was reproduced). Prints one JSON line per run, and exits at the first that fails.
 
 `sitl.mavfuzz.fuzz_hub`: the fake autopilot streams the survey flight to a real `TelemetryHub`
 (MAVSDK 4) while mutated datagrams (`sitl.mavfuzz.KINDS`; about half with a valid CRC so that
@@ -16,6 +21,7 @@ import asyncio
 import json
 import logging
 import sys
+from typing import Any
 
 import structlog
 
@@ -27,19 +33,33 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--rate", type=float, default=5000.0, help="datagrams per second")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--runs", type=int, default=1, help="short runs in one process")
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
     structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.CRITICAL))
-    figures = asyncio.run(fuzz_hub(args.frames, seed=args.seed, rate_hz=args.rate))
+    for seed in range(args.seed, args.seed + args.runs):
+        if not run(args.frames, seed, args.rate):
+            return 1
+    return 0
+
+
+async def _fuzz(frames: int, seed: int, rate: float) -> dict[str, Any]:
+    figures = await fuzz_hub(frames, seed=seed, rate_hz=rate)
+    await asyncio.get_running_loop().shutdown_default_executor()
+    return figures
+
+
+def run(frames: int, seed: int, rate: float) -> bool:
+    figures = asyncio.run(_fuzz(frames, seed, rate))
     figures["passed"] = bool(
         not figures["unhandled"]
         and figures["longest_without_pose_s"] < 3.0
         and figures["healthy_after_s"] is not None
         and figures["statustext_after"]
     )
-    figures["frames_per_s"] = round(args.frames / figures["seconds"], 1)
+    figures["frames_per_s"] = round(frames / figures["seconds"], 1)
     print(json.dumps({"fuzz_mavlink": figures}), flush=True)
-    return 0 if figures["passed"] else 1
+    return bool(figures["passed"])
 
 
 if __name__ == "__main__":
