@@ -106,7 +106,8 @@ def test_a_point_at_the_lowest_threshold_swept_is_flagged(
                  "0.15,0.25,0.4", "--min-precision", "0.6"]) == 0  # fmt: skip
     out, err = capsys.readouterr()
     assert "chosen: size 64, tiling off, conf 0.15" in out
-    assert err.count("\n") == 1 and "warning: the chosen threshold 0.15 is the lowest swept" in err
+    assert err.count("\n") == 1
+    assert err.startswith("sard: warning: the chosen threshold 0.15 is the lowest swept"), err
 
 
 @pytest.mark.parametrize(

@@ -182,3 +182,20 @@ def test_replay_applies_the_srt_digital_zoom(
     # with the zoom the fix lands on the person; read as unzoomed, the off-axis person is
     # placed at twice the angle from the optical axis: metres away
     assert errors["zoom2"] < 1.0 and errors["zoom1"] > 2.0, errors
+
+
+def test_bad_telemetry_lines_are_warnings_and_the_replay_goes_on(
+    clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """A bad line of the flight log is one ``sard: warning:`` line (output.py's format; it was
+    ``sard: error: warning:``), and the replay still runs on the good lines."""
+    log = tmp_path / "bad.csv"
+    log.write_text(clip["log"].read_text() + "99,50.29,18.67,1e308,0,-90,0\n")
+    code, summary, err = run_replay(
+        capsys, "--video", str(clip["video"]), "--log", str(log), "--out", str(tmp_path / "o"),
+        "--no-annotate",
+    )  # fmt: skip
+    assert code == 0, err
+    assert summary["bad_telemetry_lines"] == 1
+    (line,) = [x for x in err.splitlines() if "outside" in x]
+    assert line.startswith("sard: warning: ") and "alt_m 1e+308 outside" in line, line

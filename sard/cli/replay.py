@@ -14,7 +14,7 @@ from tqdm import tqdm
 from sard.cli.args import add_config, config_of, finite
 from sard.detect.detector import Detector
 from sard.errors import EXIT_OK, UsageError
-from sard.output import emit_error, emit_json, emit_line, emit_table
+from sard.output import emit_json, emit_line, emit_table, emit_warning
 from sard.replay.report import write_report
 from sard.replay.run import nearest_error_m, probe_video, replay
 from sard.replay.telemetry import read_flight_log
@@ -99,9 +99,9 @@ def run(args: argparse.Namespace) -> int:
     info = probe_video(args.video, args.fps)
     flight = read_flight_log(args.srt or args.log)
     for w in flight.warnings[:20]:
-        emit_error(f"warning: {w}")
+        emit_warning(w)
     if len(flight.warnings) > 20:
-        emit_error(f"warning: … {len(flight.warnings) - 20} more bad telemetry lines")
+        emit_warning(f"… {len(flight.warnings) - 20} more bad telemetry lines")
     detector = Detector.from_config(cfg.detect, frame_size=(info.width, info.height))
     out = args.out or Path(f"replay-{args.video.stem}")
     total = info.frames or None

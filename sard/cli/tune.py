@@ -26,7 +26,7 @@ from sard.detect.manifest import sidecar_paths
 from sard.detect.tiling import grid_of
 from sard.detect.tune import CONFS, MIN_PRECISION, Candidate, as_row, at_edge, choose, write
 from sard.errors import EXIT_OK, UsageError
-from sard.output import emit_error, emit_json, emit_line, emit_table
+from sard.output import emit_json, emit_line, emit_table, emit_warning
 
 EVALUATION_SPLITS = ("eval", "test")
 
@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     chosen, why = choose(affordable, args.min_precision)
     edge = at_edge(chosen, confs)
     if edge:
-        emit_error(f"warning: {edge}")
+        emit_warning(edge)
     written = None
     if args.write:
         target = sidecar_paths(detector.path)[0]
