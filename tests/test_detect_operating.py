@@ -153,7 +153,7 @@ def test_eval_with_no_options_measures_the_manifest_point(
     point = record["operating_point"]
     assert {k: v["source"] for k, v in point.items()} == dict.fromkeys(POINT_KEYS, "manifest")
     assert (record["size"], record["conf"], record["tiling"]) == (960, 0.25, "auto")
-    assert "tiling auto (manifest) without --alt and --hfov: one full-frame pass" in err
+    assert "yolo11n-wise-rgb.onnx: tiling auto (manifest) without --alt and --hfov: one " in err
 
     monkeypatch.setenv("SARD_MODEL", str(_with_point(tmp_path, conf=0.5, tiling="1x2")))
     tuned, err = _eval(capsys, str(labelled))

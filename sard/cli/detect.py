@@ -98,10 +98,10 @@ def load_detector(cfg: DetectConfig, args: argparse.Namespace) -> Detector:
         )
     detector = Detector.from_config(cfg, cli=cli)
     if no_gsd and detector.settings.tiling == "auto":
-        emit_warning(
-            f"tiling auto ({detector.point.sources['tiling']}) without --alt and --hfov: one "
-            "full-frame pass per image, as in flight without altitude; pass --alt M --hfov DEG "
-            "or --tiling RxC for tiles"
+        emit_warning(  # named: `eval --against` loads two models, each may say it
+            f"{detector.path.name}: tiling auto ({detector.point.sources['tiling']}) without "
+            "--alt and --hfov: one full-frame pass per image, as in flight without altitude; "
+            "pass --alt M --hfov DEG or --tiling RxC for tiles"
         )
     return detector
 
