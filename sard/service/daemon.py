@@ -19,7 +19,7 @@ import asyncio
 import functools
 import time
 from collections.abc import Callable, Coroutine, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import structlog
@@ -35,8 +35,8 @@ from sard.health import Check, HealthReport, Metrics, Notifier, measure_loop_lag
 from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
 from sard.mavlink.presence import Presence
+from sard.service.accounting import FrameAccounting
 from sard.service.health import (
-    SCATTER_HINT,
     daemon_health,
     geometry_health,
     mav_state,
@@ -48,7 +48,7 @@ from sard.service.lock import held as lock_held
 from sard.service.lock import keep as keep_lock
 from sard.service.pipeline import CameraPose, Detected, DroneAt, FrameOutcome, FrameProcessor
 from sard.service.poses import camera_pose
-from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter, where_fields
+from sard.service.reports import AlertSink, PersonReport, PersonSink, Reporter
 from sard.service.selfcal import SelfCalibration
 from sard.service.supervise import StopRequested, TaskFailed, first_failure, supervised
 from sard.service.terrain import TerrainCrossCheck
@@ -125,7 +125,7 @@ class Service:
         self.processor: FrameProcessor | None = None
         """The per-frame core of the running service (its tracker holds the tracks)."""
         self.health_port: int | None = None
-        self._unlocated_tracks: set[int] = set()
+        self._accounting = FrameAccounting(self.metrics)
         self.selfcal = SelfCalibration(config, self.metrics)
         self.terrain = TerrainCrossCheck(config.geo.terrain_check_m)  # TERRAIN_REPORT vs DEM
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
@@ -338,17 +338,7 @@ class Service:
             dem = processor.geolocator.dem is not None
             outcome = await asyncio.to_thread(process) if dem else process()
             self._progress.frames_processed += 1
-            self.metrics.frames_processed.inc()
-            if outcome.fixes is not None:
-                for status in outcome.fixes.status_text():
-                    self.metrics.fixes.labels(status=status.split(":")[0]).inc()
-                terrain = outcome.fixes.terrain
-                if terrain is not None:
-                    for source in terrain[outcome.fixes.ok].tolist():
-                        self.metrics.fix_terrain.labels(terrain=source).inc()
-            elif outcome.detections:
-                self.metrics.fixes.labels(status="no_pose").inc(len(outcome.detections))
-            self.metrics.detections_masked.inc(outcome.masked)
+            self._progress.persons += self._accounting.count(outcome, processor)
             self.selfcal.add(outcome, processor, frame.width, frame.height)
             if self.outcomes is not None:
                 _put_latest(
@@ -356,17 +346,6 @@ class Service:
                     outcome,
                     self.metrics.reports_dropped.labels(queue="outcomes").inc,
                 )
-            for track in outcome.update.newly_confirmed:
-                self.metrics.tracks_confirmed.inc()
-                self._progress.persons += 1
-                with bound_contextvars(track=track.track_id):
-                    log.info("person_confirmed", score=track.median_score, **where_fields(track))
-            for track in outcome.newly_disagreeing:
-                self.metrics.tracks_disagreeing.inc()
-                scatter = processor.disagreeing[track.track_id]
-                with bound_contextvars(track=track.track_id):
-                    log.warning("track_fixes_disagree", chi2_per_dof=round(scatter.ratio, 2),
-                                fixes=len(track.fixes), hint=SCATTER_HINT)  # fmt: skip
             # Every confirmed person seen in this frame goes out, located or not: STATUSTEXT is
             # rate-limited per track downstream, the alert is raised once per session.
             for track in outcome.update.hit:
@@ -375,35 +354,13 @@ class Service:
                 person = PersonReport(track, track.position, frame, outcome, pose,
                                       track.median_score, drone)  # fmt: skip
                 if person.where is None:
-                    person = self._unlocated(person)
+                    person = self._accounting.unlocated(person)
                 with bound_contextvars(track=track.track_id):  # on every line the alert logs
                     _put_latest(confirmed, person, self._report_dropped)
                     for sink in self._sinks:  # each queues it (bounded): no await here
                         sink.offer(person)
                     if alerts is not None:
                         await alerts.raise_alert(person)
-
-    def _unlocated(self, person: PersonReport) -> PersonReport:
-        """A confirmed person without a fix: reported all the same, with the reason and the
-        drone's position; said once per track (``person_unlocated``) and counted."""
-        track = person.track.track_id
-        why = person.outcome.why_no_fix(track)
-        drone = person.drone or DroneAt.of_pose(person.pose)
-        if track not in self._unlocated_tracks:
-            if len(self._unlocated_tracks) >= 4096:
-                self._unlocated_tracks.clear()  # a very long flight: stay bounded
-            self._unlocated_tracks.add(track)
-            self.metrics.persons_unlocated.inc()
-            log.warning(
-                "person_unlocated",
-                track=track,
-                reason=why,
-                score=person.confidence,
-                drone_lat=None if drone is None else round(drone.lat_deg, 7),
-                drone_lon=None if drone is None else round(drone.lon_deg, 7),
-                hint="reported without a fix: check camera.mount and the gimbal",
-            )
-        return replace(person, no_fix_reason=why, drone=drone)
 
     def _report_dropped(self) -> None:
         """The MAVLink side fell 64 updates behind: the oldest goes, counted and said (the
