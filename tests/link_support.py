@@ -71,6 +71,7 @@ async def connected_hub(
     ready: Ready | None = None,
     mount: Mount = "gimbal",
     terrain: bool = False,
+    rc: bool = False,
     **telemetry: Any,
 ) -> AsyncIterator[TelemetryHub]:
     """A `TelemetryHub` listening where ``fake`` sends, connected and past ``ready``. On the way
@@ -83,7 +84,7 @@ async def connected_hub(
         "connect_timeout_s": 5.0,
     }
     cfg = TelemetryConfig(**(settings | telemetry))
-    async with TelemetryHub(cfg, mount=mount, terrain=terrain) as hub:
+    async with TelemetryHub(cfg, mount=mount, terrain=terrain, rc=rc) as hub:
         await hub.wait_connected(timeout_s=8.0)
         if ready is not None:
             await wait_for(lambda: ready.predicate(hub), ready.timeout_s, ready.what)

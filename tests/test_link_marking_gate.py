@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import AsyncIterator
+from typing import Any
 
 import pytest
 from link_support import MARKABLE, POSITION, connected_hub, fake_fixture, hub_fixture
@@ -19,9 +20,11 @@ from sard.health import Metrics
 from sard.mavlink import MavlinkOut
 from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, MAV_CMD_DO_SET_ROI_NONE
 from sard.mavlink.params import PARAMS, ParamService, RuntimeSettings, refusal
+from sard.mavlink.rcswitch import RC_STALE_S, rc_refusal
 from sard.service.launch import LaunchGuard
 from sard.service.wiring import MavlinkReporter, ground_alt_above_home
 from sard.telemetry import TelemetryHub
+from sard.telemetry.raw import Raw
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.scenario import Scenario
 
@@ -214,3 +217,60 @@ def test_bounds() -> None:
     assert all(len(p.name) <= 16 for p in PARAMS)
     cfg = SardConfig()
     assert cfg.mavlink.mark == "none" and not cfg.mavlink.mark_enabled  # off, twice, by default
+
+
+RC_SWITCH = 7
+
+
+@pytest.mark.e2e
+async def test_the_pilots_rc_switch_gates_marking_on_stock_ardupilot() -> None:
+    """``mavlink.mark_rc_channel``: marking also needs the pilot's switch high in RC_CHANNELS.
+    The ArduPilot profile streams nothing unasked, so the switch is only seen because the hub
+    asks for RC_CHANNELS (REQUEST_DATA_STREAM's RC group / SET_MESSAGE_INTERVAL)."""
+    vehicle = Scenario(arm_at_s=0.0)
+    url = f"udpout://127.0.0.1:{free_udp_port()}"
+    with FakeAutopilot(url, scenario=vehicle, profile="ardupilot") as fake:
+        fake.set_rc(RC_SWITCH, 1000)
+        async with connected_hub(fake, ready=MARKABLE, rc=True) as hub:
+            await wait_for(lambda: hub.rc is not None, 8.0, "RC_CHANNELS asked for and heard")
+            refused: list[str] = []
+            config = MavlinkConfig(mark="roi", mark_enabled=True, mark_rc_channel=RC_SWITCH,
+                                   statustext_interval_s=0.0)  # fmt: skip
+            out = MavlinkOut(hub, config, on_mark=lambda o: refused.append(str(o.reason)))
+            low = await out.report_person(*FIX, 0.9, track_id=5)
+            assert low.mark is not None and low.mark.reason == "rc_switch", low.mark
+            assert "RC channel 7 at 1000 µs, below 1700" in low.mark.detail
+            assert roi_commands(fake) == 0 and refused == ["rc_switch"]
+
+            fake.set_rc(RC_SWITCH, 1900)
+
+            def high() -> bool:
+                raw = None if hub.rc is None else hub.rc[1]
+                return raw is not None and raw.fields.get(f"chan{RC_SWITCH}_raw") == 1900
+
+            await wait_for(high, 5.0, "the switch up at the hub")
+            marked = await out.report_person(*FIX, 0.9, track_id=5)
+    assert marked.mark is not None and marked.mark.ok, marked.mark
+    assert roi_commands(fake) == 1
+
+
+def test_what_the_rc_switch_cannot_see_is_off() -> None:
+    def rc(fields: dict[str, Any], at: float = 10.0) -> tuple[float, Raw]:
+        return at, Raw("RC_CHANNELS", (1, 1), fields)
+
+    up = {"chancount": 8, "chan7_raw": 1800}
+    assert rc_refusal(rc(up), 7, 1700, now=10.5) is None
+    assert rc_refusal(rc(up), 7, 1800, now=10.5) is None  # at the threshold: allowed
+    assert "below 1900" in str(rc_refusal(rc(up), 7, 1900, now=10.5))
+    assert "unknown" in str(rc_refusal(None, 7, 1700, now=10.5))
+    assert "s old" in str(rc_refusal(rc(up), 7, 1700, now=10.0 + RC_STALE_S + 0.1))
+    assert "unreadable" in str(rc_refusal((10.0, None), 7, 1700, now=10.5))
+    for fields in (
+        {"chancount": 6, "chan7_raw": 1800},
+        {"chancount": 8, "chan7_raw": 65535},
+        {"chancount": 8, "chan7_raw": 0},
+        {"chancount": 8},
+        {"chan7_raw": "1800"},
+    ):
+        why = rc_refusal(rc(fields), 7, 1700, now=10.5)
+        assert why is not None and "not among the receiver's" in why, fields

@@ -137,6 +137,21 @@ class MavlinkConfig(Section):
         "sard's MAVLink component that a ground station sets (docs/link.md). Off: nothing is "
         "marked until the operator sets it to 1.",
     )
+    mark_rc_channel: int | None = Field(
+        None,
+        ge=1,
+        le=18,
+        description="An RC channel (a switch on the pilot's transmitter) that must read at "
+        "least `mark_rc_min_pwm` for sard to mark, besides `SARD_MARK`; RC_CHANNELS is asked for "
+        "at 2 Hz. Unset: no RC condition. A stale or missing report refuses marking.",
+    )
+    mark_rc_min_pwm: int = Field(
+        1700,
+        ge=900,
+        le=2100,
+        description="The pulse width (µs) at or above which `mark_rc_channel` allows marking "
+        "(a two- or three-position switch reads ~1000 / 1500 / 2000).",
+    )
     mark_modes: list[FlightModeName] = Field(
         default_factory=_default_mark_modes,
         max_length=16,

@@ -146,8 +146,9 @@ class Metrics:
         )
         self.marks_refused = Counter(
             "sard_marks_refused",
-            "Marks refused (each track once per reason): switch_off (SARD_MARK 0), disarmed, "
-            "mode (not in mavlink.mark_modes), mission_changed.",
+            "Marks refused (each track once per reason): switch_off (SARD_MARK 0), rc_switch "
+            "(mavlink.mark_rc_channel low or unknown), disarmed, mode (not in "
+            "mavlink.mark_modes), mission_changed.",
             ["reason"],
             registry=r,
         )

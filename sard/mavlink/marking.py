@@ -69,8 +69,9 @@ class MarkOutcome:
     seq: int | None = None
     """Waypoint mode: the inserted item's index."""
     reason: str | None = None
-    """Why nothing was done, for the metrics: a refusal (``switch_off``, ``disarmed``, ``mode``)
-    or ``mission_changed`` (aborted); None for an outcome of the transfer itself."""
+    """Why nothing was done, for the metrics: a refusal (``switch_off``, ``rc_switch``,
+    ``disarmed``, ``mode``) or ``mission_changed`` (aborted); None for an outcome of the
+    transfer itself."""
 
 
 async def _command(

@@ -35,6 +35,7 @@ from mavsdk.asyncio.plugins.server_utility.server_utility import ServerUtilityAs
 from sard.config.link import MavlinkConfig
 from sard.mavlink.marking import MarkOutcome, clear_roi, mark_roi, mark_waypoint
 from sard.mavlink.params import RuntimeSettings
+from sard.mavlink.rcswitch import rc_refusal
 from sard.mavlink.statustext import RateLimiter, clean, person_text, severity, unlocated_text
 from sard.telemetry.hub import TelemetryHub
 from sard.telemetry.state import LinkDown
@@ -263,6 +264,9 @@ class MavlinkOut:
         """(reason, detail) when the marking may not act now."""
         if not self.settings.mark:
             return "switch_off", "the operator's switch SARD_MARK is 0"
+        rc = self._rc_refusal()
+        if rc is not None:
+            return "rc_switch", rc
         if self.hub.armed is not True:
             return "disarmed", "the vehicle is not armed"
         mode = self.hub.state().flight_mode
@@ -270,12 +274,19 @@ class MavlinkOut:
             return "mode", f"flight mode {mode} is not in mark_modes"
         return None
 
+    def _rc_refusal(self) -> str | None:
+        channel = self.config.mark_rc_channel
+        if channel is None:
+            return None
+        return rc_refusal(self.hub.rc, channel, self.config.mark_rc_min_pwm, self._clock())
+
     async def _clear_roi_when_due(self) -> None:
         """``mark_roi_clear_s`` after the last ROI, or at once when the operator switches
-        marking off (``SARD_MARK`` 0, looked at every `SWITCH_POLL_S` while an ROI is set)."""
+        marking off (``SARD_MARK`` 0 or the RC switch low, looked at every `SWITCH_POLL_S`
+        while an ROI is set)."""
         while True:
             due = self._roi_clear_at
-            if due is not None and not self.settings.mark:
+            if due is not None and (not self.settings.mark or self._rc_refusal() is not None):
                 due = self._clock()
             wait = None if due is None else min(due - self._clock(), SWITCH_POLL_S)
             if wait is None or wait > 0:

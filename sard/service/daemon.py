@@ -170,7 +170,8 @@ class Service:
         self.processor = processor
         detected: asyncio.Queue[Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
-        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount, terrain=bool(cfg.geo.dem))
+        rc = cfg.mavlink.mark != "none" and cfg.mavlink.mark_rc_channel is not None
+        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount, terrain=bool(cfg.geo.dem), rc=rc)
         self._hub = hub
         self.metrics.watch_link(hub.state)
         state_dir = resolve_state_dir(cfg.service.state_dir)

@@ -59,7 +59,7 @@ from sard.telemetry.owned import Owned, P
 from sard.telemetry.raw import SERIES_OF, PoseFeed, Raw, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, stream_states
-from sard.telemetry.streams import StreamKeeper, wanted_streams
+from sard.telemetry.streams import AUTOPILOT_COMPONENT, StreamKeeper, wanted_streams
 from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
 log = structlog.get_logger("sard.telemetry")
@@ -81,12 +81,15 @@ class TelemetryHub:
         clock: Callable[[], float] = time.monotonic,
         mount: Mount = "gimbal",
         terrain: bool = False,
+        rc: bool = False,
     ) -> None:
         """``mount`` is ``camera.mount``: on a ``fixed`` mount no gimbal stream is asked for,
         required or used (`PoseBuffer` ``gimbal=False``; one that reports anyway is only seen:
-        health's mount check); ``terrain`` (a DEM is set): TERRAIN_REPORT is asked for too."""
+        health's mount check); ``terrain`` (a DEM is set): TERRAIN_REPORT is asked for too; ``rc``
+        (an RC marking switch is set): RC_CHANNELS, kept as `rc`."""
         self.config, self.mount = config, mount
-        self._wanted = wanted_streams(config, gimbal=mount == "gimbal", terrain=terrain)
+        self._wanted = wanted_streams(config, gimbal=mount == "gimbal", terrain=terrain, rc=rc)
+        self._rc = rc
         self._clock = clock
         self.buffer = PoseBuffer(
             horizon_s=config.buffer_s,
@@ -120,6 +123,7 @@ class TelemetryHub:
         self._mavsdk: Mavsdk | None = None
         self._owned = Owned()  # calls in flight, plugins: ended before MAVSDK is destroyed
         self.terrain: tuple[float, Raw | None] | None = None  # TERRAIN_REPORT: when, what
+        self.rc: tuple[float, Raw | None] | None = None  # RC_CHANNELS: when, what
 
     # ------------------------------------------------------------------ queries
     def pose_at(self, t: float) -> Pose:
@@ -347,6 +351,9 @@ class TelemetryHub:
                     ("heading", tel.subscribe_heading(), self._on_heading),
                     ("euler", tel.subscribe_attitude_euler(), self._on_euler),
                 ]
+                if self._rc:
+                    rc = direct.subscribe_message("RC_CHANNELS")
+                    streams.append(("rc", rc, self._on_rc))
                 for name, gen, handler in streams:
                     tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
         finally:
@@ -424,6 +431,10 @@ class TelemetryHub:
 
     def _on_terrain(self, t: float, m: Any) -> None:  # `sard.service.terrain` reads it
         self.terrain = (t, parse(str(m.message_name), m.system_id, m.component_id, m.fields_json))
+
+    def _on_rc(self, t: float, m: Any) -> None:  # `sard.mavlink.rcswitch` reads it
+        if int(m.component_id) == AUTOPILOT_COMPONENT:  # the receiver's, not another's claim
+            self.rc = (t, parse(str(m.message_name), m.system_id, m.component_id, m.fields_json))
 
     def _on_gimbal_list(self, _t: float, found: Any) -> None:
         """MAVSDK discovers gimbal managers (GIMBAL_MANAGER_INFORMATION) by itself; a fixed mount

@@ -37,6 +37,7 @@ DATA_STREAM_EXTENDED_STATUS = 2
 DATA_STREAM_POSITION = 6
 DATA_STREAM_EXTRA1 = 10
 DATA_STREAM_EXTRA3 = 12
+DATA_STREAM_RC_CHANNELS = 3
 AUTOPILOT_COMPONENT = 1
 
 KEEP_FRACTION = 0.8
@@ -62,13 +63,14 @@ class Wanted:
 
 
 def wanted_streams(
-    config: TelemetryConfig, *, gimbal: bool = True, terrain: bool = False
+    config: TelemetryConfig, *, gimbal: bool = True, terrain: bool = False, rc: bool = False
 ) -> tuple[Wanted, ...]:
     """What sard asks for, at what rate. ATTITUDE is asked for next to ATTITUDE_QUATERNION
     because it is the attitude REQUEST_DATA_STREAM can bring (EXTRA1), and MAVSDK derives the
     quaternion from it. ``gimbal=False`` (a fixed camera mount): the gimbal's attitude is not
     asked for (nothing uses it). ``terrain`` (a DEM is set): TERRAIN_REPORT at 1 Hz, the
-    DEM's cross-check (`sard.service.terrain`; ArduPilot only, in its EXTRA3 group)."""
+    DEM's cross-check (`sard.service.terrain`; ArduPilot only, in its EXTRA3 group). ``rc``
+    (`mavlink.mark_rc_channel` is set): RC_CHANNELS at 2 Hz, the pilot's marking switch."""
     att = config.attitude_rate_hz
     wanted: tuple[Wanted, ...] = (
         Wanted(
@@ -84,6 +86,8 @@ def wanted_streams(
     )
     if terrain:
         wanted += (Wanted("TERRAIN_REPORT", 136, None, 1.0, DATA_STREAM_EXTRA3),)
+    if rc:
+        wanted += (Wanted("RC_CHANNELS", 65, None, 2.0, DATA_STREAM_RC_CHANNELS),)
     return wanted if gimbal else tuple(w for w in wanted if w.series != "gimbal")
 
 

@@ -271,6 +271,10 @@ class FakeAutopilot:
         """TERRAIN_REPORT's terrain height off by ``metres`` (a database that disagrees)."""
         self._faults.terrain_offset_m = metres
 
+    def set_rc(self, channel: int, pwm: int) -> None:
+        """The pilot moves a switch: RC_CHANNELS' ``channel`` reads ``pwm`` µs from now on."""
+        self._faults.rc_pwm[channel] = pwm
+
     def reboot(self, downtime_s: float = 1.0) -> None:
         """Go silent for ``downtime_s``, then come back from a new source port with a new boot:
         requested rates and an upload in progress are forgotten."""

@@ -36,6 +36,9 @@ class Faults:
         self.corruption: dict[CorruptTarget, Corruption] = {}
         self.terrain_offset_m = 0.0
         """Added to TERRAIN_REPORT's terrain height (the ground's true AMSL height)."""
+        self.rc_pwm: dict[int, int] = dict.fromkeys(range(1, 9), 1500)
+        """The pilot's transmitter, channel → µs, as RC_CHANNELS says it (not a fault: the
+        fake's one knob for a switch; channels 1–8, all centred, until a test moves one)."""
 
     def pause_heartbeats(self, seconds: float) -> None:
         self.heartbeats_paused_until = time.monotonic() + seconds

@@ -38,6 +38,7 @@ ARDUPILOT_GROUPS: dict[int, tuple[int, ...]] = {
         _M.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS,
         _M.MAVLINK_MSG_ID_TERRAIN_REPORT,
     ),
+    _M.MAV_DATA_STREAM_RC_CHANNELS: (_M.MAVLINK_MSG_ID_RC_CHANNELS,),
 }
 """REQUEST_DATA_STREAM group → the fake's streams in it, after ArduCopter's ``STREAM_*_msgs``
 (the groups hold more messages there: MEMINFO, AHRS, VFR_HUD… which the fake does not send).

@@ -40,6 +40,7 @@ STREAMS: dict[int, tuple[str, float, float]] = {
     ),
     mav2.MAVLINK_MSG_ID_MOUNT_ORIENTATION: ("mount_orientation", 10.0, 10.0),
     mav2.MAVLINK_MSG_ID_TERRAIN_REPORT: ("terrain_report", 1.0, 0.0),  # PX4 has none
+    mav2.MAVLINK_MSG_ID_RC_CHANNELS: ("rc_channels", 2.0, 2.0),
 }
 
 CAPABILITIES = (
@@ -201,6 +202,7 @@ class Telemetry:
             mav2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS: self._gimbal_device_attitude,
             mav2.MAVLINK_MSG_ID_MOUNT_ORIENTATION: self._mount_orientation,
             mav2.MAVLINK_MSG_ID_TERRAIN_REPORT: self._terrain_report,
+            mav2.MAVLINK_MSG_ID_RC_CHANNELS: self._rc_channels,
         }
 
     def encode(self, msg_id: int, pose: TruePose, now: float) -> Any | None:
@@ -374,6 +376,14 @@ class Telemetry:
         ground = p.alt_amsl_m - p.alt_rel_m + self._faults.terrain_offset_m
         lat, lon = round(p.lat_deg * 1e7), round(p.lon_deg * 1e7)
         return self._mav.terrain_report_encode(lat, lon, 100, ground, p.alt_amsl_m - ground, 0, 504)
+
+    def _rc_channels(self, _p: TruePose, now: float) -> Any:
+        """The receiver's 18 channels: the test's ``rc_pwm`` (µs), 0 where a channel is absent
+        (``chancount`` says how many the receiver has), RSSI 255 = unknown."""
+        pwm = self._faults.rc_pwm
+        count = max(pwm, default=0)
+        values = [pwm.get(ch, 0) for ch in range(1, 19)]
+        return self._mav.rc_channels_encode(self.boot_ms(now), count, *values, 255)
 
     # ------------------------------------------------------------------ on request
     def requested(self, msg_id: int, now: float) -> Any | None:
