@@ -22,6 +22,7 @@ from sard.mavlink.marking import MAV_CMD_DO_SET_ROI_LOCATION, MAV_CMD_DO_SET_ROI
 from sard.mavlink.params import PARAMS, ParamService, RuntimeSettings, refusal
 from sard.mavlink.rcswitch import RC_STALE_S, rc_refusal
 from sard.service.launch import LaunchGuard
+from sard.service.preflight import preflight
 from sard.service.wiring import MavlinkReporter, ground_alt_above_home
 from sard.telemetry import TelemetryHub
 from sard.telemetry.raw import Raw
@@ -274,3 +275,15 @@ def test_what_the_rc_switch_cannot_see_is_off() -> None:
     ):
         why = rc_refusal(rc(fields), 7, 1700, now=10.5)
         assert why is not None and "not among the receiver's" in why, fields
+
+
+def test_an_rc_switch_with_marking_off_is_a_warning() -> None:
+    def warned(**mavlink: object) -> list[str]:
+        got = preflight(SardConfig.model_validate({"mavlink": mavlink}))
+        return [w for w in got.warnings if w.startswith("mavlink.")]
+
+    assert warned(mark_rc_channel=7) == [
+        'mavlink.mark_rc_channel: channel 7 has no effect: mavlink.mark is "none" (nothing is '
+        "marked)"
+    ]
+    assert warned(mark="roi", mark_rc_channel=7) == warned() == []

@@ -70,6 +70,7 @@ def preflight(config: SardConfig, *, secret: SecretStr | None = None) -> Finding
     _terrain(config, error)
     _tak(config, error)
     _mqtt(config, error, warn)
+    _marking(config, warn)
     return found
 
 
@@ -216,3 +217,12 @@ def _mqtt(config: SardConfig, error: Say, warn: Say) -> None:
         ssl.create_default_context(cafile=mqtt.ca_file)
     except (OSError, ValueError, ssl.SSLError) as err:
         error(f"mqtt.ca_file: cannot load {mqtt.ca_file}: {getattr(err, 'strerror', None) or err}")
+
+
+def _marking(config: SardConfig, warn: Say) -> None:
+    """An RC marking switch with marking off is configured for nothing: said, so that a pilot
+    does not trust a switch that does not act (`sard.mavlink.rcswitch`)."""
+    m = config.mavlink
+    if m.mark_rc_channel is not None and m.mark == "none":
+        warn(f'mavlink.mark_rc_channel: channel {m.mark_rc_channel} has no effect: mavlink.mark '
+             'is "none" (nothing is marked)')  # fmt: skip
