@@ -16,7 +16,7 @@ import pytest
 from sard.config import SardConfig, parse_config
 from sard.errors import RuntimeFailure
 from sard.health import Check, Notifier
-from sard.service.daemon import Service
+from sard.service.daemon import Service, telemetry_hub
 from sard.service.pipeline import FrameOutcome
 from sitl.autopilot import FakeAutopilot, free_udp_port
 from sitl.scenario import Flight, Scenario
@@ -150,3 +150,19 @@ async def test_a_programming_error_stops_the_service_naming_the_task(
         pytest.raises(RuntimeFailure, match=r"task 'alert sender' failed: TypeError: boom"),
     ):
         await asyncio.wait_for(service.run(), timeout=30)
+
+
+def test_the_hub_asks_for_what_the_config_needs(tmp_path: Path) -> None:
+    """The daemon's hub asks for the gimbal with a gimbal mount only, for TERRAIN_REPORT with a
+    DEM, and for RC_CHANNELS only with an RC marking switch that can act (marking on)."""
+
+    def asked(**sections: object) -> set[str]:
+        return {w.message for w in telemetry_hub(parse_config(sections)).wanted}
+
+    base = asked()
+    assert "GIMBAL_DEVICE_ATTITUDE_STATUS" in base and not {"TERRAIN_REPORT", "RC_CHANNELS"} & base
+    assert "GIMBAL_DEVICE_ATTITUDE_STATUS" not in asked(camera={"mount": "fixed"})
+    assert asked(geo={"dem": [str(tmp_path / "dem.tif")]}) == base | {"TERRAIN_REPORT"}
+    switch = {"mark_rc_channel": 7}
+    assert asked(mavlink=switch) == base  # marking off: the switch would gate nothing
+    assert asked(mavlink={"mark": "roi", **switch}) == base | {"RC_CHANNELS"}

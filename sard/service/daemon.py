@@ -63,6 +63,14 @@ QUEUE_DEPTH = 4
 """Items a stage may hold back before the oldest is dropped (frames are worth more fresh)."""
 
 
+def telemetry_hub(cfg: SardConfig) -> TelemetryHub:
+    """The daemon's hub: the link's settings, and what the rest of the config asks of it: the
+    gimbal's stream only with a gimbal mount, TERRAIN_REPORT with a DEM (its cross-check),
+    RC_CHANNELS with an RC marking switch that can act."""
+    rc = cfg.mavlink.mark != "none" and cfg.mavlink.mark_rc_channel is not None
+    return TelemetryHub(cfg.telemetry, mount=cfg.camera.mount, terrain=bool(cfg.geo.dem), rc=rc)
+
+
 @dataclass
 class _Progress:
     frames_processed: int = 0
@@ -170,8 +178,7 @@ class Service:
         self.processor = processor
         detected: asyncio.Queue[Detected] = asyncio.Queue(QUEUE_DEPTH)
         confirmed: asyncio.Queue[PersonReport] = asyncio.Queue(64)
-        rc = cfg.mavlink.mark != "none" and cfg.mavlink.mark_rc_channel is not None
-        hub = TelemetryHub(cfg.telemetry, mount=cfg.camera.mount, terrain=bool(cfg.geo.dem), rc=rc)
+        hub = telemetry_hub(cfg)
         self._hub = hub
         self.metrics.watch_link(hub.state)
         state_dir = resolve_state_dir(cfg.service.state_dir)

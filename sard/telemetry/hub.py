@@ -88,7 +88,8 @@ class TelemetryHub:
         health's mount check); ``terrain`` (a DEM is set): TERRAIN_REPORT is asked for too; ``rc``
         (an RC marking switch is set): RC_CHANNELS, kept as `rc`."""
         self.config, self.mount = config, mount
-        self._wanted = wanted_streams(config, gimbal=mount == "gimbal", terrain=terrain, rc=rc)
+        self.wanted = wanted_streams(config, gimbal=mount == "gimbal", terrain=terrain, rc=rc)
+        """What the hub asks the autopilot to stream (`sard.telemetry.streams`)."""
         self._rc = rc
         self._clock = clock
         self.buffer = PoseBuffer(
@@ -380,7 +381,7 @@ class TelemetryHub:
         """Ask for what a pose and health need (`sard.telemetry.streams`), once a second, from
         `STREAM_GRACE_S` after each (re)connection: first see what streams unasked."""
         target = await system.get_system_id()
-        keeper = StreamKeeper(self._wanted, self, direct, self.call, target)
+        keeper = StreamKeeper(self.wanted, self, direct, self.call, target)
         while True:
             now = self._clock()
             settled = self._changed_at is not None and now - self._changed_at >= STREAM_GRACE_S
