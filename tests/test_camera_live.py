@@ -7,6 +7,7 @@ the camera announces."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 
@@ -22,10 +23,13 @@ from sard.camera.announced import NOT_ANNOUNCED
 from sard.camera.source import CameraUnavailable
 from sard.config import SardConfig
 from sard.config.camera import CameraConfig
+from sard.geo.engine import Geolocator
+from sard.health import Check
+from sard.service.centre import CentreCrossCheck, sard_centre
 from sard.service.health import geometry_health, warn_on_check
 from sard.service.pipeline import FrameProcessor
 from sard.service.poses import camera_pose
-from sard.telemetry import PoseUnavailable
+from sard.telemetry import PoseUnavailable, TelemetryHub
 from sard.telemetry.camera_proto import CameraGeometry
 from sitl.autopilot import FakeAutopilot, free_udp_port, wait_for
 from sitl.autopilot.camera import CameraSpec
@@ -189,3 +193,55 @@ async def test_a_fix_on_a_zoomed_camera_lands_right() -> None:
                 errors[name] = math.hypot(float(n), float(e))
     assert errors["announced"] < 0.5, errors
     assert errors["wide"] > 10.0, errors
+
+
+async def test_sards_image_centre_beside_the_cameras_own_and_a_heading_error_shows() -> None:
+    """``camera.centre_check_m``: the fake camera puts its optical axis on flat ground from the
+    true gimbal (its own geometry: `sitl.autopilot.camera.centre_on_ground`), sard from the
+    telemetry and ``[camera]`` with the geolocation every fix uses. Right: a metre apart. With
+    a 20° heading bias configured, ~10 m apart at 30 m range: the ``centre`` check degrades."""
+    right = FrameProcessor(SardConfig()).geolocator
+    biased = SardConfig.model_validate({"camera": {"heading_bias_deg": 20.0}})
+    wrong = FrameProcessor(biased).geolocator
+    with _fake(CameraSpec(stream_hz=4.0)) as fake:
+        async with connected_hub(fake) as hub:
+            g = hub.camera.geometry
+
+            def hovering() -> bool:
+                got = g.centre
+                position = hub.latest_position()
+                return got is not None and position is not None and position.alt_rel_m > 29.9
+
+            await wait_for(hovering, 10.0, "the camera's centre at 30 m")
+            await wait_for(
+                lambda: g.centre is not None and sard_centre(hub, right, g.centre[0]) is not None,
+                5.0, "sard's centre of the same time",
+            )  # fmt: skip
+            assert g.centre is not None
+            at = g.centre[0]
+            ok, off = sard_centre(hub, right, at), sard_centre(hub, wrong, at)
+            height = hub.pose_at(at).alt_rel_m
+            assert ok is not None and off is not None
+            assert abs(ok.range_m - height) < 0.5 and ok.distance_m < 1.0, (ok, height)  # 45° down
+            bias = 2 * height * math.sin(math.radians(10.0))  # a 20° turn about the vehicle
+            assert abs(off.distance_m - bias) < 1.0, (off, bias)
+            right_check = await _compared(CentreCrossCheck(5.0), hub, right)
+            wrong_check = await _compared(CentreCrossCheck(5.0), hub, wrong)
+    assert right_check is not None and right_check.level == "ok", right_check
+    assert wrong_check is not None and wrong_check.level == "degraded", wrong_check
+    assert "check camera.mount, the gimbal frame and the heading" in wrong_check.reason
+    assert CentreCrossCheck(0.0).check() is None  # off by default
+
+
+async def _compared(
+    check: CentreCrossCheck, hub: TelemetryHub, geolocator: Geolocator
+) -> Check | None:
+    """``check`` run until it has compared one camera centre; its health check then."""
+    task = asyncio.create_task(check.run(hub, lambda: geolocator))
+    try:
+        await wait_for(lambda: check.check() is not None, 5.0, "a comparison")
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    return check.check()

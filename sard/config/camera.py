@@ -82,6 +82,15 @@ class CameraConfig(Section):
         "(the configured geometry is the camera at its widest); false = the configured "
         "geometry always.",
     )
+    centre_check_m: float = Field(
+        0.0,
+        ge=0,
+        le=1000,
+        description="With a MAVLink camera that says where its image centre is on the ground "
+        "(CAMERA_FOV_STATUS): `/healthz` check `centre` is degraded when sard's own centre (the "
+        "mount, gimbal and heading every fix uses) is farther from it than this plus a tenth of "
+        "the range (m; 0 = no check: a camera's own estimate may be crude).",
+    )
     fov_tolerance_deg: float = Field(
         3.0,
         gt=0,

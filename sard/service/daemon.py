@@ -36,6 +36,7 @@ from sard.health.addr import advertised
 from sard.health.notify import watchdog_on_progress
 from sard.mavlink.presence import Presence
 from sard.service.accounting import FrameAccounting
+from sard.service.centre import CentreCrossCheck
 from sard.service.health import (
     daemon_health,
     geometry_health,
@@ -136,6 +137,7 @@ class Service:
         self._accounting = FrameAccounting(self.metrics)
         self.selfcal = SelfCalibration(config, self.metrics)
         self.terrain = TerrainCrossCheck(config.geo.terrain_check_m)  # TERRAIN_REPORT vs DEM
+        self.centre = CentreCrossCheck(config.camera.centre_check_m)  # the camera's own centre
         self.outcomes: asyncio.Queue[FrameOutcome] | None = None
         """Optional tap for tests and the demo: every frame's outcome, newest kept."""
 
@@ -208,6 +210,7 @@ class Service:
                 "mavlink out": self._mavlink_out(confirmed, reporter),
                 **self.selfcal.tasks(processor),
                 "terrain check": self.terrain.run(hub, processor.geolocator.dem),
+                "centre check": self.centre.run(hub, lambda: processor.geolocator),
                 "mavlink presence": self._presence(hub).run(),
                 **({"mavlink marks": reporter.run()} if reporter is not None else {}),
                 **({"alert sender": alerts.run()} if alerts is not None else {}),
@@ -453,6 +456,7 @@ class Service:
             disagreeing={} if self.processor is None else self.processor.disagreeing,
             self_calibration=self.selfcal.status(),
             terrain=self.terrain.check(),
+            centre=self.centre.check(),
         )
 
     def _geometry(self) -> Check | None:

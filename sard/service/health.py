@@ -54,10 +54,11 @@ def daemon_health(
     geometry: Check | None = None,
     self_calibration: SelfCalStatus | None = None,
     terrain: Check | None = None,
+    centre: Check | None = None,
 ) -> HealthReport:
     """The report of a daemon whose parts are in these states (None: not started yet);
     ``mount`` is ``camera.mount`` (`mount_health`), ``geometry`` the `geometry_health`,
-    ``terrain`` the `terrain_health`."""
+    ``terrain`` the `terrain_health`, ``centre`` the camera centre's (`sard.service.centre`)."""
     if model is None:
         checks = [Check.failed("model", "not loaded")]
     elif slow is not None:
@@ -78,8 +79,7 @@ def daemon_health(
         checks.append(scatter_health(disagreeing))
     if self_calibration is not None:
         checks.append(self_calibration_health(self_calibration))
-    if terrain is not None:
-        checks.append(terrain)
+    checks += [c for c in (terrain, centre) if c is not None]
     return HealthReport(tuple(checks))
 
 

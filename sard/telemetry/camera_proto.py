@@ -207,7 +207,8 @@ class CameraGeometry:
         self.info: CameraInfo | None = None
         self.stream: VideoStream | None = None
         self.zoom_level: float | None = None
-        self.centre: tuple[float, float] | None = None
+        self.centre: tuple[float, tuple[float, float]] | None = None
+        """The newest known image centre on the ground (lat, lon) and when it came."""
         self.fov = Series[tuple[float, float | None]]("camera_fov", horizon_s)
         self.ignored = 0
         self.rejected = 0
@@ -251,7 +252,8 @@ class CameraGeometry:
                 self.rejected += 1
                 return None
             self.fov.append(t, (fov.hfov_deg, fov.vfov_deg))
-            self.centre = fov.centre
+            if fov.centre is not None:
+                self.centre = (t, fov.centre)
             return raw.name
         if raw.name == "CAMERA_SETTINGS":
             zoom = camera_settings(raw)

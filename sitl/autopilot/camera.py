@@ -18,6 +18,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from sitl.scenario import TruePose
+
 CAMERA_COMPONENT = mav2.MAV_COMP_ID_CAMERA
 INT32_MAX = 2**31 - 1
 SENSOR_H_MM = 6.17
@@ -41,9 +43,18 @@ class CameraSpec:
 class FakeCamera:
     """Encodes the camera's messages; ``send(msg, component)`` puts one on the link."""
 
-    def __init__(self, spec: CameraSpec, send: Callable[[Any, int], None], t0: float) -> None:
+    def __init__(
+        self,
+        spec: CameraSpec,
+        send: Callable[[Any, int], None],
+        t0: float,
+        pose: Callable[[float], TruePose] | None = None,
+    ) -> None:
+        """``pose``: the true vehicle and gimbal at a time, for CAMERA_FOV_STATUS' image centre
+        (`centre_on_ground`); without it the centre is sent as unknown."""
         self.spec = spec
         self._send = send
+        self._pose = pose
         self._mav = mav2.MAVLink(None, srcSystem=1, srcComponent=CAMERA_COMPONENT)
         self._boot = t0 - spec.boot_offset_s
         self.zoom = 1.0
@@ -125,10 +136,39 @@ class FakeCamera:
         )
 
     def _fov(self, now: float) -> Any:
+        p = None if self._pose is None else self._pose(now)
+        centre = None if p is None else centre_on_ground(p)
+        lat, lon = (
+            (INT32_MAX, INT32_MAX)
+            if centre is None
+            else (round(centre[0] * 1e7), round(centre[1] * 1e7))
+        )
+        here = (
+            (INT32_MAX, INT32_MAX, 0)
+            if p is None
+            else (round(p.lat_deg * 1e7), round(p.lon_deg * 1e7), round(p.alt_amsl_m * 1000))
+        )
         return self._mav.camera_fov_status_encode(
-            self._boot_ms(now), INT32_MAX, INT32_MAX, 0, INT32_MAX, INT32_MAX, 0,
+            self._boot_ms(now), *here, lat, lon, 0,
             (1.0, 0.0, 0.0, 0.0), self.hfov_deg(), self.vfov_deg(),
         )  # fmt: skip
+
+
+EARTH_RADIUS_M = 6_371_008.8
+
+
+def centre_on_ground(p: TruePose) -> tuple[float, float] | None:
+    """Where the optical axis meets flat ground at home's height, from the true earth-frame
+    gimbal (the fake's own geometry, not sard's); None at or above 1° below the horizon."""
+    down = -p.gimbal_pitch_deg
+    if down <= 1.0 or p.alt_rel_m <= 0:
+        return None
+    reach = p.alt_rel_m / math.tan(math.radians(down))
+    yaw = math.radians(p.gimbal_yaw_deg)
+    north, east = reach * math.cos(yaw), reach * math.sin(yaw)
+    lat = p.lat_deg + math.degrees(north / EARTH_RADIUS_M)
+    lon = p.lon_deg + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(p.lat_deg))))
+    return lat, lon
 
 
 def _chars(text: bytes, n: int) -> list[int]:

@@ -136,7 +136,16 @@ class FakeAutopilot:
         self.misaddressed = 0
         """Messages addressed to another system (``target_system`` ≠ ours and ≠ 0): ignored."""
         spec = camera if isinstance(camera, CameraSpec) else CameraSpec() if camera else None
-        self._camera = None if spec is None else FakeCamera(spec, self._link.send, self.t0)
+        self._camera = (
+            None
+            if spec is None
+            else FakeCamera(
+                spec,
+                self._link.send,
+                self.t0,
+                pose=lambda now: pose_at_time(self.scenario, now - self.t0),
+            )
+        )
         self._mission = MissionServer(mav, self._link.send, self.scenario.autopilot)
         self._commands = CommandServer(
             mav,
