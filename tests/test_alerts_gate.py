@@ -9,8 +9,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sard.alerts.gate import SIGMA_K, GateRule, LatLon, Vehicle, distance_m, near_site, withheld
+from sard.alerts.gate import SIGMA_K, GateRule, Vehicle, near_site, withheld
 from sard.config import parse_config
+from sard.earth import LatLon, distance_m
 
 HOME: LatLon = (50.294249, 18.673323)
 RULE = GateRule()

@@ -27,12 +27,12 @@ from sard.alerts.geocode import (
     Place,
     bundled_data_dir,
     compass,
-    haversine_m,
     initial_bearing_deg,
 )
 from sard.alerts.session import Session, SessionTracker, new_id
 from sard.alerts.state import resolve_state_dir
 from sard.detect.detector import model_label
+from sard.earth import distance_m
 from sard.geo.engine import box_anchor
 from sitl.receiver import parse_body
 
@@ -301,12 +301,12 @@ for lat, lon in [(47.3769, 8.5417), (-33.8568, 151.2153)]:
     p = geo.nearest(lat, lon)
     out.append(None if p is None else [p.country_code, p.name, p.distance_m, p.description])
 import reverse_geocode
-from sard.alerts.geocode import haversine_m
+from sard.earth import distance_m
 ranked = []
 for lat, lon in [(69.65, 18.96), (78.22, 15.65), (64.1, -21.9), (60.0, 25.5), (-54.8, -68.3)]:
     lib = reverse_geocode.get((lat, lon))
     ranked.append([geo.nearest(lat, lon).distance_m,
-                   haversine_m(lib["latitude"], lib["longitude"], lat, lon)])
+                   distance_m((lib["latitude"], lib["longitude"]), (lat, lon))])
 print(json.dumps({"places": out, "ranked": ranked}))
 """
 
@@ -357,8 +357,8 @@ def test_geocoder_refuses_non_finite_coordinates() -> None:
 def test_haversine_symmetric_and_bearing_in_range(
     lat1: float, lon1: float, lat2: float, lon2: float
 ) -> None:
-    d12 = haversine_m(lat1, lon1, lat2, lon2)
-    assert d12 == pytest.approx(haversine_m(lat2, lon2, lat1, lon1), abs=1e-6)
+    d12 = distance_m((lat1, lon1), (lat2, lon2))
+    assert d12 == pytest.approx(distance_m((lat2, lon2), (lat1, lon1)), abs=1e-6)
     assert 0 <= d12 <= math.pi * 6_371_008.8 + 1
     assert 0 <= initial_bearing_deg(lat1, lon1, lat2, lon2) < 360
 
@@ -367,7 +367,7 @@ def test_bearing_and_compass_cardinal_points() -> None:
     assert initial_bearing_deg(0, 0, 1, 0) == pytest.approx(0)
     assert initial_bearing_deg(0, 0, 0, 1) == pytest.approx(90)
     assert initial_bearing_deg(0, 0, -1, 0) == pytest.approx(180)
-    assert haversine_m(0, 0, 0, 1) == pytest.approx(111_195, rel=1e-3)
+    assert distance_m((0, 0), (0, 1)) == pytest.approx(111_195, rel=1e-3)
     assert [compass(b) for b in (0, 44, 46, 180, 337.4, 337.6)] == ["N", "NE", "NE", "S", "NW", "N"]
 
 

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sard.fleet.merge import FleetSighting, distance_m, merge, same_person
+from sard.earth import distance_m
+from sard.fleet.merge import FleetSighting, merge, same_person
 from sard.fleet.state import BadMessage, FleetState, parse_person
 
 LAT0, LON0 = 50.2942, 18.6733
@@ -88,7 +89,7 @@ def test_beyond_the_gate_two_persons_and_one_drone_never_merges_itself() -> None
     assert len(merge([sighting("a", 1, 0, 0), sighting("a", 2, 0.5, 0)])) == 2
     # the merged fix: inverse-variance weighted, between the two
     p = merge([sighting("a", 1, 0, 0, 1.0), sighting("b", 1, 3, 0, 2.0)])[0]
-    assert distance_m(p.lat, p.lon, LAT0, LON0) == pytest.approx(3 * 0.2, abs=0.05)
+    assert distance_m((p.lat, p.lon), (LAT0, LON0)) == pytest.approx(3 * 0.2, abs=0.05)
     assert p.sigma_m == pytest.approx(math.sqrt(1 / (1 + 1 / 4)))
 
 

@@ -13,8 +13,8 @@ import numpy as np
 import pymap3d
 from structlog.testing import capture_logs
 
-from sard.alerts.gate import LatLon
 from sard.config import parse_config
+from sard.earth import LatLon
 from sard.service.launch import LaunchGuard
 from sard.service.pipeline import DroneAt
 from sard.service.reports import PersonReport

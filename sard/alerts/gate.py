@@ -31,16 +31,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from sard.config.alerts import AlertsConfig
+from sard.earth import LatLon, distance_m
 
 Reason = Literal["on_ground", "below_min_height", "near_home"]
 REASONS: tuple[Reason, ...] = ("on_ground", "below_min_height", "near_home")
 
 SIGMA_K = 2.0
 """How many sigmas a fix must clear the exclusion radius by (≈ 98 % one-sided, per axis)."""
-EARTH_RADIUS_M = 6_371_008.8
-
-LatLon = tuple[float, float]
-"""WGS84 degrees."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,14 +63,6 @@ class Vehicle:
     """Height above home (MAVLink ``relative_alt``, m); None when unknown."""
     sites: Sequence[LatLon] = ()
     """Home and the take-off point, where known."""
-
-
-def distance_m(a: LatLon, b: LatLon) -> float:
-    """Horizontal distance (equirectangular on a sphere: within 0.5 % at these ranges)."""
-    lat = math.radians((a[0] + b[0]) / 2)
-    dn = math.radians(b[0] - a[0]) * EARTH_RADIUS_M
-    de = math.radians(b[1] - a[1]) * EARTH_RADIUS_M * math.cos(lat)
-    return math.hypot(dn, de)
 
 
 def near_site(rule: GateRule, fix: LatLon, sigma_m: float, sites: Sequence[LatLon]) -> bool:

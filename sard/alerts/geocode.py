@@ -21,9 +21,10 @@ from typing import Any, Protocol
 
 import structlog
 
+from sard.earth import distance_m
+
 log = structlog.get_logger("sard.alerts.geocode")
 
-EARTH_RADIUS_M = 6_371_008.8
 COMPASS = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
 
 
@@ -70,14 +71,6 @@ class NoGeocoder:
 
     def nearest(self, lat: float, lon: float) -> Place | None:
         return None
-
-
-def haversine_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
-    """Great-circle distance in metres on the mean Earth sphere."""
-    p1, p2 = math.radians(lat1), math.radians(lat2)
-    dp, dl = p2 - p1, math.radians(lon2 - lon1)
-    a = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
-    return 2 * EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(a)))
 
 
 def initial_bearing_deg(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
@@ -163,7 +156,7 @@ class OfflineGeocoder:
         candidates = self._candidates(lat, lon)
         found = min(
             candidates,
-            key=lambda c: haversine_m(float(c["latitude"]), float(c["longitude"]), lat, lon),
+            key=lambda c: distance_m((float(c["latitude"]), float(c["longitude"])), (lat, lon)),
         )
         plat, plon = float(found["latitude"]), float(found["longitude"])
         return Place(
@@ -173,6 +166,6 @@ class OfflineGeocoder:
             country_code=str(found.get("country_code", "")),
             lat=plat,
             lon=plon,
-            distance_m=haversine_m(plat, plon, lat, lon),
+            distance_m=distance_m((plat, plon), (lat, lon)),
             bearing_deg=initial_bearing_deg(plat, plon, lat, lon),
         )

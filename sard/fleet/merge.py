@@ -20,7 +20,8 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-EARTH_RADIUS_M = 6_371_008.8
+from sard.earth import distance_m
+
 MIN_SIGMA_M = 1.0
 """A fix is never trusted to better than a metre (a σ of 0 would gate at 0 m)."""
 DEFAULT_GATE = 3.0
@@ -71,14 +72,6 @@ class Person:
         return tuple(sorted({s.vehicle for s in self.sightings}))
 
 
-def distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
-    """Great-circle distance (haversine; symmetric in its two points, exactly)."""
-    p1, p2 = math.radians(lat1), math.radians(lat2)
-    dp, dl = p2 - p1, math.radians(lon2 - lon1)
-    h = math.sin(dp / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
-    return 2 * EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(h)))
-
-
 def _sigma(s: FleetSighting) -> float:
     sigma = s.sigma_m
     return MIN_SIGMA_M if sigma is None or not math.isfinite(sigma) else max(MIN_SIGMA_M, sigma)
@@ -93,7 +86,7 @@ def same_person(a: FleetSighting, b: FleetSighting, gate: float = DEFAULT_GATE) 
     assert a.lat is not None and a.lon is not None and b.lat is not None and b.lon is not None
     # summed in a fixed order: the same float either way round
     lo, hi = sorted((_sigma(a), _sigma(b)))
-    return distance_m(a.lat, a.lon, b.lat, b.lon) <= gate * math.sqrt(lo * lo + hi * hi)
+    return distance_m((a.lat, a.lon), (b.lat, b.lon)) <= gate * math.sqrt(lo * lo + hi * hi)
 
 
 def merge(sightings: Iterable[FleetSighting], gate: float = DEFAULT_GATE) -> list[Person]:

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Literal
 
+from sard.earth import EARTH_RADIUS_M
+
 Format = Literal["gpx", "kml", "geojson"]
 FORMATS: tuple[Format, ...] = ("gpx", "kml", "geojson")
 SUFFIX: dict[Format, str] = {"gpx": ".gpx", "kml": ".kml", "geojson": ".geojson"}
@@ -39,7 +41,6 @@ CIRCLE_VERTICES = 72
 """Distinct vertices of an uncertainty circle (every 5°); the ring repeats the first."""
 SIGMA_LEVELS = (1, 2)
 """The uncertainty circles drawn: 1-σ and 2-σ of ``sigma_m``."""
-EARTH_RADIUS_M = 6_371_008.8
 """The mean Earth radius (IUGG): circles are spherical, well within 1 % of WGS84 distances."""
 GPX_NS = "http://www.topografix.com/GPX/1/1"
 KML_NS = "http://www.opengis.net/kml/2.2"

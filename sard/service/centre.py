@@ -12,13 +12,13 @@ degrades the ``centre`` health check and is logged once per episode (``camera_ce
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import structlog
 
+from sard.earth import distance_m
 from sard.geo.engine import Geolocator
 from sard.health import Check
 from sard.service.poses import camera_pose
@@ -33,7 +33,6 @@ STALE_S = 5.0
 RANGE_FRACTION = 0.1
 """Allowed on top of the threshold, per metre of range: at a shallow look a degree of pitch
 moves the centre by metres per metre."""
-EARTH_RADIUS_M = 6_371_008.8
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,14 +47,6 @@ class CentreComparison:
 
     def disagrees(self, threshold_m: float) -> bool:
         return self.distance_m > self.allowed_m(threshold_m)
-
-
-def ground_distance_m(a: tuple[float, float], b: tuple[float, float]) -> float:
-    """Haversine distance (m) between two (lat, lon) in degrees."""
-    la, lb = math.radians(a[0]), math.radians(b[0])
-    dlat, dlon = lb - la, math.radians((b[1] - a[1] + 540.0) % 360.0 - 180.0)
-    h = math.sin(dlat / 2) ** 2 + math.cos(la) * math.cos(lb) * math.sin(dlon / 2) ** 2
-    return 2 * EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(h)))
 
 
 def sard_centre(hub: TelemetryHub, geolocator: Geolocator, t: float) -> CentreComparison | None:
@@ -77,7 +68,7 @@ def sard_centre(hub: TelemetryHub, geolocator: Geolocator, t: float) -> CentreCo
         return None
     ours = (float(fixes.est_lat[0]), float(fixes.est_lon[0]))
     return CentreComparison(
-        ground_distance_m(ours, got[1]), ground_distance_m((pose.lat_deg, pose.lon_deg), ours)
+        distance_m(ours, got[1]), distance_m((pose.lat_deg, pose.lon_deg), ours)
     )
 
 

@@ -20,8 +20,9 @@ from collections import Counter
 
 import structlog
 
-from sard.alerts.gate import REASONS, GateRule, LatLon, Reason, Vehicle, distance_m, withheld
+from sard.alerts.gate import REASONS, GateRule, Reason, Vehicle, withheld
 from sard.config.alerts import AlertsConfig
+from sard.earth import LatLon, distance_m
 from sard.health import Check
 from sard.telemetry.buffer import PositionSample
 from sard.telemetry.hub import TelemetryHub

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import math
 
-Quat = tuple[float, float, float, float]
+from sard.earth import EARTH_RADIUS_M
 
-EARTH_RADIUS_M = 6371008.8
+Quat = tuple[float, float, float, float]
 
 
 def quat_mul(a: Quat, b: Quat) -> Quat:

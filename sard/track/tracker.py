@@ -11,7 +11,6 @@ confirmed tracks are reported. Pure logic: no I/O, no clock — times come in wi
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -20,8 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sard.config.track import TrackConfig
+from sard.earth import distance_m
 
-EARTH_RADIUS_M = 6_371_008.8
 _INFEASIBLE = 1e6
 
 Box = tuple[float, float, float, float]
@@ -100,11 +99,8 @@ def iou(a: Box, b: Box) -> float:
 
 
 def ground_distance_m(a: GroundPoint, b: GroundPoint) -> float:
-    """Horizontal distance between two fixes (equirectangular; exact enough below a few km)."""
-    lat = math.radians((a.lat_deg + b.lat_deg) / 2)
-    dn = math.radians(b.lat_deg - a.lat_deg) * EARTH_RADIUS_M
-    de = math.radians(b.lon_deg - a.lon_deg) * EARTH_RADIUS_M * math.cos(lat)
-    return math.hypot(dn, de)
+    """Horizontal distance between two fixes (`sard.earth.distance_m`)."""
+    return distance_m((a.lat_deg, a.lon_deg), (b.lat_deg, b.lon_deg))
 
 
 class Tracker:
