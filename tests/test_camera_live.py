@@ -214,12 +214,12 @@ async def test_sards_image_centre_beside_the_cameras_own_and_a_heading_error_sho
 
             await wait_for(hovering, 10.0, "the camera's centre at 30 m")
             await wait_for(
-                lambda: g.centre is not None and sard_centre(hub, right, g.centre[0]) is not None,
+                lambda: g.centre is not None and sard_centre(hub, right, g.centre) is not None,
                 5.0, "sard's centre of the same time",
             )  # fmt: skip
             assert g.centre is not None
             at = g.centre[0]
-            ok, off = sard_centre(hub, right, at), sard_centre(hub, wrong, at)
+            ok, off = sard_centre(hub, right, g.centre), sard_centre(hub, wrong, g.centre)
             height = hub.pose_at(at).alt_rel_m
             assert ok is not None and off is not None
             assert abs(ok.range_m - height) < 0.5 and ok.distance_m < 1.0, (ok, height)  # 45° down

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import structlog
 
-from sard.earth import distance_m
+from sard.earth import LatLon, distance_m
 from sard.geo.engine import Geolocator
 from sard.health import Check
 from sard.service.poses import camera_pose
@@ -49,12 +49,13 @@ class CentreComparison:
         return self.distance_m > self.allowed_m(threshold_m)
 
 
-def sard_centre(hub: TelemetryHub, geolocator: Geolocator, t: float) -> CentreComparison | None:
-    """Where sard puts the optical axis (the principal point) on the ground at ``t``, compared
-    with the camera's centre of that time; None without a pose or a fix there."""
-    got = hub.camera.geometry.centre
-    if got is None:
-        return None
+def sard_centre(
+    hub: TelemetryHub, geolocator: Geolocator, camera: tuple[float, LatLon]
+) -> CentreComparison | None:
+    """Where sard puts the optical axis (the principal point) on the ground at the time of
+    ``camera`` (when, the camera's own centre), compared with it; None without a pose or a
+    fix there."""
+    t, theirs = camera
     try:
         pose = camera_pose(hub.pose_at(t), geolocator)
     except PoseUnavailable:
@@ -68,7 +69,7 @@ def sard_centre(hub: TelemetryHub, geolocator: Geolocator, t: float) -> CentreCo
         return None
     ours = (float(fixes.est_lat[0]), float(fixes.est_lon[0]))
     return CentreComparison(
-        distance_m(ours, got[1]), distance_m((pose.lat_deg, pose.lon_deg), ours)
+        distance_m(ours, theirs), distance_m((pose.lat_deg, pose.lon_deg), ours)
     )
 
 
@@ -114,12 +115,12 @@ class CentreCrossCheck:
             return
         self._compared_at = got[0]
         if geolocator.dem is not None:  # a DEM's windows are read from disk: off the loop
-            found = await asyncio.to_thread(sard_centre, hub, geolocator, got[0])
+            found = await asyncio.to_thread(sard_centre, hub, geolocator, got)
         else:
-            found = sard_centre(hub, geolocator, got[0])
+            found = sard_centre(hub, geolocator, got)
         self.latest = found
         disagrees = found is not None and found.disagrees(self.threshold_m)
-        if disagrees and not self._disagreeing and found is not None:
+        if found is not None and disagrees and not self._disagreeing:
             log.warning("camera_centre_disagrees", distance_m=round(found.distance_m, 1),
                         range_m=round(found.range_m, 1), threshold_m=self.threshold_m,
                         hint="check camera.mount, the gimbal frame and the heading")  # fmt: skip
