@@ -30,9 +30,8 @@ def rc_refusal(
     if raw is None:
         return f"an unreadable RC_CHANNELS: RC channel {channel} unknown"
     count, value = raw.fields.get("chancount"), raw.fields.get(f"chan{channel}_raw")
-    if not isinstance(value, int) or isinstance(value, bool) or value in UNUSED_PWM:
-        return f"RC channel {channel} is not among the receiver's ({count} channels)"
-    if isinstance(count, int) and not isinstance(count, bool) and channel > count:
+    beyond = isinstance(count, int) and not isinstance(count, bool) and channel > count
+    if beyond or not isinstance(value, int) or isinstance(value, bool) or value in UNUSED_PWM:
         return f"RC channel {channel} is not among the receiver's ({count} channels)"
     if value < min_pwm:
         return f"RC channel {channel} at {value} µs, below {min_pwm}"
