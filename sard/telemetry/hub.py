@@ -329,41 +329,32 @@ class TelemetryHub:
         log.info("link_identity", url=self.config.connect, identity=str(identity))
 
     async def _stream_all(self, system: System) -> None:
-        tel = TelemetryAsync(system)
-        direct = MavlinkDirectAsync(system)
-        gimbal = GimbalAsync(system)  # its list of gimbal managers only: the mount check
-        try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._watch_connection(system), name="telemetry.link")
-                tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
-                tg.create_task(self.camera.run(direct, self.call), name="telemetry.camera")
-                streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
-                streams = [
-                    (name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF
-                ]
-                streams += [
-                    ("terrain", direct.subscribe_message("TERRAIN_REPORT"), self._on_terrain),
-                    ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
-                    ("gps", tel.subscribe_gps_info(), self._on_gps),
-                    ("home", tel.subscribe_home(), self._on_home),
-                    ("armed", tel.subscribe_armed(), self._on_armed),
-                    ("in_air", tel.subscribe_in_air(), self._aux_setter("in_air", bool)),
-                    ("flight_mode", tel.subscribe_flight_mode(), self._on_mode),
-                    ("heading", tel.subscribe_heading(), self._on_heading),
-                    ("euler", tel.subscribe_attitude_euler(), self._on_euler),
-                ]
-                if self._rc:
-                    rc = direct.subscribe_message("RC_CHANNELS")
-                    streams.append(("rc", rc, self._on_rc))
-                for name, gen, handler in streams:
-                    tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
-        finally:
-            try:  # a rate request may still be inside `tel` on an executor thread
-                await self._owned.drain()
-            finally:
-                tel.destroy()  # release the C plugins now, not whenever the GC runs
-                direct.destroy()
-                gimbal.destroy()
+        # owned: destroyed with sard's other plugins when `run` ends, after the calls in flight
+        tel = self._owned.adopt(TelemetryAsync(system))
+        direct = self._owned.adopt(MavlinkDirectAsync(system))
+        gimbal = self._owned.adopt(GimbalAsync(system))  # its gimbal managers: the mount check
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._watch_connection(system), name="telemetry.link")
+            tg.create_task(self._keep_streams(system, direct), name="telemetry.rates")
+            tg.create_task(self.camera.run(direct, self.call), name="telemetry.camera")
+            streams: list[tuple[str, AsyncGenerator[Any, None], Callable[[float, Any], None]]]
+            streams = [(name, direct.subscribe_message(name), self._on_raw) for name in SERIES_OF]
+            streams += [
+                ("terrain", direct.subscribe_message("TERRAIN_REPORT"), self._on_terrain),
+                ("gimbal_list", gimbal.subscribe_gimbal_list(), self._on_gimbal_list),
+                ("gps", tel.subscribe_gps_info(), self._on_gps),
+                ("home", tel.subscribe_home(), self._on_home),
+                ("armed", tel.subscribe_armed(), self._on_armed),
+                ("in_air", tel.subscribe_in_air(), self._aux_setter("in_air", bool)),
+                ("flight_mode", tel.subscribe_flight_mode(), self._on_mode),
+                ("heading", tel.subscribe_heading(), self._on_heading),
+                ("euler", tel.subscribe_attitude_euler(), self._on_euler),
+            ]
+            if self._rc:
+                rc = direct.subscribe_message("RC_CHANNELS")
+                streams.append(("rc", rc, self._on_rc))
+            for name, gen, handler in streams:
+                tg.create_task(self._consume(name, gen, handler), name=f"telemetry.{name}")
 
     async def _consume(
         self, name: str, gen: AsyncGenerator[Any, None], handle: Callable[[float, Any], None]
