@@ -152,6 +152,13 @@ class MavlinkConfig(Section):
         description="The pulse width (µs) at or above which `mark_rc_channel` allows marking "
         "(a two- or three-position switch reads ~1000 / 1500 / 2000).",
     )
+
+    @property
+    def rc_switch(self) -> int | None:
+        """The RC channel that gates marking, where marking is on at all (None: no switch acts;
+        the hub asks for RC_CHANNELS only then)."""
+        return None if self.mark == "none" else self.mark_rc_channel
+
     mark_modes: list[FlightModeName] = Field(
         default_factory=_default_mark_modes,
         max_length=16,

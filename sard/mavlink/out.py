@@ -275,7 +275,7 @@ class MavlinkOut:
         return None
 
     def _rc_refusal(self) -> str | None:
-        channel = self.config.mark_rc_channel
+        channel = self.config.rc_switch
         if channel is None:
             return None
         return rc_refusal(self.hub.rc, channel, self.config.mark_rc_min_pwm, self._clock())

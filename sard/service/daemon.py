@@ -68,7 +68,7 @@ def telemetry_hub(cfg: SardConfig) -> TelemetryHub:
     """The daemon's hub: the link's settings, and what the rest of the config asks of it: the
     gimbal's stream only with a gimbal mount, TERRAIN_REPORT with a DEM (its cross-check),
     RC_CHANNELS with an RC marking switch that can act."""
-    rc = cfg.mavlink.mark != "none" and cfg.mavlink.mark_rc_channel is not None
+    rc = cfg.mavlink.rc_switch is not None
     return TelemetryHub(cfg.telemetry, mount=cfg.camera.mount, terrain=bool(cfg.geo.dem), rc=rc)
 
 

@@ -223,6 +223,6 @@ def _marking(config: SardConfig, warn: Say) -> None:
     """An RC marking switch with marking off is configured for nothing: said, so that a pilot
     does not trust a switch that does not act (`sard.mavlink.rcswitch`)."""
     m = config.mavlink
-    if m.mark_rc_channel is not None and m.mark == "none":
+    if m.mark_rc_channel is not None and m.rc_switch is None:
         warn(f'mavlink.mark_rc_channel: channel {m.mark_rc_channel} has no effect: mavlink.mark '
              'is "none" (nothing is marked)')  # fmt: skip
