@@ -4,7 +4,6 @@ MAVLink/UDP on 127.0.0.1."""
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import Iterator
 
 import pytest
@@ -12,7 +11,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 from link_support import HEALTHY, connected_hub
 from pymavlink.dialects.v20 import ardupilotmega as mav2
-from structlog.testing import capture_logs
 
 from sard.config.link import MavlinkConfig, TelemetryConfig
 from sard.config.load import parse_config
@@ -161,75 +159,20 @@ async def test_udpout_announces_itself_until_the_vehicle_is_heard() -> None:
     assert TelemetryConfig(connect=f"udpout://127.0.0.1:{port}").component_id == SARD
 
 
-class _TcpToUdp:
-    """A TCP server on 127.0.0.1 whose one client's bytes go to a UDP peer and back: sard's
-    ``tcpout`` link (MAVSDK's own connection) to the fake, which speaks UDP only."""
-
-    def __init__(self, udp_port: int) -> None:
-        self.udp_port = udp_port
-        self.port = 0
-        self._server: asyncio.Server | None = None
-        self._tasks: set[asyncio.Task[None]] = set()
-        self._writers: set[asyncio.StreamWriter] = set()
-
-    async def __aenter__(self) -> _TcpToUdp:
-        self._server = await asyncio.start_server(self._client, "127.0.0.1", 0)
-        self.port = self._server.sockets[0].getsockname()[1]
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        assert self._server is not None
-        self._server.close()
-        # Close each client rather than cancel its task: Python 3.11's done-callback for a
-        # `start_server` client task calls `task.exception()`, which raises on a cancelled task
-        # ("Exception in callback StreamReaderProtocol.connection_made.<locals>.callback").
-        for writer in self._writers:
-            writer.close()  # the reader sees EOF: the task ends by itself
-        await asyncio.wait_for(asyncio.gather(*self._tasks, return_exceptions=True), 5.0)
-        await self._server.wait_closed()
-
-    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._tasks.add(task)
-        self._writers.add(writer)
-        loop = asyncio.get_running_loop()
-
-        class Back(asyncio.DatagramProtocol):
-            def datagram_received(self, data: bytes, addr: object) -> None:
-                writer.write(data)
-
-        transport: asyncio.DatagramTransport | None = None
-        try:
-            transport, _ = await loop.create_datagram_endpoint(
-                Back, remote_addr=("127.0.0.1", self.udp_port)
-            )
-            while data := await reader.read(4096):
-                transport.sendto(data)
-        except OSError:
-            pass  # MAVSDK's first instance, destroyed, resets its connection
-        finally:
-            if transport is not None:
-                transport.close()
-            writer.close()
-
-
 @pytest.mark.e2e
-async def test_a_tcp_link_reconnects_once_as_the_vehicles_system() -> None:
-    """MAVSDK owns a TCP link: it starts as 1/191 and, having met vehicle 7, connects again as
-    7/191 (`mavsdk_link`)."""
-    udp = free_udp_port()
-    with FakeAutopilot(f"udpin://127.0.0.1:{udp}", scenario=ORBIT, system_id=7) as fake:
-        async with _TcpToUdp(udp) as bridge:
-            url = f"tcpout://127.0.0.1:{bridge.port}"
-            with capture_logs() as logs:
-                async with connected_hub(fake, connect=url, connect_timeout_s=5.0) as hub:
-                    assert hub.identity == Identity(7, SARD)
-                    out = MavlinkOut(hub, MavlinkConfig())
-                    assert await out.send_text("SAR TEST over tcp", "info")
-                    await wait_for(lambda: fake.statustexts, 5.0, "the text")
-                    await wait_for(lambda: _from(fake, (7, SARD)), 3.0, "heartbeats as 7/191")
-    [changed] = [e for e in logs if e["event"] == "link_identity_changed"]
-    assert (changed["was"], changed["vehicle"]) == ("1/191", 7)
+async def test_a_tcp_link_speaks_as_the_vehicles_system_from_its_first_message() -> None:
+    """sard owns a TCP link's stream as it owns a UDP socket (`streamlink`): MAVSDK is made as
+    7/191 once vehicle 7's heartbeat arrived, so nothing ever goes out as 1/191 (MAVSDK's own
+    TCP connection needed a second instance for this)."""
+    with FakeAutopilot("tcpin://127.0.0.1:0", scenario=ORBIT, system_id=7) as fake:
+        url = f"tcpout://127.0.0.1:{fake.port}"
+        async with connected_hub(fake, connect=url, connect_timeout_s=5.0) as hub:
+            assert hub.identity == Identity(7, SARD)
+            out = MavlinkOut(hub, MavlinkConfig())
+            assert await out.send_text("SAR TEST over tcp", "info")
+            await wait_for(lambda: fake.statustexts, 5.0, "the text")
+            hub.heartbeat.status = MAV_STATE_ACTIVE
+            await wait_for(lambda: MAV_STATE_ACTIVE in _from(fake, (7, SARD)), 3.0, "ACTIVE")
     assert {t.source for t in fake.statustexts} == {(7, SARD)}
+    assert {h.source for h in fake.heartbeats} == {(7, SARD)}
     assert fake.misaddressed == 0

@@ -67,6 +67,9 @@ def test_a_mavsdk_url_is_kept_without_a_note(url: str) -> None:
         ("tcp:127.0.0.1", "tcp:127.0.0.1: expected HOST:PORT"),
         ("udp:127.0.0.1:0", "udp:127.0.0.1:0: expected HOST:PORT"),
         ("/dev/ttyAMA0,fast", "/dev/ttyAMA0,fast: expected serial:///dev/DEVICE:BAUD"),
+        # a typo for 921600: termios has no such rate, and the daemon could not set it
+        ("/dev/ttyAMA0,92160", "92160 is not a serial rate this system has"),
+        ("serial:///dev/ttyS0:100000", "100000 is not a serial rate this system has"),
         ("COM3", "use udpin://HOST:PORT"),
     ],
 )

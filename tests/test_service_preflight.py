@@ -170,9 +170,10 @@ def test_devices_and_streams_that_may_appear_later_are_warnings(
         assert report["ok"] is True and report["errors"] == [] and len(report["warnings"]) == 2
 
 
-def test_a_link_address_not_of_this_machine_is_an_error(images: Path) -> None:
+@pytest.mark.parametrize("url", ["udpin://192.0.2.1:14540", "tcpin://192.0.2.1:5760"])
+def test_a_link_address_not_of_this_machine_is_an_error(images: Path, url: str) -> None:
     cfg = SardConfig.model_validate(
-        {"camera": {"source": str(images)}, "telemetry": {"connect": "udpin://192.0.2.1:14540"}}
+        {"camera": {"source": str(images)}, "telemetry": {"connect": url}}
     )
     found = preflight(cfg)
     assert len(found.errors) == 1

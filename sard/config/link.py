@@ -115,8 +115,8 @@ class TelemetryConfig(Section):
     measure_loss: bool = Field(
         True,
         description="Count MAVLink packet loss and duplicates from sequence numbers (health "
-        "and `/metrics`). On `udpin`/`udpout` links sard owns the socket and reads every frame "
-        "before MAVSDK does; TCP and serial links are not measured.",
+        "and `/metrics`). sard owns every link's socket or stream (UDP, TCP, serial) and reads "
+        "every frame before MAVSDK does.",
     )
 
 

@@ -11,12 +11,14 @@ pymavlink meanings (``mavutil.mavlink_connection``) are kept: ``udp:`` and a bar
 
 from __future__ import annotations
 
+import termios
 from urllib.parse import urlsplit
 
 SERIAL_SCHEMES = ("serial://", "serial_flowcontrol://")
 """MAVSDK's serial links: without and with RTS/CTS hardware flow control."""
 MAVSDK_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", *SERIAL_SCHEMES)
 
+RATES = "e.g. 57600, 115200, 460800, 921600, 1500000"
 MAVPROXY_BAUD = 57600
 """MAVProxy's ``--baudrate`` default: what ``--master=/dev/ttyACM0`` alone runs at."""
 
@@ -88,6 +90,8 @@ def _checked(url: str, given: str | None = None) -> str:
         if not device or not baud.isdigit() or int(baud) == 0:
             scheme = url.partition("://")[0]
             raise ValueError(f"{given}: expected {scheme}:///dev/DEVICE:BAUD")
+        if not isinstance(getattr(termios, f"B{int(baud)}", None), int):
+            raise ValueError(f"{given}: {int(baud)} is not a serial rate this system has ({RATES})")
         return url
     parts = urlsplit(url)
     try:

@@ -264,8 +264,19 @@ class _LinkCollector(Collector):
         if s.socket is not None:
             yield CounterMetricFamily(
                 "sard_link_foreign_datagrams",
-                "Datagrams refused because they came from another address than the autopilot's.",
+                "Datagrams (UDP) or connections (tcpin) refused: from another address than the "
+                "autopilot's.",
                 value=s.socket.foreign,
+            )
+            yield CounterMetricFamily(
+                "sard_link_junk_bytes",
+                "TCP and serial: bytes that were not part of a CRC-valid MAVLink frame, dropped.",
+                value=s.socket.junk,
+            )
+            yield CounterMetricFamily(
+                "sard_link_unsent_bytes",
+                "TCP and serial: MAVSDK's bytes dropped because too many waited for the wire.",
+                value=s.socket.unsent,
             )
         if s.loss is None:
             return

@@ -23,6 +23,7 @@ from sard.telemetry.camera_proto import CameraGeometry
 from sard.telemetry.identity import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_STANDBY
 from sard.telemetry.state import LinkState
 from sard.telemetry.streams import SERIES_MESSAGES
+from sard.telemetry.udplink import is_udp
 
 log = structlog.get_logger("sard.service")
 
@@ -218,7 +219,8 @@ def link_health(link: LinkState, staleness_s: float) -> Check:
     """No heartbeat: failed; a pose stream not arriving: degraded naming it and its message
     (sard asked for it; the autopilot does not send it); else `link_quality`."""
     if not link.connected:
-        return Check.failed("link", f"no autopilot heartbeat on {link.url}")
+        why = "" if link.socket is None or link.socket.error is None else f" ({link.socket.error})"
+        return Check.failed("link", f"no autopilot heartbeat on {link.url}{why}")
     if not link.fresh:
         stale = list(link.stale) or [
             n
@@ -236,9 +238,10 @@ def link_quality(link: LinkState) -> Check:
     second ground station configured onto the autopilot's port)."""
     sock = link.socket
     if sock is not None and sock.foreign_age_s is not None and sock.foreign_age_s <= FOREIGN_S:
+        what = "datagrams" if is_udp(link.url) else "connections"
         return Check.degraded(
             "link",
-            f"refusing datagrams from a second source ({sock.foreign_from}; {sock.foreign} "
+            f"refusing {what} from a second source ({sock.foreign_from}; {sock.foreign} "
             f"so far): only {sock.peer} is accepted",
         )
     ratio = None if link.loss is None else link.loss.window_loss

@@ -163,14 +163,18 @@ def _link(config: SardConfig, error: Say, warn: Say) -> None:
     except SardError as err:
         error(f"{key}: {err}")
         return
-    if endpoint is None or endpoint[0] != "udpin":
+    parts = urlsplit(url)
+    if endpoint is not None and endpoint[0] == "udpin":
+        host, kind = endpoint[1], socket.SOCK_DGRAM
+    elif parts.scheme == "tcpin" and parts.hostname:
+        host, kind = parts.hostname, socket.SOCK_STREAM
+    else:
         return
     # Bind the host on a free port: an address not of this machine fails as the daemon's
     # bind would, and the daemon's own port (maybe in use by a running sard) is not touched.
-    host = endpoint[1]
     try:
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
-        with socket.socket(family, socket.SOCK_DGRAM) as probe:
+        with socket.socket(family, kind) as probe:
             probe.bind((host, 0))
     except OSError as err:
         error(f"{key}: cannot listen on {host}: {err.strerror or err}")

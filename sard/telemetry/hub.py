@@ -51,7 +51,6 @@ from sard.telemetry.identity import (
     HeartbeatStatus,
     Identity,
     first_autopilot,
-    mavsdk_link,
     raw_mavsdk,
 )
 from sard.telemetry.mavsdk_log import route_mavsdk_logs
@@ -59,6 +58,7 @@ from sard.telemetry.owned import Owned, P
 from sard.telemetry.raw import SERIES_OF, PoseFeed, Raw, Stamper, parse
 from sard.telemetry.seqloss import SequenceLoss
 from sard.telemetry.state import LinkDown, LinkState, stream_states
+from sard.telemetry.streamlink import StreamLink, open_stream_link
 from sard.telemetry.streams import AUTOPILOT_COMPONENT, StreamKeeper, wanted_streams
 from sard.telemetry.udplink import UdpLink, is_udp, open_udp_link
 
@@ -115,10 +115,9 @@ class TelemetryHub:
         """The MAVLink camera protocol: announced geometry, zoom and stream URI."""
         self._task: asyncio.Task[None] | None = None
         self._done = False
-        udp = is_udp(config.connect)
         echo = frozenset({(ANNOUNCE_SYSTEM_ID, config.component_id)})  # sard's announcement's
-        self.loss = SequenceLoss(clock=clock, ignore=echo) if config.measure_loss and udp else None
-        self._link: UdpLink | None = None
+        self.loss = SequenceLoss(clock=clock, ignore=echo) if config.measure_loss else None
+        self._link: UdpLink | StreamLink | None = None
         self.identity: Identity | None = None  # sard's ids on the link, once the autopilot spoke
         self.heartbeat = HeartbeatStatus()  # its ``status``: what sard's heartbeat says
         self._mavsdk: Mavsdk | None = None
@@ -287,14 +286,8 @@ class TelemetryHub:
         url = self.config.connect
         mavsdk: Mavsdk | None = None
         try:
-            if is_udp(url):
-                mavsdk = await self._open_udp(url)
-                system = await first_autopilot(mavsdk, url, self.config.connect_timeout_s)
-            else:  # TCP, serial: MAVSDK's own connection
-                log.info("link_listening", url=url, loss_counter=False)
-                cfg = self.config
-                mavsdk, system, me = await mavsdk_link(url, cfg.component_id, cfg.connect_timeout_s)
-                self._identify(me)
+            mavsdk = await self._open(url)
+            system = await first_autopilot(mavsdk, url, self.config.connect_timeout_s)
             self._mavsdk = mavsdk
             self._system = system
             self._set_connected(True)
@@ -306,17 +299,19 @@ class TelemetryHub:
                 await self._owned.drain()
             finally:
                 if self._link is not None:
-                    self._link.close()  # no more bytes into MAVSDK once it is gone
+                    await self._link.aclose()  # no more bytes into MAVSDK once it is gone
                 self._owned.destroy_plugins()
                 self._mavsdk = None
                 if mavsdk is not None:
                     mavsdk.destroy()
 
-    async def _open_udp(self, url: str) -> Mavsdk:
-        """sard's own socket (`udplink`): frames counted in, MAVSDK's bytes out; MAVSDK is made
-        once the autopilot's heartbeat has given the vehicle's system id (`identity`)."""
+    async def _open(self, url: str) -> Mavsdk:
+        """sard's own socket (`udplink`) or stream (`streamlink`): frames counted in, MAVSDK's
+        bytes out; MAVSDK is made once the autopilot's heartbeat has given the vehicle's
+        system id (`identity`)."""
         discovery = Discovery(self.config.component_id)
-        self._link = link = await open_udp_link(url, discovery.receive, self.loss)
+        opener = open_udp_link if is_udp(url) else open_stream_link
+        self._link = link = await opener(url, discovery.receive, self.loss)
         log.info("link_listening", url=url, loss_counter=self.loss is not None)
         identity = await discovery.identity(link.send if url.startswith("udpout") else None)
         self._identify(identity)

@@ -8,23 +8,20 @@ answered each other's acks and mission handshakes. MAVSDK 4 takes its ids once, 
 ``Mavsdk`` instance is made (``Configuration.create_manual``); the Python binding has no way to
 change them later. So sard learns the vehicle's system id *before* it makes MAVSDK:
 
-- UDP (sard owns the socket, `sard.telemetry.udplink`): the datagrams go to `Discovery` until
-  an autopilot's HEARTBEAT (``autopilot`` ≠ MAV_AUTOPILOT_INVALID, ``type`` ≠ GCS) arrives; then
-  MAVSDK is made as <that system>/<component> and the heartbeat's datagram is its first input.
-  Nothing of MAVSDK's leaves before that. On ``udpout`` the other end (a router's server
-  endpoint, MAVProxy's ``udpin`` output) may wait to hear from sard first, so until then sard
-  announces itself once a second with a HEARTBEAT as `ANNOUNCE_SYSTEM_ID`/<component>.
-- TCP and serial (MAVSDK owns the connection): MAVSDK is made as `ANNOUNCE_SYSTEM_ID`/<component>;
-  when the first autopilot has another system id, that instance is destroyed and a new one
-  connects as <its id>/<component> (one reconnection, at start-up only).
+sard owns every link's socket or stream (UDP: `sard.telemetry.udplink`; TCP and serial:
+`sard.telemetry.streamlink`), so its frames go to `Discovery` until an autopilot's HEARTBEAT
+(``autopilot`` ≠ MAV_AUTOPILOT_INVALID, ``type`` ≠ GCS) arrives; then MAVSDK is made as <that
+system>/<component> and the bytes with the heartbeat are its first input. Nothing of MAVSDK's
+leaves before that. On ``udpout`` the other end (a router's server endpoint, MAVProxy's
+``udpin`` output) may wait to hear from sard first, so until then sard announces itself once a
+second with a HEARTBEAT as `ANNOUNCE_SYSTEM_ID`/<component>.
 
 HEARTBEAT ``system_status``: MAVSDK 4 sends the heartbeat itself once a system is connected
 (whatever ``always_send_heartbeats`` says) with ``system_status`` 0 (MAV_STATE_UNINIT), and its C
 API has no setter. A second heartbeat of sard's own from the same component would contradict
-it every other second, so on UDP `HeartbeatStatus` rewrites the status byte of MAVSDK's own
+it every other second, so `HeartbeatStatus` rewrites the status byte of MAVSDK's own
 HEARTBEAT on its way out (and its CRC): one heartbeat, MAVSDK's sequence numbers, sard's status
-(STANDBY while starting, ACTIVE when healthy, CRITICAL when not; the daemon sets it). On TCP
-and serial links the status stays MAVSDK's 0; ONBOARD_COMPUTER_STATUS still says how sard is.
+(STANDBY while starting, ACTIVE when healthy, CRITICAL when not; the daemon sets it).
 """
 
 from __future__ import annotations
@@ -32,14 +29,13 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import structlog
-from mavsdk.asyncio import Configuration, Mavsdk, MavsdkConnectionError, System
+from mavsdk.asyncio import Configuration, Mavsdk, System
 from pymavlink.dialects.v20 import common as mavlink
 
-from sard.errors import UsageError
 from sard.telemetry.seqloss import crc, frames
-from sard.telemetry.udplink import UdpLink
 
 log = structlog.get_logger("sard.telemetry")
 
@@ -118,7 +114,7 @@ class HeartbeatStatus:
 
 
 class Discovery:
-    """Watches a UDP link's datagrams for the autopilot's heartbeat, before MAVSDK exists."""
+    """Watches a link's frames for the autopilot's heartbeat, before MAVSDK exists."""
 
     def __init__(self, component_id: int) -> None:
         self.component_id = component_id
@@ -153,8 +149,15 @@ class Discovery:
         return Identity(self._found.result(), self.component_id)
 
 
+class RawLink(Protocol):
+    """What MAVSDK's ``raw://`` connection is fed by: sard's UDP socket or byte stream."""
+
+    def send(self, data: bytes) -> None: ...
+    def deliver_to(self, receive: Callable[[bytes], None]) -> None: ...
+
+
 async def raw_mavsdk(
-    link: UdpLink, identity: Identity, heartbeat: HeartbeatStatus, first: bytes | None
+    link: RawLink, identity: Identity, heartbeat: HeartbeatStatus, first: bytes | None
 ) -> Mavsdk:
     """MAVSDK as ``identity`` on a ``raw://`` connection fed by ``link``: what it sends leaves
     through ``heartbeat`` (`HeartbeatStatus.rewrite`, now for ``identity``); ``first`` (the
@@ -182,28 +185,3 @@ async def first_autopilot(mavsdk: Mavsdk, url: str, timeout_s: float) -> System:
         if system is None:
             log.warning("link_waiting", url=url, waited_s=timeout_s)
     return system
-
-
-async def mavsdk_link(
-    url: str, component_id: int, timeout_s: float
-) -> tuple[Mavsdk, System, Identity]:
-    """TCP or serial: MAVSDK's own connection (forwarding off), made as `ANNOUNCE_SYSTEM_ID`
-    and made again, once, when the first autopilot has another system id."""
-    identity = Identity(ANNOUNCE_SYSTEM_ID, component_id)
-    while True:
-        mavsdk = make_mavsdk(identity)
-        try:
-            try:
-                await mavsdk.add_any_connection(url)
-            except MavsdkConnectionError as err:
-                raise UsageError(f"cannot open {url}: {err}") from err
-            system = await first_autopilot(mavsdk, url, timeout_s)
-            vehicle = int(await system.get_system_id())
-        except BaseException:
-            mavsdk.destroy()
-            raise
-        if vehicle == identity.system_id:
-            return mavsdk, system, identity
-        log.info("link_identity_changed", url=url, was=str(identity), vehicle=vehicle)
-        mavsdk.destroy()
-        identity = Identity(vehicle, component_id)

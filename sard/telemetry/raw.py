@@ -5,11 +5,11 @@ Why not MAVSDK's Telemetry and Gimbal plugins for these: they hand over values w
 sender's ``time_boot_ms`` (so a sample can only be stamped on arrival, late by the link's delay
 and jitter), and the Gimbal plugin turns a vehicle-frame gimbal into ``quaternion_north`` with
 whatever ATTITUDE yaw arrived last. MavlinkDirect (MAVSDK 4, libmav) gives every field of a
-message and its sender on any link (UDP, TCP, serial); sard's own UDP socket would give the
-bytes on UDP only. So the hub subscribes here to GLOBAL_POSITION_INT, ATTITUDE_QUATERNION,
-ATTITUDE, GIMBAL_DEVICE_ATTITUDE_STATUS and MOUNT_ORIENTATION, stamps each sample with its
-sender's clock mapped to `time.monotonic()` (`Stamper`, `sard.telemetry.clock`), and composes
-a vehicle-frame gimbal with the attitude at the sample's own time (`PoseBuffer.pose_at`).
+message and its sender, parsed, where sard's own socket or stream has bytes only. So the hub
+subscribes here to GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ATTITUDE,
+GIMBAL_DEVICE_ATTITUDE_STATUS and MOUNT_ORIENTATION, stamps each sample with its sender's clock
+mapped to `time.monotonic()` (`Stamper`, `sard.telemetry.clock`), and composes a vehicle-frame
+gimbal with the attitude at the sample's own time (`PoseBuffer.pose_at`).
 
 Parsers return ``None`` for a message without the fields they need (a malformed JSON, a field
 missing): the hub counts it as rejected, like a NaN.

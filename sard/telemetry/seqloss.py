@@ -49,6 +49,46 @@ class Frame(NamedTuple):
     length: int
     signed: bool
 
+    @property
+    def end(self) -> int:
+        """Offset just past the frame (its CRC and any signature)."""
+        return self.payload + self.length + 2 + (SIGNATURE if self.signed else 0)
+
+
+SIGNATURE = 13
+"""Bytes of a MAVLink 2 signature, after the CRC of a frame whose incompat flag 0x01 is set."""
+MAX_FRAME = 10 + 255 + 2 + SIGNATURE
+"""The longest MAVLink frame: a v2 header, a 255-byte payload, the CRC and a signature (280)."""
+
+
+def frame_at(data: bytes | bytearray, i: int) -> Frame | int:
+    """The CRC-valid MAVLink v1/v2 frame whose magic byte is ``data[i]``; else how many more
+    bytes it would take to tell (a truncated frame, > 0), or 0: not a frame there (another
+    byte, a bad CRC, a message id MAVLink does not have)."""
+    n = len(data)
+    magic = data[i]
+    if magic == _V2:
+        if i + 10 > n:
+            return i + 10 - n
+        length, flags = data[i + 1], data[i + 2]
+        seq, sysid, compid = data[i + 4], data[i + 5], data[i + 6]
+        msgid = int.from_bytes(data[i + 7 : i + 10], "little")
+        header, tail = 10, 2 + (SIGNATURE if flags & _SIGNED else 0)
+    elif magic == _V1:
+        if i + 6 > n:
+            return i + 6 - n
+        length = data[i + 1]
+        seq, sysid, compid, msgid = data[i + 2], data[i + 3], data[i + 4], data[i + 5]
+        header, tail = 6, 2
+    else:
+        return 0
+    end = i + header + length
+    if end + tail > n:
+        return end + tail - n
+    if not _crc_ok(bytes(data[i + 1 : end]), msgid, bytes(data[end : end + 2])):
+        return 0
+    return Frame(sysid, compid, seq, msgid, i, i + header, length, tail > 2)
+
 
 def frames(data: bytes) -> Iterator[Frame]:
     """Every CRC-valid MAVLink v1/v2 frame in one datagram.
@@ -58,23 +98,11 @@ def frames(data: bytes) -> Iterator[Frame]:
     """
     i, n = 0, len(data)
     while i < n:
-        magic = data[i]
-        if magic == _V2 and i + 10 <= n:
-            length, flags = data[i + 1], data[i + 2]
-            seq, sysid, compid = data[i + 4], data[i + 5], data[i + 6]
-            msgid = int.from_bytes(data[i + 7 : i + 10], "little")
-            header, tail = 10, 2 + (13 if flags & _SIGNED else 0)
-        elif magic == _V1 and i + 6 <= n:
-            length = data[i + 1]
-            seq, sysid, compid, msgid = data[i + 2], data[i + 3], data[i + 4], data[i + 5]
-            header, tail = 6, 2
-        else:
+        frame = frame_at(data, i)
+        if isinstance(frame, int):
             return
-        end = i + header + length
-        if end + tail > n or not _crc_ok(data[i + 1 : end], msgid, data[end : end + 2]):
-            return
-        yield Frame(sysid, compid, seq, msgid, i, i + header, length, tail > 2)
-        i = end + tail
+        yield frame
+        i = frame.end
 
 
 def frame_headers(data: bytes) -> Iterator[tuple[int, int, int]]:

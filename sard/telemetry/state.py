@@ -50,10 +50,10 @@ class LinkState:
     """Home lat, lon (deg), AMSL altitude (m)."""
     heading_deg: float | None
     loss: LossStats | None = None
-    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off or
-    on a link sard does not own the socket of (TCP, serial)."""
+    """MAVLink packet loss from sequence gaps (`sard.telemetry.seqloss`); ``None`` when off."""
     socket: LinkCounters | None = None
-    """What the UDP link's socket refused (`sard.telemetry.udplink`); ``None`` on TCP/serial."""
+    """What the link's socket or stream refused (`udplink`, `streamlink`); ``None`` before it
+    is open."""
     stale: tuple[str, ...] = ()
     """The pose streams that are not arriving (none when `fresh`)."""
     gimbals: int = 0

@@ -57,10 +57,17 @@ class LinkCounters:
     foreign_age_s: float | None
     """Seconds since the newest such datagram; ``None`` if there never was one."""
     oversized: int
+    """UDP: datagrams over `MAX_DATAGRAM`, dropped."""
+    junk: int = 0
+    """TCP, serial: bytes that were not part of a CRC-valid frame, dropped (`streamlink`)."""
+    unsent: int = 0
+    """TCP, serial: MAVSDK's bytes dropped because the wire had too many waiting."""
+    error: str | None = None
+    """TCP, serial: why the stream is down (cannot connect, no such device); None while up."""
 
 
 def is_udp(url: str) -> bool:
-    """A link sard opens itself (`UdpLink`); TCP and serial stay MAVSDK's own connection."""
+    """A datagram link (`UdpLink`); TCP and serial are streams (`sard.telemetry.streamlink`)."""
     return urlsplit(url).scheme in UDP_SCHEMES
 
 
@@ -120,20 +127,21 @@ class UdpLink(asyncio.DatagramProtocol):
         now = self._clock()
         if len(data) > MAX_DATAGRAM:
             self._oversized += 1
-            self._warn("link_datagram_too_large", now, addr=_fmt(addr), bytes=len(data))
+            self._warn("link_datagram_too_large", now, addr=fmt_addr(addr), bytes=len(data))
             return
         if self.scheme == "udpin" and addr != self._peer:
             if now - self._heard_at <= PEER_SILENCE_S:
                 self._foreign += 1
                 self._foreign_from, self._foreign_at = addr, now
-                self._warn("link_foreign_source", now, addr=_fmt(addr), peer=_fmt(self._peer))
+                peer = fmt_addr(self._peer)
+                self._warn("link_foreign_source", now, addr=fmt_addr(addr), peer=peer)
                 return
             frames = list(frame_headers(data))
             if not frames:
                 return  # junk never takes the peer's place
             if self._peer is not None:
                 self._peer_changes += 1
-            log.info("link_peer", addr=_fmt(addr), previous=_fmt(self._peer))
+            log.info("link_peer", addr=fmt_addr(addr), previous=fmt_addr(self._peer))
             self._peer = addr
         else:
             frames = list(frame_headers(data))
@@ -172,11 +180,11 @@ class UdpLink(asyncio.DatagramProtocol):
     def counters(self) -> LinkCounters:
         age = None if self._foreign_at is None else self._clock() - self._foreign_at
         return LinkCounters(
-            _fmt(self._peer), self._peer_changes, self._foreign, _fmt(self._foreign_from), age,
-            self._oversized,
+            fmt_addr(self._peer), self._peer_changes, self._foreign,
+            fmt_addr(self._foreign_from), age, self._oversized,
         )  # fmt: skip
 
-    def close(self) -> None:
+    async def aclose(self) -> None:
         if self.transport is not None:
             self.transport.close()
 
@@ -207,5 +215,6 @@ async def open_udp_link(
     return protocol
 
 
-def _fmt(addr: Addr | None) -> str | None:
+def fmt_addr(addr: Addr | None) -> str | None:
+    """``HOST:PORT`` of a socket address (None for none)."""
     return None if addr is None else f"{addr[0]}:{addr[1]}"

@@ -35,7 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--connect",
         default="udpout://127.0.0.1:14540",
-        help="udpout://HOST:PORT (send to sard's udpin) or udpin://HOST:PORT",
+        help="udpout://HOST:PORT (send to sard's udpin), udpin://HOST:PORT, tcpin://HOST:PORT "
+        "(listen, as SITL's 5760; port 0: any), tcpout://HOST:PORT or pty://PATH (a serial "
+        "line: PATH links to the pseudo-terminal sard opens as serial://PATH:BAUD)",
     )
     parser.add_argument("--scenario", type=Path, help="scenario TOML (default: hover at 30 m)")
     parser.add_argument("--record", type=Path, help="write what was received as JSON at exit")

@@ -1,4 +1,5 @@
-"""The fake autopilot's radio: one UDP socket, MAVLink framing, and loss "in the air".
+"""The fake autopilot's radio: one wire (`sitl.autopilot.wire`), MAVLink framing, and loss
+"in the air".
 
 Everything that crosses the wire goes through `Link`, so this is the one place that numbers
 frames (a sequence counter per component, as a real autopilot keeps), drops them for the
@@ -15,13 +16,12 @@ import select
 import socket
 import time
 from collections.abc import Callable, Iterator
-from typing import Any, Literal
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sitl.autopilot.faults import Faults
-
-Scheme = Literal["udpout", "udpin"]
+from sitl.autopilot.wire import Wire, make_wire, parse_url
 
 Handler = Callable[[Any, float, tuple[int, int]], None]
 """What reacts to a received message: (message, arrival `time.monotonic()`, sender's
@@ -36,30 +36,14 @@ def free_udp_port() -> int:
         return port
 
 
-def parse_url(url: str) -> tuple[Scheme, str, int]:
-    """``udpout://HOST:PORT`` (send to a listening GCS) or ``udpin://HOST:PORT`` (listen; the
-    first sender becomes the peer); ``scheme:HOST:PORT`` works too. `ValueError` otherwise."""
-    schemes: tuple[Scheme, ...] = ("udpout", "udpin")
-    for scheme in schemes:
-        for sep in ("://", ":"):
-            prefix = scheme + sep
-            if url.startswith(prefix):
-                host, _, port = url[len(prefix) :].rpartition(":")
-                if not port.isdigit():
-                    break
-                return scheme, host or "127.0.0.1", int(port)
-    raise ValueError(f"unsupported connection {url!r}: use udpout://HOST:PORT or udpin://HOST:PORT")
-
-
 class Link:
-    """A non-blocking UDP socket that speaks MAVLink 2 as ``mav``'s system, under ``faults``."""
+    """A non-blocking wire that speaks MAVLink 2 as ``mav``'s system, under ``faults``."""
 
     def __init__(self, connect: str, mav: mav2.MAVLink, faults: Faults) -> None:
-        self.scheme, self.host, self.port = parse_url(connect)
+        self.scheme, self.host, _ = parse_url(connect)
+        self._wire: Wire = make_wire(connect)[1]
         self._mav = mav
         self._faults = faults
-        self._sock: socket.socket | None = None
-        self._peer: tuple[str, int] | None = None
         self._seqs: dict[int, int] = {}
         self.heard = False
         """Whether anything arrived since the (re)boot: until then heartbeats go out faster."""
@@ -76,40 +60,30 @@ class Link:
         self._rng = random.Random(1)
 
     def open(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if self.scheme == "udpin":
-            sock.bind((self.host, self.port))
-            self._peer = None
-        else:
-            sock.bind((self.host, 0))
-            self._peer = (self.host, self.port)
-        sock.setblocking(False)
-        self._sock = sock
+        self._wire.open()
 
     def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._wire.close()
 
     def reopen(self) -> None:
-        """A rebooted autopilot: the old socket goes, a new one sends from a new port."""
-        old, self._sock = self._sock, None
+        """A rebooted autopilot: the old wire goes, a new one (UDP: a new source port; a pty:
+        a new device behind the same link; TCP: the connection dropped)."""
         self._held.clear()
-        if old is not None:
-            old.close()
-        self.open()
+        self._wire.close()
+        self._wire.open()
+
+    @property
+    def port(self) -> int:
+        """The port (``tcpin`` with port 0: the one it listens on); 0 for a pty."""
+        return self._wire.port
 
     @property
     def source_port(self) -> int:
-        sock = self._sock
-        return sock.getsockname()[1] if sock is not None else 0
+        return self._wire.source_port
 
     def send(self, msg: Any, src_comp: int = 1) -> None:
         """Frame ``msg`` as component ``src_comp`` and send it, unless the air loses it."""
         now = time.monotonic()
-        sock, peer = self._sock, self._peer
-        if sock is None or peer is None:
-            return
         # One sequence counter per component, advanced for every message sent "into the air",
         # lost or not: a receiver counts the gaps as loss, as it would from a real autopilot.
         seq = self._seqs.get(src_comp, 0)
@@ -136,53 +110,30 @@ class Link:
         return self._held[0][0] if self._held else None
 
     def _sendto(self, data: bytes) -> None:
-        sock, peer = self._sock, self._peer
-        if sock is None or peer is None:
-            return
-        try:
-            sock.sendto(data, peer)
+        if self._wire.send(data):
             self.sent += 1
-        except OSError:
-            pass  # nobody listening yet (ECONNREFUSED on loopback): like a radio into the void
 
     def send_raw(self, data: bytes) -> bool:
         """Send ``data`` as is to the peer (fuzzing: a garbled radio link), bypassing the
-        faults. False when the socket's buffer is full or there is no peer yet."""
-        sock, peer = self._sock, self._peer
-        if sock is None or peer is None:
-            return False
-        try:
-            sock.sendto(data, peer)
-        except OSError:  # BlockingIOError included
-            return False
-        return True
+        faults. False when the wire's buffer is full or there is no peer yet."""
+        return self._wire.send(data)
 
     def wait(self, timeout_s: float) -> bool:
-        """Whether a datagram is waiting, after at most ``timeout_s`` (no socket: a 10 ms nap)."""
-        sock = self._sock
-        if sock is None:
-            time.sleep(0.01)
+        """Whether bytes are waiting, after at most ``timeout_s`` (no wire: a 10 ms nap)."""
+        fds = self._wire.fds()
+        if not fds:
+            time.sleep(min(timeout_s, 0.01))
             return False
-        ready, _, _ = select.select([sock], [], [], timeout_s)
+        ready, _, _ = select.select(fds, [], [], timeout_s)
         return bool(ready)
 
     def receive(self) -> Iterator[tuple[Any, float]]:
-        """Each message waiting on the socket with its arrival time, until none is left;
-        datagrams the air loses or that do not parse are skipped. A ``udpin`` link answers
-        whoever sent last."""
-        sock = self._sock
-        if sock is None:
-            return
-        while True:
-            try:
-                data, addr = sock.recvfrom(65535)
-            except BlockingIOError:
-                return
+        """Each message waiting on the wire with its arrival time, until none is left; bytes
+        the air loses or that do not parse are skipped."""
+        for data in self._wire.receive():
             now = time.monotonic()
             if self._faults.lost(now):
                 continue
-            if self.scheme == "udpin":
-                self._peer = addr
             try:
                 msgs = self._mav.parse_buffer(data) or []
             except mav2.MAVError:
