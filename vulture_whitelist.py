@@ -40,3 +40,6 @@ _.get_next, _.rewind, _.describe, _.datagram_received, _.error_received
 pytestmark, pytest_plugins, pytest_collection_modifyitems, pytest_runtest_logreport
 _reset_logging, _no_leaked_threads_or_sockets, _loop_guard, no_model_configured, fresh_machine
 _restore_logging, _no_secret
+
+# sard.health.metrics.LINK_COUNTERS: LinkCounters fields read by name (getattr)
+_.unsent

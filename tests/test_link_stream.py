@@ -13,9 +13,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from link_support import connected_hub
+from prometheus_client import generate_latest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sard.config.link import TelemetryConfig
+from sard.health.metrics import Metrics
 from sard.service.health import link_health
 from sard.telemetry import TelemetryHub
 from sard.telemetry.identity import Identity
@@ -198,6 +200,12 @@ async def test_junk_on_the_line_never_reaches_mavsdk_and_the_link_stays_up(
                 assert fake.send_raw(bytes(rng.randrange(256) for _ in range(50)))
                 await asyncio.sleep(0.02)
             await wait_for(lambda: (hub.state().socket or _Never).junk >= 900, 5.0, "junk")
+            metrics = Metrics()
+            metrics.watch_link(hub.state)
+            text = generate_latest(metrics.registry).decode()  # not the process's: it reads /proc
+            [junk] = [ln for ln in text.splitlines() if ln.startswith("sard_link_junk_bytes_total")]
+            assert float(junk.split()[-1]) >= 900
+            assert "sard_link_unsent_bytes_total 0.0" in text
             before = hub.state().streams["position"].count
             await wait_for(
                 lambda: hub.state().streams["position"].count > before + 5, 5.0, "positions"

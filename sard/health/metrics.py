@@ -35,6 +35,23 @@ _PASS_BUCKETS = (1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 65)
 _SAMPLE_SUFFIXES = ("", "_total", "_sum", "_count", "_bucket", "_created")
 
 
+LINK_COUNTERS = (
+    # (LinkState part, its field, metric, help): the link's counters, each exported when present
+    ("socket", "foreign", "sard_link_foreign_datagrams",
+     "Datagrams (UDP) or connections (tcpin) refused: from another address than the autopilot's."),
+    ("socket", "junk", "sard_link_junk_bytes",
+     "TCP and serial: bytes that were not part of a CRC-valid MAVLink frame, dropped."),
+    ("socket", "unsent", "sard_link_unsent_bytes",
+     "TCP and serial: MAVSDK's bytes dropped because too many waited for the wire."),
+    ("loss", "duplicates", "sard_link_packets_duplicated",
+     "MAVLink messages that repeated a recent sequence number (duplicated or late)."),
+    ("loss", "received", "sard_link_packets_received",
+     "MAVLink messages received from the autopilot (counted by sequence number)."),
+    ("loss", "lost", "sard_link_packets_lost",
+     "MAVLink messages lost on the way in (sequence-number gaps)."),
+)  # fmt: skip
+
+
 class Metrics:
     """Every metric `/metrics` exports; stages update them, code reads them only in tests and
     reports (`value`)."""
@@ -261,41 +278,10 @@ class _LinkCollector(Collector):
             if stream.age_s is not None:
                 age.add_metric([name], stream.age_s)
         yield age
-        if s.socket is not None:
-            yield CounterMetricFamily(
-                "sard_link_foreign_datagrams",
-                "Datagrams (UDP) or connections (tcpin) refused: from another address than the "
-                "autopilot's.",
-                value=s.socket.foreign,
-            )
-            yield CounterMetricFamily(
-                "sard_link_junk_bytes",
-                "TCP and serial: bytes that were not part of a CRC-valid MAVLink frame, dropped.",
-                value=s.socket.junk,
-            )
-            yield CounterMetricFamily(
-                "sard_link_unsent_bytes",
-                "TCP and serial: MAVSDK's bytes dropped because too many waited for the wire.",
-                value=s.socket.unsent,
-            )
-        if s.loss is None:
-            return
-        yield CounterMetricFamily(
-            "sard_link_packets_duplicated",
-            "MAVLink messages that repeated a recent sequence number (duplicated or late).",
-            value=s.loss.duplicates,
-        )
-        yield CounterMetricFamily(
-            "sard_link_packets_received",
-            "MAVLink messages received from the autopilot (counted by sequence number).",
-            value=s.loss.received,
-        )
-        yield CounterMetricFamily(
-            "sard_link_packets_lost",
-            "MAVLink messages lost on the way in (sequence-number gaps).",
-            value=s.loss.lost,
-        )
-        if s.loss.window_loss is not None:
+        for part, field, name, text in LINK_COUNTERS:
+            if (source := getattr(s, part)) is not None:
+                yield CounterMetricFamily(name, text, value=getattr(source, field))
+        if s.loss is not None and s.loss.window_loss is not None:
             yield GaugeMetricFamily(
                 "sard_link_packet_loss_ratio",
                 "Lost / (received + lost) over the last 60 s.",
