@@ -21,11 +21,13 @@ import asyncio
 import json
 import logging
 import sys
-from typing import Any
+from typing import Any, Literal
 
 import structlog
 
 from sitl.mavfuzz import fuzz_hub
+
+Wire = Literal["udp", "tcp", "serial"]
 
 
 def main() -> int:
@@ -34,23 +36,26 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=5000.0, help="datagrams per second")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--runs", type=int, default=1, help="short runs in one process")
+    parser.add_argument(
+        "--wire", choices=("udp", "tcp", "serial"), default="udp", help="serial: a pty"
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
     structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.CRITICAL))
     for seed in range(args.seed, args.seed + args.runs):
-        if not run(args.frames, seed, args.rate):
+        if not run(args.frames, seed, args.rate, args.wire):
             return 1
     return 0
 
 
-async def _fuzz(frames: int, seed: int, rate: float) -> dict[str, Any]:
-    figures = await fuzz_hub(frames, seed=seed, rate_hz=rate)
+async def _fuzz(frames: int, seed: int, rate: float, wire: Wire) -> dict[str, Any]:
+    figures = await fuzz_hub(frames, seed=seed, rate_hz=rate, wire=wire)
     await asyncio.get_running_loop().shutdown_default_executor()
     return figures
 
 
-def run(frames: int, seed: int, rate: float) -> bool:
-    figures = asyncio.run(_fuzz(frames, seed, rate))
+def run(frames: int, seed: int, rate: float, wire: Wire = "udp") -> bool:
+    figures = asyncio.run(_fuzz(frames, seed, rate, wire))
     figures["passed"] = bool(
         not figures["unhandled"]
         and figures["longest_without_pose_s"] < 3.0

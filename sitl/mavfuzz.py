@@ -19,10 +19,11 @@ import math
 import random
 import re
 import struct
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
@@ -197,12 +198,19 @@ async def fuzz_udp(
 
 
 async def fuzz_hub(
-    count: int, *, seed: int = 0, rate_hz: float = 5000.0, stall_s: float = 3.0
+    count: int,
+    *,
+    seed: int = 0,
+    rate_hz: float = 5000.0,
+    stall_s: float = 3.0,
+    wire: Literal["udp", "tcp", "serial"] = "udp",
 ) -> dict[str, Any]:
     """The fake autopilot streams to a real `TelemetryHub` while ``count`` mutated datagrams
-    hit the same port. Returns the figures: frames, per-kind counts, unhandled exceptions
-    (loop handler + a dead hub task), the longest time without a pose, samples rejected,
-    whether the link was healthy again within ``stall_s`` and a STATUSTEXT still went out."""
+    hit the same port (``wire``: UDP; TCP; a serial line, the fake's pseudo-terminal, where a
+    write the pty cannot take whole tears a frame as line noise would). Returns the figures:
+    frames, per-kind counts, unhandled exceptions (loop handler + a dead hub task), the longest
+    time without a pose, samples rejected, whether the link was healthy again within
+    ``stall_s`` and a STATUSTEXT still went out."""
     from sard.config.link import MavlinkConfig, TelemetryConfig
     from sard.mavlink import MavlinkOut
     from sard.telemetry import PoseUnavailable, TelemetryHub
@@ -214,11 +222,18 @@ async def fuzz_hub(
     previous = loop.get_exception_handler()
     loop.set_exception_handler(lambda _loop, ctx: unhandled.append(str(ctx.get("message"))))
     port = free_udp_port()
+    tmp = tempfile.TemporaryDirectory(prefix="sard-fuzz-")
+    fake_url, hub_url = {
+        "udp": (f"udpout://127.0.0.1:{port}", f"udpin://127.0.0.1:{port}"),
+        "tcp": ("tcpin://127.0.0.1:0", "tcpout://127.0.0.1:{port}"),
+        "serial": (f"pty://{tmp.name}/tty", f"serial://{tmp.name}/tty:921600"),
+    }[wire]
     survey = Scenario(name="fuzz", arm_at_s=0.0, flight=Flight(pattern="lawnmower"))
-    figures: dict[str, Any] = {"frames": count, "seed": seed}
+    figures: dict[str, Any] = {"frames": count, "seed": seed, "wire": wire}
     try:
-        with FakeAutopilot(f"udpout://127.0.0.1:{port}", scenario=survey, seed=seed) as fake:
-            cfg = TelemetryConfig(connect=f"udpin://127.0.0.1:{port}", connect_timeout_s=5.0)
+        with tmp, FakeAutopilot(fake_url, scenario=survey, seed=seed) as fake:
+            url = hub_url.format(port=fake.port)
+            cfg = TelemetryConfig(connect=url, connect_timeout_s=5.0)
             async with TelemetryHub(cfg) as hub:
                 await hub.wait_connected(timeout_s=10.0)
                 await wait_for(lambda: hub.state().healthy, 10.0, "a healthy link")
@@ -248,6 +263,8 @@ async def fuzz_hub(
                 figures["kinds"] = dict(mutator.kinds)
                 figures["longest_without_pose_s"] = round(longest, 3)
                 figures["rejected"] = {n: s.rejected for n, s in hub.state().streams.items()}
+                link = hub.state().socket
+                figures["junk_bytes"] = None if link is None else link.junk
                 try:
                     figures["healthy_after_s"] = await wait_for(
                         lambda: hub.state().healthy, stall_s, "healthy"

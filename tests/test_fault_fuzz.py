@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable, MutableMapping
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
@@ -40,6 +40,21 @@ async def test_20k_mutated_frames_raise_nothing_and_never_stall(
     assert figures["healthy_after_s"] is not None, figures
     assert figures["statustext_after"], figures  # the outgoing path still works
     assert sum(figures["rejected"].values()) > 0, figures  # the bad values were seen, and refused
+
+
+@pytest.mark.parametrize("wire", ["tcp", "serial"])
+async def test_mutated_bytes_on_a_tcp_or_serial_stream_raise_nothing_and_never_stall(
+    wire: Literal["tcp", "serial"],
+) -> None:
+    """The same mutations as a byte stream (`sard.telemetry.streamlink`): torn, concatenated
+    and junk frames between the autopilot's own; only CRC-valid frames reach MAVSDK."""
+    figures = await fuzz_hub(3_000, seed=2, rate_hz=3000.0, wire=wire)
+    await asyncio.get_running_loop().shutdown_default_executor()
+    assert figures["junk_bytes"] > 10_000, figures  # the mutations arrived, and were dropped
+    assert figures["unhandled"] == [], figures
+    assert figures["longest_without_pose_s"] < 3.0, figures
+    assert figures["healthy_after_s"] is not None, figures
+    assert figures["statustext_after"], figures
 
 
 async def test_non_utf8_statustext_is_logged_not_printed_raw(
