@@ -108,6 +108,31 @@ async def test_tcp_link_counts_loss_and_comes_back_after_the_autopilot_restarts(
             assert fake.received > 0
 
 
+@pytest.mark.e2e
+async def test_a_peer_that_drops_every_connection_at_once_is_retried_with_backoff() -> None:
+    """A router that accepts and closes at once (or a flapping USB port): sard connects again
+    after 0.5, 1, 2… s, not in a tight loop (which made hundreds of connections a second)."""
+    accepted = 0
+
+    async def drop(_r: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        nonlocal accepted
+        accepted += 1
+        writer.close()
+
+    server = await asyncio.start_server(drop, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    cfg = TelemetryConfig(connect=f"tcpout://127.0.0.1:{port}", connect_timeout_s=5.0)
+    try:
+        async with TelemetryHub(cfg, mount="gimbal") as hub:
+            await asyncio.sleep(3.2)
+            assert hub.running and not hub.connected
+    finally:
+        server.close()
+        await server.wait_closed()
+    await asyncio.get_running_loop().shutdown_default_executor()
+    assert 2 <= accepted <= 5, accepted  # at 0, 0.5, 1.5, 3.5 s: four at most in 3.2 s
+
+
 def _free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -225,14 +225,19 @@ class StreamLink:
                 await asyncio.sleep(wait)
                 wait = min(2 * wait, RETRY_S[1])
                 continue
-            wait = RETRY_S[0]
             self._out = stream
             self._up(stream)
+            up_at = self._loop.time()
             try:
                 await stream.lost
             finally:
                 stream.close()
             self._down(stream)
+            if self._loop.time() - up_at >= RETRY_S[1]:
+                wait = RETRY_S[0]  # it was a working link: try again at once
+                continue
+            await asyncio.sleep(wait)  # one that drops at once (a flapping USB port) backs off
+            wait = min(2 * wait, RETRY_S[1])
 
     async def _connect(self) -> _Stream:
         if self.scheme == "tcpout":
