@@ -102,9 +102,11 @@ class FrameReader:
 class _Stream(asyncio.Protocol):
     """One connection (a TCP socket, a serial device's read or write side) of a `StreamLink`."""
 
-    def __init__(self, link: StreamLink, where: str) -> None:
+    def __init__(self, link: StreamLink, where: str, *, accepted: bool = False) -> None:
         self.link = link
         self.where = where
+        self.accepted = accepted
+        """A ``tcpin`` client: its address and the link's peer are known once connected."""
         self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self.transport: asyncio.WriteTransport | None = None
         """Where MAVSDK's bytes are written (a serial device's write side)."""
@@ -114,6 +116,10 @@ class _Stream(asyncio.Protocol):
         self.transports.append(transport)
         if isinstance(transport, asyncio.WriteTransport):
             self.transport = transport
+        if self.accepted:
+            self.where = fmt_addr(transport.get_extra_info("peername")) or "?"
+            _tcp_options(self)
+            self.link.up(self)
 
     def close(self) -> None:
         for transport in self.transports:
@@ -226,7 +232,7 @@ class StreamLink:
                 wait = min(2 * wait, RETRY_S[1])
                 continue
             self._out = stream
-            self._up(stream)
+            self.up(stream)
             up_at = self._loop.time()
             try:
                 await stream.lost
@@ -285,11 +291,12 @@ class StreamLink:
         """``tcpin``: a client; the peer if there is none, else refused (`_Refused`)."""
         if self._out is not None:
             return _Refused(self)
-        self._out = stream = _Stream(self, "?")  # taken now: a second client in this tick
+        self._out = stream = _Stream(self, "?", accepted=True)  # taken: a second in this tick
         stream.lost.add_done_callback(lambda _: self._down(stream))
-        return _Accepted(self, stream)
+        return stream
 
-    def _up(self, stream: _Stream) -> None:
+    def up(self, stream: _Stream) -> None:
+        """``stream`` is the link's now (connected, opened or accepted)."""
         self._connections += 1
         self._peer, self._error = stream.where, None
         self._reader.reset()
@@ -317,28 +324,6 @@ class StreamLink:
 
     def _where(self) -> str:
         return _device_baud(self.url)[0] if self.scheme != "tcpout" else self.url
-
-
-class _Accepted(asyncio.Protocol):
-    """``tcpin``'s peer: the stream, with its address known once connected."""
-
-    def __init__(self, link: StreamLink, stream: _Stream) -> None:
-        self._link, self._stream = link, stream
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self._stream.where = fmt_addr(transport.get_extra_info("peername")) or "?"
-        self._stream.connection_made(transport)
-        _tcp_options(self._stream)
-        self._link._up(self._stream)
-
-    def data_received(self, data: bytes) -> None:
-        self._stream.data_received(data)
-
-    def eof_received(self) -> bool:
-        return False
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        self._stream.connection_lost(exc)
 
 
 class _Refused(asyncio.Protocol):
