@@ -177,6 +177,23 @@ def test_bench_json_rows(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
         assert {"model", "mode", "run_ms_median"} <= set(r)
 
 
+def test_bench_without_sizes_or_tiling_times_the_operating_point(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`sard bench` timed 640 untiled whatever the model flies, and ignored `--size`: the land
+    model's 960 × 2x3 point (seven passes) was benchmarked as one pass at 640."""
+    manifest = tiny_manifest(input_size=96, operating_point={"conf": 0.2, "tiling": "2x2"})
+    model = constant_head_model(tmp_path / "m.onnx", [[32, 32, 16, 16, 0.9, 0.8, 0.1]],
+                                manifest=manifest)  # fmt: skip
+    common = ["--runs", "2", "--warmup", "0", "--json"]
+    assert main(["bench", "--model", str(model), *common]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["size"], r["tiling"], r["passes"]) for r in rows] == [(96, "2x2", 5)]
+    assert main(["bench", "--model", str(model), "--size", "64", "--tiling", "off", *common]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["size"], r["tiling"], r["passes"]) for r in rows] == [(64, "off", 1)]
+
+
 def test_eval_json_on_a_tiny_labelled_set(
     labelled: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

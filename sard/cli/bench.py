@@ -3,7 +3,9 @@
 Quantized variants (``--modes int8,w8a16``) are taken from ``--int8``/``--w8a16`` files, or made
 on the fly from ``--calib DIR`` (cached under ``--work``). The frame is ``--image`` (default: a
 1920×1080 frame of noise, so the letterbox does real work). All rows are measured round-robin
-(one run of each per round), so their ratios are comparable on a shared CPU.
+(one run of each per round), so their ratios are comparable on a shared CPU. Without
+``--sizes`` and ``--tiling`` the one row is the operating point in force (``--size``, the
+config, then the model's manifest), so `sard bench` with no options times what flies.
 """
 
 from __future__ import annotations
@@ -32,10 +34,14 @@ COLUMNS = ("model", "size", "mode", "tiling", "passes", "run_ms_median", "run_ms
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = sub.add_parser("bench", help="time the detector", description=__doc__)
     add_model_args(parser, tiling=False)
-    parser.add_argument("--sizes", default="640", help="comma-separated input sizes")
+    parser.add_argument(
+        "--sizes", help="comma-separated input sizes (default: the operating point's)"
+    )
     parser.add_argument("--modes", default="fp32", help="comma-separated: fp32,int8,w8a16")
     parser.add_argument(
-        "--tiling", dest="tilings", default="off", help="comma-separated: off, auto, RxC"
+        "--tiling",
+        dest="tilings",
+        help="comma-separated: off, auto, RxC (default: the operating point's)",
     )
     parser.add_argument("--alt", type=finite, help="altitude for auto tiling, m")
     parser.add_argument("--hfov", type=finite, help="horizontal FOV for auto tiling, deg")
@@ -87,17 +93,18 @@ def run(args: argparse.Namespace) -> int:
                 if not args.calib:
                     raise UsageError(f"--modes {mode}: give --{mode} MODEL or --calib DIR")
                 quantize(src, paths[mode], mode, Path(args.calib), manifest_path=None)
-        cases = [
-            Case(
-                Detector.load(paths[mode], input_size=size, threads=cfg.threads,
-                              settings=Settings.from_config(cfg), providers=cfg.providers,
-                              given={**given_sources(cfg, cli_keys(args)), "input_size": "cli"}),
-                tiling, mode, src.name,
-            )
-            for size in _ints(args.sizes)
-            for mode in modes
-            for tiling in (t for t in args.tilings.split(",") if t)
-        ]  # fmt: skip
+        given = given_sources(cfg, cli_keys(args))
+        sizes: list[int | None] = [*_ints(args.sizes)] if args.sizes else [cfg.input_size]
+        cases = []
+        for size in sizes:
+            for mode in modes:
+                det = Detector.load(
+                    paths[mode], input_size=size, threads=cfg.threads,
+                    settings=Settings.from_config(cfg), providers=cfg.providers,
+                    given={**given, "input_size": "cli"} if args.sizes else given,
+                )  # fmt: skip
+                tilings = args.tilings.split(",") if args.tilings else [det.settings.tiling]
+                cases += [Case(det, tiling, mode, src.name) for tiling in tilings if tiling]
         # Round-robin over every row: on a shared CPU the rows' ratios stay comparable.
         rows = [
             r.as_dict()
