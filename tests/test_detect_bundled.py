@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -9,9 +10,12 @@ import numpy as np
 import pytest
 from model_support import bundled_model
 
+from sard.cli.main import main
 from sard.config import parse_config
 from sard.detect.detector import Detector
-from sard.detect.store import DEFAULT_MODEL, resolve_model, store_dir
+from sard.detect.store import DEFAULT_MODEL, project_models, resolve_model, store_dir
+from sitl.demo import scenario_path
+from sitl.scene import SceneRenderer, load_scene
 
 
 @pytest.fixture
@@ -55,6 +59,26 @@ def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
     return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
+def _truth(image: Path) -> list[tuple[float, float, float, float]]:
+    h, w = np.asarray(cv2.imread(str(image)), dtype=np.uint8).shape[:2]
+    label = image.parents[1] / "labels" / image.with_suffix(".txt").name
+    truth = []
+    for line in label.read_text().split("\n"):
+        if line.strip():
+            cx, cy, bw, bh = (float(v) for v in line.split()[1:5])
+            truth.append(
+                ((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h)
+            )
+    return truth
+
+
+def _shared_image(shared_dir: Path, frame: str) -> Path:
+    image = shared_dir / "data/aerial" / frame
+    if not image.is_file():
+        pytest.skip(f"needs {image}")
+    return image
+
+
 @pytest.mark.usefixtures("no_model_configured")
 @pytest.mark.parametrize(
     "frame",
@@ -68,21 +92,59 @@ def test_the_rgb_default_finds_the_labelled_people_on_land_and_sea(
 ) -> None:
     """The RGB default on real eval frames: every labelled person found, no false alarm."""
     rgb = bundled_model("rgb")
-    image = shared_dir / "data/aerial" / frame
-    if not image.is_file():
-        pytest.skip(f"needs {image}")
+    image = _shared_image(shared_dir, frame)
     det = Detector.from_config(parse_config({"detect": {"tiling": "off"}}).detect)
     assert det.path == rgb and det.input_size == 960
-    img = np.asarray(cv2.imread(str(image)), dtype=np.uint8)
-    h, w = img.shape[:2]
-    label = image.parents[1] / "labels" / image.with_suffix(".txt").name
-    truth = []
-    for line in label.read_text().split("\n"):
-        if line.strip():
-            cx, cy, bw, bh = (float(v) for v in line.split()[1:5])
-            truth.append(
-                ((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h)
-            )
-    found = det.detect(img)
+    truth = _truth(image)
+    found = det.detect(np.asarray(cv2.imread(str(image)), dtype=np.uint8))
     assert truth and len(found) == len(truth)
     assert all(max(_iou(d.box, t) for d in found) > 0.5 for t in truth)
+
+
+LAND = "yolo11n-land-rgb"
+
+
+@pytest.mark.usefixtures("no_model_configured")
+def test_the_land_model_is_chosen_by_name_never_by_default_and_flies_its_own_point() -> None:
+    """Issue 21: the land specialist (recall 0.56 on mountains-beaches, but it loses the sea)
+    is there for a land search that names it; the RGB default stays the model for both."""
+    land = next(p for p in project_models() if p.stem == LAND)
+    assert resolve_model(None, "rgb") == bundled_model("rgb") != land
+    assert resolve_model(LAND, "rgb") == resolve_model(f"{LAND}.onnx", "thermal") == land
+    det = Detector.from_config(parse_config({"detect": {"model": LAND}}).detect)
+    assert det.path == land and det.input_size == 960
+    point = det.point.as_dict()
+    assert {k: point[k]["value"] for k in ("conf", "tiling")} == {"conf": 0.15, "tiling": "2x3"}
+    assert {point[k]["source"] for k in point} == {"manifest"}
+    frame = SceneRenderer(load_scene(scenario_path("demo")), width=1920, height=1080).render(10.0)
+    (person,) = frame.persons
+    assert person.box is not None
+    found = det.detect(frame.image)
+    assert found.tiles == 7  # the 2x3 grid and the full frame
+    assert max(_iou(d.box, person.box) for d in found) > 0.5
+
+
+@pytest.mark.usefixtures("no_model_configured")
+def test_the_land_model_finds_the_hiker_at_its_point_with_the_false_alarms_it_trades(
+    shared_dir: Path,
+) -> None:
+    """The land model at its manifest point on the same real land frame: the hiker found;
+    it pays for its recall in precision (0.22 on mountains-beaches; the model card)."""
+    image = _shared_image(shared_dir, "uav-sar-mountains-beaches/images/mountains_031.jpg")
+    det = Detector.from_config(parse_config({"detect": {"model": LAND}}).detect)
+    (truth,) = _truth(image)
+    found = det.detect(np.asarray(cv2.imread(str(image)), dtype=np.uint8))
+    best = max(found, key=lambda d: _iou(d.box, truth))
+    assert _iou(best.box, truth) > 0.5 and best.score == max(d.score for d in found)
+
+
+@pytest.mark.usefixtures("no_model_configured")
+def test_model_list_shows_the_land_model_as_the_projects_but_no_kinds_default(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["model", "list", "--json"]) == 0
+    rows = {r["name"]: r for r in map(json.loads, capsys.readouterr().out.splitlines())}
+    land = rows[f"{LAND}.onnx"]
+    assert land["where"] == "project" and land["camera_kind"] is None and not land["default"]
+    assert land["licence"] == "AGPL-3.0" and land["card"].endswith(f"{LAND}.md")
+    assert rows[bundled_model("rgb").name]["default"]

@@ -13,9 +13,9 @@ from onnx import TensorProto, helper, numpy_helper
 
 from sard.detect.graph_dfl import softmax_last_axis
 from sard.detect.quantize import tail_nodes
+from sard.detect.store import project_models
 
 BINS, ANCHORS = 16, 50
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _dfl_graph(opset: int = 17, *, extra_reader: bool = False) -> onnx.ModelProto:
@@ -83,13 +83,13 @@ def test_a_graph_it_must_not_touch_is_left_as_it_was(model: onnx.ModelProto, why
     assert model.SerializeToString() == before
 
 
-@pytest.mark.parametrize(
-    "path", ["models/rgb/yolo11n-wise-rgb.onnx", "models/thermal/yolo11n-hituav-thermal.onnx"]
-)
-def test_the_projects_models_carry_the_last_axis_dfl(path: str) -> None:
-    """Rewritten in session 11 (outputs bit-identical on 32 real frames: the model cards);
-    quantizing them keeps the DFL float, since its MatMul is in the tail."""
-    model = onnx.load(str(ROOT / path))
+@pytest.mark.parametrize("path", project_models(), ids=lambda p: p.name)
+def test_the_projects_models_carry_the_last_axis_dfl(path: Path) -> None:
+    """Rewritten in session 11 (the land model in session 15; outputs bit-identical on 32 real
+    frames: the model cards); quantizing them keeps the DFL float, since its MatMul is in the
+    tail."""
+    assert path.is_file()
+    model = onnx.load(str(path))
     softmax = [n for n in model.graph.node if n.op_type == "Softmax" and "dfl" in n.name]
     assert [a.i for n in softmax for a in n.attribute if a.name == "axis"] == [-1]
     assert softmax_last_axis(model) is not None  # nothing left to rewrite

@@ -19,7 +19,7 @@ from sard.detect import graph_input
 from sard.detect.detector import Detector, Settings
 from sard.detect.manifest import Manifest, find_manifest, sha256_file
 from sard.detect.preprocess import Letterboxer, interpolation
-from sard.detect.store import BUNDLED_MODELS
+from sard.detect.store import project_models
 from sard.detect.synthetic import constant_head_model, tiny_manifest
 from sard.errors import ModelError
 from sitl.demo import scenario_path
@@ -27,9 +27,9 @@ from sitl.scene import SceneRenderer, load_scene
 
 
 def _real_models() -> list[Path]:
-    """The project's two models, and ../shared's COCO ones where that folder is beside us."""
+    """The project's models, and ../shared's COCO ones where that folder is beside us."""
     coco = [SHARED / "models" / n for n in ("yolox_nano_coco_dyn.onnx", "yolo11n_coco_dyn.onnx")]
-    return [p for p in (*BUNDLED_MODELS.values(), *coco) if p.is_file()]
+    return [p for p in (*project_models(), *coco) if p.is_file()]
 
 
 @pytest.mark.parametrize("path", _real_models(), ids=lambda p: p.name)

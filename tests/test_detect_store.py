@@ -39,6 +39,7 @@ def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     # an installed wheel: no models/ folder beside the package (tests/test_detect_bundled.py
     # covers a checkout, whose own models come before the store)
     monkeypatch.setattr(store_module, "BUNDLED_MODELS", {})
+    monkeypatch.setattr(store_module, "NAMED_MODELS", ())
     return tmp_path
 
 

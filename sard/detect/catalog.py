@@ -118,6 +118,9 @@ def list_models(default: Path | None) -> list[ModelEntry]:
     for kind, path in store.BUNDLED_MODELS.items():
         if path.is_file():
             add(path, "project", kind)
+    for path in store.NAMED_MODELS:
+        if path.is_file():
+            add(path, "project")
     if default is not None and default.is_file():
         add(default, "configured")
     return entries

@@ -57,6 +57,16 @@ BUNDLED_MODELS = {
 """Models trained by this project and committed with it (a source checkout; see docs/models.md),
 the default for their `camera.kind` when nothing else names a model."""
 
+NAMED_MODELS = (_MODELS / "rgb/yolo11n-land-rgb.onnx",)
+"""The project's other models: chosen by name (``detect.model = "yolo11n-land-rgb"``), never
+by default — a specialist that gives up one domain for another (the land model loses the
+sea; docs/models.md, session 15)."""
+
+
+def project_models() -> tuple[Path, ...]:
+    """Every model file the project commits: the defaults, then the named ones."""
+    return (*BUNDLED_MODELS.values(), *NAMED_MODELS)
+
 
 def resolve_model(configured: str | None, kind: str = "rgb") -> Path:
     """The model file to load: config value, then ``$SARD_MODEL``, then the project's own model
@@ -94,7 +104,7 @@ def _named(value: str) -> Path:
     if path.name != value:  # a path (it has a folder part): no store name to look up
         raise ModelError(f"no such file: {path}")
     names = (value,) if value.endswith(".onnx") else (value, f"{value}.onnx")
-    for known in (*(store_dir() / n for n in names), *BUNDLED_MODELS.values()):
+    for known in (*(store_dir() / n for n in names), *project_models()):
         if known.name in names and known.is_file():
             return known
     installed = ", ".join(p.name for p in store_models()) or "none"
