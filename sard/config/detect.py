@@ -38,8 +38,9 @@ class DetectConfig(Section):
         max_length=4096,
         description="Path of the ONNX model (a `<model>.json` manifest beside it), or the name "
         "of one in the model store or the project's `models/`, with or without `.onnx` (`sard "
-        "model list`); none = `$SARD_MODEL`, then the project's model for `camera.kind` (a "
-        "source checkout), then the model store.",
+        "model list`; `yolo11n-land-rgb` for a land search: more people found, not for water); "
+        "none = `$SARD_MODEL`, then the project's model for `camera.kind` (a source checkout), "
+        "then the model store.",
     )
     conf: float = Field(
         0.25, gt=0, le=1, description="Score threshold for a detection (unset: the model's)."
