@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -13,6 +14,7 @@ from model_support import bundled_model
 from sard.cli.main import main
 from sard.config import parse_config
 from sard.detect.detector import Detector
+from sard.detect.manifest import sha256_file
 from sard.detect.store import DEFAULT_MODEL, project_models, resolve_model, store_dir
 from sitl.demo import scenario_path
 from sitl.scene import SceneRenderer, load_scene
@@ -148,3 +150,20 @@ def test_model_list_shows_the_land_model_as_the_projects_but_no_kinds_default(
     assert land["where"] == "project" and land["camera_kind"] is None and not land["default"]
     assert land["licence"] == "AGPL-3.0" and land["card"].endswith(f"{LAND}.md")
     assert rows[bundled_model("rgb").name]["default"]
+
+
+def test_every_install_line_in_the_docs_gives_the_committed_files_hash() -> None:
+    """`sard model install PATH --sha256 H` refuses a file whose hash differs: a line in the
+    docs with a stale hash (a model re-exported, its DFL moved) would fail on a user's machine."""
+    repo = Path(__file__).resolve().parents[1]
+    pattern = re.compile(r"(?<!shared/)(models/[\w/.-]+\.onnx)[\s\\]*--sha256\s+([0-9a-f]{64})")
+    found: dict[tuple[str, str], str] = {}
+    for page in (repo / "README.md", *sorted((repo / "docs").glob("*.md"))):
+        for rel, digest in pattern.findall(page.read_text(encoding="utf-8")):
+            found[(page.name, rel)] = digest
+    assert {rel for _, rel in found} >= {"models/rgb/yolo11n-wise-rgb.onnx",
+                                         "models/rgb/yolo11n-land-rgb.onnx"}  # fmt: skip
+    for (doc, rel), digest in found.items():
+        path = repo / rel
+        assert sha256_file(path) == digest, f"{doc}: {rel}"
+        assert json.loads(path.with_suffix(".json").read_text())["sha256"] == digest, rel
