@@ -199,3 +199,26 @@ def test_bad_telemetry_lines_are_warnings_and_the_replay_goes_on(
     assert summary["bad_telemetry_lines"] == 1
     (line,) = [x for x in err.splitlines() if "outside" in x]
     assert line.startswith("sard: warning: ") and "alt_m 1e+308 outside" in line, line
+
+
+def test_a_person_below_the_score_floor_is_listed_as_held_not_lost(
+    clip: dict[str, Any], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """The same clip with the floor above anything the model scores: no confirmed person, and
+    before this the replay said nothing of the one it saw in every frame."""
+    config = tmp_path / "high-floor.toml"
+    config.write_text("[track]\nmin_median_score = 0.99\n")
+    video, srt, out = str(clip["video"]), str(clip["srt"]), tmp_path / "out"
+    common = ["--video", video, "--srt", srt, "--out", str(out), "--no-annotate",
+              "--config", str(config)]  # fmt: skip
+    code, summary, _ = run_replay(capsys, *common)
+    assert code == 0 and summary["tracks"] == []
+    (held,) = summary["held"]
+    assert held["hits"] >= 3 and held["median_score"] < 0.99 and not held["confirmed"]
+    assert {"lat", "lon", "sigma_m"} <= set(held)
+    with (out / "tracks.csv").open() as fh:
+        rows = [r for r in csv.DictReader(fh) if r["held"] == "1"]
+    assert [(int(r["track"]), r["confirmed"]) for r in rows] == [(held["track"], "0")]
+    assert main(["replay", "--model", str(MODEL), "--no-progress", *common]) == 0
+    text = capsys.readouterr().out
+    assert f"below track.min_median_score 0.99): track {held['track']};" in text

@@ -6,11 +6,16 @@ import math
 
 import numpy as np
 import pymap3d
+from prometheus_client import generate_latest
+from structlog.contextvars import merge_contextvars
+from structlog.testing import capture_logs
 
 from sard.config import SardConfig, parse_config
 from sard.detect.postprocess import Detection
 from sard.geo.camera import project
 from sard.geo.frames import orientation_from_angles
+from sard.health import Metrics
+from sard.service.accounting import FrameAccounting
 from sard.service.pipeline import CameraPose, DroneAt, FrameProcessor
 from sard.track import GroundPoint, ground_distance_m
 
@@ -94,3 +99,25 @@ def test_a_person_confirmed_without_a_pose_is_confirmed_in_image_space_and_says_
     out = proc.process(1.0, width=1920, height=1080, detections=[sky], pose=level)
     assert out.why_no_fix(out.update.track_ids[0]) == "no_intersection"
     assert DroneAt.of_pose(level) is not None and DroneAt.of_pose(None) is None
+
+
+def test_a_person_scored_below_the_floor_is_held_and_said_once_with_where() -> None:
+    """The fixed-mount person at 15 m scored 0.28 (docs/e2e.md): with the floor at 0.3 it was
+    never confirmed, and nothing said so. Now: held, logged once with its fix, counted."""
+    cfg = parse_config({"track": {"min_median_score": 0.3}})
+    proc, accounting = FrameProcessor(cfg), FrameAccounting(Metrics())
+    orient = orientation_from_angles(0.0, gimbal_pitch_deg=-45.0)
+    pose = CameraPose(0.0, LAT0, LON0, ALT, orient, 0.0)
+    det = box_of_person(cfg, pose, PERSON_N, PERSON_E)
+    low = Detection(det.box, 0.28, det.class_id)
+    with capture_logs(processors=[merge_contextvars]) as logs:
+        for frame in range(8):
+            out = proc.process(frame * 0.1, width=cfg.camera.width, height=cfg.camera.height,
+                               detections=[low], pose=pose)  # fmt: skip
+            assert accounting.count(out, proc) == 0  # never a person reported
+    (held,) = [e for e in logs if e["event"] == "track_held"]
+    assert held["track"] == 1 and held["score"] == 0.28 and held["floor"] == 0.3
+    assert held["hits"] == 3 and {"lat", "lon", "sigma_m"} <= set(held)
+    exposition = generate_latest(accounting.metrics.registry).decode()
+    assert "sard_tracks_held_total 1.0" in exposition
+    assert "sard_tracks_confirmed_total 0.0" in exposition

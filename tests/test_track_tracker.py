@@ -110,3 +110,28 @@ def test_a_jittering_person_is_one_confirmed_track(
         tracker.update(frame * 0.2, [Observation(box, score, point(dx, dy))])
     assert len(tracker.tracks) == 1
     assert len(tracker.confirmed) == 1
+
+
+def test_a_track_with_the_hits_but_not_the_score_is_held_once_then_may_confirm() -> None:
+    """A person scored low (half-hidden, or a model whose threshold is below the floor) was
+    dropped without a trace: now it is said once as held, and confirms if its score rises."""
+    tracker = Tracker(TrackConfig(min_median_score=0.5))
+    box = (0.0, 0.0, 20.0, 40.0)
+    held_at, confirmed_at = [], []
+    for frame, score in enumerate([0.3, 0.3, 0.3, 0.3, 0.8, 0.8, 0.8, 0.8]):
+        result = tracker.update(frame * 0.1, [Observation(box, score)])
+        held_at += [frame for _ in result.newly_held]
+        confirmed_at += [frame for _ in result.newly_confirmed]
+    assert held_at == [2]  # the third hit: three of five, median 0.3 < 0.5
+    assert confirmed_at == [6]  # the median of the last five reaches 0.8 at the seventh
+    (track,) = tracker.tracks
+    assert track.held and track.confirmed
+
+
+def test_a_track_that_confirms_outright_is_never_held() -> None:
+    tracker = Tracker(TrackConfig())
+    box = (0.0, 0.0, 20.0, 40.0)
+    for frame in range(6):
+        result = tracker.update(frame * 0.1, [Observation(box, 0.9)])
+        assert result.newly_held == []
+    assert not tracker.tracks[0].held and tracker.tracks[0].confirmed

@@ -19,6 +19,8 @@ from sard.replay.report import write_report
 from sard.replay.run import nearest_error_m, probe_video, replay
 from sard.replay.telemetry import read_flight_log
 from sard.service.health import SCATTER_HINT
+from sard.service.reports import where_fields
+from sard.track import HELD_HINT
 
 
 def _latlon(text: str) -> tuple[float, float]:
@@ -129,6 +131,11 @@ def run(args: argparse.Namespace) -> int:
             "chi2_per_dof": res.chi2_per_dof(t.track_id),
             "fixes_disagree": res.disagree(t.track_id),
         })  # fmt: skip
+    held = [
+        {"track": t.track_id, "hits": t.hits, "median_score": t.median_score,
+         "confirmed": t.confirmed, **where_fields(t)}
+        for t in res.held
+    ]  # fmt: skip
     summary = {
         "video": str(args.video), "telemetry": flight.source, "telemetry_kind": flight.kind,
         "frames": res.frames_read, "frames_with_pose": res.frames_posed,
@@ -136,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         "detections": res.detections, "fixes": res.fixes, "fps": res.fps,
         "fps_end_to_end": res.frames_read / command_s if command_s > 0 else 0.0,
         "detect_s": res.detect_s, "wall_s": res.wall_s, "command_s": command_s, "tracks": tracks,
-        "out": str(out), "report": str(report),
+        "held": held, "out": str(out), "report": str(report),
         "annotated_frames": [str(p) for p in res.annotated],
         "map_files": [str(p) for p in res.map_files],
         "heading_offset_deg": args.heading_offset, "time_offset_s": args.time_offset,
@@ -155,6 +162,10 @@ def run(args: argparse.Namespace) -> int:
     for row in tracks:
         if row["fixes_disagree"]:
             emit_line(f"track {row['track']}: {SCATTER_HINT} (χ²/dof {row['chi2_per_dof']:.1f})")
+    if held:
+        ids = ", ".join(str(h["track"]) for h in held)
+        emit_line(f"held (the hits to confirm, median score below track.min_median_score "
+                  f"{cfg.track.min_median_score:g}): track {ids}; {HELD_HINT}")  # fmt: skip
     emit_line(f"operating point: {detector.point.describe()}")
     emit_line(f"report: {report}")
     emit_line(f"map files: {', '.join(str(p) for p in res.map_files)}")

@@ -17,7 +17,11 @@ class TrackConfig(Section):
     confirm_hits: int = Field(3, ge=1, le=100, description="Hits needed to confirm (N of M).")
     confirm_window: int = Field(5, ge=1, le=100, description="Frames considered (M).")
     min_median_score: float = Field(
-        0.3, ge=0, le=1, description="Median detection score needed to confirm."
+        0.3,
+        ge=0,
+        le=1,
+        description="Median detection score needed to confirm; a track with the hits but "
+        "not the score is held: logged once (`track_held`) and counted, not reported.",
     )
     drop_after_s: float = Field(10.0, gt=0, le=3600, description="Forget a track unseen this long.")
 

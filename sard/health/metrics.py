@@ -113,6 +113,12 @@ class Metrics:
         self.tracks_confirmed = Counter(
             "sard_tracks_confirmed", "Tracks confirmed as persons.", registry=r
         )
+        self.tracks_held = Counter(
+            "sard_tracks_held",
+            "Tracks seen often enough to confirm whose median score stayed below "
+            "track.min_median_score (each once; not reported as persons).",
+            registry=r,
+        )
         self.persons_unlocated = Counter(
             "sard_persons_unlocated",
             "Confirmed persons reported without a fix (no camera pose, or no ground "

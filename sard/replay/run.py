@@ -207,6 +207,8 @@ class ReplayResult:
     wall_s: float = 0.0
     detect_s: float = 0.0
     confirmed: list[Track] = field(default_factory=list)
+    held: list[Track] = field(default_factory=list)
+    """Every track that had the hits but not the median score (`Tracker`), dropped ones too."""
     annotated: list[Path] = field(default_factory=list)
     path: list[tuple[float, float, float]] = field(default_factory=list)
     """(t, lat, lon) of the vehicle per processed frame."""
@@ -243,8 +245,8 @@ def nearest_error_m(lat: float, lon: float, truth: Sequence[tuple[float, float]]
 
 DET_COLUMNS = ("frame", "t", "x1", "y1", "x2", "y2", "score", "track", "lat", "lon", "sigma_m",
                "status", "error_m")  # fmt: skip
-TRACK_COLUMNS = ("track", "confirmed", "hits", "first_seen", "last_seen", "median_score",
-                 "n_fixes", "lat", "lon", "sigma_m", "error_m", "chi2_per_dof",
+TRACK_COLUMNS = ("track", "confirmed", "held", "hits", "first_seen", "last_seen",
+                 "median_score", "n_fixes", "lat", "lon", "sigma_m", "error_m", "chi2_per_dof",
                  "fixes_disagree")  # fmt: skip
 
 
@@ -298,6 +300,7 @@ def replay(
         out = proc.process(job.t, width=w, height=h, detections=found.detections,
                            pose=job.pose, refusal=job.refusal, zoom=job.zoom)  # fmt: skip
         _write_detections(writer, res, job.index, out)
+        res.held += out.update.newly_held
         rows.add_frame(job.sample, out, default_gimbal_pitch_deg=default_gimbal_pitch_deg,
                        heading_offset_deg=heading_offset_deg,
                        intrinsics=proc.intrinsics(w, h, job.zoom))  # fmt: skip
@@ -355,7 +358,10 @@ def replay(
         scatter = track_scatter(track, cfg.geo.sigma_gps_m)
         if scatter is not None:
             res.scatter[track.track_id] = scatter
-    _write_tracks(out_dir / "tracks.csv", proc.tracker.tracks, res)
+    alive = {t.track_id for t in proc.tracker.tracks}
+    gone = [t for t in res.held if t.track_id not in alive]  # held, then dropped: kept here
+    _write_tracks(out_dir / "tracks.csv", sorted([*proc.tracker.tracks, *gone],
+                                                 key=lambda t: t.track_id), res)  # fmt: skip
     res.map_files = write_map_files(out_dir, replay_export(video.name, res.confirmed, res.path))
     height = cfg.geo.center_height_m if cfg.geo.anchor == "center" else 0.0
     res.self_calibration = fit_stationary(
@@ -365,7 +371,7 @@ def replay(
     if disagreeing:
         log.warning("replay_fixes_disagree", tracks=disagreeing, hint=SCATTER_HINT)
     log.info("replay_done", frames=res.frames_read, posed=res.frames_posed,
-             confirmed=len(res.confirmed), fps=round(res.fps, 2))  # fmt: skip
+             confirmed=len(res.confirmed), held=len(res.held), fps=round(res.fps, 2))  # fmt: skip
     return res
 
 
@@ -400,7 +406,8 @@ def _write_tracks(path: Path, tracks: Sequence[Track], res: ReplayResult) -> Non
             lat, lon = (p.lat_deg, p.lon_deg) if p else (math.nan, math.nan)
             sigma = p.sigma_m if p else math.nan
             w.writerow([_fmt(v) for v in (
-                t.track_id, int(t.confirmed), t.hits, t.first_seen, t.last_seen, t.median_score,
+                t.track_id, int(t.confirmed), int(t.held), t.hits, t.first_seen, t.last_seen,
+                t.median_score,
                 len(t.fixes), lat, lon, sigma, nearest_error_m(lat, lon, res.truth),
                 res.chi2_per_dof(t.track_id), int(res.disagree(t.track_id)),
             )])  # fmt: skip

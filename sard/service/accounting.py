@@ -15,6 +15,7 @@ from sard.health import Metrics
 from sard.service.health import SCATTER_HINT
 from sard.service.pipeline import DroneAt, FrameOutcome, FrameProcessor
 from sard.service.reports import PersonReport, where_fields
+from sard.track import HELD_HINT
 
 log = structlog.get_logger("sard.service")
 
@@ -30,7 +31,7 @@ class FrameAccounting:
         self._unlocated: set[int] = set()
 
     def count(self, outcome: FrameOutcome, processor: FrameProcessor) -> int:
-        """Fixes by status and terrain, masked detections, newly confirmed and newly
+        """Fixes by status and terrain, masked detections, newly confirmed, held and
         disagreeing tracks (logged once each); returns the people newly confirmed."""
         m = self.metrics
         m.frames_processed.inc()
@@ -48,6 +49,12 @@ class FrameAccounting:
             m.tracks_confirmed.inc()
             with bound_contextvars(track=track.track_id):
                 log.info("person_confirmed", score=track.median_score, **where_fields(track))
+        for track in outcome.update.newly_held:
+            m.tracks_held.inc()
+            with bound_contextvars(track=track.track_id):
+                log.info("track_held", score=round(track.median_score, 3),
+                         floor=processor.tracker.min_median_score, hits=track.hits,
+                         hint=HELD_HINT, **where_fields(track))  # fmt: skip
         for track in outcome.newly_disagreeing:
             m.tracks_disagreeing.inc()
             scatter = processor.disagreeing[track.track_id]

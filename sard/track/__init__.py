@@ -1,6 +1,7 @@
 """Tracking people across frames and confirming them (N hits in M frames)."""
 
 from sard.track.tracker import (
+    HELD_HINT,
     Box,
     FrameResult,
     FuseFn,
@@ -14,6 +15,7 @@ from sard.track.tracker import (
 )
 
 __all__ = [
+    "HELD_HINT",
     "Box",
     "FrameResult",
     "FuseFn",

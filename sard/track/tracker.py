@@ -6,7 +6,10 @@ fixes lie within ``gate_m`` of each other, and the assignment is solved globally
 cost that prefers whichever evidence is stronger. A track is confirmed once it was hit in at
 least ``confirm_hits`` of the last ``confirm_window`` processed frames and the median detection
 score reaches ``min_median_score`` (Frigate's habit against one-frame false alarms). Only
-confirmed tracks are reported. Pure logic: no I/O, no clock — times come in with each frame.
+confirmed tracks are reported. A track with the hits but not the score is *held*, said once
+(`FrameResult.newly_held`): a person half-hidden in scrub, or a model whose own threshold is
+below the floor, would otherwise vanish without a trace. Pure logic: no I/O, no clock — times
+come in with each frame.
 """
 
 from __future__ import annotations
@@ -22,6 +25,11 @@ from sard.config.track import TrackConfig
 from sard.earth import distance_m
 
 _INFEASIBLE = 1e6
+
+HELD_HINT = (
+    "seen often enough to confirm, scored below track.min_median_score: not "
+    "reported; look at the frames, or lower the floor if the model scores people low"
+)
 
 Box = tuple[float, float, float, float]
 """x1, y1, x2, y2 in source pixels."""
@@ -66,6 +74,8 @@ class Track:
     fixes: list[GroundPoint] = field(default_factory=list)
     fused: GroundPoint | None = None
     confirmed: bool = False
+    held: bool = False
+    """It had the hits to confirm while its median score was below the floor."""
     hits: int = 0
 
     @property
@@ -87,6 +97,8 @@ class FrameResult:
     hit: list[Track]
     newly_confirmed: list[Track]
     dropped: list[int]
+    newly_held: list[Track] = field(default_factory=list)
+    """Tracks that first had the hits but not the median score in this frame."""
 
 
 def iou(a: Box, b: Box) -> float:
@@ -120,6 +132,11 @@ class Tracker:
         return list(self._tracks.values())
 
     @property
+    def min_median_score(self) -> float:
+        """The median score a track needs to confirm (`TrackConfig`)."""
+        return self._cfg.min_median_score
+
+    @property
     def confirmed(self) -> list[Track]:
         return [t for t in self._tracks.values() if t.confirmed]
 
@@ -145,16 +162,23 @@ class Tracker:
                 track = self._start(obs, t)
                 hit.append(track)
                 track_ids[oi] = track.track_id
+        held: list[Track] = []
         for track in hit:
-            if not track.confirmed and self._confirms(track):
+            if track.confirmed:
+                continue
+            if self._confirms(track):
                 track.confirmed = True
                 newly.append(track)
+            elif not track.held and sum(track.history) >= self._cfg.confirm_hits:
+                track.held = True
+                held.append(track)
         dropped = [
             tid for tid, tr in self._tracks.items() if t - tr.last_seen > self._cfg.drop_after_s
         ]
         for tid in dropped:
             del self._tracks[tid]
-        return FrameResult(track_ids=track_ids, hit=hit, newly_confirmed=newly, dropped=dropped)
+        return FrameResult(track_ids=track_ids, hit=hit, newly_confirmed=newly, dropped=dropped,
+                           newly_held=held)  # fmt: skip
 
     def _confirms(self, track: Track) -> bool:
         return (
