@@ -87,7 +87,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="keep a box cut by a tile edge when this share of it is inside (else paint it grey)",
     )
     p.add_argument(
-        "--split", action="append", default=[], help="split list of SRC to carry over (repeatable)"
+        "--split",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a split list of SRC to carry over, by name: SRC/splits/NAME.txt (repeatable)",
     )
     p.add_argument("--full-frame", action="store_true", help="also list each whole frame")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

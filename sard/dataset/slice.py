@@ -154,7 +154,9 @@ def slice_dataset(
 def _split_members(src: Path, name: str) -> set[str]:
     path = src / "splits" / f"{name}.txt"
     if not path.is_file():
-        raise InputError(f"{path}: no such split list")
+        raise InputError(
+            f"{path}: no such split list (--split takes a name in {src / 'splits'}/, e.g. train)"
+        )
     return {
         Path(line.strip()).stem
         for line in path.read_text(encoding="utf-8").splitlines()
