@@ -16,6 +16,7 @@ from sard.config import parse_config
 from sard.detect.detector import Detector
 from sard.detect.manifest import sha256_file
 from sard.detect.store import DEFAULT_MODEL, project_models, resolve_model, store_dir
+from sard.track import Box, iou
 from sitl.demo import scenario_path
 from sitl.scene import SceneRenderer, load_scene
 
@@ -54,24 +55,19 @@ def test_the_thermal_model_loads_and_runs_from_its_manifest() -> None:
     assert len(det.detect(frame)) == 0
 
 
-def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
-
-
-def _truth(image: Path) -> list[tuple[float, float, float, float]]:
-    h, w = np.asarray(cv2.imread(str(image)), dtype=np.uint8).shape[:2]
+def _frame_and_truth(image: Path) -> tuple[np.ndarray, list[Box]]:
+    """The frame (BGR) and its labelled person boxes in pixels."""
+    frame = np.asarray(cv2.imread(str(image)), dtype=np.uint8)
+    h, w = frame.shape[:2]
     label = image.parents[1] / "labels" / image.with_suffix(".txt").name
-    truth = []
+    truth: list[Box] = []
     for line in label.read_text().split("\n"):
         if line.strip():
             cx, cy, bw, bh = (float(v) for v in line.split()[1:5])
             truth.append(
                 ((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h)
             )
-    return truth
+    return frame, truth
 
 
 def _shared_image(shared_dir: Path, frame: str) -> Path:
@@ -97,10 +93,10 @@ def test_the_rgb_default_finds_the_labelled_people_on_land_and_sea(
     image = _shared_image(shared_dir, frame)
     det = Detector.from_config(parse_config({"detect": {"tiling": "off"}}).detect)
     assert det.path == rgb and det.input_size == 960
-    truth = _truth(image)
-    found = det.detect(np.asarray(cv2.imread(str(image)), dtype=np.uint8))
+    img, truth = _frame_and_truth(image)
+    found = det.detect(img)
     assert truth and len(found) == len(truth)
-    assert all(max(_iou(d.box, t) for d in found) > 0.5 for t in truth)
+    assert all(max(iou(d.box, t) for d in found) > 0.5 for t in truth)
 
 
 LAND = "yolo11n-land-rgb"
@@ -123,7 +119,7 @@ def test_the_land_model_is_chosen_by_name_never_by_default_and_flies_its_own_poi
     assert person.box is not None
     found = det.detect(frame.image)
     assert found.tiles == 7  # the 2x3 grid and the full frame
-    assert max(_iou(d.box, person.box) for d in found) > 0.5
+    assert max(iou(d.box, person.box) for d in found) > 0.5
 
 
 @pytest.mark.usefixtures("no_model_configured")
@@ -134,10 +130,10 @@ def test_the_land_model_finds_the_hiker_at_its_point_with_the_false_alarms_it_tr
     it pays for its recall in precision (0.22 on mountains-beaches; the model card)."""
     image = _shared_image(shared_dir, "uav-sar-mountains-beaches/images/mountains_031.jpg")
     det = Detector.from_config(parse_config({"detect": {"model": LAND}}).detect)
-    (truth,) = _truth(image)
-    found = det.detect(np.asarray(cv2.imread(str(image)), dtype=np.uint8))
-    best = max(found, key=lambda d: _iou(d.box, truth))
-    assert _iou(best.box, truth) > 0.5 and best.score == max(d.score for d in found)
+    frame, (truth,) = _frame_and_truth(image)
+    found = det.detect(frame)
+    best = max(found, key=lambda d: iou(d.box, truth))
+    assert iou(best.box, truth) > 0.5 and best.score == max(d.score for d in found)
 
 
 @pytest.mark.usefixtures("no_model_configured")

@@ -169,7 +169,7 @@ class Tracker:
             if self._confirms(track):
                 track.confirmed = True
                 newly.append(track)
-            elif not track.held and sum(track.history) >= self._cfg.confirm_hits:
+            elif not track.held and self._has_hits(track):
                 track.held = True
                 held.append(track)
         dropped = [
@@ -180,11 +180,11 @@ class Tracker:
         return FrameResult(track_ids=track_ids, hit=hit, newly_confirmed=newly, dropped=dropped,
                            newly_held=held)  # fmt: skip
 
+    def _has_hits(self, track: Track) -> bool:
+        return sum(track.history) >= self._cfg.confirm_hits
+
     def _confirms(self, track: Track) -> bool:
-        return (
-            sum(track.history) >= self._cfg.confirm_hits
-            and track.median_score >= self._cfg.min_median_score
-        )
+        return self._has_hits(track) and track.median_score >= self._cfg.min_median_score
 
     def _start(self, obs: Observation, t: float) -> Track:
         window = self._cfg.confirm_window
